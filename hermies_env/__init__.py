@@ -1,0 +1,64 @@
+"""hermies_env: a simulator of vehicles with two or more steerable, slipping drive wheels.
+
+Importing the package registers the Gymnasium environments:
+
+* ``HermiesRotate-v0``: the report's experiment 1 (120 deg about (2 m, 2 m));
+* ``HermiesTranslate-v0``: experiment 2 (10 ft with the wheels at 30 deg);
+* ``HermiesRandom-v0``: a training distribution of tasks and physics.
+
+``gym.make("hermies_env:HermiesRotate-v0")`` imports it for you.
+"""
+
+from gymnasium.envs.registration import register, registry
+
+from hermies_env.env import HermiesEnv, HermiesRandomEnv, HermiesRotateEnv, HermiesTranslateEnv, RewardWeights
+from hermies_env.observation import Observation, ObservationLayout
+from hermies_env.plant import VehiclePlant
+from hermies_env.randomization import Randomization
+from hermies_env.tasks import Plan, Segment
+from hermies_env.vehicle import (
+    FOUR_WHEEL,
+    HERMIES_III,
+    Caster,
+    Chassis,
+    DriveWheel,
+    MotorDriverGains,
+    Payload,
+    Steering,
+    Tyre,
+    VehicleSpec,
+)
+
+#: Episodes end when the plan completes; this TimeLimit is only a safety net (100 s at 100 Hz).
+MAX_EPISODE_STEPS = 10_000
+
+ENV_IDS = ("HermiesRotate-v0", "HermiesTranslate-v0", "HermiesRandom-v0")
+
+for _id, _cls in zip(ENV_IDS, ("HermiesRotateEnv", "HermiesTranslateEnv", "HermiesRandomEnv")):
+    if _id not in registry:
+        register(id=_id, entry_point=f"hermies_env.env:{_cls}", max_episode_steps=MAX_EPISODE_STEPS)
+
+__all__ = [
+    "ENV_IDS",
+    "FOUR_WHEEL",
+    "HERMIES_III",
+    "Caster",
+    "Chassis",
+    "DriveWheel",
+    "HermiesEnv",
+    "HermiesRandomEnv",
+    "HermiesRotateEnv",
+    "HermiesTranslateEnv",
+    "MotorDriverGains",
+    "Observation",
+    "ObservationLayout",
+    "Payload",
+    "Plan",
+    "RewardWeights",
+    "Randomization",
+    "Segment",
+    "Steering",
+    "Tyre",
+    "VehicleSpec",
+    "VehiclePlant",
+]

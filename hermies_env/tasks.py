@@ -1,0 +1,423 @@
+"""Planned motions: segment tables (the report's Tables 1 and 2) and their expansion.
+
+A :class:`Plan` holds, sampled at the control rate, what the Wheel Driver hands
+the Motor Driver: per-wheel velocity targets (ramped at the acceleration
+limit), the distances they integrate to, and steering angles (moved at the servo
+rate limit), plus the planned pose of the vehicle, obtained from the wheel
+targets through rigid-body kinematics.
+
+Builders: :func:`rotation` (about an ICR, any N-wheel layout),
+:func:`translation` (straight at an angle), :func:`moving_icr_path`
+(time-varying steering) and :func:`from_segments` (any table).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hermies_env.vehicle import VehicleSpec
+
+#: The report's drive parameters (Section 6).
+REPORT_SPEED = 0.45  # m/s, fastest wheel
+REPORT_ACCEL = 0.2097  # m/s^2, fastest wheel
+REPORT_STEER_TIME = 2.5  # s, first segment of Table 1 (Table 2 says 3.0; we use 2.5)
+REPORT_SETTLE_TIME = 3.0  # s added to the last segment for the forces to decay
+TEN_FEET = 3.048  # m
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One row of a segment table: hold these targets for ``duration`` seconds.
+
+    The wheel speed targets are approached at the acceleration limit and the
+    steering angles at the servo rate, as the Motor Driver does.
+    """
+
+    duration: float
+    speeds: tuple[float, ...]
+    steering: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        if not math.isfinite(self.duration) or self.duration <= 0:
+            raise ValueError(f"segment duration must be > 0 s, got {self.duration!r}")
+        object.__setattr__(self, "speeds", tuple(float(v) for v in self.speeds))
+        object.__setattr__(self, "steering", tuple(float(a) for a in self.steering))
+        if len(self.speeds) != len(self.steering):
+            raise ValueError(
+                f"segment speeds and steering must have one value per wheel, got "
+                f"{len(self.speeds)} and {len(self.steering)}"
+            )
+        for name, vals in (("speeds", self.speeds), ("steering", self.steering)):
+            if not all(math.isfinite(v) for v in vals):
+                raise ValueError(f"segment {name} must be finite, got {vals}")
+
+
+@dataclass(frozen=True, eq=False)
+class Plan:
+    """A planned motion sampled every ``dt`` seconds at times ``k * dt``, ``k = 0..T``.
+
+    Attributes
+    ----------
+    dt:
+        Sample interval (the control period), s.
+    velocity, distance, steering:
+        (T+1, N) wheel velocity targets (m/s), their integral (m) and the
+        steering angle targets (rad).
+    acceleration, steering_rate:
+        (T+1, N) rates over the interval starting at each sample (the last row is 0).
+    pose:
+        (T+1, 3) planned (x, y, yaw) of the reference point, starting at 0.
+    kind:
+        ``"rotation"``, ``"translation"`` or ``"path"``.
+    icr:
+        The centre of rotation in the start pose's vehicle coordinates (rotation only).
+    planned_rotation:
+        Planned yaw change, rad; ``planned_distance``: reference-point path length, m.
+    segments:
+        The table the plan was expanded from (empty for a sampled path).
+    """
+
+    dt: float
+    velocity: np.ndarray
+    distance: np.ndarray
+    acceleration: np.ndarray
+    steering: np.ndarray
+    steering_rate: np.ndarray
+    pose: np.ndarray
+    kind: str
+    icr: tuple[float, float] | None = None
+    segments: tuple[Segment, ...] = field(default=())
+
+    @property
+    def n_steps(self) -> int:
+        """Number of control steps T."""
+        return self.velocity.shape[0] - 1
+
+    @property
+    def n_wheels(self) -> int:
+        return self.velocity.shape[1]
+
+    @property
+    def duration(self) -> float:
+        return self.n_steps * self.dt
+
+    @property
+    def final_distance(self) -> np.ndarray:
+        return self.distance[-1]
+
+    @property
+    def goal_ratio(self) -> float:
+        """Planned total movement of wheel 1 over wheel 2 (the report's goal)."""
+        d = self.distance[-1]
+        return float(d[0] / d[1]) if abs(d[1]) > 1e-9 else math.nan
+
+    @property
+    def planned_rotation(self) -> float:
+        return float(self.pose[-1, 2] - self.pose[0, 2])
+
+    @property
+    def planned_distance(self) -> float:
+        steps = np.diff(self.pose[:, :2], axis=0)
+        return float(np.hypot(steps[:, 0], steps[:, 1]).sum())
+
+    @property
+    def progress_kind(self) -> str:
+        """``"rotation"`` when the plan's yaw change dominates, else ``"distance"``."""
+        if self.kind == "rotation" or (self.kind == "path" and abs(self.planned_rotation) > 0.2):
+            return "rotation"
+        return "distance"
+
+
+# ---------------------------------------------------------------- kinematics
+def _twist_map(positions: np.ndarray) -> np.ndarray:
+    """(3, 2N) least-squares map from stacked wheel velocity vectors to the body twist.
+
+    Wheel i moves at ``(vx - w * y_i, vy + w * x_i)`` for a body twist
+    ``(vx, vy, w)`` of the reference point.
+    """
+    n = len(positions)
+    G = np.zeros((2 * n, 3))
+    G[0::2, 0] = 1.0
+    G[1::2, 1] = 1.0
+    G[0::2, 2] = -positions[:, 1]
+    G[1::2, 2] = positions[:, 0]
+    return np.linalg.pinv(G)
+
+
+def wheel_velocities(positions: np.ndarray, twist: np.ndarray) -> np.ndarray:
+    """(..., N, 2) wheel velocity vectors for body twists (..., 3) (vx, vy, w)."""
+    twist = np.asarray(twist, dtype=float)
+    vx, vy, w = twist[..., 0, None], twist[..., 1, None], twist[..., 2, None]
+    return np.stack([vx - w * positions[:, 1], vy + w * positions[:, 0]], axis=-1)
+
+
+def _integrate_pose(twists: np.ndarray, dt: float) -> np.ndarray:
+    """Integrate body twists held over each interval (exact SE(2) arcs)."""
+    T = len(twists)
+    pose = np.zeros((T + 1, 3))
+    for k in range(T):
+        vx, vy, w = twists[k]
+        x, y, yaw = pose[k]
+        th = w * dt
+        if abs(th) < 1e-12:
+            dx, dy = vx * dt, vy * dt
+        else:
+            sa, ca = math.sin(th), math.cos(th)
+            dx = (sa * vx - (1 - ca) * vy) / w
+            dy = ((1 - ca) * vx + sa * vy) / w
+        c, s = math.cos(yaw), math.sin(yaw)
+        pose[k + 1] = (x + c * dx - s * dy, y + s * dx + c * dy, yaw + th)
+    return pose
+
+
+def _steering_from_velocity(vel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Steering angle in (-pi/2, pi/2] and signed speed of wheel velocity vectors (..., 2)."""
+    ang = np.arctan2(vel[..., 1], vel[..., 0])
+    speed = np.hypot(vel[..., 0], vel[..., 1])
+    flip = (ang > math.pi / 2 + 1e-12) | (ang <= -math.pi / 2 + 1e-12)
+    ang = np.where(flip, ang - np.sign(ang) * math.pi, ang)
+    ang = np.where(ang <= -math.pi / 2 + 1e-12, ang + math.pi, ang)
+    return ang, np.where(flip, -speed, speed)
+
+
+def _finish(
+    vehicle: VehicleSpec,
+    velocity: np.ndarray,
+    steering: np.ndarray,
+    dt: float,
+    kind: str,
+    icr: tuple[float, float] | None = None,
+    segments: tuple[Segment, ...] = (),
+) -> Plan:
+    distance = np.zeros_like(velocity)
+    distance[1:] = np.cumsum(0.5 * (velocity[1:] + velocity[:-1]) * dt, axis=0)
+    acceleration = np.zeros_like(velocity)
+    acceleration[:-1] = np.diff(velocity, axis=0) / dt
+    steering_rate = np.zeros_like(steering)
+    steering_rate[:-1] = np.diff(steering, axis=0) / dt
+    # body twist over each interval from the mean wheel velocity vectors
+    ang = 0.5 * (steering[1:] + steering[:-1])
+    v = 0.5 * (velocity[1:] + velocity[:-1])
+    vec = np.stack([v * np.cos(ang), v * np.sin(ang)], axis=-1).reshape(len(v), -1)
+    twists = vec @ _twist_map(vehicle.wheel_positions).T
+    pose = _integrate_pose(twists, dt)
+    for a in (velocity, distance, acceleration, steering, steering_rate, pose):
+        a.setflags(write=False)
+    return Plan(dt, velocity, distance, acceleration, steering, steering_rate, pose, kind, icr, segments)
+
+
+def from_segments(
+    vehicle: VehicleSpec,
+    segments: Sequence[Segment],
+    *,
+    accel: float = REPORT_ACCEL,
+    dt: float = 0.01,
+    initial_steering: Sequence[float] | None = None,
+    kind: str = "path",
+    icr: tuple[float, float] | None = None,
+) -> Plan:
+    """Expand a segment table into targets sampled every ``dt``.
+
+    At each segment start, every wheel's ramp rate is set so all wheels reach
+    their new speed together, the wheel with the largest change at ``accel``
+    (the report: left wheel 0.2097 / 1.2088 = 0.1735 m/s^2). Steering targets
+    move toward the segment's angles at the servo's rate limit.
+    """
+    n = vehicle.n_wheels
+    if not segments:
+        raise ValueError("segments must hold at least one Segment")
+    if not math.isfinite(accel) or accel <= 0:
+        raise ValueError(f"accel must be > 0 m/s^2, got {accel!r}")
+    if not math.isfinite(dt) or dt <= 0:
+        raise ValueError(f"dt must be > 0 s, got {dt!r}")
+    for j, seg in enumerate(segments):
+        if len(seg.speeds) != n:
+            raise ValueError(f"segments[{j}] has {len(seg.speeds)} wheel values, the vehicle has {n}")
+    rate = vehicle.steering.rate_limit
+    v = np.zeros(n)
+    th = np.zeros(n) if initial_steering is None else np.asarray(initial_steering, dtype=float)
+    vel_rows, steer_rows = [v.copy()], [th.copy()]
+    for seg in segments:
+        target_v = np.asarray(seg.speeds)
+        target_th = np.asarray(seg.steering)
+        dv = np.abs(target_v - v)
+        a = accel * dv / dv.max() if dv.max() > 0 else np.full(n, accel)
+        steps = round(seg.duration / dt)
+        for _ in range(steps):
+            v = v + np.clip(target_v - v, -a * dt, a * dt)
+            th = th + np.clip(target_th - th, -rate * dt, rate * dt)
+            vel_rows.append(v.copy())
+            steer_rows.append(th.copy())
+    return _finish(vehicle, np.array(vel_rows), np.array(steer_rows), dt, kind, icr, tuple(segments))
+
+
+def _hold_time(distance: float, speed: float, accel: float) -> tuple[float, float]:
+    """(speed, time the speed target is held) to cover ``distance`` with ramps at ``accel``.
+
+    The target is held through the ramp-up and the cruise: ``v/a + (D - v^2/a)/v``
+    (the report: 2.15 + 12.32 = 14.47 s). Short moves use a lower top speed.
+    """
+    if distance < speed * speed / accel:
+        speed = math.sqrt(distance * accel)
+    return speed, speed / accel + (distance - speed * speed / accel) / speed
+
+
+def _steer_time(vehicle: VehicleSpec, steering: np.ndarray, minimum: float) -> float:
+    needed = float(np.max(np.abs(steering))) / vehicle.steering.rate_limit
+    return max(minimum, math.ceil((needed + 0.5) * 10) / 10)
+
+
+def rotation(
+    vehicle: VehicleSpec,
+    angle: float = math.radians(120),
+    center: tuple[float, float] = (2.0, 2.0),
+    *,
+    speed: float = REPORT_SPEED,
+    accel: float = REPORT_ACCEL,
+    steer_time: float = REPORT_STEER_TIME,
+    settle_time: float = REPORT_SETTLE_TIME,
+    dt: float = 0.01,
+) -> Plan:
+    """Rotate by ``angle`` (rad, positive counter-clockwise) about ``center`` (vehicle frame).
+
+    Steering angles and wheel speeds follow from the geometry: wheel i is at
+    radius ``r_i`` from the centre and runs at ``r_i * Omega``; the wheel
+    farthest from the centre runs at ``speed`` and ramps at ``accel``.
+    Three segments as in Table 1: steer at rest, hold the speeds, stop and settle.
+    """
+    if not math.isfinite(angle) or angle == 0:
+        raise ValueError(f"angle must be finite and non-zero, got {angle!r}")
+    P = np.asarray(center, dtype=float)
+    if P.shape != (2,) or not np.all(np.isfinite(P)):
+        raise ValueError(f"center must be a finite (x, y) pair in metres, got {center!r}")
+    pos = vehicle.wheel_positions
+    radii = np.hypot(*(pos - P).T)
+    if radii.min() < 1e-3 * max(radii.max(), 1e-9) or radii.max() < 1e-6:
+        raise ValueError(f"center {tuple(center)} must not coincide with a drive wheel")
+    # unit-rate (Omega = +1) velocity of each wheel: (-(y - Py), x - Px)
+    unit = wheel_velocities(pos - P, np.array([0.0, 0.0, 1.0]))
+    steering, signed_r = _steering_from_velocity(unit)
+    sign = math.copysign(1.0, angle)
+    v_fast, hold = _hold_time(radii.max() * abs(angle), speed, accel)
+    speeds = sign * signed_r / radii.max() * v_fast
+    first = _steer_time(vehicle, steering, steer_time)
+    segs = (
+        Segment(first, (0.0,) * len(pos), tuple(steering)),
+        Segment(hold, tuple(speeds), tuple(steering)),
+        Segment(v_fast / accel + settle_time, (0.0,) * len(pos), tuple(steering)),
+    )
+    return from_segments(vehicle, segs, accel=accel, dt=dt, kind="rotation", icr=(float(P[0]), float(P[1])))
+
+
+def translation(
+    vehicle: VehicleSpec,
+    distance: float = TEN_FEET,
+    heading: float = math.radians(30),
+    *,
+    speed: float = REPORT_SPEED,
+    accel: float = REPORT_ACCEL,
+    steer_time: float = REPORT_STEER_TIME,
+    settle_time: float = REPORT_SETTLE_TIME,
+    dt: float = 0.01,
+) -> Plan:
+    """Move ``distance`` m (negative: backwards) with every wheel at ``heading`` rad."""
+    if not math.isfinite(distance) or distance == 0:
+        raise ValueError(f"distance must be finite and non-zero, got {distance!r}")
+    if not math.isfinite(heading) or not -math.pi / 2 < heading <= math.pi / 2:
+        raise ValueError(f"heading must lie in (-pi/2, pi/2] rad, got {heading!r}")
+    n = vehicle.n_wheels
+    v, hold = _hold_time(abs(distance), speed, accel)
+    steering = (heading,) * n
+    first = _steer_time(vehicle, np.array(steering), steer_time)
+    segs = (
+        Segment(first, (0.0,) * n, steering),
+        Segment(hold, (math.copysign(v, distance),) * n, steering),
+        Segment(v / accel + settle_time, (0.0,) * n, steering),
+    )
+    return from_segments(vehicle, segs, accel=accel, dt=dt, kind="translation")
+
+
+def moving_icr_path(
+    vehicle: VehicleSpec,
+    length: float = 4.0,
+    curvature: tuple[float, float] = (0.0, 0.4),
+    crab: float = 0.4,
+    *,
+    speed: float = REPORT_SPEED,
+    accel: float = REPORT_ACCEL,
+    steer_time: float = REPORT_STEER_TIME,
+    settle_time: float = REPORT_SETTLE_TIME,
+    dt: float = 0.01,
+) -> Plan:
+    """A path whose ICR moves: the path curvature changes linearly with time while cruising.
+
+    The reference point moves in the body direction ``crab`` (rad) with
+    curvature (1/m, positive: turning left) going from ``curvature[0]`` to
+    ``curvature[1]`` during the cruise; the steering angles change continuously
+    (within the servo's rate limit), so the controller's ``F_dot`` term matters.
+    ``length`` (m) is the reference point's path length.
+    """
+    if not math.isfinite(length) or length <= 0:
+        raise ValueError(f"length must be > 0 m, got {length!r}")
+    k0, k1 = (float(k) for k in curvature)
+    if not (math.isfinite(k0) and math.isfinite(k1)):
+        raise ValueError(f"curvature must be finite, got {curvature!r}")
+    if not -math.pi / 2 < crab < math.pi / 2:
+        raise ValueError(f"crab must lie in (-pi/2, pi/2) rad, got {crab!r}")
+    pos = vehicle.wheel_positions
+
+    def wheel_dirs(kappa: float) -> np.ndarray:
+        twist = np.array([math.cos(crab), math.sin(crab), kappa])  # per unit reference speed
+        return wheel_velocities(pos, twist)
+
+    # the reference speed is set so the fastest wheel never exceeds ``speed``
+    gain = max(np.hypot(*wheel_dirs(k).T).max() for k in np.linspace(k0, k1, 21))
+    v_ref = speed / gain
+    a_ref = accel / gain
+    v_ref, _ = _hold_time(length, v_ref, a_ref)
+    t_ramp = v_ref / a_ref
+    t_cruise = (length - v_ref * t_ramp) / v_ref
+    # slow the curvature change if the servos could not follow it
+    rate = vehicle.steering.rate_limit
+    probe = np.linspace(k0, k1, 41)
+    ang = np.unwrap(np.array([_steering_from_velocity(wheel_dirs(k))[0] for k in probe]), axis=0)
+    if k1 != k0:
+        dang_dk = np.abs(np.diff(ang, axis=0)).max() / abs(probe[1] - probe[0])
+        min_cruise = dang_dk * abs(k1 - k0) / (0.8 * rate)
+        if t_cruise < min_cruise:
+            raise ValueError(
+                f"curvature change {k0} -> {k1} over length {length} m needs the steering "
+                f"faster than the servo's {rate} rad/s: lengthen the path"
+            )
+    steer0, _ = _steering_from_velocity(wheel_dirs(k0))
+    t_steer = _steer_time(vehicle, steer0, steer_time)
+    t_total = t_steer + 2 * t_ramp + t_cruise + settle_time
+    T = round(t_total / dt)
+    t = np.arange(T + 1) * dt
+    # reference speed profile and curvature
+    tm = t - t_steer
+    s = np.clip(np.minimum(tm, t_ramp), 0, None) * a_ref
+    s = np.where(tm > t_ramp + t_cruise, np.clip(v_ref - (tm - t_ramp - t_cruise) * a_ref, 0, None), s)
+    frac = np.clip((tm - t_ramp) / max(t_cruise, 1e-9), 0.0, 1.0)
+    kappa = k0 + (k1 - k0) * frac
+    twist = np.stack([s * math.cos(crab), s * math.sin(crab), s * kappa], axis=-1)
+    vec = wheel_velocities(pos, twist)
+    dirs = wheel_velocities(pos, np.stack([np.full_like(s, math.cos(crab)), np.full_like(s, math.sin(crab)), kappa], axis=-1))
+    steering, sgn = _steering_from_velocity(dirs)
+    if np.abs(np.diff(steering, axis=0)).max() > 1.5 * rate * dt:
+        raise ValueError(
+            f"curvature {k0} -> {k1} with crab {crab} turns a wheel through 90 deg "
+            "(its steering would jump): choose a smaller curvature change"
+        )
+    velocity = np.sign(sgn) * np.hypot(vec[..., 0], vec[..., 1])
+    # at rest before the motion the servos steer from 0 at their rate limit
+    pre = tm < 0
+    if pre.any():
+        k_pre = np.nonzero(pre)[0]
+        ramp = np.clip(t[k_pre, None] * rate, 0, None)
+        steering[k_pre] = np.sign(steer0) * np.minimum(np.abs(steer0), ramp)
+    return _finish(vehicle, velocity, steering, dt, "path")

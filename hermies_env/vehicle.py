@@ -1,0 +1,496 @@
+"""The vehicle description: one frozen, validated source of truth, in SI units.
+
+A vehicle is a rigid chassis on ``N >= 2`` steerable drive wheels and any
+number of passive casters. Vehicle coordinates: origin midway between the
+drive wheels of HERMIES-III (in general: the point the planner uses as the
+vehicle's reference), ``x`` forward, ``y`` left, angles counter-clockwise.
+
+Every number the report (Reister & Unseren, ORNL) gives is used as given; every
+other number is an assumption, marked ``# assumption`` with its plausible range.
+The ranges of the values that ``experiments.calibrate`` fits are in
+:data:`CALIBRATION_RANGES`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+GRAVITY = 9.81  # m/s^2
+
+
+def _check_finite(name: str, value: float) -> None:
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+
+
+def _check_positive(name: str, value: float) -> None:
+    _check_finite(name, value)
+    if value <= 0:
+        raise ValueError(f"{name} must be > 0, got {value!r}")
+
+
+def _check_nonnegative(name: str, value: float) -> None:
+    _check_finite(name, value)
+    if value < 0:
+        raise ValueError(f"{name} must be >= 0, got {value!r}")
+
+
+def _check_point(name: str, value: tuple[float, float]) -> tuple[float, float]:
+    try:
+        x, y = (float(v) for v in value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a pair (x, y) in metres, got {value!r}") from exc
+    _check_finite(f"{name}[0]", x)
+    _check_finite(f"{name}[1]", y)
+    return (x, y)
+
+
+@dataclass(frozen=True)
+class MotorDriverGains:
+    """The Motor Driver's per-wheel velocity loop (the report's Section 6).
+
+    ``torque = kp * (v_target - v) + ki * integral(v_target - v) dt + kff * a_target``
+    in wheel-torque units. A finite ``kp`` and a small ``ki`` make the loop
+    yield under load, which is what lets independently controlled wheels fight.
+
+    Attributes
+    ----------
+    kp:
+        Proportional velocity gain, N*m per (m/s) of encoder speed error. Must be >= 0.
+    ki:
+        Integral gain, N*m per metre of accumulated encoder distance error. Must be >= 0.
+    kff:
+        Acceleration feed-forward, N*m per (m/s^2) of planned acceleration. Must be >= 0.
+    """
+
+    kp: float = 300.0  # assumption, calibrated: see CALIBRATION_RANGES
+    ki: float = 0.0  # assumption: the report's loop is a velocity loop
+    kff: float = 30.0  # assumption: about (M/N_wheels) * radius
+
+    def __post_init__(self) -> None:
+        _check_nonnegative("gains.kp", self.kp)
+        _check_nonnegative("gains.ki", self.ki)
+        _check_nonnegative("gains.kff", self.kff)
+
+
+@dataclass(frozen=True)
+class DriveWheel:
+    """A steerable drive wheel.
+
+    Attributes
+    ----------
+    position:
+        Steering-axis position (x, y) in vehicle coordinates, m.
+    radius:
+        Nominal radius, m: what the encoder arithmetic assumes. Must be > 0.
+    radius_error:
+        True effective rolling radius relative to nominal, minus one
+        (0.01 = 1 % larger). Must lie in (-0.2, 0.2).
+    steering_offset:
+        Steering misalignment, rad: true angle minus the angle the steering
+        encoder reads (a zero-offset error of the servo). Must lie in (-0.2, 0.2).
+    spin_inertia:
+        Spin inertia of wheel, gearbox and motor reflected to the wheel, kg*m^2. > 0.
+    torque_limit:
+        Motor torque limit at the wheel, N*m. > 0.
+    encoder_clicks_per_rev:
+        Encoder clicks per wheel revolution. Integer > 0.
+    gains:
+        The Motor Driver velocity-loop gains.
+    """
+
+    position: tuple[float, float]
+    radius: float = 0.2  # assumption: 0.15-0.25 m for a vehicle of this size
+    radius_error: float = 0.0
+    steering_offset: float = 0.0
+    spin_inertia: float = 0.6  # assumption: motor rotor through a ~40:1 gearbox
+    torque_limit: float = 250.0  # assumption: 1250 N at the contact with r = 0.2 m
+    encoder_clicks_per_rev: int = 20_000  # assumption
+    gains: MotorDriverGains = field(default_factory=MotorDriverGains)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "position", _check_point("wheel.position", self.position))
+        _check_positive("wheel.radius", self.radius)
+        _check_finite("wheel.radius_error", self.radius_error)
+        if not -0.2 < self.radius_error < 0.2:
+            raise ValueError(f"wheel.radius_error must lie in (-0.2, 0.2), got {self.radius_error!r}")
+        _check_finite("wheel.steering_offset", self.steering_offset)
+        if not -0.2 < self.steering_offset < 0.2:
+            raise ValueError(
+                f"wheel.steering_offset must lie in (-0.2, 0.2) rad, got {self.steering_offset!r}"
+            )
+        _check_positive("wheel.spin_inertia", self.spin_inertia)
+        _check_positive("wheel.torque_limit", self.torque_limit)
+        if int(self.encoder_clicks_per_rev) != self.encoder_clicks_per_rev or self.encoder_clicks_per_rev <= 0:
+            raise ValueError(
+                f"wheel.encoder_clicks_per_rev must be a positive integer, got {self.encoder_clicks_per_rev!r}"
+            )
+        if not isinstance(self.gains, MotorDriverGains):
+            raise ValueError(f"wheel.gains must be a MotorDriverGains, got {type(self.gains).__name__}")
+
+    @property
+    def rolling_radius(self) -> float:
+        """True effective rolling radius, m."""
+        return self.radius * (1.0 + self.radius_error)
+
+    @property
+    def metres_per_click(self) -> float:
+        """Encoder resolution in nominal rolled distance, m."""
+        return 2.0 * math.pi * self.radius / self.encoder_clicks_per_rev
+
+
+@dataclass(frozen=True)
+class Steering:
+    """The steering servos, shared by all drive wheels (Section 6).
+
+    Attributes
+    ----------
+    rate_limit:
+        Maximum steering rate, rad/s (HERMIES-III: 1.0546). > 0.
+    clicks_per_quarter_turn:
+        Steering encoder clicks per 90 degrees (16384).
+    reading_step:
+        Readings change in steps of this many clicks (16), so 1024 distinct
+        values per 90 degrees.
+    """
+
+    rate_limit: float = 1.0546
+    clicks_per_quarter_turn: int = 16384
+    reading_step: int = 16
+
+    def __post_init__(self) -> None:
+        _check_positive("steering.rate_limit", self.rate_limit)
+        if self.clicks_per_quarter_turn <= 0:
+            raise ValueError(
+                f"steering.clicks_per_quarter_turn must be > 0, got {self.clicks_per_quarter_turn!r}"
+            )
+        if self.reading_step <= 0 or self.clicks_per_quarter_turn % self.reading_step:
+            raise ValueError(
+                "steering.reading_step must be > 0 and divide clicks_per_quarter_turn, "
+                f"got {self.reading_step!r}"
+            )
+
+    @property
+    def resolution(self) -> float:
+        """Smallest change of a steering reading, rad."""
+        return (math.pi / 2) * self.reading_step / self.clicks_per_quarter_turn
+
+    def quantize(self, angle: float) -> float:
+        """The steering encoder's reading of ``angle`` (rad), rounded to the nearest step."""
+        q = self.resolution
+        return round(angle / q) * q
+
+
+@dataclass(frozen=True)
+class Caster:
+    """A passive caster: carries load, opposes its own motion with rolling resistance.
+
+    The swivel is assumed to align instantly with the caster's motion.
+
+    Attributes
+    ----------
+    position:
+        (x, y) in vehicle coordinates, m.
+    rolling_resistance:
+        Rolling-resistance coefficient (drag / normal load). >= 0.
+    support_stiffness:
+        Vertical stiffness relative to a drive wheel's, for the static load
+        distribution (casters on springs carry less). > 0.
+    """
+
+    position: tuple[float, float]
+    rolling_resistance: float = 0.03  # assumption: 0.01-0.06 for hard casters
+    support_stiffness: float = 0.25  # assumption: sprung casters
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "position", _check_point("caster.position", self.position))
+        _check_nonnegative("caster.rolling_resistance", self.rolling_resistance)
+        _check_positive("caster.support_stiffness", self.support_stiffness)
+
+
+@dataclass(frozen=True)
+class Tyre:
+    """Floor/tyre contact of the drive wheels.
+
+    The slip curve maps the contact's slip velocity ``s`` (2-vector, m/s) to a
+    force ``F = -mu N s / sqrt(s_ref^2 + |s|^2)``: linear with stiffness
+    ``mu N / s_ref`` for small slip, saturating on the friction circle
+    ``|F| < mu N`` for large slip.
+
+    Attributes
+    ----------
+    mu:
+        Friction coefficient. > 0.
+    slip_velocity_ref:
+        Slip velocity at which the force reaches 71 % of ``mu N``, m/s (the
+        tyre's compliance). > 0.
+    rolling_resistance:
+        Drive-wheel rolling-resistance coefficient. >= 0.
+    """
+
+    mu: float = 0.8  # assumption: rubber on a concrete lab floor, 0.5-1.0
+    slip_velocity_ref: float = 0.02  # assumption, calibrated
+    rolling_resistance: float = 0.015  # assumption: 0.005-0.03
+
+    def __post_init__(self) -> None:
+        _check_positive("tyre.mu", self.mu)
+        _check_positive("tyre.slip_velocity_ref", self.slip_velocity_ref)
+        _check_nonnegative("tyre.rolling_resistance", self.rolling_resistance)
+
+
+@dataclass(frozen=True)
+class Chassis:
+    """The rigid chassis without its payload.
+
+    Attributes
+    ----------
+    mass:
+        kg, > 0.
+    length, width:
+        Footprint, m, > 0 (for the yaw inertia of a uniform plate and for drawing).
+    center:
+        Centre of the footprint (and of the chassis mass) in vehicle coordinates, m.
+    yaw_inertia:
+        About the chassis' own centre of mass, kg*m^2; ``None``: a uniform plate.
+    """
+
+    mass: float
+    length: float
+    width: float
+    center: tuple[float, float] = (0.0, 0.0)
+    yaw_inertia: float | None = None
+
+    def __post_init__(self) -> None:
+        _check_positive("chassis.mass", self.mass)
+        _check_positive("chassis.length", self.length)
+        _check_positive("chassis.width", self.width)
+        object.__setattr__(self, "center", _check_point("chassis.center", self.center))
+        if self.yaw_inertia is not None:
+            _check_positive("chassis.yaw_inertia", self.yaw_inertia)
+
+    @property
+    def inertia(self) -> float:
+        if self.yaw_inertia is not None:
+            return self.yaw_inertia
+        return self.mass * (self.length**2 + self.width**2) / 12.0
+
+
+@dataclass(frozen=True)
+class Payload:
+    """A point-like payload (HERMIES-III: a 160 kg manipulator) at an offset.
+
+    Attributes
+    ----------
+    mass:
+        kg, >= 0.
+    offset:
+        Centre of mass in vehicle coordinates, m.
+    yaw_inertia:
+        About its own centre of mass, kg*m^2, >= 0.
+    """
+
+    mass: float = 0.0
+    offset: tuple[float, float] = (0.0, 0.0)
+    yaw_inertia: float = 0.0
+
+    def __post_init__(self) -> None:
+        _check_nonnegative("payload.mass", self.mass)
+        object.__setattr__(self, "offset", _check_point("payload.offset", self.offset))
+        _check_nonnegative("payload.yaw_inertia", self.yaw_inertia)
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    """A whole vehicle. Validated on construction; derived quantities are properties.
+
+    Attributes
+    ----------
+    name:
+        For display.
+    chassis, payload, wheels, casters, steering, tyre:
+        The parts; ``wheels`` needs at least two drive wheels, none coincident.
+    """
+
+    name: str
+    chassis: Chassis
+    wheels: tuple[DriveWheel, ...]
+    casters: tuple[Caster, ...] = ()
+    payload: Payload = field(default_factory=Payload)
+    steering: Steering = field(default_factory=Steering)
+    tyre: Tyre = field(default_factory=Tyre)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "wheels", tuple(self.wheels))
+        object.__setattr__(self, "casters", tuple(self.casters))
+        if len(self.wheels) < 2:
+            raise ValueError(f"wheels must hold at least 2 drive wheels, got {len(self.wheels)}")
+        for i, w in enumerate(self.wheels):
+            if not isinstance(w, DriveWheel):
+                raise ValueError(f"wheels[{i}] must be a DriveWheel, got {type(w).__name__}")
+        for i, c in enumerate(self.casters):
+            if not isinstance(c, Caster):
+                raise ValueError(f"casters[{i}] must be a Caster, got {type(c).__name__}")
+        points = [w.position for w in self.wheels]
+        for i in range(len(points)):
+            for j in range(i + 1, len(points)):
+                if math.dist(points[i], points[j]) < 1e-3:
+                    raise ValueError(
+                        f"wheels[{i}] and wheels[{j}] coincide at {points[i]}: "
+                        "drive wheels must be at least 1 mm apart"
+                    )
+        loads = self.normal_loads_all()
+        if np.any(loads <= 0):
+            raise ValueError(
+                "the centre of mass lies outside the support polygon: static normal loads "
+                f"{np.round(loads, 1).tolist()} N must all be > 0"
+            )
+
+    # --- derived quantities -------------------------------------------------
+    @property
+    def n_wheels(self) -> int:
+        return len(self.wheels)
+
+    @property
+    def mass(self) -> float:
+        return self.chassis.mass + self.payload.mass
+
+    @property
+    def center_of_mass(self) -> tuple[float, float]:
+        m_c, m_p = self.chassis.mass, self.payload.mass
+        cx, cy = self.chassis.center
+        px, py = self.payload.offset
+        return ((m_c * cx + m_p * px) / self.mass, (m_c * cy + m_p * py) / self.mass)
+
+    @property
+    def yaw_inertia(self) -> float:
+        """About the combined centre of mass, kg*m^2."""
+        gx, gy = self.center_of_mass
+        cx, cy = self.chassis.center
+        px, py = self.payload.offset
+        return (
+            self.chassis.inertia
+            + self.chassis.mass * ((cx - gx) ** 2 + (cy - gy) ** 2)
+            + self.payload.yaw_inertia
+            + self.payload.mass * ((px - gx) ** 2 + (py - gy) ** 2)
+        )
+
+    @property
+    def wheel_positions(self) -> np.ndarray:
+        """(N, 2) drive-wheel positions, m."""
+        return np.array([w.position for w in self.wheels], dtype=float)
+
+    def normal_loads_all(self) -> np.ndarray:
+        """Static normal loads of all supports (drive wheels first, then casters), N.
+
+        The supports are springs of relative stiffness ``k_j`` (1 for a drive
+        wheel, ``caster.support_stiffness`` for a caster) under a rigid, level
+        chassis: ``N_j = k_j (a + b x_j + c y_j)`` with ``a, b, c`` from the
+        force and the two moment balances about the centre of mass.
+        """
+        pts = [w.position for w in self.wheels] + [c.position for c in self.casters]
+        k = np.array([1.0] * len(self.wheels) + [c.support_stiffness for c in self.casters])
+        P = np.array(pts, dtype=float)
+        basis = np.column_stack([np.ones(len(P)), P[:, 0], P[:, 1]])  # (S, 3)
+        gx, gy = self.center_of_mass
+        W = self.mass * GRAVITY
+        # sum N = W, sum N x = W gx, sum N y = W gy
+        lhs = basis.T @ (k[:, None] * basis)
+        rhs = np.array([W, W * gx, W * gy])
+        try:
+            coef = np.linalg.solve(lhs, rhs)
+        except np.linalg.LinAlgError:
+            # collinear supports: least-norm solution (the vehicle balances on a line)
+            coef = np.linalg.lstsq(lhs, rhs, rcond=None)[0]
+        return k * (basis @ coef)
+
+    @property
+    def wheel_loads(self) -> np.ndarray:
+        """(N,) static normal loads of the drive wheels, N."""
+        return self.normal_loads_all()[: self.n_wheels]
+
+    @property
+    def caster_loads(self) -> np.ndarray:
+        return self.normal_loads_all()[self.n_wheels :]
+
+    # --- editing ------------------------------------------------------------
+    def with_wheels(self, **changes: object) -> VehicleSpec:
+        """A copy with the same change applied to every drive wheel."""
+        return replace(self, wheels=tuple(replace(w, **changes) for w in self.wheels))
+
+    def with_wheel(self, index: int, **changes: object) -> VehicleSpec:
+        """A copy with drive wheel ``index`` changed."""
+        if not 0 <= index < self.n_wheels:
+            raise ValueError(f"index must lie in [0, {self.n_wheels}), got {index}")
+        wheels = list(self.wheels)
+        wheels[index] = replace(wheels[index], **changes)
+        return replace(self, wheels=tuple(wheels))
+
+
+# --- presets ------------------------------------------------------------------
+
+HALF_TRACK = 0.3816  # m: half the 0.7632 m between HERMIES-III's drive wheels
+
+#: The calibrated plant parameters of ``HERMIES_III`` and the physically
+#: plausible range each may take (``experiments.calibrate`` searches inside it).
+CALIBRATION_RANGES: dict[str, tuple[float, float]] = {
+    "gains.kp": (50.0, 2000.0),  # N*m/(m/s): a soft to a stiff velocity loop
+    "tyre.slip_velocity_ref": (0.005, 0.08),  # m/s: stiff to soft tyre
+    "wheel1.steering_offset": (-0.035, 0.035),  # rad: +-2 deg alignment error
+    "wheel2.steering_offset": (-0.035, 0.035),
+    "wheel1.radius_error": (-0.01, 0.01),  # 1 % rolling-radius mismatch
+    "payload.offset_x": (-0.5, 0.5),  # m, inside the 1.6 m x 1.3 m footprint
+}
+
+
+def _hermies_iii() -> VehicleSpec:
+    gains = MotorDriverGains()
+    wheels = (
+        DriveWheel(position=(0.0, -HALF_TRACK), gains=gains),  # 1: right
+        DriveWheel(position=(0.0, +HALF_TRACK), gains=gains),  # 2: left
+    )
+    half_l, half_w = 0.8, 0.65  # the 1.6 m x 1.3 m footprint
+    inset = 0.1  # assumption: casters 10 cm inside the corners
+    casters = tuple(
+        Caster(position=(sx * (half_l - inset), sy * (half_w - inset)))
+        for sx in (+1, -1)
+        for sy in (-1, +1)
+    )
+    return VehicleSpec(
+        name="HERMIES-III",
+        # 800 kg in all: 640 kg of base and 160 kg of manipulator (assumption:
+        # the report's 800 kg includes the manipulator).
+        chassis=Chassis(mass=640.0, length=1.6, width=1.3),
+        payload=Payload(mass=160.0, offset=(0.2, 0.0), yaw_inertia=5.0),  # assumption
+        wheels=wheels,
+        casters=casters,
+    )
+
+
+def _four_wheel(c: float = 0.6, d: float = 0.45) -> VehicleSpec:
+    """The report's Fig. 1 vehicle: wheels 1 (+c,-d), 2 (+c,+d), 3 (-c,-d), 4 (-c,+d)."""
+    wheels = tuple(
+        DriveWheel(position=p) for p in ((+c, -d), (+c, +d), (-c, -d), (-c, +d))
+    )
+    return VehicleSpec(
+        name="four-wheel",
+        chassis=Chassis(mass=800.0, length=2 * c + 0.4, width=2 * d + 0.4),
+        wheels=wheels,
+    )
+
+
+HERMIES_III: VehicleSpec = _hermies_iii()
+FOUR_WHEEL: VehicleSpec = _four_wheel()
+
+PRESETS: dict[str, VehicleSpec] = {"hermies_iii": HERMIES_III, "four_wheel": FOUR_WHEEL}
+
+
+def resolve_vehicle(vehicle: VehicleSpec | str) -> VehicleSpec:
+    """A spec from a spec or a preset name (``"hermies_iii"``, ``"four_wheel"``)."""
+    if isinstance(vehicle, VehicleSpec):
+        return vehicle
+    if isinstance(vehicle, str) and vehicle.lower() in PRESETS:
+        return PRESETS[vehicle.lower()]
+    raise ValueError(f"vehicle must be a VehicleSpec or one of {sorted(PRESETS)}, got {vehicle!r}")
