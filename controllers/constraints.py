@@ -212,9 +212,7 @@ def _real_array(name: str, value: ArrayLike) -> FloatArray:
     except (TypeError, ValueError) as exc:  # ragged nested sequences
         raise ValueError(f"{name} must be a real numeric array, got {value!r}") from exc
     if raw.dtype.kind not in "iuf":
-        raise ValueError(
-            f"{name} must be a real numeric array, got dtype {raw.dtype} ({value!r})"
-        )
+        raise ValueError(f"{name} must be a real numeric array, got dtype {raw.dtype} ({value!r})")
     return raw.astype(np.float64)
 
 
@@ -226,10 +224,7 @@ def _check_finite(name: str, arr: FloatArray) -> None:
 def _as_positions(positions: ArrayLike) -> FloatArray:
     pos = _real_array("positions", positions)
     if pos.ndim != 2 or pos.shape[1] != 2 or pos.shape[0] < 2:
-        raise ValueError(
-            "positions must have shape (N, 2) with N >= 2 wheels, "
-            f"got shape {pos.shape}"
-        )
+        raise ValueError(f"positions must have shape (N, 2) with N >= 2 wheels, got shape {pos.shape}")
     _check_finite("positions", pos)
     i_idx, j_idx = np.triu_indices(pos.shape[0], 1)
     gaps = np.linalg.norm(pos[j_idx] - pos[i_idx], axis=1)
@@ -247,10 +242,7 @@ def _as_positions(positions: ArrayLike) -> FloatArray:
 def _as_angles(name: str, value: ArrayLike, n: int) -> FloatArray:
     arr = _real_array(name, value)
     if arr.shape != (n,):
-        raise ValueError(
-            f"{name} must have shape ({n},) to match positions (N = {n}), "
-            f"got shape {arr.shape}"
-        )
+        raise ValueError(f"{name} must have shape ({n},) to match positions (N = {n}), got shape {arr.shape}")
     _check_finite(name, arr)
     return arr
 
@@ -265,14 +257,10 @@ def _as_pairs(pairs: Iterable[Sequence[int]] | None, n: int) -> list[Pair]:
             i, j = (operator.index(x) for x in item)
             out.append((i, j))
     except (TypeError, ValueError) as exc:
-        raise ValueError(
-            f"pairs must be a sequence of (i, j) integer pairs, got {pairs!r}"
-        ) from exc
+        raise ValueError(f"pairs must be a sequence of (i, j) integer pairs, got {pairs!r}") from exc
     for i, j in out:
         if not 0 <= i < j < n:
-            raise ValueError(
-                f"pairs must satisfy 0 <= i < j < N = {n}, got ({i}, {j}) in {out}"
-            )
+            raise ValueError(f"pairs must satisfy 0 <= i < j < N = {n}, got ({i}, {j}) in {out}")
     if len(set(out)) != len(out):
         raise ValueError(f"pairs must not repeat a pair, got {out}")
     return out
@@ -295,10 +283,7 @@ def _check_scalar(name: str, value: float, low: float, high: float) -> float:
 def _as_constraint_array(A: ArrayLike) -> FloatArray:
     a = _real_array("A", A)
     if a.ndim != 2 or a.shape[1] < 2 or a.shape[0] > a.shape[1] - 1:
-        raise ValueError(
-            "A must have shape (K, N) with N >= 2 and 0 <= K <= N - 1, "
-            f"got shape {a.shape}"
-        )
+        raise ValueError(f"A must have shape (K, N) with N >= 2 and 0 <= K <= N - 1, got shape {a.shape}")
     _check_finite("A", a)
     return a
 
@@ -435,9 +420,7 @@ def constraint_matrix(
     unit = raw[keep] / norms[keep, None]
 
     weights = 1.0 - _TIE_BREAK * np.arange(keep.size)  # ties -> pair order
-    r_factor, pivots = scipy.linalg.qr(
-        (unit * weights[:, None]).T, mode="r", pivoting=True
-    )
+    r_factor, pivots = scipy.linalg.qr((unit * weights[:, None]).T, mode="r", pivoting=True)
     diag = np.abs(np.diag(r_factor))
     rank = min(int(np.count_nonzero(diag > rtol * diag[0])), n - 1)
     chosen = np.sort(pivots[:rank])
@@ -506,9 +489,7 @@ def _decompose(a: FloatArray, f_ref: FloatArray | None = None) -> Decomposition:
     else:
         u, s, vt = np.linalg.svd(a)
         if not s[-1] > s[0] * max(k, n) * np.finfo(np.float64).eps:
-            raise ValueError(
-                f"A must have full row rank {k}, got singular values {s.tolist()}"
-            )
+            raise ValueError(f"A must have full row rank {k}, got singular values {s.tolist()}")
         e = (vt[:k].T / s) @ u.T  # = A^T (A A^T)^-1, Eq. 47 (via the SVD)
         if k == n - 1:  # the report's cofactor choice of B
             d = _cofactors(a)
@@ -523,9 +504,7 @@ def _decompose(a: FloatArray, f_ref: FloatArray | None = None) -> Decomposition:
             else:  # follow a reference basis: project it onto the null space
                 f = _orthonormal_columns(f_ref - e @ (a @ f_ref))
             b = f.T.copy()
-    return Decomposition(
-        B=_readonly(b), F=_readonly(f), E=_readonly(e), S=_readonly(np.vstack((a, b)))
-    )
+    return Decomposition(B=_readonly(b), F=_readonly(f), E=_readonly(e), S=_readonly(np.vstack((a, b))))
 
 
 def decompose(A: ArrayLike) -> Decomposition:

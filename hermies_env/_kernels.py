@@ -14,10 +14,10 @@ from numba import njit
 
 
 # --- packed layout -------------------------------------------------------------
-# wheel parameters wp (N, 8): offset x, offset y (from the centre of mass), rolling
+# wheel parameters wp (N, 9): offset x, offset y (from the centre of mass), rolling
 # radius, spin inertia, mu N, rolling-resistance torque scale, torque limit,
-# steering offset
-WP_OX, WP_OY, WP_R, WP_J, WP_MUN, WP_RRN, WP_TMAX, WP_STEER_OFF = range(8)
+# steering offset, motor gain (actual / commanded torque)
+WP_OX, WP_OY, WP_R, WP_J, WP_MUN, WP_RRN, WP_TMAX, WP_STEER_OFF, WP_MOTOR_GAIN = range(9)
 # caster parameters cp (C, 3): offset x, offset y, drag force
 # wheel state ws (N, 10): spin, spin angle, servo angle, slip (2), force (2),
 # ground speed, peak utilisation, applied torque
@@ -260,5 +260,5 @@ def physics_step(yaw, vx, vy, w, torque, target, wp, cp, ws, kc, scratch, steer)
         steer[i] = ws[i, WS_SERVO] + wp[i, WP_STEER_OFF]
         t = torque[i]
         lim = wp[i, WP_TMAX]
-        ws[i, WS_TAU] = lim if t > lim else (-lim if t < -lim else t)
+        ws[i, WS_TAU] = wp[i, WP_MOTOR_GAIN] * (lim if t > lim else (-lim if t < -lim else t))
     return contact_step(yaw, vx, vy, w, wp, cp, ws, kc, scratch, steer)

@@ -41,6 +41,10 @@ PER_WHEEL_BLOCKS = (
 )
 
 
+#: Bound of the unbounded blocks (distances, velocities, rates, pose), far beyond anything physical.
+BOUND = 1.0e4
+
+
 class Observation(NamedTuple):
     """One observation split into its blocks (views into the flat vector)."""
 
@@ -107,11 +111,12 @@ class ObservationLayout:
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """(low, high) for the observation space."""
-        low = np.full(self.size, -np.inf, dtype=np.float32)
-        high = np.full(self.size, np.inf, dtype=np.float32)
+        high = np.full(self.size, BOUND, dtype=np.float32)
         for name in ("steering_measured", "plan_steering"):
-            low[self.slices[name]] = -np.pi
             high[self.slices[name]] = np.pi
+        if self.ground_truth:
+            high[self.slices["true_pose"]] = BOUND
+        low = -high
         low[self.slices["phase"]] = 0.0
         high[self.slices["phase"]] = 1.0
         return low, high

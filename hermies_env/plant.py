@@ -85,7 +85,7 @@ class VehiclePlant:
         loads = spec.normal_loads_all()
         self.wheel_loads = loads[:n].copy()
         self.caster_loads = loads[n:].copy()
-        wp = np.zeros((n, 8))
+        wp = np.zeros((n, 9))
         for i, w in enumerate(spec.wheels):
             wp[i, K.WP_OX] = w.position[0] - gx
             wp[i, K.WP_OY] = w.position[1] - gy
@@ -95,6 +95,7 @@ class VehiclePlant:
             wp[i, K.WP_RRN] = spec.tyre.rolling_resistance * self.wheel_loads[i] * w.rolling_radius
             wp[i, K.WP_TMAX] = w.torque_limit
             wp[i, K.WP_STEER_OFF] = w.steering_offset
+            wp[i, K.WP_MOTOR_GAIN] = 1.0 + w.motor_gain_error
         self._wp = wp
         cp = np.zeros((len(spec.casters), 3))
         for j, c in enumerate(spec.casters):
@@ -137,15 +138,37 @@ class VehiclePlant:
         if steering is not None:
             ws[:, K.WS_SERVO] = steering
         self.time = 0.0
-        # named views into the packed wheel state
-        self.spin = ws[:, K.WS_SPIN]  # rad/s
-        self.spin_angle = ws[:, K.WS_ANGLE]  # rad, cumulative
-        self.servo_angle = ws[:, K.WS_SERVO]  # rad, what the steering encoder tracks
-        self.motor_torque = ws[:, K.WS_TAU]  # N*m, after saturation
-        self.peak_utilization = ws[:, K.WS_PEAK]  # running max of |F| / (mu N) since reset
-        self.contact = ContactState(
-            ws[:, K.WS_SLIP_X : K.WS_SLIP_Y + 1], ws[:, K.WS_FX : K.WS_FY + 1], ws[:, K.WS_GROUND]
-        )
+
+    # named views into the packed wheel state ``ws``
+    @property
+    def spin(self) -> np.ndarray:
+        """(N,) wheel spin rates, rad/s."""
+        return self.ws[:, K.WS_SPIN]
+
+    @property
+    def spin_angle(self) -> np.ndarray:
+        """(N,) cumulative wheel rotation, rad."""
+        return self.ws[:, K.WS_ANGLE]
+
+    @property
+    def servo_angle(self) -> np.ndarray:
+        """(N,) steering servo angles (what the steering encoders track), rad."""
+        return self.ws[:, K.WS_SERVO]
+
+    @property
+    def motor_torque(self) -> np.ndarray:
+        """(N,) delivered motor torques (saturated, times the motor gain), N*m."""
+        return self.ws[:, K.WS_TAU]
+
+    @property
+    def peak_utilization(self) -> np.ndarray:
+        """(N,) running maximum of |F| / (mu N) since the last reset."""
+        return self.ws[:, K.WS_PEAK]
+
+    @property
+    def contact(self) -> ContactState:
+        ws = self.ws
+        return ContactState(ws[:, K.WS_SLIP_X : K.WS_SLIP_Y + 1], ws[:, K.WS_FX : K.WS_FY + 1], ws[:, K.WS_GROUND])
 
     @property
     def steering_angle(self) -> np.ndarray:
@@ -187,7 +210,8 @@ class VehiclePlant:
     def apply(self, torque: np.ndarray, steering_target: np.ndarray, dt: float) -> None:
         """Compute one physics step's contact forces and wheel spins; set the chassis force.
 
-        ``torque`` (N*m, array) is saturated at each wheel's ``torque_limit``;
+        ``torque`` (N*m, array) is saturated at each wheel's ``torque_limit``
+        and scaled by its motor's actual gain ``1 + motor_gain_error``;
         ``steering_target`` (rad, array) is what the servos aim for (at the
         encoder's resolution and the servo's rate limit). The caller then steps
         the space.

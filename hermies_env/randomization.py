@@ -13,7 +13,7 @@ import numpy as np
 
 from hermies_env import tasks
 from hermies_env.tasks import Plan
-from hermies_env.vehicle import MotorDriverGains, Payload, VehicleSpec
+from hermies_env.vehicle import Payload, VehicleSpec
 
 
 def _check_range(name: str, lo_hi: tuple[float, float], lo_min: float = -math.inf) -> None:
@@ -51,7 +51,8 @@ class Randomization:
     steering_offset_deg:
         Per-wheel steering misalignment, degrees.
     gain_spread:
-        Per-wheel Motor Driver ``kp`` multiplied by ``1 + U(-spread, spread)``.
+        Per-wheel motor torque constant multiplied by ``1 + U(-spread, spread)``
+        (the controller does not know it).
     """
 
     task_weights: tuple[float, float, float] = (0.5, 0.25, 0.25)
@@ -69,7 +70,7 @@ class Randomization:
     payload_offset_y: tuple[float, float] = (-0.2, 0.2)
     radius_error: tuple[float, float] = (-0.01, 0.01)
     steering_offset_deg: tuple[float, float] = (-2.0, 2.0)
-    gain_spread: float = 0.2
+    gain_spread: float = 0.1
 
     def __post_init__(self) -> None:
         w = self.task_weights
@@ -90,8 +91,8 @@ class Randomization:
         _check_range("payload_offset_y", self.payload_offset_y)
         _check_range("radius_error", self.radius_error, -0.19)
         _check_range("steering_offset_deg", self.steering_offset_deg, -10.0)
-        if not 0 <= self.gain_spread < 1:
-            raise ValueError(f"gain_spread must lie in [0, 1), got {self.gain_spread!r}")
+        if not 0 <= self.gain_spread < 0.5:
+            raise ValueError(f"gain_spread must lie in [0, 0.5), got {self.gain_spread!r}")
 
     # ------------------------------------------------------------------
     def sample_vehicle(self, base: VehicleSpec, rng: np.random.Generator) -> VehicleSpec:
@@ -109,11 +110,7 @@ class Randomization:
                     w,
                     radius_error=float(u(*self.radius_error)),
                     steering_offset=math.radians(float(u(*self.steering_offset_deg))),
-                    gains=MotorDriverGains(
-                        kp=w.gains.kp * (1.0 + float(u(-self.gain_spread, self.gain_spread))),
-                        ki=w.gains.ki,
-                        kff=w.gains.kff,
-                    ),
+                    motor_gain_error=float(u(-self.gain_spread, self.gain_spread)),
                 )
                 for w in base.wheels
             )

@@ -92,6 +92,9 @@ class DriveWheel:
     steering_offset:
         Steering misalignment, rad: true angle minus the angle the steering
         encoder reads (a zero-offset error of the servo). Must lie in (-0.2, 0.2).
+    motor_gain_error:
+        Actual motor torque over commanded torque, minus one (motor-constant
+        spread between wheels). Must lie in (-0.5, 0.5).
     spin_inertia:
         Spin inertia of wheel, gearbox and motor reflected to the wheel, kg*m^2. > 0.
     torque_limit:
@@ -106,6 +109,7 @@ class DriveWheel:
     radius: float = 0.2  # assumption: 0.15-0.25 m for a vehicle of this size
     radius_error: float = 0.0
     steering_offset: float = 0.0
+    motor_gain_error: float = 0.0
     spin_inertia: float = 0.6  # assumption: motor rotor through a ~40:1 gearbox
     torque_limit: float = 250.0  # assumption: 1250 N at the contact with r = 0.2 m
     encoder_clicks_per_rev: int = 20_000  # assumption
@@ -122,6 +126,9 @@ class DriveWheel:
             raise ValueError(
                 f"wheel.steering_offset must lie in (-0.2, 0.2) rad, got {self.steering_offset!r}"
             )
+        _check_finite("wheel.motor_gain_error", self.motor_gain_error)
+        if not -0.5 < self.motor_gain_error < 0.5:
+            raise ValueError(f"wheel.motor_gain_error must lie in (-0.5, 0.5), got {self.motor_gain_error!r}")
         _check_positive("wheel.spin_inertia", self.spin_inertia)
         _check_positive("wheel.torque_limit", self.torque_limit)
         if int(self.encoder_clicks_per_rev) != self.encoder_clicks_per_rev or self.encoder_clicks_per_rev <= 0:

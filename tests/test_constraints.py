@@ -14,12 +14,12 @@ from controllers.constraints import (
     REPORT_PAIRS_4,
     ConstraintSet,
     Decomposition,
+    _cofactors,
     constraint_matrix,
     decompose,
     decomposition_rate,
     pair_constraint_rows,
 )
-from controllers.constraints import _cofactors
 
 HERMIES = np.array([[0.0, -0.3816], [0.0, 0.3816]])  # wheel 1 right, wheel 2 left
 C, D = 0.6, 0.4  # half wheelbase, half track of the four-wheel layout (Fig. 1)
@@ -33,9 +33,7 @@ FAST = settings(
 )
 
 angles = st.floats(-np.pi, np.pi, allow_nan=False)
-special_angles = st.sampled_from(
-    [0.0, np.pi / 2, -np.pi / 2, np.pi, -np.pi, 1e-12, 1e-7, 0.3, -1.2]
-)
+special_angles = st.sampled_from([0.0, np.pi / 2, -np.pi / 2, np.pi, -np.pi, 1e-12, 1e-7, 0.3, -1.2])
 
 
 @st.composite
@@ -129,9 +127,7 @@ def test_default_pairs_are_all_pairs_in_order() -> None:
 
 @given(pos=layouts(), twist=st.lists(st.floats(-2, 2), min_size=3, max_size=3))
 @FAST
-def test_rigid_body_wheel_velocities_satisfy_every_pair_row(
-    pos: np.ndarray, twist: list[float]
-) -> None:
+def test_rigid_body_wheel_velocities_satisfy_every_pair_row(pos: np.ndarray, twist: list[float]) -> None:
     vx, vy, omega = twist
     vel = np.column_stack((vx - omega * pos[:, 1], vy + omega * pos[:, 0]))
     speed = np.hypot(vel[:, 0], vel[:, 1])
@@ -160,9 +156,7 @@ def test_two_wheel_a_is_beta1_minus_beta2(th1: float, th2: float) -> None:
 
 @given(pos=layouts(), data=st.data())
 @FAST
-def test_selected_rows_are_unit_full_rank_and_in_pair_order(
-    pos: np.ndarray, data: st.DataObject
-) -> None:
+def test_selected_rows_are_unit_full_rank_and_in_pair_order(pos: np.ndarray, data: st.DataObject) -> None:
     n = len(pos)
     theta = np.array(data.draw(st.lists(angles, min_size=n, max_size=n)))
     cs = constraint_matrix(pos, theta)
@@ -174,9 +168,7 @@ def test_selected_rows_are_unit_full_rank_and_in_pair_order(
     order = [all_pairs.index(p) for p in cs.pairs]
     assert order == sorted(order)
     raw, _ = pair_constraint_rows(pos, theta, pairs=cs.pairs)
-    np.testing.assert_allclose(
-        cs.A, raw / np.linalg.norm(raw, axis=1, keepdims=True), atol=0
-    )
+    np.testing.assert_allclose(cs.A, raw / np.linalg.norm(raw, axis=1, keepdims=True), atol=0)
     if cs.rank:
         assert np.linalg.matrix_rank(cs.A) == cs.rank
 
@@ -227,9 +219,7 @@ def test_hermies_experiment_1() -> None:
 
 @given(pos=layouts(), data=st.data())
 @FAST
-def test_decomposition_identities_random_steering(
-    pos: np.ndarray, data: st.DataObject
-) -> None:
+def test_decomposition_identities_random_steering(pos: np.ndarray, data: st.DataObject) -> None:
     n = len(pos)
     theta = np.array(data.draw(st.lists(angles, min_size=n, max_size=n)))
     cs = constraint_matrix(pos, theta)
@@ -241,9 +231,7 @@ def test_decomposition_identities_random_steering(
 
 @given(pos=layouts(), data=st.data())
 @FAST
-def test_decomposition_never_fails_at_special_angles(
-    pos: np.ndarray, data: st.DataObject
-) -> None:
+def test_decomposition_never_fails_at_special_angles(pos: np.ndarray, data: st.DataObject) -> None:
     n = len(pos)
     theta = np.array(data.draw(st.lists(special_angles, min_size=n, max_size=n)))
     cs = constraint_matrix(pos, theta)
@@ -415,9 +403,7 @@ def test_general_rule_spans_the_report_choice(
     gen = constraint_matrix(FOUR, th)
     assert gen.rank == 3 and not gen.degenerate
     for cs in (rep, gen):
-        np.testing.assert_allclose(
-            _row_projector(np.asarray(cs.A)), _row_projector(hand), atol=1e-12
-        )
+        np.testing.assert_allclose(_row_projector(np.asarray(cs.A)), _row_projector(hand), atol=1e-12)
         dec = decompose(cs.A)
         _check_identities(dec, np.asarray(cs.A))
         np.testing.assert_allclose(np.linalg.det(dec.S), 1.0, rtol=1e-12)
@@ -455,9 +441,7 @@ def _fixed_pair_fd(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     plus = decompose(constraint_matrix(pos, theta + step * rate, pairs=pairs).A)
     minus = decompose(constraint_matrix(pos, theta - step * rate, pairs=pairs).A)
-    return tuple(
-        (getattr(plus, x) - getattr(minus, x)) / (2 * step) for x in ("F", "B", "E")
-    )
+    return tuple((getattr(plus, x) - getattr(minus, x)) / (2 * step) for x in ("F", "B", "E"))
 
 
 @pytest.mark.parametrize("n_case", ["two", "four_icr", "six_random"])
@@ -489,9 +473,7 @@ def test_rate_matches_fd_at_another_step(n_case: str) -> None:
 
 @given(th1=angles, th2=angles, r1=st.floats(-2, 2), r2=st.floats(-2, 2))
 @FAST
-def test_two_wheel_rate_matches_analytic_derivative(
-    th1: float, th2: float, r1: float, r2: float
-) -> None:
+def test_two_wheel_rate_matches_analytic_derivative(th1: float, th2: float, r1: float, r2: float) -> None:
     s1, s2 = np.sin(th1), np.sin(th2)
     norm = np.hypot(s1, s2)
     assume(norm > 0.1)
@@ -506,9 +488,7 @@ def test_two_wheel_rate_matches_analytic_derivative(
 
 @given(pos=layouts(), data=st.data())
 @FAST
-def test_zero_steering_rate_gives_exactly_zero(
-    pos: np.ndarray, data: st.DataObject
-) -> None:
+def test_zero_steering_rate_gives_exactly_zero(pos: np.ndarray, data: st.DataObject) -> None:
     n = len(pos)
     theta = np.array(data.draw(st.lists(angles, min_size=n, max_size=n)))
     res = decomposition_rate(pos, theta, np.zeros(n))
@@ -536,9 +516,7 @@ def test_rate_in_degenerate_fallback_keeps_an_orthonormal_basis() -> None:
         constraint_matrix(axle, theta + 1e-5 * rate, pairs=pairs).A
         - constraint_matrix(axle, theta - 1e-5 * rate, pairs=pairs).A
     ) / 2e-5
-    np.testing.assert_allclose(
-        a_dot @ f + res.constraints.A @ res.F_dot, 0.0, atol=1e-7
-    )
+    np.testing.assert_allclose(a_dot @ f + res.constraints.A @ res.F_dot, 0.0, atol=1e-7)
     assert np.max(np.abs(res.F_dot)) > 1e-3  # the null space really turns
 
 

@@ -1,0 +1,1 @@
+"""Thin scripts: the report's reproduction, evaluation, training, comparison, benchmarks."""
