@@ -295,7 +295,18 @@ class HermiesEnv(gym.Env):
         return self._observation(), info
 
     def step(self, action):
-        # 1. action -> torques
+        a, torque = self.prepare_action(action)
+        # simulate the substeps (zero-order hold on torque and steering target)
+        target = self.plan.steering[self.k + 1]
+        plant = self.plant
+        for _ in range(self.substeps):
+            plant.step(torque, target, self.physics_dt)
+        return self.finish_step(a, torque)
+
+    # The two halves of ``step`` around the physics, so that a vector env can step
+    # many plants at once in between (hermies_env.vector).
+    def prepare_action(self, action) -> tuple[np.ndarray, np.ndarray]:
+        """Validate an action; return it clipped to [-1, 1] and as motor torques (N*m)."""
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (self.n_wheels,):
             raise ValueError(f"action must have shape ({self.n_wheels},), got {a.shape}")
@@ -304,14 +315,18 @@ class HermiesEnv(gym.Env):
         if self.k >= self.plan.n_steps:
             raise RuntimeError("step() called after the plan terminated: call reset()")
         a = np.clip(a, -1.0, 1.0)
-        torque = a * self._torque_limit
-        # 2. simulate the substeps (zero-order hold on torque and steering target)
-        target = self.plan.steering[self.k + 1]
+        return a, a * self._torque_limit
+
+    @property
+    def steering_target(self) -> np.ndarray:
+        """The servos' target during the current control step, rad."""
+        return self.plan.steering[self.k + 1]
+
+    def finish_step(self, a: np.ndarray, torque: np.ndarray):
+        """After the physics of one control step: observe, reward, info (the rest of ``step``)."""
         plant = self.plant
-        for _ in range(self.substeps):
-            plant.step(torque, target, self.physics_dt)
         self.k += 1
-        # 3. observe
+        # observe
         enc = plant.encoder_distance
         self._enc_vel = (enc - self._enc) / self.dt
         self._enc = enc
@@ -320,19 +335,20 @@ class HermiesEnv(gym.Env):
         self._last_pose = pose
         self.history.append(pose)
         self._torque_sq += float(np.dot(torque, torque))
-        # 4. reward terms
+        # reward terms
         w = self.reward_weights
         p = self.plan.distance[self.k]
         pn = float(np.linalg.norm(p))
         orth = enc - (enc @ p) / (pn * pn) * p if pn > 0 else enc
+        slip = plant.contact.slip
         terms = {
             "reward_ratio": -w.ratio * 100.0 * float(np.linalg.norm(orth)) / max(pn, 0.1),
             "reward_tracking": -w.tracking * float(np.mean(np.abs(enc - p))),
             "reward_effort": -w.effort * float(np.mean(a * a)),
-            "reward_slip": -w.slip * float(np.mean(np.hypot(*plant.contact.slip.T))),
+            "reward_slip": -w.slip * float(np.mean(np.hypot(slip[:, 0], slip[:, 1]))),
         }
         reward = sum(terms.values())
-        # 5. info
+        # info
         terminated = self.k >= self.plan.n_steps
         info = self._info(a, torque, terms)
         if terminated:
