@@ -12,10 +12,12 @@ One physics step of length ``dt``:
    the current state and the velocity update is solved **implicitly**
    (linearised backward Euler). The wheel spins are eliminated first (each
    couples only to its own contact), leaving a 3x3 solve for the chassis twist;
-4. the forces are evaluated on the exact, nonlinear curves at the predicted
-   end-of-step slips, so they lie inside the friction circle, and applied: the
-   chassis force and torque through Pymunk's integrator, the spin reaction to
-   each wheel's spin state.
+4. the forces applied are the linearised ones at the end of the step (so the
+   update is exactly the linearly implicit Euler step: stable for the stiff
+   wheel-spin and tyre modes); where the linearisation overshoots the slip
+   curve, the force is cut back to the curve's value at the predicted slip, so
+   it always lies inside the friction circle. The chassis force and torque go
+   through Pymunk's integrator, the spin reactions to the wheels' spin states.
 
 Stiff tyre forces integrated explicitly chatter between +-mu N; this update is
 stable at any step and converges as ``dt`` shrinks (see ``tests/test_plant.py``).
@@ -69,10 +71,7 @@ class VehiclePlant:
 
     def __init__(self, spec: VehicleSpec, space: pymunk.Space | None = None) -> None:
         self.spec = spec
-        self.space = space if space is not None else pymunk.Space()
-        if space is None:
-            self.space.gravity = (0.0, 0.0)
-            self.space.damping = 1.0
+        self.space = space if space is not None else self.make_space()
         self._mass = float(spec.mass)
         self._inertia = float(spec.yaw_inertia)
         self.body = pymunk.Body(self._mass, self._inertia)
@@ -114,10 +113,37 @@ class VehiclePlant:
         self._mpc = np.array([w.metres_per_click for w in spec.wheels])
         self._cpr = np.array([w.encoder_clicks_per_rev for w in spec.wheels], dtype=float)
         self._muN = wp[:, K.WP_MUN].copy()
-        self._scratch = np.zeros((n, 12))
+        self._scratch = np.zeros((n, 19))
         self._steer = np.zeros(n)
         self.ws = np.zeros((n, 10))
         self.reset()
+
+    @staticmethod
+    def make_space() -> pymunk.Space:
+        """A space for vehicles seen from above: no gravity, no damping."""
+        space = pymunk.Space()
+        space.gravity = (0.0, 0.0)
+        space.damping = 1.0
+        return space
+
+    def attach(self, space: pymunk.Space, ws: np.ndarray | None = None) -> None:
+        """Move the body into ``space`` (out of the space it is in), keeping its state.
+
+        For :mod:`hermies_env.vector`, which steps many plants in one space with
+        one kernel call. ``ws``: an (N, 10) array (this plant's row of the
+        vector env's stacked wheel state) to hold the wheel state from now on;
+        the current state is copied into it.
+        """
+        if ws is not None:
+            if ws.shape != self.ws.shape or ws.dtype != self.ws.dtype:
+                raise ValueError(f"ws must be a {self.ws.dtype} array of shape {self.ws.shape}, got {ws.dtype} {ws.shape}")
+            ws[...] = self.ws
+            self.ws = ws
+        if space is not self.space:
+            if self.body.space is not None:
+                self.body.space.remove(self.body)
+            space.add(self.body)
+            self.space = space
 
     # ------------------------------------------------------------------ state
     def reset(

@@ -66,7 +66,7 @@ class MotorDriverGains:
         Acceleration feed-forward, N*m per (m/s^2) of planned acceleration. Must be >= 0.
     """
 
-    kp: float = 300.0  # assumption, calibrated: see CALIBRATION_RANGES
+    kp: float = 2000.0  # assumption (HERMIES_III: calibrated, see CALIBRATION_RANGES)
     ki: float = 0.0  # assumption: the report's loop is a velocity loop
     kff: float = 30.0  # assumption: about (M/N_wheels) * radius
 
@@ -239,7 +239,7 @@ class Tyre:
     """
 
     mu: float = 0.8  # assumption: rubber on a concrete lab floor, 0.5-1.0
-    slip_velocity_ref: float = 0.02  # assumption, calibrated
+    slip_velocity_ref: float = 0.01  # assumption (HERMIES_III: calibrated)
     rolling_resistance: float = 0.015  # assumption: 0.005-0.03
 
     def __post_init__(self) -> None:
@@ -440,23 +440,41 @@ class VehicleSpec:
 
 HALF_TRACK = 0.3816  # m: half the 0.7632 m between HERMIES-III's drive wheels
 
-#: The calibrated plant parameters of ``HERMIES_III`` and the physically
-#: plausible range each may take (``experiments.calibrate`` searches inside it).
+#: The plant parameters of ``HERMIES_III`` that the report does not give and
+#: ``python -m experiments.calibrate`` fits to the report's force-off cases
+#: (Table 3, cases 1, 2, 5, 6), with the physically plausible range each may take.
 CALIBRATION_RANGES: dict[str, tuple[float, float]] = {
-    "gains.kp": (50.0, 2000.0),  # N*m/(m/s): a soft to a stiff velocity loop
-    "tyre.slip_velocity_ref": (0.005, 0.08),  # m/s: stiff to soft tyre
-    "wheel1.steering_offset": (-0.035, 0.035),  # rad: +-2 deg alignment error
-    "wheel2.steering_offset": (-0.035, 0.035),
-    "wheel1.radius_error": (-0.01, 0.01),  # 1 % rolling-radius mismatch
-    "payload.offset_x": (-0.5, 0.5),  # m, inside the 1.6 m x 1.3 m footprint
+    "kp": (200.0, 6000.0),  # N*m/(m/s): Motor Driver velocity-loop gain, soft to stiff
+    "slip_velocity_ref": (0.004, 0.04),  # m/s: tyre compliance, stiff to soft rubber
+    "steering_offset_1": (-0.035, 0.035),  # rad: +-2 deg steering zero (alignment) error
+    "steering_offset_2": (-0.035, 0.035),
+}
+
+#: The calibrated values (the output of ``python -m experiments.calibrate``).
+HERMIES_III_CALIBRATION: dict[str, float] = {
+    "kp": 2000.0,
+    "slip_velocity_ref": 0.01,
+    "steering_offset_1": -0.03,
+    "steering_offset_2": 0.03,
 }
 
 
-def _hermies_iii() -> VehicleSpec:
-    gains = MotorDriverGains()
+def build_hermies_iii(**calibration: float) -> VehicleSpec:
+    """HERMIES-III with the given calibrated values (defaults: :data:`HERMIES_III_CALIBRATION`).
+
+    Raises ``ValueError`` for an unknown name or a value outside :data:`CALIBRATION_RANGES`.
+    """
+    values = {**HERMIES_III_CALIBRATION, **calibration}
+    for name, value in values.items():
+        if name not in CALIBRATION_RANGES:
+            raise ValueError(f"unknown calibration parameter {name!r}; allowed: {sorted(CALIBRATION_RANGES)}")
+        lo, hi = CALIBRATION_RANGES[name]
+        if not lo <= value <= hi:
+            raise ValueError(f"calibration parameter {name} must lie in [{lo}, {hi}], got {value!r}")
+    gains = MotorDriverGains(kp=values["kp"])
     wheels = (
-        DriveWheel(position=(0.0, -HALF_TRACK), gains=gains),  # 1: right
-        DriveWheel(position=(0.0, +HALF_TRACK), gains=gains),  # 2: left
+        DriveWheel(position=(0.0, -HALF_TRACK), gains=gains, steering_offset=values["steering_offset_1"]),  # right
+        DriveWheel(position=(0.0, +HALF_TRACK), gains=gains, steering_offset=values["steering_offset_2"]),  # left
     )
     half_l, half_w = 0.8, 0.65  # the 1.6 m x 1.3 m footprint
     inset = 0.1  # assumption: casters 10 cm inside the corners
@@ -468,11 +486,13 @@ def _hermies_iii() -> VehicleSpec:
     return VehicleSpec(
         name="HERMIES-III",
         # 800 kg in all: 640 kg of base and 160 kg of manipulator (assumption:
-        # the report's 800 kg includes the manipulator).
+        # the report's 800 kg includes the manipulator), the manipulator 0.2 m
+        # ahead of the drive axle (assumption).
         chassis=Chassis(mass=640.0, length=1.6, width=1.3),
-        payload=Payload(mass=160.0, offset=(0.2, 0.0), yaw_inertia=5.0),  # assumption
+        payload=Payload(mass=160.0, offset=(0.2, 0.0), yaw_inertia=5.0),
         wheels=wheels,
         casters=casters,
+        tyre=Tyre(slip_velocity_ref=values["slip_velocity_ref"]),
     )
 
 
@@ -488,7 +508,7 @@ def _four_wheel(c: float = 0.6, d: float = 0.45) -> VehicleSpec:
     )
 
 
-HERMIES_III: VehicleSpec = _hermies_iii()
+HERMIES_III: VehicleSpec = build_hermies_iii()
 FOUR_WHEEL: VehicleSpec = _four_wheel()
 
 PRESETS: dict[str, VehicleSpec] = {"hermies_iii": HERMIES_III, "four_wheel": FOUR_WHEEL}

@@ -1,0 +1,1 @@
+"""Learning and evaluation: PPO policies (pure and residual), rollouts, statistics."""
