@@ -10,9 +10,6 @@ when mujoco is installed, else ``Pendulum-v1``. The ratio (our
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import tempfile
 import time
 from pathlib import Path
 
@@ -20,6 +17,7 @@ import gymnasium as gym
 import numpy as np
 
 import hermies_env
+from experiments._io import write_json_atomic
 
 
 def steps_per_second(env: gym.Env, seconds: float, seed: int = 0) -> float:
@@ -47,14 +45,6 @@ def reference_env() -> tuple[str, gym.Env]:
         return "HalfCheetah-v5", gym.make("HalfCheetah-v5")
     except Exception:  # mujoco missing or broken
         return "Pendulum-v1", gym.make("Pendulum-v1")
-
-
-def write_json_atomic(path: Path, data: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(data, f, indent=2)
-    os.replace(tmp, path)
 
 
 def main(argv: list[str] | None = None) -> dict:
