@@ -1,0 +1,87 @@
+"""A quick version of the report's reproduction, and the evaluation script end to end."""
+
+import json
+
+import pytest
+
+from experiments import evaluate
+from experiments.paper import TABLE3, pulling_fraction, run_case
+
+SHORT = {1: {"angle_deg": 40.0}, 2: {"distance": 1.2}}
+
+
+@pytest.fixture(scope="module")
+def quick_cases():
+    wanted = {1, 3, 5, 7}  # one force-off and one force-on case per experiment
+    return {c.number: run_case(c, **SHORT[c.experiment]) for c in TABLE3 if c.number in wanted}
+
+
+@pytest.mark.parametrize("off, on", [(1, 3), (5, 7)])
+def test_force_control_removes_the_ratio_error(quick_cases, off, on):
+    e_off = abs(quick_cases[off].episode.metrics["ratio_error_pct"])
+    e_on = abs(quick_cases[on].episode.metrics["ratio_error_pct"])
+    assert e_off > 3.0  # the phenomenon: independent wheels miss the ratio by several percent
+    assert e_on < 0.5  # the report's fix
+    assert e_off / e_on > 10.0
+
+
+def test_without_force_control_the_rotation_falls_short(quick_cases):
+    # the report's introduction: a planned rotation comes out well short
+    assert quick_cases[1].episode.metrics["rotation_error_pct"] < -10.0
+
+
+def test_with_force_control_the_wheels_pull_against_each_other(quick_cases):
+    assert pulling_fraction(quick_cases[3]) > 0.5  # Fig. 5
+
+
+def test_table_rows_have_the_documented_fields(quick_cases):
+    row = quick_cases[1].row()
+    for key in (
+        "experiment",
+        "case",
+        "direction",
+        "force_control",
+        "ratio",
+        "goal_ratio",
+        "error_pct",
+        "rotation_error_pct",
+        "final_position_error_m",
+    ):
+        assert key in row
+    assert row["goal_ratio"] == pytest.approx(1.2088, abs=1e-4)
+
+
+def test_evaluate_script_end_to_end(tmp_path):
+    out = tmp_path / "eval.json"
+    evaluate.main(
+        [
+            "--policy",
+            "force",
+            "--env",
+            "HermiesRotate-v0",
+            "--episodes",
+            "2",
+            "--env-kwarg",
+            "angle_deg=10.0",
+            "--env-kwarg",
+            "direction=-1",
+            "--out",
+            str(out),
+        ]
+    )
+    data = json.loads(out.read_text())
+    assert data["episodes"] == 2 and len(data["per_episode"]) == 2
+    s = data["summary"]["ratio_error_pct"]
+    assert s["ci_low"] <= s["mean"] <= s["ci_high"]
+    assert abs(s["mean"]) < 0.5
+
+
+def test_evaluate_four_wheel_and_bad_policy(tmp_path):
+    res = evaluate.evaluate(
+        "independent", "HermiesRotate-v0", 1, env_kwargs={"vehicle": "four_wheel", "center": (0.0, 3.0), "angle_deg": 10.0}, progress=False
+    )
+    assert res["summary"]["final_position_error_m"]["n"] == 1
+    with pytest.raises(ValueError, match="policy must be one of"):
+        evaluate.evaluate("nonsense", "HermiesRotate-v0", 1, progress=False)
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        evaluate.parse_kwargs(["novalue"])
