@@ -297,10 +297,7 @@ class HermiesEnv(gym.Env):
     def step(self, action):
         a, torque = self.prepare_action(action)
         # simulate the substeps (zero-order hold on torque and steering target)
-        target = self.plan.steering[self.k + 1]
-        plant = self.plant
-        for _ in range(self.substeps):
-            plant.step(torque, target, self.physics_dt)
+        self.plant.run(torque, self.plan.steering[self.k + 1], self.physics_dt, self.substeps)
         return self.finish_step(a, torque)
 
     # The two halves of ``step`` around the physics, so that a vector env can step

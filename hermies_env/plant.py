@@ -36,6 +36,11 @@ import numpy as np
 import pymunk
 
 from hermies_env import _kernels as K
+
+try:  # Chipmunk's C functions, for the single-vehicle fast path of VehiclePlant.run
+    from pymunk._chipmunk import lib as _cp
+except ImportError:  # pragma: no cover - other Pymunk builds
+    _cp = None
 from hermies_env._kernels import physics_step
 from hermies_env.vehicle import VehicleSpec
 
@@ -126,19 +131,22 @@ class VehiclePlant:
         space.damping = 1.0
         return space
 
-    def attach(self, space: pymunk.Space, ws: np.ndarray | None = None) -> None:
+    def attach(self, space: pymunk.Space, ws: np.ndarray | None = None, scratch: np.ndarray | None = None) -> None:
         """Move the body into ``space`` (out of the space it is in), keeping its state.
 
         For :mod:`hermies_env.vector`, which steps many plants in one space with
-        one kernel call. ``ws``: an (N, 10) array (this plant's row of the
-        vector env's stacked wheel state) to hold the wheel state from now on;
-        the current state is copied into it.
+        one kernel call. ``ws`` and ``scratch``: arrays shaped like the plant's
+        wheel state and kernel scratch buffer (its rows of the vector env's
+        stacks) to hold them from now on; their current contents are copied in.
         """
-        if ws is not None:
-            if ws.shape != self.ws.shape or ws.dtype != self.ws.dtype:
-                raise ValueError(f"ws must be a {self.ws.dtype} array of shape {self.ws.shape}, got {ws.dtype} {ws.shape}")
-            ws[...] = self.ws
-            self.ws = ws
+        for name, new in (("ws", ws), ("_scratch", scratch)):
+            if new is None:
+                continue
+            cur = getattr(self, name)
+            if new.shape != cur.shape or new.dtype != cur.dtype:
+                raise ValueError(f"{name.lstrip('_')} must be a {cur.dtype} array of shape {cur.shape}, got {new.dtype} {new.shape}")
+            new[...] = cur
+            setattr(self, name, new)
         if space is not self.space:
             if self.body.space is not None:
                 self.body.space.remove(self.body)
@@ -260,6 +268,38 @@ class VehiclePlant:
         self.apply(torque, steering_target, dt)
         self.space.step(dt)
         self.time += dt
+
+    def run(self, torque: np.ndarray, steering_target: np.ndarray, dt: float, steps: int) -> None:
+        """``steps`` physics steps with the same inputs (a zero-order hold over a control period).
+
+        Numerically identical to calling :meth:`step` ``steps`` times. When the
+        vehicle is alone in its space and Pymunk's C library is reachable, the loop calls
+        Chipmunk directly (body getters and setters, ``cpSpaceStep``), skipping the
+        Python wrappers' per-call overhead; a space with nothing else in it has
+        no callbacks for those wrappers to run.
+        """
+        if _cp is None or len(self.space.bodies) != 1:  # a shared space is stepped by its owner
+            for _ in range(steps):
+                self.step(torque, steering_target, dt)
+            return
+        kc = self._kc
+        if kc[K.K_DT] != dt:
+            kc[K.K_DT] = dt
+            kc[K.K_MAX_TURN] = self._rate * dt
+        bp = self.body._body
+        sp = self.space._space
+        wp, cp, ws, scratch, steer = self._wp, self._cp, self.ws, self._scratch, self._steer
+        get_v, get_a, get_w = _cp.cpBodyGetVelocity, _cp.cpBodyGetAngle, _cp.cpBodyGetAngularVelocity
+        set_f, set_t, space_step = _cp.cpBodySetForce, _cp.cpBodySetTorque, _cp.cpSpaceStep
+        for _ in range(steps):
+            v = get_v(bp)
+            fx, fy, tq = physics_step(
+                get_a(bp), v.x, v.y, get_w(bp), torque, steering_target, wp, cp, ws, kc, scratch, steer
+            )
+            set_f(bp, (fx, fy))
+            set_t(bp, tq)
+            space_step(sp, dt)
+        self.time += steps * dt
 
     # ------------------------------------------------------------ diagnostics
     def friction_utilization(self) -> np.ndarray:

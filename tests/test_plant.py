@@ -184,3 +184,18 @@ def test_motor_gain_error_scales_the_delivered_torque():
     plant = VehiclePlant(spec)
     plant.step(np.array([50.0, 50.0]), np.zeros(2), DT)
     np.testing.assert_allclose(plant.motor_torque, [55.0, 50.0])
+
+
+def test_fast_run_equals_stepping():
+    spec = HERMIES_III
+    a, b = VehiclePlant(spec), VehiclePlant(spec)
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        tau = rng.uniform(-100, 100, 2)
+        target = rng.uniform(-0.5, 0.5, 2)
+        a.run(tau, target, DT, 10)
+        for _ in range(10):
+            b.step(tau, target, DT)
+    np.testing.assert_array_equal(a.ws, b.ws)
+    np.testing.assert_array_equal(a.pose, b.pose)
+    np.testing.assert_array_equal(a.twist, b.twist)
