@@ -452,10 +452,10 @@ CALIBRATION_RANGES: dict[str, tuple[float, float]] = {
 
 #: The calibrated values (the output of ``python -m experiments.calibrate``).
 HERMIES_III_CALIBRATION: dict[str, float] = {
-    "kp": 2000.0,
-    "slip_velocity_ref": 0.01,
-    "steering_offset_1": -0.03,
-    "steering_offset_2": 0.03,
+    "kp": 1810.49,
+    "slip_velocity_ref": 0.0121634,
+    "steering_offset_1": -0.033866,  # -1.94 deg
+    "steering_offset_2": 0.0287601,  # +1.65 deg
 }
 
 
