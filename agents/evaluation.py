@@ -33,7 +33,15 @@ class Episode:
     trace: dict[str, np.ndarray] = field(default_factory=dict)
 
 
-TRACE_KEYS = ("time", "rotation_ratio", "ratio_error_pct", "pose", "torque", "friction_utilization", "wheel_distance")
+TRACE_KEYS = (
+    "time",
+    "rotation_ratio",
+    "ratio_error_pct",
+    "pose",
+    "torque",
+    "friction_utilization",
+    "wheel_distance",
+)
 
 
 def run_episode(

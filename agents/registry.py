@@ -26,4 +26,6 @@ def make_policy(spec: str | Path, env: gym.Env, **kwargs: Any):
         from agents.ppo import load_policy
 
         return load_policy(path, env)
-    raise ValueError(f"policy must be one of {sorted(CLASSICAL)} or the path of a trained model, got {name!r}")
+    raise ValueError(
+        f"policy must be one of {sorted(CLASSICAL)} or the path of a trained model, got {name!r}"
+    )

@@ -45,7 +45,9 @@ def write_csv_atomic(path: Path, rows: Sequence[dict[str, Any]]) -> None:
     writer = csv.DictWriter(buf, fieldnames=fields)
     writer.writeheader()
     for row in rows:
-        writer.writerow({k: _default(v) if isinstance(v, (np.generic, np.ndarray)) else v for k, v in row.items()})
+        writer.writerow(
+            {k: _default(v) if isinstance(v, (np.generic, np.ndarray)) else v for k, v in row.items()}
+        )
     write_text_atomic(path, buf.getvalue())
 
 

@@ -74,7 +74,9 @@ def loss(errors: dict[int, float], params: dict[str, float]) -> float:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--out", type=Path, default=Path("results/calibration"))
     parser.add_argument("--max-evals", type=int, default=60, help="simulation budget (4 episodes each)")
     args = parser.parse_args(argv)
@@ -93,7 +95,10 @@ def main(argv: list[str] | None = None) -> dict:
         cache.append({"params": params, "errors": {str(k): v for k, v in errors.items()}, "loss": value})
         write_json_atomic(cache_path, cache)
         err_txt = "  ".join(f"case {k}: {v:+6.2f} %" for k, v in errors.items())
-        print(f"[{len(cache):3d}] loss {value:8.4f}  {err_txt}  " + "  ".join(f"{k}={v:.4g}" for k, v in params.items()))
+        print(
+            f"[{len(cache):3d}] loss {value:8.4f}  {err_txt}  "
+            + "  ".join(f"{k}={v:.4g}" for k, v in params.items())
+        )
         return value
 
     start = to_unit({**NOMINAL, "steering_offset_1": -0.02, "steering_offset_2": 0.02})
@@ -102,7 +107,12 @@ def main(argv: list[str] | None = None) -> dict:
         objective,
         start,
         method="Nelder-Mead",
-        options={"maxfev": args.max_evals, "initial_simplex": np.array(simplex), "xatol": 1e-3, "fatol": 1e-3},
+        options={
+            "maxfev": args.max_evals,
+            "initial_simplex": np.array(simplex),
+            "xatol": 1e-3,
+            "fatol": 1e-3,
+        },
     )
     best = min(cache, key=lambda r: r["loss"])
     params = best["params"]
@@ -121,9 +131,17 @@ def main(argv: list[str] | None = None) -> dict:
     }
     write_json_atomic(args.out / "calibration.json", result)
     print()
-    print(f"best of {len(cache)} evaluations: " + ", ".join(f"case {k}: {v:+.2f} %" for k, v in errors.items()))
+    print(
+        f"best of {len(cache)} evaluations: " + ", ".join(f"case {k}: {v:+.2f} %" for k, v in errors.items())
+    )
     print(f"targets met: experiment 1 {ok1}, experiment 2 {ok2}")
-    print("in range: " + ", ".join(f"{k} {CALIBRATION_RANGES[k][0]} <= {v:.4g} <= {CALIBRATION_RANGES[k][1]}" for k, v in params.items()))
+    print(
+        "in range: "
+        + ", ".join(
+            f"{k} {CALIBRATION_RANGES[k][0]} <= {v:.4g} <= {CALIBRATION_RANGES[k][1]}"
+            for k, v in params.items()
+        )
+    )
     print("HERMIES_III_CALIBRATION = {")
     for k, v in params.items():
         print(f'    "{k}": {v:.6g},')

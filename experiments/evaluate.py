@@ -71,25 +71,35 @@ def evaluate(
         "episodes": episodes,
         "seed": seed,
         "summary": summarize(eps),
-        "per_episode": [{"seed": e.seed, "reward": e.total_reward, "steps": e.steps, **e.metrics} for e in eps],
+        "per_episode": [
+            {"seed": e.seed, "reward": e.total_reward, "steps": e.steps, **e.metrics} for e in eps
+        ],
         "steps_per_s": steps / elapsed,
     }
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--policy", required=True, help="independent, force, or the path of a trained model")
     parser.add_argument("--env", required=True, help="a registered id, e.g. HermiesRotate-v0")
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=None, help="JSON file to write")
     parser.add_argument("--env-kwarg", action="append", default=[], metavar="KEY=VALUE")
-    parser.add_argument("--integer", action="store_true", help="classical controllers: the integer Motor Driver")
+    parser.add_argument(
+        "--integer", action="store_true", help="classical controllers: the integer Motor Driver"
+    )
     args = parser.parse_args(argv)
-    result = evaluate(args.policy, args.env, args.episodes, args.seed, parse_kwargs(args.env_kwarg), args.integer)
+    result = evaluate(
+        args.policy, args.env, args.episodes, args.seed, parse_kwargs(args.env_kwarg), args.integer
+    )
     print(f"{result['policy']} on {result['env']}, {args.episodes} episodes from seed {args.seed}:")
     for metric, s in result["summary"].items():
-        print(f"  {metric:28s} {s['mean']:10.4f}   95% CI [{s['ci_low']:.4f}, {s['ci_high']:.4f}]   n={s['n']}")
+        print(
+            f"  {metric:28s} {s['mean']:10.4f}   95% CI [{s['ci_low']:.4f}, {s['ci_high']:.4f}]   n={s['n']}"
+        )
     if args.out is not None:
         write_json_atomic(args.out, result)
         print(f"wrote {args.out}")

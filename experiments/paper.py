@@ -99,7 +99,9 @@ def run_case(
     policy = cls.from_env(env, record=record)
     episode = run_episode(policy, env, seed=0, record=record)
     plan = env.unwrapped.plan
-    return CaseResult(case, episode, plan.goal_ratio, list(policy.history) if record else [], plan.pose.copy())
+    return CaseResult(
+        case, episode, plan.goal_ratio, list(policy.history) if record else [], plan.pose.copy()
+    )
 
 
 def pulling_fraction(result: CaseResult, min_speed: float = 0.05) -> float:

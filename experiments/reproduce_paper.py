@@ -36,7 +36,11 @@ def print_table(results: list[CaseResult]) -> None:
     print("-" * len(head))
     for r in results:
         row = r.row()
-        rep_err = _fmt(row["report_error_pct"], "8.2f") if row["report_error_pct"] is not None else f"{row['report_note']:>8}"
+        rep_err = (
+            _fmt(row["report_error_pct"], "8.2f")
+            if row["report_error_pct"] is not None
+            else f"{row['report_note']:>8}"
+        )
         print(
             f"{row['experiment']:>3} {row['case']:>4} {row['direction']:>8} {('yes' if row['force_control'] else 'no'):>5} | "
             f"{_fmt(row['report_ratio'], '12.4f'):>12} {rep_err:>8} | "
@@ -172,7 +176,9 @@ def make_figures(results: list[CaseResult], out: Path) -> list[Path]:
 
 
 def main(argv: list[str] | None = None) -> list[CaseResult]:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--out", type=Path, default=Path("results/paper"), help="output directory")
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     args = parser.parse_args(argv)

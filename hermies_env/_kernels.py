@@ -9,9 +9,7 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 from numba import njit
-
 
 # --- packed layout -------------------------------------------------------------
 # wheel parameters wp (N, 9): offset x, offset y (from the centre of mass), rolling
@@ -254,7 +252,21 @@ def contact_step(yaw, vx, vy, w, wp, cp, ws, kc, scratch, steer):
             e0 = _energy(ux, uy, uw, wp, cp, ws, kc, scratch, cy, sy, vx, vy, w, spin_new, 0.0)
             for _ls in range(30):
                 e1 = _energy(
-                    ux + t * d0, uy + t * d1, uw + t * d2, wp, cp, ws, kc, scratch, cy, sy, vx, vy, w, spin_new, t
+                    ux + t * d0,
+                    uy + t * d1,
+                    uw + t * d2,
+                    wp,
+                    cp,
+                    ws,
+                    kc,
+                    scratch,
+                    cy,
+                    sy,
+                    vx,
+                    vy,
+                    w,
+                    spin_new,
+                    t,
                 )
                 if e1 <= e0 + 1e-4 * t * slope:
                     break

@@ -161,9 +161,7 @@ class HermiesEnv(gym.Env):
             if abs(task.dt - self.dt) > 1e-12:
                 raise ValueError(f"task was sampled at dt={task.dt} s, the control period is {self.dt} s")
             if task.n_wheels != self.base_vehicle.n_wheels:
-                raise ValueError(
-                    f"task has {task.n_wheels} wheels, the vehicle {self.base_vehicle.n_wheels}"
-                )
+                raise ValueError(f"task has {task.n_wheels} wheels, the vehicle {self.base_vehicle.n_wheels}")
         elif not callable(task):
             raise ValueError(f"task must be a Plan or a callable (vehicle, rng, dt) -> Plan, got {task!r}")
         self.task = task
@@ -176,7 +174,9 @@ class HermiesEnv(gym.Env):
             reward_weights = RewardWeights(**reward_weights)
         self.reward_weights = reward_weights
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+            raise ValueError(
+                f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}"
+            )
         self.render_mode = render_mode
         self.observe_ground_truth = bool(observe_ground_truth)
 
@@ -188,7 +188,9 @@ class HermiesEnv(gym.Env):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(n,), dtype=np.float32)
         self.vehicle = self.base_vehicle
         self.plant = VehiclePlant(self.vehicle)
-        self.plan: Plan = task if isinstance(task, Plan) else task(self.vehicle, np.random.default_rng(0), self.dt)
+        self.plan: Plan = (
+            task if isinstance(task, Plan) else task(self.vehicle, np.random.default_rng(0), self.dt)
+        )
         self._renderer = None
         self._reset_episode()
 
@@ -252,7 +254,11 @@ class HermiesEnv(gym.Env):
         if self.n_wheels > 2:
             p = self.plan.distance[self.k]
             with np.errstate(divide="ignore", invalid="ignore"):
-                rel = (q / q[0]) / (p / p[0]) - 1.0 if abs(q[0]) >= self._mpc and abs(p[0]) > 1e-9 else np.full(self.n_wheels, np.nan)
+                rel = (
+                    (q / q[0]) / (p / p[0]) - 1.0
+                    if abs(q[0]) >= self._mpc and abs(p[0]) > 1e-9
+                    else np.full(self.n_wheels, np.nan)
+                )
             info["wheel_ratio_error_pct"] = 100.0 * rel
         return info
 

@@ -131,7 +131,9 @@ class VehiclePlant:
         space.damping = 1.0
         return space
 
-    def attach(self, space: pymunk.Space, ws: np.ndarray | None = None, scratch: np.ndarray | None = None) -> None:
+    def attach(
+        self, space: pymunk.Space, ws: np.ndarray | None = None, scratch: np.ndarray | None = None
+    ) -> None:
         """Move the body into ``space`` (out of the space it is in), keeping its state.
 
         For :mod:`hermies_env.vector`, which steps many plants in one space with
@@ -144,7 +146,9 @@ class VehiclePlant:
                 continue
             cur = getattr(self, name)
             if new.shape != cur.shape or new.dtype != cur.dtype:
-                raise ValueError(f"{name.lstrip('_')} must be a {cur.dtype} array of shape {cur.shape}, got {new.dtype} {new.shape}")
+                raise ValueError(
+                    f"{name.lstrip('_')} must be a {cur.dtype} array of shape {cur.shape}, got {new.dtype} {new.shape}"
+                )
             new[...] = cur
             setattr(self, name, new)
         if space is not self.space:
@@ -202,7 +206,9 @@ class VehiclePlant:
     @property
     def contact(self) -> ContactState:
         ws = self.ws
-        return ContactState(ws[:, K.WS_SLIP_X : K.WS_SLIP_Y + 1], ws[:, K.WS_FX : K.WS_FY + 1], ws[:, K.WS_GROUND])
+        return ContactState(
+            ws[:, K.WS_SLIP_X : K.WS_SLIP_Y + 1], ws[:, K.WS_FX : K.WS_FY + 1], ws[:, K.WS_GROUND]
+        )
 
     @property
     def steering_angle(self) -> np.ndarray:

@@ -19,7 +19,9 @@ from hermies_env.vehicle import Payload, VehicleSpec
 def _check_range(name: str, lo_hi: tuple[float, float], lo_min: float = -math.inf) -> None:
     lo, hi = lo_hi
     if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi or lo < lo_min:
-        raise ValueError(f"{name} must be a finite range (low, high) with {lo_min} <= low <= high, got {lo_hi!r}")
+        raise ValueError(
+            f"{name} must be a finite range (low, high) with {lo_min} <= low <= high, got {lo_hi!r}"
+        )
 
 
 @dataclass(frozen=True)
@@ -81,7 +83,9 @@ class Randomization:
         _check_range("translation_distance", self.translation_distance, 0.05)
         _check_range("translation_heading_deg", self.translation_heading_deg, -89.0)
         if self.translation_heading_deg[1] > 89.0:
-            raise ValueError(f"translation_heading_deg must lie in [-89, 89], got {self.translation_heading_deg!r}")
+            raise ValueError(
+                f"translation_heading_deg must lie in [-89, 89], got {self.translation_heading_deg!r}"
+            )
         _check_range("path_length", self.path_length, 0.1)
         _check_range("path_curvature", self.path_curvature)
         _check_range("path_crab_deg", self.path_crab_deg, -80.0)

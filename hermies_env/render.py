@@ -43,7 +43,12 @@ def draw_vehicle(ax, spec, pose, steering, utilization, plan=None, history=None)
         d = np.array([math.cos(th), math.sin(th)])
         n = np.array([-d[1], d[0]])
         r, half_w = w.radius, 0.05
-        poly = [p + r * d + half_w * n, p - r * d + half_w * n, p - r * d - half_w * n, p + r * d - half_w * n]
+        poly = [
+            p + r * d + half_w * n,
+            p - r * d + half_w * n,
+            p - r * d - half_w * n,
+            p + r * d - half_w * n,
+        ]
         u = float(np.clip(utilization[i], 0.0, 1.0))
         ax.add_patch(Polygon(poly, closed=True, fc=cmap(u), ec="k", lw=1.0, zorder=4))
         ax.text(*(p + 0.12 * n + 0.05), str(i + 1), fontsize=8, zorder=5)
@@ -95,7 +100,9 @@ class Renderer:
         ax.grid(True, lw=0.3)
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
-        ax.set_title(f"{env.vehicle.name}  t = {env.k * env.dt:5.2f} s  peak |F|/muN = {util.max():.2f}", fontsize=9)
+        ax.set_title(
+            f"{env.vehicle.name}  t = {env.k * env.dt:5.2f} s  peak |F|/muN = {util.max():.2f}", fontsize=9
+        )
         ax.legend(loc="upper left", fontsize=7)
         self.fig.canvas.draw()
         if self.mode == "human":

@@ -406,7 +406,9 @@ def moving_icr_path(
     kappa = k0 + (k1 - k0) * frac
     twist = np.stack([s * math.cos(crab), s * math.sin(crab), s * kappa], axis=-1)
     vec = wheel_velocities(pos, twist)
-    dirs = wheel_velocities(pos, np.stack([np.full_like(s, math.cos(crab)), np.full_like(s, math.sin(crab)), kappa], axis=-1))
+    dirs = wheel_velocities(
+        pos, np.stack([np.full_like(s, math.cos(crab)), np.full_like(s, math.sin(crab)), kappa], axis=-1)
+    )
     steering, sgn = _steering_from_velocity(dirs)
     if np.abs(np.diff(steering, axis=0)).max() > 1.5 * rate * dt:
         raise ValueError(

@@ -131,7 +131,10 @@ class DriveWheel:
             raise ValueError(f"wheel.motor_gain_error must lie in (-0.5, 0.5), got {self.motor_gain_error!r}")
         _check_positive("wheel.spin_inertia", self.spin_inertia)
         _check_positive("wheel.torque_limit", self.torque_limit)
-        if int(self.encoder_clicks_per_rev) != self.encoder_clicks_per_rev or self.encoder_clicks_per_rev <= 0:
+        if (
+            int(self.encoder_clicks_per_rev) != self.encoder_clicks_per_rev
+            or self.encoder_clicks_per_rev <= 0
+        ):
             raise ValueError(
                 f"wheel.encoder_clicks_per_rev must be a positive integer, got {self.encoder_clicks_per_rev!r}"
             )
@@ -473,15 +476,17 @@ def build_hermies_iii(**calibration: float) -> VehicleSpec:
             raise ValueError(f"calibration parameter {name} must lie in [{lo}, {hi}], got {value!r}")
     gains = MotorDriverGains(kp=values["kp"])
     wheels = (
-        DriveWheel(position=(0.0, -HALF_TRACK), gains=gains, steering_offset=values["steering_offset_1"]),  # right
-        DriveWheel(position=(0.0, +HALF_TRACK), gains=gains, steering_offset=values["steering_offset_2"]),  # left
+        DriveWheel(
+            position=(0.0, -HALF_TRACK), gains=gains, steering_offset=values["steering_offset_1"]
+        ),  # right
+        DriveWheel(
+            position=(0.0, +HALF_TRACK), gains=gains, steering_offset=values["steering_offset_2"]
+        ),  # left
     )
     half_l, half_w = 0.8, 0.65  # the 1.6 m x 1.3 m footprint
     inset = 0.1  # assumption: casters 10 cm inside the corners
     casters = tuple(
-        Caster(position=(sx * (half_l - inset), sy * (half_w - inset)))
-        for sx in (+1, -1)
-        for sy in (-1, +1)
+        Caster(position=(sx * (half_l - inset), sy * (half_w - inset))) for sx in (+1, -1) for sy in (-1, +1)
     )
     return VehicleSpec(
         name="HERMIES-III",
@@ -498,9 +503,7 @@ def build_hermies_iii(**calibration: float) -> VehicleSpec:
 
 def _four_wheel(c: float = 0.6, d: float = 0.45) -> VehicleSpec:
     """The report's Fig. 1 vehicle: wheels 1 (+c,-d), 2 (+c,+d), 3 (-c,-d), 4 (-c,+d)."""
-    wheels = tuple(
-        DriveWheel(position=p) for p in ((+c, -d), (+c, +d), (-c, -d), (-c, +d))
-    )
+    wheels = tuple(DriveWheel(position=p) for p in ((+c, -d), (+c, +d), (-c, -d), (-c, +d)))
     return VehicleSpec(
         name="four-wheel",
         chassis=Chassis(mass=800.0, length=2 * c + 0.4, width=2 * d + 0.4),

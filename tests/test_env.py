@@ -62,7 +62,9 @@ def rollout(env, seed, n=300, action_seed=7):
     out = [obs]
     infos = []
     for _ in range(n):
-        obs, r, term, trunc, info = env.step(rng.uniform(-0.3, 0.3, env.action_space.shape).astype(np.float32))
+        obs, r, term, trunc, info = env.step(
+            rng.uniform(-0.3, 0.3, env.action_space.shape).astype(np.float32)
+        )
         out.append(obs)
         infos.append(info)
         if term or trunc:
@@ -177,7 +179,9 @@ def test_rate_validation():
         HermiesEnv(control_hz=100, physics_hz=250)
     with pytest.raises(ValueError, match="control_hz"):
         HermiesEnv(control_hz=-1)
-    env = HermiesEnv(task=tasks.rotation(hermies_env.HERMIES_III, 0.3, dt=0.005), control_hz=200, physics_hz=2000)
+    env = HermiesEnv(
+        task=tasks.rotation(hermies_env.HERMIES_III, 0.3, dt=0.005), control_hz=200, physics_hz=2000
+    )
     assert env.substeps == 10
 
 

@@ -78,7 +78,11 @@ def test_evaluate_script_end_to_end(tmp_path):
 
 def test_evaluate_four_wheel_and_bad_policy(tmp_path):
     res = evaluate.evaluate(
-        "independent", "HermiesRotate-v0", 1, env_kwargs={"vehicle": "four_wheel", "center": (0.0, 3.0), "angle_deg": 10.0}, progress=False
+        "independent",
+        "HermiesRotate-v0",
+        1,
+        env_kwargs={"vehicle": "four_wheel", "center": (0.0, 3.0), "angle_deg": 10.0},
+        progress=False,
     )
     assert res["summary"]["final_position_error_m"]["n"] == 1
     with pytest.raises(ValueError, match="policy must be one of"):

@@ -80,7 +80,11 @@ def test_steering_moves_at_the_servo_rate():
 def test_four_wheel_rotation_consistent_with_rigid_body():
     p = tasks.rotation(FOUR_WHEEL, math.radians(90), (0.0, 3.0))
     radii = np.hypot(*(FOUR_WHEEL.wheel_positions - [0.0, 3.0]).T)
-    np.testing.assert_allclose(np.abs(p.final_distance), radii * math.radians(90) * p.final_distance[0] / (radii[0] * math.radians(90)), rtol=1e-9)
+    np.testing.assert_allclose(
+        np.abs(p.final_distance),
+        radii * math.radians(90) * p.final_distance[0] / (radii[0] * math.radians(90)),
+        rtol=1e-9,
+    )
     assert np.abs(p.velocity).max() == pytest.approx(0.45)
     assert math.degrees(p.planned_rotation) == pytest.approx(90.0, abs=0.1)
 
