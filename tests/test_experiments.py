@@ -2,6 +2,8 @@
 
 import json
 
+import numpy as np
+
 import pytest
 
 from experiments import evaluate
@@ -89,3 +91,22 @@ def test_evaluate_four_wheel_and_bad_policy(tmp_path):
         evaluate.evaluate("nonsense", "HermiesRotate-v0", 1, progress=False)
     with pytest.raises(ValueError, match="KEY=VALUE"):
         evaluate.parse_kwargs(["novalue"])
+
+
+def test_calibration_coordinates_and_loss():
+    from experiments import calibrate
+    from hermies_env.vehicle import CALIBRATION_RANGES, HERMIES_III_CALIBRATION, build_hermies_iii
+
+    z = calibrate.to_unit(HERMIES_III_CALIBRATION)
+    assert np.all((z >= 0) & (z <= 1))  # the preset lies inside its plausible ranges
+    back = calibrate.to_params(z)
+    for k, v in HERMIES_III_CALIBRATION.items():
+        assert back[k] == pytest.approx(v, rel=1e-12, abs=1e-15)
+    # out-of-cube coordinates are clipped onto the ranges, never outside them
+    far = calibrate.to_params(np.full(len(z), 3.0))
+    assert all(far[k] == pytest.approx(CALIBRATION_RANGES[k][1]) for k in far)
+    perfect = {1: -5.49, 2: -5.61, 5: 9.0, 6: -9.0}
+    assert calibrate.loss(perfect, calibrate.NOMINAL) == 0.0
+    assert calibrate.loss({**perfect, 5: 4.0}, calibrate.NOMINAL) == pytest.approx(4.5**2)
+    with pytest.raises(ValueError, match="kp must lie in"):
+        build_hermies_iii(kp=1e6)
