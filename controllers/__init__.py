@@ -1,0 +1,29 @@
+"""Classical controllers of vehicles with N >= 2 steerable drive wheels.
+
+* :mod:`controllers.constraints`: rigid-body constraints and the pseudovelocity
+  decomposition (Sections 2-3 of the report);
+* :mod:`controllers.motor_driver`: the per-wheel Motor Driver, in floating point
+  and as the robot's integer loop (Section 6);
+* :mod:`controllers.policies`: the independent-wheel baseline and the
+  force/position controller (Sections 4-5) as SB3-style policies.
+"""
+
+from controllers.motor_driver import Int32Checker, IntegerMotorDriver, MotorDriver
+from controllers.policies import (
+    ForceGains,
+    ForcePositionController,
+    IndependentWheelController,
+    Signals,
+    WheelPolicy,
+)
+
+__all__ = [
+    "ForceGains",
+    "ForcePositionController",
+    "IndependentWheelController",
+    "Int32Checker",
+    "IntegerMotorDriver",
+    "MotorDriver",
+    "Signals",
+    "WheelPolicy",
+]

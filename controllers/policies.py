@@ -1,0 +1,678 @@
+"""The classical controllers as policies: the independent-wheel baseline and the report's
+force/position controller (Reister & Unseren, Sections 4-6; ``/work/shared/paper/DIGEST.md``).
+
+Both follow stable-baselines3's calling convention, so evaluation code treats them
+exactly like a trained PPO model::
+
+    policy = ForcePositionController.from_env(env)
+    obs, _ = env.reset(seed=0)
+    action, state = policy.predict(obs, deterministic=True)
+
+* ``predict(observation, state=None, episode_start=None, deterministic=True)``
+  takes one observation ``(obs_dim,)`` or a batch ``(n_envs, obs_dim)`` (the
+  layout of :mod:`hermies_env.observation`, with or without the ground-truth
+  blocks, which are never read) and returns ``(action, None)``: float32 torque
+  fractions in ``[-1, 1]``, ``(N,)`` or ``(n_envs, N)``. The controllers'
+  integrators are kept inside the policy, one set per env of the batch; ``state``
+  is ignored and ``None`` is returned (as SB3 does for non-recurrent policies).
+  ``episode_start`` (bool, one per env) resets the integrators of the envs where
+  it is True before acting; a change of the batch size resets all of them.
+  A wrong shape or a NaN/inf raises ``ValueError``.
+* The action is ``torque / torque_limit`` of each wheel of the *nominal* spec,
+  saturated: the Motor Driver's torque is clipped to ``+-torque_limit`` before it
+  is divided (the integer driver clips to ``+-32767`` counts, its full scale).
+* ``reset()`` forgets every env's integrators and the recorded history.
+* After each call, :attr:`~WheelPolicy.signals` holds the step's internal
+  :class:`Signals` (a tuple of them, one per env, for a batch); with
+  ``record=True`` each is also appended to :attr:`~WheelPolicy.history`.
+
+A controller knows only the nominal vehicle (``env.unwrapped.base_vehicle``) and
+the control period; the true, possibly randomised, vehicle is the plant's secret.
+Of the spec it uses the wheel positions, the Motor Driver gains, the torque limits
+and the encoder resolution (nominal radius, clicks per revolution); the fields
+that describe imperfections of the real wheels (``steering_offset``,
+``radius_error``, ``motor_gain_error``) are ignored, as the robot's software could
+not know them. Call ``predict`` once per env step and in order: every call
+advances the integrators by ``dt``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any, NamedTuple
+
+import numpy as np
+from gymnasium import spaces
+
+from controllers.constraints import (
+    DEFAULT_TOL,
+    constraint_matrix,
+    decompose,
+    decomposition_rate,
+    pair_constraint_rows,
+)
+from controllers.motor_driver import TORQUE_FULL_SCALE, IntegerMotorDriver, MotorDriver
+from hermies_env.observation import Observation, ObservationLayout
+from hermies_env.vehicle import VehicleSpec
+
+__all__ = [
+    "ForceGains",
+    "ForcePositionController",
+    "IndependentWheelController",
+    "Signals",
+    "WheelPolicy",
+]
+
+_EMPTY = np.zeros(0)
+
+
+class Signals(NamedTuple):
+    """A controller's internal signals for one step of one env (for logging and figures).
+
+    ``K'`` = number of selected constraints, ``M = N - K'`` = pseudovelocities.
+    The independent controller has ``K' = M = 0`` (empty ``u1``, ``u2``, ``e``, ``eps``).
+    """
+
+    t: float
+    """Time of the observation since the episode start, s."""
+    u1: np.ndarray
+    """(K',) constraint "forces" (accelerations), m/s^2 (Eq. 49; ``u1 = -lambda``)."""
+    u2: np.ndarray
+    """(M,) pseudo-acceleration command ``v_dot`` (Eq. 51)."""
+    e: np.ndarray
+    """(K',) cumulative constraint errors, m (Eq. 48)."""
+    e_dot: np.ndarray
+    """(K',) their rates, m/s (Eqs. 48, 53)."""
+    eps: np.ndarray
+    """(M,) cumulative pseudovelocity error (Eq. 50)."""
+    v: np.ndarray
+    """(M,) measured pseudovelocity ``B q_dot`` (Eq. 20)."""
+    v_goal: np.ndarray
+    """(M,) its target ``B q_dot_G`` (Eq. 52)."""
+    tau: np.ndarray
+    """(N,) commanded wheel accelerations, m/s^2 (Eq. 43; the plan's for the independent controller)."""
+    tau_fdot: np.ndarray
+    """(N,) the ``F_dot v`` part of ``tau``, m/s^2."""
+    torque: np.ndarray
+    """(N,) motor torque sent, after saturation, N*m."""
+    torque_command: np.ndarray
+    """(N,) the Motor Driver's torque before saturation, N*m."""
+    v_sp: np.ndarray
+    """(N,) Motor Driver velocity setpoint, m/s."""
+    d_sp: np.ndarray
+    """(N,) Motor Driver distance setpoint, m (float driver; NaN for the integer driver)."""
+    saturated: np.ndarray
+    """(N,) +1/-1 where the torque saturated this step, else 0."""
+    pairs: tuple[tuple[int, int], ...]
+    """The wheel pair of each element of ``u1``, ``e`` (0-based)."""
+    stopping: bool
+    """True while the pseudovelocity target is zero (Eq. 53's decay is on)."""
+    e_pairs: np.ndarray
+    """(P,) cumulative constraint error of every wheel pair (lexicographic order), m."""
+
+
+@dataclass(frozen=True)
+class ForceGains:
+    """Gains of the force/position controller (Eqs. 49, 51, 53).
+
+    ``u1 = -(k1 e_dot + k2 e)`` and ``u2 = vG_dot + kv (vG - v) + keps eps``. With
+    the kinematic model ``q_ddot = tau`` both errors obey
+    ``x_ddot + k x_dot + k' x = 0`` (see :class:`ForcePositionController`), so each
+    pair is a natural frequency ``sqrt(k')`` and damping ratio ``k / (2 sqrt(k'))``.
+
+    Defaults, chosen by sweeping the gains on the simulator (HERMIES-III with
+    +-0.02 rad steering misalignment, the report's two experiments; the
+    resulting figures are in the docstring of ``tests/test_controllers.py``):
+
+    * constraint loop at 20 rad/s, critically damped (``k1 = 40 1/s``,
+      ``k2 = 400 1/s^2``). The ratio error fell steadily with the bandwidth
+      (rotation: 0.50 % at 2.5 rad/s, 0.17 % at 5, 0.026 % at 10, 0.004 % at 20,
+      0.001 % at 30) while the step-to-step torque jitter, set by the encoder's
+      6.3 mm/s velocity quantisation through ``k1`` and the Motor Driver's
+      ``kp``, rose from 11 to 14 to 17 N*m; 20 rad/s is ``omega dt = 0.2`` at
+      100 Hz, well inside the discrete loop's stability, and no torque
+      saturated. (At the report's 20 Hz Wheel Driver one would halve it.)
+    * pseudovelocity loop at 2 rad/s, critically damped (``kv = 4 1/s``,
+      ``keps = 4 1/s^2``): slow against the chassis-loaded velocity loop of the
+      Motor Driver (``(mass / N) r / kp``, 0.04 s to 0.27 s for kp = 2000 to 300
+      N*m/(m/s)); it removes the lag of the plain velocity loop (rotation error
+      -2.2 % -> -0.1 % on the aligned vehicle) and 1-8 1/s all work.
+
+    Attributes
+    ----------
+    k1:
+        Constraint-error rate gain, 1/s, >= 0.
+    k2:
+        Constraint-error gain, 1/s^2, >= 0.
+    kv:
+        Pseudovelocity-error gain, 1/s, >= 0.
+    keps:
+        Cumulative pseudovelocity-error gain, 1/s^2, >= 0.
+    alpha:
+        Decay rate of the constraint errors while the pseudovelocity target is
+        zero, 1/s (Eq. 53; the report used 10), >= 0 and <= 1/dt.
+    stop_speed:
+        The pseudovelocity target counts as zero when every planned wheel speed
+        along the free directions, ``|F vG|``, is below this, m/s (> 0). The
+        default 1e-4 m/s lies far below the smallest nonzero plan speed (one ramp
+        step, 0.1735 m/s^2 * 0.01 s = 1.7 mm/s) and far above float32 round-off.
+    """
+
+    k1: float = 40.0
+    k2: float = 400.0
+    kv: float = 4.0
+    keps: float = 4.0
+    alpha: float = 10.0
+    stop_speed: float = 1e-4
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not math.isfinite(v) or v < 0:
+                raise ValueError(f"ForceGains.{f.name} must be finite and >= 0, got {v!r}")
+        if self.stop_speed <= 0:
+            raise ValueError(f"ForceGains.stop_speed must be > 0 m/s, got {self.stop_speed!r}")
+
+    @classmethod
+    def zero(cls, **changes: float) -> ForceGains:
+        """All feedback gains zero: the controller then feeds the plan forward only."""
+        return cls(**{"k1": 0.0, "k2": 0.0, "kv": 0.0, "keps": 0.0, **changes})
+
+
+# ----------------------------------------------------------------------------
+# the policy interface
+# ----------------------------------------------------------------------------
+
+
+class WheelPolicy:
+    """Base class: SB3-style ``predict`` over per-env controller state (see the module docstring).
+
+    Parameters
+    ----------
+    vehicle:
+        The nominal vehicle spec (wheel positions, Motor Driver gains, torque limits,
+        encoder resolution).
+    dt:
+        Control period, s (the env's ``dt``), > 0.
+    integer:
+        Emulate the robot's integer Motor Driver (:class:`IntegerMotorDriver`)
+        instead of the floating-point :class:`MotorDriver`.
+    record:
+        Append every step's :class:`Signals` to :attr:`history`.
+    """
+
+    def __init__(
+        self, vehicle: VehicleSpec, dt: float, *, integer: bool = False, record: bool = False
+    ) -> None:
+        if not isinstance(vehicle, VehicleSpec):
+            raise ValueError(f"vehicle must be a VehicleSpec, got {type(vehicle).__name__}")
+        if not math.isfinite(dt) or dt <= 0:
+            raise ValueError(f"dt must be > 0 s, got {dt!r}")
+        self.vehicle = vehicle
+        self.dt = float(dt)
+        self.n_wheels = vehicle.n_wheels
+        self.positions = vehicle.wheel_positions
+        self.integer = bool(integer)
+        self.record = bool(record)
+        self.motor_driver = MotorDriver.from_vehicle(vehicle)
+        self.torque_limit = self.motor_driver.torque_limit
+        layout = ObservationLayout(self.n_wheels)
+        low, high = layout.bounds()
+        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(self.n_wheels,), dtype=np.float32)
+        with_truth = ObservationLayout(self.n_wheels, ground_truth=True)  # accepted, never read
+        self._layouts: dict[int, ObservationLayout] = {layout.size: layout, with_truth.size: with_truth}
+        self._states: list[Any] = []
+        self.signals: Signals | tuple[Signals, ...] | None = None
+        self.history: list[Signals | tuple[Signals, ...]] = []
+
+    @classmethod
+    def from_env(cls, env: Any, **kwargs: Any):
+        """A controller for ``env``: its nominal ``base_vehicle`` and control period ``dt``.
+
+        ``env`` is a (wrapped) :class:`~hermies_env.env.HermiesEnv` or a Gymnasium
+        vector env of them (``SyncVectorEnv``, ``gym.make_vec``): then predict on
+        the batch of observations and pass ``episode_start`` = the previous step's
+        ``terminated | truncated`` (with next-step autoreset, the observation after
+        that is the first of a new episode), as SB3 does. ``kwargs`` go to the
+        constructor.
+        """
+        base = env.unwrapped
+        if hasattr(base, "base_vehicle"):
+            vehicle, dt = base.base_vehicle, base.dt
+        elif hasattr(env, "get_attr"):  # a vector env: the sub-envs share one nominal vehicle
+            vehicles, dts = env.get_attr("base_vehicle"), env.get_attr("dt")
+            if any(v != vehicles[0] for v in vehicles) or any(d != dts[0] for d in dts):
+                raise ValueError("the sub-envs of env must share one base_vehicle and dt")
+            vehicle, dt = vehicles[0], dts[0]
+        else:
+            raise ValueError(f"env must be a HermiesEnv or a vector env of them, got {env!r}")
+        policy = cls(vehicle, dt, **kwargs)
+        space = getattr(env, "single_observation_space", getattr(env, "observation_space", None))
+        shape = getattr(space, "shape", None)
+        if shape is not None and (len(shape) != 1 or shape[0] not in policy._layouts):
+            raise ValueError(
+                f"env's observation shape {shape} does not match a {policy.n_wheels}-wheel layout"
+            )
+        return policy
+
+    def reset(self) -> None:
+        """Forget every env's integrators, the last signals and the history."""
+        self._states = []
+        self.signals = None
+        self.history = []
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: np.ndarray | bool | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, None]:
+        """The action for an observation (or a batch); see the module docstring.
+
+        ``state`` and ``deterministic`` exist for SB3 compatibility: the
+        controllers are deterministic and keep their state internally.
+        """
+        obs = np.asarray(observation)
+        if obs.ndim == 1:
+            batch, single = obs[None, :], True
+        elif obs.ndim == 2:
+            batch, single = obs, False
+        else:
+            raise ValueError(f"observation must have shape (obs_dim,) or (n_envs, obs_dim), got {obs.shape}")
+        n_envs = batch.shape[0]
+        if n_envs < 1:
+            raise ValueError("observation batch must hold at least one observation")
+        layout = self._layouts.get(batch.shape[1])
+        if layout is None:
+            sizes = sorted(self._layouts)
+            raise ValueError(
+                f"observation must have {sizes[0]} values ({sizes[1]} with ground truth) for "
+                f"{self.n_wheels} wheels, got {batch.shape[1]}"
+            )
+        parts = [layout.split(row) for row in batch]  # raises ValueError on NaN/inf
+        starts = np.zeros(n_envs, dtype=bool)
+        if episode_start is not None:
+            es = np.asarray(episode_start, dtype=bool).reshape(-1)
+            if es.size != n_envs:
+                raise ValueError(
+                    f"episode_start must hold {n_envs} values, got shape {np.shape(episode_start)}"
+                )
+            starts = es
+        if len(self._states) != n_envs:
+            self._states = [self._new_state() for _ in range(n_envs)]
+        actions = np.empty((n_envs, self.n_wheels), dtype=np.float32)
+        sigs = []
+        for k in range(n_envs):
+            if starts[k]:
+                self._states[k] = self._new_state()
+            actions[k], sig = self._step(self._states[k], parts[k])
+            sigs.append(sig)
+        self.signals = sigs[0] if single else tuple(sigs)
+        if self.record:
+            self.history.append(self.signals)
+        return (actions[0] if single else actions), None
+
+    # ---------------------------------------------------------------- hooks
+    def _new_state(self) -> Any:
+        raise NotImplementedError
+
+    def _step(self, state: Any, obs: Observation) -> tuple[np.ndarray, Signals]:
+        raise NotImplementedError
+
+    # -------------------------------------------------------------- helpers
+    def _float_torque(self, v_sp, d_sp, a_sp, obs: Observation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(torque command, saturated torque, saturation sign) of the float Motor Driver."""
+        cmd = self.motor_driver.torque(v_sp, d_sp, a_sp, obs.encoder_velocity, obs.encoder_distance)
+        torque, sat = self.motor_driver.saturate(cmd)
+        return cmd, torque, sat
+
+    def _action(self, torque: np.ndarray) -> np.ndarray:
+        return np.clip(torque / self.torque_limit, -1.0, 1.0).astype(np.float32)
+
+    @staticmethod
+    def _integer_torque(
+        md: IntegerMotorDriver, sp: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Drive the integer Motor Driver to setpoint counts ``sp`` within the tick.
+
+        The Wheel Driver runs at the Motor Driver's rate here, so ``sp_dot`` is the
+        whole change: the setpoint reaches ``sp`` in one tick. Returns (torque
+        command before clipping, saturated torque (N*m), saturation sign, action).
+        """
+        sp_dot = np.abs(sp - md.sp)
+        counts = md.drive(sp, sp_dot)
+        torque = counts * md.torque_unit
+        cmd = md.torque_command * md.torque_unit
+        return cmd, torque, md.saturated.copy(), (counts / TORQUE_FULL_SCALE).astype(np.float32)
+
+
+# ----------------------------------------------------------------------------
+# independent wheels (force control off)
+# ----------------------------------------------------------------------------
+
+
+@dataclass
+class _IndependentState:
+    k: int = 0
+    driver: IntegerMotorDriver | None = None
+
+
+class IndependentWheelController(WheelPolicy):
+    """Each wheel tracks its own plan through its Motor Driver: the report's "force control off".
+
+    ``torque_i = kp (plan_velocity_i - v_enc_i) + ki (plan_distance_i - d_enc_i)
+    + kff plan_acceleration_i`` (the float :class:`MotorDriver`), or the same loop
+    in integers (``integer=True``: ``sp = plan_velocity`` in counts, ``sine = 0``:
+    unconstrained). The controller has no integrators of its own: its setpoints
+    are the plan's, so there is nothing to wind up.
+
+    Parameters: see :class:`WheelPolicy`.
+    """
+
+    def _new_state(self) -> _IndependentState:
+        return _IndependentState(driver=IntegerMotorDriver(self.vehicle, self.dt) if self.integer else None)
+
+    def _step(self, st: _IndependentState, o: Observation) -> tuple[np.ndarray, Signals]:
+        t = st.k * self.dt
+        st.k += 1
+        if st.driver is None:
+            cmd, torque, sat = self._float_torque(o.plan_velocity, o.plan_distance, o.plan_acceleration, o)
+            action = self._action(torque)
+            d_sp = o.plan_distance.copy()
+        else:
+            md = st.driver
+            md.sense(md.encoder_clicks(o.encoder_distance))
+            cmd, torque, sat, action = self._integer_torque(md, md.velocity_counts(o.plan_velocity))
+            d_sp = np.full(self.n_wheels, np.nan)
+        n = self.n_wheels
+        sig = Signals(
+            t=t, u1=_EMPTY, u2=_EMPTY, e=_EMPTY, e_dot=_EMPTY, eps=_EMPTY, v=_EMPTY, v_goal=_EMPTY,
+            tau=o.plan_acceleration.copy(), tau_fdot=np.zeros(n), torque=torque, torque_command=cmd,
+            v_sp=o.plan_velocity.copy(), d_sp=d_sp, saturated=sat, pairs=(), stopping=False,
+            e_pairs=_EMPTY,
+        )  # fmt: skip
+        return action, sig
+
+
+# ----------------------------------------------------------------------------
+# force/position control (the report)
+# ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Geometry:
+    """Everything that depends on the steering angles only (cached between steps)."""
+
+    A: np.ndarray  # (K', N) selected unit rows
+    B: np.ndarray  # (M, N)
+    F: np.ndarray  # (N, M)
+    F_dot: np.ndarray  # (N, M)
+    B_dot: np.ndarray  # (M, N)
+    rows: np.ndarray  # (P, N) unit rows of every pair, zero where empty
+    nonempty: np.ndarray  # (P,) bool
+    selected: np.ndarray  # (K',) indices into the pairs
+    pairs: tuple[tuple[int, int], ...]  # the selected pairs
+
+
+@dataclass
+class _ForceState:
+    n_pairs: int
+    k: int = 0
+    e_pairs: np.ndarray = field(default_factory=lambda: _EMPTY)  # (P,) m
+    eps: np.ndarray = field(default_factory=lambda: _EMPTY)  # (M,)
+    F_prev: np.ndarray | None = None  # (N, M) of the previous step
+    v_sp: np.ndarray = field(default_factory=lambda: _EMPTY)  # (N,) m/s
+    d_sp: np.ndarray = field(default_factory=lambda: _EMPTY)  # (N,) m
+    saturated: np.ndarray = field(default_factory=lambda: _EMPTY)  # (N,) previous step
+    driver: IntegerMotorDriver | None = None
+
+
+class ForcePositionController(WheelPolicy):
+    """The report's force/position controller on the Motor Driver (Eqs. 43, 48-53).
+
+    Every step, from the observation:
+
+    1. **Geometry** from the *target* steering ``plan_steering`` (the report's
+       experiments; ``steering="measured"`` uses ``steering_measured``):
+       ``A = constraint_matrix(...).A`` (K' x N, unit rows), ``B, F = decompose(A)``
+       and ``F_dot`` from ``plan_steering_rate`` (:func:`decomposition_rate`).
+    2. **Pseudovelocity** (Eqs. 20, 50, 52): ``v = B q_dot`` with ``q_dot`` the
+       encoder velocities, ``vG = B q_dot_G`` with ``q_dot_G = plan_velocity``,
+       ``eps += (vG - v) dt`` (``eps(0) = 0``).
+    3. **Constraint error** (Eq. 48): ``e_dot = A q_dot``, ``e += e_dot dt``
+       (``e(0) = 0``); while the target is zero (``|F vG| < stop_speed``, Eq. 53)
+       ``e_dot = A q_dot - alpha e``.
+    4. **Forces and motion** (Eqs. 49, 51): ``u1 = -(k1 e_dot + k2 e)``,
+       ``u2 = vG_dot + kv (vG - v) + keps eps`` with the target's rate
+       ``vG_dot = B a_G + B_dot q_dot_G`` (``a_G = plan_acceleration``). Eq. 51 was
+       lost in the OCR; this is the natural reading (a PI law on ``eps`` with the
+       planned acceleration fed forward). ``B_dot q_dot_G`` vanishes for two
+       wheels (``B`` is a unit row) and for constant steering; for N > 2 wheels on
+       a moving-ICR plan it makes the feed-forward exact: with it,
+       ``F vG_dot + F_dot vG = a_G`` for a consistent plan.
+    5. **Decoupling** (Eq. 43): ``tau = A^T u1 + F u2 + F_dot v`` (m/s^2).
+    6. **Motor Driver**: ``v_sp += tau dt`` and ``d_sp += (v_sp_old + v_sp) dt / 2``
+       from rest, then the same Motor Driver as :class:`IndependentWheelController`:
+       ``torque = kp (v_sp - v_enc) + ki (d_sp - d_enc) + kff tau``, saturated.
+
+    Signs (derivation). With the kinematic model ``q_ddot = tau`` and constant
+    steering, ``e_ddot = A q_ddot = A A^T u1 + A F u2 + A F_dot v = A A^T u1``
+    (``A F = 0``; ``F_dot = 0``). For two wheels ``A`` is one unit row, so
+    ``A A^T = 1`` and ``e_ddot = u1 = -k1 e_dot - k2 e``: ``e`` decays for any
+    ``k1, k2 > 0``. For ``K' > 1``, ``G = A A^T`` is symmetric positive definite
+    (unit rows, full rank) and ``e_ddot + k1 G e_dot + k2 G e = 0`` still decays:
+    ``V = e_dot^T G^-1 e_dot / 2 + k2 |e|^2 / 2`` has ``V_dot = -k1 |e_dot|^2``.
+    With time-varying steering ``A F_dot v = -A_dot F v`` cancels the drift of the
+    rows along the motion, leaving ``e_ddot = A_dot E e_dot + A A^T u1``.
+    Likewise ``v_dot = B q_ddot = u2`` (``B F = I``, ``B A^T = 0`` for the
+    report's ``B``, whose row is orthogonal to ``A``), so ``d(vG - v)/dt = vG_dot - u2``
+    and, with ``eps_dot = vG - v``, ``eps_ddot + kv eps_dot + keps eps = 0``: the
+    plus signs of Eq. 51 make ``eps`` decay. Eq. 49 is printed without a sign and
+    the report states no convention; with ``tau = A^T u1`` the minus sign is the
+    one that makes ``e`` decay (``u1 = +(k1 e_dot + k2 e)`` would give
+    ``e_ddot = k1 e_dot + k2 e``, unstable). ``-u1`` is the report's ``lambda``.
+
+    With all four feedback gains zero, ``tau = F (B a_G + B_dot q_dot_G) + F_dot B q_dot``;
+    for a kinematically consistent plan at constant steering this is
+    ``F B a_G = a_G`` (``a_G`` lies in the free directions, ``E A + F B = I``), so
+    ``v_sp`` integrates exactly to the plan's velocity and the controller reduces
+    to the independent one (with time-varying steering, to within the ``F_dot v``
+    term's use of the measured ``v``).
+
+    Degenerate configurations (``decompose``'s fallback, ``K' < N - 1``: e.g. both
+    HERMIES wheels forward, or no constraint at all) give ``K'`` (possibly 0)
+    forces and ``M = N - K'`` pseudovelocities. State across changes of ``K'`` or
+    of the selected rows: the constraint error is kept **per wheel pair**, for
+    every pair (``e_pairs``), and integrated whether or not the pair is selected;
+    ``e`` is the selected pairs' entries, so a pair keeps its error while it stays
+    non-empty, a newly selected pair brings its own history, and a pair whose row
+    becomes empty (it constrains nothing) is reset to zero. ``eps`` is carried
+    through the change of basis as the same wheel-space vector,
+    ``eps <- B_new F_old eps`` (every step: the identity for constant steering,
+    and it also absorbs sign flips of ``F``).
+
+    Anti-windup: conditional integration on the previous step's saturation sign
+    ``s`` (+1/-1 for a wheel whose torque was clipped, else 0), for every
+    integrator: ``v_sp_i`` is held while ``s_i tau_i > 0``; ``d_sp_i`` keeps its
+    error ``d_sp_i - d_enc_i`` while ``s_i (v_sp_i - v_enc_i) > 0``; a selected
+    pair's ``e_p`` is held while its increment, through ``tau = -k2 A^T e``,
+    pushes the saturated wheels further (``sum_i s_i (-k2 A_pi) de_p > 0``); and
+    ``eps_m`` likewise through ``tau = keps F eps``. Integration resumes as soon as
+    the increment would relieve the saturation.
+
+    ``integer=True`` runs the Motor Driver's 100 Hz loop in int32
+    (:class:`~controllers.motor_driver.IntegerMotorDriver`): the constraint
+    errors accumulate there from encoder clicks through the ``sine``
+    coefficients (``8192 beta_i`` for two wheels; general N through each pair's
+    two coefficients), as do the velocity error, the distance error and the
+    torque; the Wheel Driver (this class: geometry, ``u1``, ``u2``, ``tau``,
+    ``v_sp``) stays in floating point and sends ``sp = v_sp`` in counts each tick.
+
+    Parameters
+    ----------
+    vehicle, dt, integer, record:
+        See :class:`WheelPolicy`.
+    gains:
+        :class:`ForceGains` (default: the documented defaults).
+    steering:
+        ``"target"`` (default, as in the report's experiments) or ``"measured"``:
+        the angles the geometry (A, B, F) is built from. ``F_dot`` always uses
+        the planned steering rate.
+    anti_windup:
+        Conditional integration as described above (default). ``False`` integrates
+        regardless of saturation (for comparison only).
+    """
+
+    def __init__(
+        self,
+        vehicle: VehicleSpec,
+        dt: float,
+        *,
+        gains: ForceGains | None = None,
+        steering: str = "target",
+        anti_windup: bool = True,
+        integer: bool = False,
+        record: bool = False,
+    ) -> None:
+        super().__init__(vehicle, dt, integer=integer, record=record)
+        self.anti_windup = bool(anti_windup)
+        gains = ForceGains() if gains is None else gains
+        if not isinstance(gains, ForceGains):
+            raise ValueError(f"gains must be a ForceGains, got {type(gains).__name__}")
+        if gains.alpha * self.dt > 1.0:
+            raise ValueError(f"gains.alpha * dt must be <= 1, got {gains.alpha} * {self.dt}")
+        if steering not in ("target", "measured"):
+            raise ValueError(f"steering must be 'target' or 'measured', got {steering!r}")
+        self.gains = gains
+        self.steering = steering
+        _, self.all_pairs = pair_constraint_rows(self.positions, np.zeros(self.n_wheels))
+        self.all_pairs = tuple(self.all_pairs)
+        self._pair_index = {p: k for k, p in enumerate(self.all_pairs)}
+        self._cache_key: bytes | None = None
+        self._cache: _Geometry | None = None
+
+    def _new_state(self) -> _ForceState:
+        n, p = self.n_wheels, len(self.all_pairs)
+        return _ForceState(
+            n_pairs=p,
+            e_pairs=np.zeros(p),
+            v_sp=np.zeros(n),
+            d_sp=np.zeros(n),
+            saturated=np.zeros(n, dtype=np.int64),
+            driver=IntegerMotorDriver(
+                self.vehicle, self.dt, alpha=self.gains.alpha, anti_windup=self.anti_windup
+            )
+            if self.integer
+            else None,
+        )
+
+    # ------------------------------------------------------------ geometry
+    def geometry(self, steering: np.ndarray, steering_rate: np.ndarray) -> _Geometry:
+        """A, B, F, F_dot and every pair's row at the given steering (cached for repeats)."""
+        steering = np.asarray(steering, dtype=np.float64)
+        steering_rate = np.asarray(steering_rate, dtype=np.float64)
+        key = steering.tobytes() + steering_rate.tobytes()
+        if key == self._cache_key and self._cache is not None:
+            return self._cache
+        if np.any(steering_rate != 0.0):
+            rate = decomposition_rate(self.positions, steering, steering_rate)
+            cs, dec, f_dot, b_dot = rate.constraints, rate.decomposition, rate.F_dot, rate.B_dot
+        else:
+            cs = constraint_matrix(self.positions, steering)
+            dec = decompose(cs.A)
+            f_dot, b_dot = np.zeros_like(dec.F), np.zeros_like(dec.B)
+        raw, _ = pair_constraint_rows(self.positions, steering)
+        norms = np.linalg.norm(raw, axis=1)
+        nonempty = norms >= DEFAULT_TOL
+        rows = np.where(nonempty[:, None], raw / np.where(nonempty, norms, 1.0)[:, None], 0.0)
+        selected = np.array([self._pair_index[p] for p in cs.pairs], dtype=np.int64)
+        geo = _Geometry(
+            A=np.asarray(cs.A), B=np.asarray(dec.B), F=np.asarray(dec.F), F_dot=np.asarray(f_dot), B_dot=np.asarray(b_dot),
+            rows=rows, nonempty=nonempty, selected=selected, pairs=tuple(cs.pairs),
+        )  # fmt: skip
+        self._cache_key, self._cache = key, geo
+        return geo
+
+    # ---------------------------------------------------------------- step
+    def _step(self, st: _ForceState, o: Observation) -> tuple[np.ndarray, Signals]:
+        g = self.gains
+        dt = self.dt
+        t = st.k * dt
+        st.k += 1
+        theta = o.plan_steering if self.steering == "target" else o.steering_measured
+        geo = self.geometry(theta, o.plan_steering_rate)
+        A, B, F, sel = geo.A, geo.B, geo.F, geo.selected
+        s = st.saturated if self.anti_windup else np.zeros(self.n_wheels, dtype=np.int64)  # last step's
+        saturating = bool(np.any(s))
+        md = st.driver
+
+        q_dot_goal = o.plan_velocity.astype(np.float64)
+        v_goal = B @ q_dot_goal  # Eq. 52
+        stopping = bool(np.max(np.abs(F @ v_goal), initial=0.0) < g.stop_speed)
+
+        # constraint errors of every pair (Eqs. 48, 53)
+        if md is None:
+            q_dot = o.encoder_velocity.astype(np.float64)
+            e_prev = np.where(geo.nonempty, st.e_pairs, 0.0)
+            e_dot_pairs = geo.rows @ q_dot
+            if stopping:
+                e_dot_pairs = e_dot_pairs - g.alpha * e_prev
+            de = e_dot_pairs * dt
+            if saturating and sel.size:
+                push = (s @ (-g.k2 * A.T)) * de[sel] > 0.0
+                de[sel[push]] = 0.0
+            st.e_pairs = e_prev + de
+            e_dot_pairs = de / dt
+        else:
+            force_sign = np.zeros((self.n_wheels, st.n_pairs))
+            force_sign[:, sel] = -g.k2 * A.T
+            md.set_constraints(md.pair_coefficients(geo.rows), decay=stopping, force_gain_sign=force_sign)
+            e_prev = md.constraint_error_m()
+            vel = md.sense(md.encoder_clicks(o.encoder_distance))
+            q_dot = vel * md.metres_per_click / dt
+            st.e_pairs = md.constraint_error_m()
+            e_dot_pairs = (st.e_pairs - e_prev) / dt
+        e = st.e_pairs[sel]
+        e_dot = e_dot_pairs[sel]
+
+        # pseudovelocity and its cumulative error (Eqs. 20, 50), carried through basis changes
+        v = B @ q_dot
+        m = B.shape[0]
+        eps = B @ (st.F_prev @ st.eps) if st.F_prev is not None and st.eps.size else np.zeros(m)
+        deps = (v_goal - v) * dt
+        if saturating and m:
+            push = (s @ (g.keps * F)) * deps > 0.0
+            deps = np.where(push, 0.0, deps)
+        st.eps = eps + deps
+        st.F_prev = F
+
+        # forces, motion, decoupling (Eqs. 49, 51, 43)
+        u1 = -(g.k1 * e_dot + g.k2 * e)
+        v_goal_dot = B @ o.plan_acceleration + geo.B_dot @ q_dot_goal  # d(B q_dot_G)/dt
+        u2 = v_goal_dot + g.kv * (v_goal - v) + g.keps * st.eps
+        tau_fdot = geo.F_dot @ v
+        tau = A.T @ u1 + F @ u2 + tau_fdot
+
+        # the Motor Driver's setpoints, integrated from rest (anti-windup: hold while pushing)
+        v_sp_prev = st.v_sp
+        st.v_sp = np.where(s * tau > 0.0, v_sp_prev, v_sp_prev + tau * dt)
+        if md is None:
+            d_sp = st.d_sp + 0.5 * (v_sp_prev + st.v_sp) * dt
+            hold = s * (st.v_sp - q_dot) > 0.0
+            st.d_sp = np.where(hold, st.d_sp + q_dot * dt, d_sp)
+            cmd, torque, sat = self._float_torque(st.v_sp, st.d_sp, tau, o)
+            action = self._action(torque)
+            d_sp_sig = st.d_sp.copy()
+        else:
+            cmd, torque, sat, action = self._integer_torque(md, md.velocity_counts(st.v_sp))
+            d_sp_sig = np.full(self.n_wheels, np.nan)
+        st.saturated = sat
+        sig = Signals(
+            t=t, u1=u1, u2=u2, e=e.copy(), e_dot=e_dot, eps=st.eps.copy(), v=v, v_goal=v_goal,
+            tau=tau, tau_fdot=tau_fdot, torque=torque, torque_command=cmd, v_sp=st.v_sp.copy(),
+            d_sp=d_sp_sig, saturated=sat, pairs=geo.pairs, stopping=stopping, e_pairs=st.e_pairs.copy(),
+        )  # fmt: skip
+        return action, sig
