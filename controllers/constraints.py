@@ -104,10 +104,11 @@ norm r has a normalised direction good to about 1e-16 / r: 1e-6 keeps that
 below 1e-10, and is far below steering resolution (HERMIES: 1024 values per
 90 deg, 1.5e-3 rad)."""
 
-DEFAULT_RTOL: float = 1e-8
+DEFAULT_RTOL: float = 1e-6
 """Relative rank tolerance on the pivoted-QR diagonal of the normalised rows:
 above the 1e-10 direction noise that ``DEFAULT_TOL`` allows, and it bounds the
-condition number of the selected ``A`` by about 1e8."""
+condition number of the selected ``A`` by about 1e6 (a constraint closer than that
+to dependence on the others is physically meaningless: it is treated as dependent)."""
 
 MIN_SEPARATION: float = 1e-9
 """Smallest allowed distance between two wheels (m)."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from itertools import combinations
 
+import os
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, assume, given, settings
@@ -26,7 +27,7 @@ C, D = 0.6, 0.4  # half wheelbase, half track of the four-wheel layout (Fig. 1)
 FOUR = np.array([[C, -D], [C, D], [-C, -D], [-C, D]])  # 1 FR, 2 FL, 3 RR, 4 RL
 
 FAST = settings(
-    max_examples=120,
+    max_examples=int(os.environ.get("HERMIES_HYPOTHESIS_EXAMPLES", "120")),
     deadline=None,
     database=None,
     suppress_health_check=[HealthCheck.too_slow],
