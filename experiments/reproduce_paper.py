@@ -74,6 +74,17 @@ def summary_lines(results: list[CaseResult]) -> list[str]:
     return lines
 
 
+#: Window of the moving mean drawn over the raw (encoder-click-noisy) signals of Figs. 4 and 5, s.
+SMOOTH_S = 0.25
+
+
+def smooth(y: np.ndarray, dt: float = 0.01) -> np.ndarray:
+    """Centred moving mean over :data:`SMOOTH_S` (the raw signal is drawn underneath)."""
+    n = max(1, round(SMOOTH_S / dt))
+    y = np.nan_to_num(np.asarray(y, dtype=float))
+    return np.convolve(y, np.ones(n) / n, mode="same")
+
+
 def make_figures(results: list[CaseResult], out: Path) -> list[Path]:
     import matplotlib
 
@@ -115,8 +126,12 @@ def make_figures(results: list[CaseResult], out: Path) -> list[Path]:
     u1 = np.array([s.u1[0] if len(s.u1) else np.nan for s in sig])
     u2 = np.array([s.u2[0] if len(s.u2) else np.nan for s in sig])
     fig, ax = plt.subplots(figsize=(7, 4))
-    ax.plot(t, u1, label="u1 (constraint force channel)")
-    ax.plot(t, u2, label="u2 (pseudovelocity channel)")
+    for y, name, color in (
+        (u1, "u1 (constraint force channel)", "C0"),
+        (u2, "u2 (pseudovelocity channel)", "C1"),
+    ):
+        ax.plot(t, y, color=color, lw=0.4, alpha=0.35)
+        ax.plot(t, smooth(y), color=color, lw=1.6, label=f"{name}, {SMOOTH_S:.2f} s mean")
     ax.set_xlabel("time (s)")
     ax.set_ylabel("m/s^2")
     ax.set_title("Fig. 4: control signals u1, u2, case 3 (simulated)")
@@ -128,8 +143,12 @@ def make_figures(results: list[CaseResult], out: Path) -> list[Path]:
     paths.append(p)
     torque = np.array([s.torque for s in sig])
     fig, ax = plt.subplots(figsize=(7, 4))
-    ax.plot(t, torque[:, 0], label="tau_R (wheel 1, right)")
-    ax.plot(t, torque[:, 1], label="tau_L (wheel 2, left)")
+    for y, name, color in (
+        (torque[:, 0], "tau_R (wheel 1, right)", "C0"),
+        (torque[:, 1], "tau_L (wheel 2, left)", "C1"),
+    ):
+        ax.plot(t, y, color=color, lw=0.4, alpha=0.35)
+        ax.plot(t, smooth(y), color=color, lw=1.6, label=f"{name}, {SMOOTH_S:.2f} s mean")
     ax.axhline(0, color="k", lw=0.6)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("motor torque (N m)")
