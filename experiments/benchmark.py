@@ -1,15 +1,30 @@
-"""Steps per second of every registered environment against a Gymnasium reference env.
+"""Steps per second of every registered environment, of the native vector env, and of PPO training.
 
-    python -m experiments.benchmark [--seconds 3] [--json FILE]
+    python -m experiments.benchmark [--seconds 3] [--json FILE] [--vector-env HermiesRandom-v0]
+        [--num-envs 1 16 64 256] [--async-max 16] [--ppo-envs 16] [--ppo-steps 128] [--skip-ppo]
 
-Random actions, one process, one core. The reference is MuJoCo ``HalfCheetah-v5``
-when mujoco is installed, else ``Pendulum-v1``. The ratio (our
-``HermiesRotate-v0`` over the reference) is printed last.
+All in one run, random actions, every figure measured over about ``--seconds``
+of wall time after a warm-up:
+
+1. every registered env, one process, one core, against a Gymnasium reference
+   env (MuJoCo ``HalfCheetah-v5`` when mujoco is installed, else ``Pendulum-v1``);
+2. vehicle-steps per second of the native vector env
+   (``gym.make_vec(..., vectorization_mode="vector_entry_point")``, one process,
+   one core) at each ``--num-envs`` M, against Gymnasium's ``SyncVectorEnv`` and
+   ``AsyncVectorEnv`` over the single env and against the single env itself.
+   ``AsyncVectorEnv`` starts one process per sub-env, so it is only measured up
+   to ``--async-max`` sub-envs;
+3. PPO's end-to-end training steps per second (rollouts and updates,
+   ``torch`` on one thread) on the native vector env against SB3's
+   ``SubprocVecEnv``, ``--ppo-envs`` sub-envs each.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import tempfile
 import time
 from pathlib import Path
 
@@ -17,7 +32,6 @@ import gymnasium as gym
 import numpy as np
 
 import hermies_env
-from experiments._io import write_json_atomic
 
 
 def steps_per_second(env: gym.Env, seconds: float, seed: int = 0) -> float:
@@ -40,11 +54,52 @@ def steps_per_second(env: gym.Env, seconds: float, seed: int = 0) -> float:
             return n / elapsed
 
 
+def vehicle_steps_per_second(venv: gym.vector.VectorEnv, seconds: float, seed: int = 0) -> float:
+    """Random-action sub-env steps per second of a vector env (autoreset), after a warm-up."""
+    venv.action_space.seed(seed)
+    venv.reset(seed=seed)
+    for _ in range(20):
+        venv.step(venv.action_space.sample())
+    n, t0 = 0, time.perf_counter()
+    while True:
+        for _ in range(10):
+            venv.step(venv.action_space.sample())
+        n += 10 * venv.num_envs
+        elapsed = time.perf_counter() - t0
+        if elapsed >= seconds:
+            return n / elapsed
+
+
+def ppo_steps_per_second(vec_env, seconds: float, n_steps: int) -> float:
+    """PPO's environment steps per second, rollouts and updates together, over whole iterations."""
+    from stable_baselines3 import PPO
+
+    rollout = n_steps * vec_env.num_envs
+    model = PPO(
+        "MlpPolicy", vec_env, n_steps=n_steps, batch_size=min(256, rollout), n_epochs=4, seed=0, device="cpu"
+    )
+    model.learn(rollout)  # warm-up: one iteration
+    start, t0 = model.num_timesteps, time.perf_counter()
+    while True:
+        model.learn(rollout, reset_num_timesteps=False)
+        elapsed = time.perf_counter() - t0
+        if elapsed >= seconds:
+            return (model.num_timesteps - start) / elapsed
+
+
 def reference_env() -> tuple[str, gym.Env]:
     try:
         return "HalfCheetah-v5", gym.make("HalfCheetah-v5")
     except Exception:  # mujoco missing or broken
         return "Pendulum-v1", gym.make("Pendulum-v1")
+
+
+def write_json_atomic(path: Path, data: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        json.dump(data, f, indent=2)
+    os.replace(tmp, path)
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -53,8 +108,21 @@ def main(argv: list[str] | None = None) -> dict:
     )
     parser.add_argument("--seconds", type=float, default=3.0, help="wall time per measurement")
     parser.add_argument("--json", type=Path, default=None, help="write the figures here")
+    parser.add_argument(
+        "--vector-env", default="HermiesRandom-v0", choices=hermies_env.ENV_IDS, help="env of parts 2 and 3"
+    )
+    parser.add_argument("--num-envs", type=int, nargs="+", default=[1, 16, 64, 256], help="vector sizes M")
+    parser.add_argument(
+        "--async-max", type=int, default=16, help="largest M for AsyncVectorEnv (a process each)"
+    )
+    parser.add_argument("--ppo-envs", type=int, default=16, help="sub-envs of the PPO comparison")
+    parser.add_argument("--ppo-steps", type=int, default=128, help="PPO n_steps (per sub-env and rollout)")
+    parser.add_argument("--skip-ppo", action="store_true", help="skip part 3")
     args = parser.parse_args(argv)
+    if min(args.num_envs) < 1 or args.ppo_envs < 1 or args.ppo_steps < 2:
+        parser.error("--num-envs and --ppo-envs must be >= 1, --ppo-steps >= 2")
 
+    # 1. single envs
     results: dict[str, float] = {}
     for env_id in hermies_env.ENV_IDS:
         env = gym.make(f"hermies_env:{env_id}")
@@ -63,11 +131,60 @@ def main(argv: list[str] | None = None) -> dict:
     ref_id, ref = reference_env()
     ref_sps = steps_per_second(ref, args.seconds)
     print(f"{ref_id:24s} {ref_sps:10.0f} steps/s  (reference)")
-    out = {"envs": results, "reference": {"id": ref_id, "steps_per_s": ref_sps}}
+    print(f"HermiesRotate-v0 / {ref_id} = {results['HermiesRotate-v0'] / ref_sps:.2f}x")
+    out: dict = {"envs": results, "reference": {"id": ref_id, "steps_per_s": ref_sps}}
+
+    # 2. vector envs
+    vid = f"hermies_env:{args.vector_env}"
+    single = results[args.vector_env]
+    print(f"\n{args.vector_env}: vehicle-steps/s (one process unless async)")
+    print(f"{'M':>5s} {'native':>9s} {'sync':>9s} {'async':>9s}   native / single, sync, async")
+    rows = []
+    for m in args.num_envs:
+        row: dict = {"num_envs": m}
+        for mode in ("vector_entry_point", "sync", "async"):
+            name = "native" if mode == "vector_entry_point" else mode
+            if mode == "async" and m > args.async_max:
+                row[name] = None
+                continue
+            venv = gym.make_vec(vid, num_envs=m, vectorization_mode=mode)
+            try:
+                row[name] = vehicle_steps_per_second(venv, args.seconds)
+            finally:
+                venv.close()
+        ratios = [row["native"] / x if x else float("nan") for x in (single, row["sync"], row["async"])]
+        row.update(speedup_vs_single=ratios[0], speedup_vs_sync=ratios[1], speedup_vs_async=ratios[2])
+        rows.append(row)
+        cells = " ".join(
+            f"{row[k]:9.0f}" if row[k] is not None else f"{'-':>9s}" for k in ("native", "sync", "async")
+        )
+        print(f"{m:5d} {cells}   " + ", ".join(f"{r:5.1f}x" if r == r else "   - " for r in ratios))
+    out["vector"] = {"env_id": args.vector_env, "single_steps_per_s": single, "rows": rows}
+
+    # 3. PPO end to end
+    if not args.skip_ppo:
+        import torch
+
+        from hermies_env.vector import make_vec_env
+
+        torch.set_num_threads(1)
+        ppo: dict = {"env_id": args.vector_env, "n_envs": args.ppo_envs, "n_steps": args.ppo_steps}
+        for name, kw in (("native", {"native": True}), ("subproc", {"native": False, "subprocess": True})):
+            vec_env = make_vec_env(args.vector_env, n_envs=args.ppo_envs, seed=0, **kw)
+            try:
+                ppo[name] = ppo_steps_per_second(vec_env, args.seconds, args.ppo_steps)
+            finally:
+                vec_env.close()
+        ppo["speedup"] = ppo["native"] / ppo["subproc"]
+        print(
+            f"\nPPO {args.vector_env}, {args.ppo_envs} envs: native {ppo['native']:.0f} steps/s, "
+            f"SubprocVecEnv {ppo['subproc']:.0f} steps/s ({ppo['speedup']:.1f}x; torch on 1 thread, "
+            f"{os.cpu_count()} cores)"
+        )
+        out["ppo"] = ppo
+
     if args.json is not None:
         write_json_atomic(args.json, out)
-    ratio = results["HermiesRotate-v0"] / ref_sps
-    print(f"HermiesRotate-v0 / {ref_id} = {ratio:.2f}x")
     return out
 
 

@@ -34,9 +34,16 @@ MAX_EPISODE_STEPS = 10_000
 
 ENV_IDS = ("HermiesRotate-v0", "HermiesTranslate-v0", "HermiesRandom-v0")
 
-for _id, _cls in zip(ENV_IDS, ("HermiesRotateEnv", "HermiesTranslateEnv", "HermiesRandomEnv")):
+# ``gym.make_vec(id, num_envs=M, vectorization_mode="vector_entry_point")`` steps M vehicles in one
+# Pymunk space (hermies_env.vector).
+for _id, _cls in zip(ENV_IDS, ("HermiesRotate", "HermiesTranslate", "HermiesRandom"), strict=True):
     if _id not in registry:
-        register(id=_id, entry_point=f"hermies_env.env:{_cls}", max_episode_steps=MAX_EPISODE_STEPS)
+        register(
+            id=_id,
+            entry_point=f"hermies_env.env:{_cls}Env",
+            vector_entry_point=f"hermies_env.vector:{_cls}VectorEnv",
+            max_episode_steps=MAX_EPISODE_STEPS,
+        )
 
 __all__ = [
     "ENV_IDS",
