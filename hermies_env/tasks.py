@@ -157,20 +157,20 @@ def wheel_velocities(positions: np.ndarray, twist: np.ndarray) -> np.ndarray:
 
 def _integrate_pose(twists: np.ndarray, dt: float) -> np.ndarray:
     """Integrate body twists held over each interval (exact SE(2) arcs)."""
-    T = len(twists)
-    pose = np.zeros((T + 1, 3))
-    for k in range(T):
-        vx, vy, w = twists[k]
-        x, y, yaw = pose[k]
-        th = w * dt
-        if abs(th) < 1e-12:
-            dx, dy = vx * dt, vy * dt
-        else:
-            sa, ca = math.sin(th), math.cos(th)
-            dx = (sa * vx - (1 - ca) * vy) / w
-            dy = ((1 - ca) * vx + sa * vy) / w
-        c, s = math.cos(yaw), math.sin(yaw)
-        pose[k + 1] = (x + c * dx - s * dy, y + s * dx + c * dy, yaw + th)
+    vx, vy, w = twists[:, 0], twists[:, 1], twists[:, 2]
+    th = w * dt
+    small = np.abs(th) < 1e-12
+    safe_w = np.where(small, 1.0, w)
+    sa, ca = np.sin(th), np.cos(th)
+    # body-frame displacement over each interval: an arc, or a line when w = 0
+    dx = np.where(small, vx * dt, (sa * vx - (1 - ca) * vy) / safe_w)
+    dy = np.where(small, vy * dt, ((1 - ca) * vx + sa * vy) / safe_w)
+    pose = np.zeros((len(twists) + 1, 3))
+    pose[1:, 2] = np.cumsum(th)
+    yaw = pose[:-1, 2]
+    c, s = np.cos(yaw), np.sin(yaw)
+    pose[1:, 0] = np.cumsum(c * dx - s * dy)
+    pose[1:, 1] = np.cumsum(s * dx + c * dy)
     return pose
 
 
@@ -240,19 +240,20 @@ def from_segments(
     rate = vehicle.steering.rate_limit
     v = np.zeros(n)
     th = np.zeros(n) if initial_steering is None else np.asarray(initial_steering, dtype=float)
-    vel_rows, steer_rows = [v.copy()], [th.copy()]
+    vel_rows, steer_rows = [v[None, :]], [th[None, :]]
     for seg in segments:
         target_v = np.asarray(seg.speeds)
         target_th = np.asarray(seg.steering)
         dv = np.abs(target_v - v)
         a = accel * dv / dv.max() if dv.max() > 0 else np.full(n, accel)
-        steps = round(seg.duration / dt)
-        for _ in range(steps):
-            v = v + np.clip(target_v - v, -a * dt, a * dt)
-            th = th + np.clip(target_th - th, -rate * dt, rate * dt)
-            vel_rows.append(v.copy())
-            steer_rows.append(th.copy())
-    return _finish(vehicle, np.array(vel_rows), np.array(steer_rows), dt, kind, icr, tuple(segments))
+        k = np.arange(1, round(seg.duration / dt) + 1)[:, None]
+        # rate-limited approach to the segment's targets, tick by tick
+        vel = v + np.clip(target_v - v, -a * dt * k, a * dt * k)
+        steer = th + np.clip(target_th - th, -rate * dt * k, rate * dt * k)
+        vel_rows.append(vel)
+        steer_rows.append(steer)
+        v, th = vel[-1], steer[-1]
+    return _finish(vehicle, np.vstack(vel_rows), np.vstack(steer_rows), dt, kind, icr, tuple(segments))
 
 
 def _hold_time(distance: float, speed: float, accel: float) -> tuple[float, float]:
