@@ -91,12 +91,16 @@ def run_case(
     case: Case,
     vehicle: VehicleSpec | str = "hermies_iii",
     record: bool = True,
+    integer: bool = False,
     **env_kwargs: Any,
 ) -> CaseResult:
-    """Run one case with the report's controller (force control on or off)."""
+    """Run one case with the report's controller (force control on or off).
+
+    ``integer`` runs the controller's Motor Driver as the robot's int32 loop.
+    """
     env = make_case_env(case, vehicle, **env_kwargs)
     cls = ForcePositionController if case.force_control else IndependentWheelController
-    policy = cls.from_env(env, record=record)
+    policy = cls.from_env(env, record=record, integer=integer)
     episode = run_episode(policy, env, seed=0, record=record)
     plan = env.unwrapped.plan
     return CaseResult(

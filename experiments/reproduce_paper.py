@@ -200,6 +200,9 @@ def main(argv: list[str] | None = None) -> list[CaseResult]:
     )
     parser.add_argument("--out", type=Path, default=Path("results/paper"), help="output directory")
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    parser.add_argument(
+        "--integer", action="store_true", help="run the Motor Driver as the robot's int32 loop"
+    )
     args = parser.parse_args(argv)
     try:
         from tqdm import tqdm
@@ -210,7 +213,7 @@ def main(argv: list[str] | None = None) -> list[CaseResult]:
     results = []
     bar = tqdm(TABLE3, desc="Table 3", unit="case") if tqdm else TABLE3
     for case in bar:
-        results.append(run_case(case))
+        results.append(run_case(case, integer=args.integer))
     print()
     print_table(results)
     print()
