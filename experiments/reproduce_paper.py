@@ -125,40 +125,35 @@ def make_figures(results: list[CaseResult], out: Path) -> list[Path]:
     t = np.array([s.t for s in sig])
     u1 = np.array([s.u1[0] if len(s.u1) else np.nan for s in sig])
     u2 = np.array([s.u2[0] if len(s.u2) else np.nan for s in sig])
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for y, name, color in (
-        (u1, "u1 (constraint force channel)", "C0"),
-        (u2, "u2 (pseudovelocity channel)", "C1"),
-    ):
-        ax.plot(t, y, color=color, lw=0.4, alpha=0.35)
-        ax.plot(t, smooth(y), color=color, lw=1.6, label=f"{name}, {SMOOTH_S:.2f} s mean")
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("m/s^2")
-    ax.set_title("Fig. 4: control signals u1, u2, case 3 (simulated)")
-    ax.legend(fontsize=8)
-    ax.grid(True, lw=0.3)
-    p = out / "fig4_u1_u2_case3.png"
-    save_figure_atomic(fig, p, dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    paths.append(p)
     torque = np.array([s.torque for s in sig])
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for y, name, color in (
-        (torque[:, 0], "tau_R (wheel 1, right)", "C0"),
-        (torque[:, 1], "tau_L (wheel 2, left)", "C1"),
+    for fig_name, title, unit, curves in (
+        (
+            "fig4_u1_u2_case3.png",
+            "Fig. 4: control signals u1, u2, case 3 (simulated)",
+            "m/s^2",
+            ((u1, "u1 (constraint force channel)"), (u2, "u2 (pseudovelocity channel)")),
+        ),
+        (
+            "fig5_torques_case3.png",
+            "Fig. 5: torques, case 3 (simulated)",
+            "motor torque (N m)",
+            ((torque[:, 0], "tau_R (wheel 1, right)"), (torque[:, 1], "tau_L (wheel 2, left)")),
+        ),
     ):
-        ax.plot(t, y, color=color, lw=0.4, alpha=0.35)
-        ax.plot(t, smooth(y), color=color, lw=1.6, label=f"{name}, {SMOOTH_S:.2f} s mean")
-    ax.axhline(0, color="k", lw=0.6)
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("motor torque (N m)")
-    ax.set_title("Fig. 5: torques, case 3 (simulated)")
-    ax.legend(fontsize=8)
-    ax.grid(True, lw=0.3)
-    p = out / "fig5_torques_case3.png"
-    save_figure_atomic(fig, p, dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    paths.append(p)
+        fig, ax = plt.subplots(figsize=(7, 4))
+        for j, (y, name) in enumerate(curves):
+            ax.plot(t, y, color=f"C{j}", lw=0.4, alpha=0.35)
+            ax.plot(t, smooth(y), color=f"C{j}", lw=1.6, label=f"{name}, {SMOOTH_S:.2f} s mean")
+        ax.axhline(0, color="k", lw=0.6)
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel(unit)
+        ax.set_title(title)
+        ax.legend(fontsize=8)
+        ax.grid(True, lw=0.3)
+        p = out / fig_name
+        save_figure_atomic(fig, p, dpi=120, bbox_inches="tight")
+        plt.close(fig)
+        paths.append(p)
     # top-down: planned vs actual path, cases 1 and 3
     fig, axes = plt.subplots(1, 2, figsize=(11, 5.5))
     for ax, num in zip(axes, (1, 3)):
