@@ -1,0 +1,342 @@
+"""Every setting of the learning experiments in one place: PPO hyperparameters, seeds, budgets.
+
+The hyperparameters are written as rl-baselines3-zoo writes ``hyperparams/ppo.yml``
+(one entry per env id, the same keys: ``n_envs``, ``n_timesteps``, ``policy``,
+``normalize``, ``n_steps``, ``batch_size``, ``learning_rate: lin_3e-4``,
+``policy_kwargs``, ``env_wrapper``, ...), as Python dicts, one table per
+variant::
+
+    PPO_HYPERPARAMS["residual-force"]["HermiesRandom-v0"]["n_timesteps"]
+
+Zoo users override a value with ``--hyperparams learning_rate:1e-4`` here too
+(``python -m experiments.train``).
+
+Variants
+--------
+``pure``
+    The policy outputs the wheel torque commands (fractions of the limit).
+``residual-independent``, ``residual-force``
+    The policy outputs a correction, bounded to +-0.2 of the torque range, to
+    the independent-wheel or the force/position controller
+    (:class:`agents.residual.ResidualWrapper`, the zoo's ``env_wrapper`` entry).
+    Both start exactly at their base controller: the policy's action layer is
+    zeroed at the start (mean correction 0) and ``log_std_init=-2.5`` gives
+    exploration noise of std 0.08 (1.6 % of the torque limit after the 0.2 scale).
+
+Budget of the comparison (``python -m experiments.compare``, 2 h on 2 cores)
+---------------------------------------------------------------------------
+``n_timesteps`` of each variant's ``HermiesRandom-v0`` entry; why these numbers, with
+the throughput measured by ``python -m experiments.compare --seeds 1``, is
+:data:`BUDGET_NOTE` (also written into ``comparison.md``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+__all__ = [
+    "BUDGET_NOTE",
+    "ENV_IDS",
+    "PPO_HYPERPARAMS",
+    "VARIANTS",
+    "TrainConfig",
+    "hyperparams_for",
+    "residual_spec",
+    "train_env_seed",
+]
+
+Variant = Literal["pure", "residual-independent", "residual-force"]
+VecKind = Literal["native", "dummy", "subproc"]
+
+VARIANTS: tuple[str, ...] = ("pure", "residual-independent", "residual-force")
+ENV_IDS: tuple[str, ...] = ("HermiesRotate-v0", "HermiesTranslate-v0", "HermiesRandom-v0")
+
+# ---------------------------------------------------------------------------- seeds
+#: Training run ``S`` seeds sub-env ``i`` with ``S * TRAIN_SEED_STRIDE + block + i``
+#: (``block`` moves on at every resume); every training seed is below this bound.
+TRAIN_SEED_STRIDE = 1_000
+MAX_TRAIN_SEED = 999
+#: Seeds of the evaluation during training (validation), never used in training.
+VALIDATION_SEED_BASE = 1_000_000
+#: Seeds of the comparison's held-out and stress sets (test), never used in training or validation.
+HELD_OUT_SEED_BASE = 2_000_000
+STRESS_SEED_BASE = 3_000_000
+
+
+def train_env_seed(seed: int, n_envs: int, resume_index: int = 0) -> int:
+    """The seed of sub-env 0 of training run ``seed`` (sub-env ``i`` gets this ``+ i``).
+
+    Each resume starts a fresh block of ``n_envs`` seeds, so a resumed run does not
+    replay the episodes it started with. Raises ``ValueError`` if the blocks would
+    leave the run's range ``[seed * 1000, seed * 1000 + 999]``.
+    """
+    if not 0 <= seed <= MAX_TRAIN_SEED:
+        raise ValueError(
+            f"seed must lie in [0, {MAX_TRAIN_SEED}] (training seeds stay below the held-out seeds), got {seed}"
+        )
+    first = resume_index * n_envs
+    if first + n_envs > TRAIN_SEED_STRIDE:
+        raise ValueError(
+            f"too many resumes ({resume_index}) for {n_envs} envs: the run's seed block is exhausted"
+        )
+    return seed * TRAIN_SEED_STRIDE + first
+
+
+# ------------------------------------------------------------------ hyperparameters
+#: Shared by all variants (the zoo's YAML anchor). Control runs at 100 Hz and the reward
+#: penalises cumulative encoder errors, which persist for the rest of the episode once
+#: made; gamma = 0.999 (a 10 s horizon, episodes last 10-40 s) counts them. With the
+#: zoo's gamma = 0.99 (1 s) the residual-independent policy's validation reward fell
+#: steadily from its base controller's -119.5 to -130.5 in 250k steps (seed 0); with
+#: 0.999 (and gae_lambda 0.98) it stayed within -118.3 .. -120.6 over 100k steps.
+_COMMON: dict[str, Any] = {
+    "n_envs": 8,
+    "policy": "MlpPolicy",
+    "normalize": {"norm_obs": True, "norm_reward": True, "clip_obs": 10.0, "gamma": 0.999},
+    "n_steps": 512,
+    "batch_size": 256,
+    "gamma": 0.999,
+    "gae_lambda": 0.98,
+    "n_epochs": 10,
+    "ent_coef": 0.0,
+    "vf_coef": 0.5,
+    "max_grad_norm": 0.5,
+    "clip_range": 0.2,
+    "learning_rate": "lin_3e-4",
+}
+
+#: The pure policy: white Gaussian exploration noise of std exp(-3) = 0.05 of the torque
+#: limit: the useful torques are a few percent of the limit (a constant 0.1 already
+#: overshoots a 10 deg rotation five times). What was tried (seed 0, validation reward
+#: of the 5 validation episodes, untrained -3441; gamma 0.99 unless stated):
+#:
+#: * white noise, 100k steps: -3460 (flat: the policy learns nothing, the vehicle stays
+#:   put); with this file's gamma 0.999 over the full 400k: -3436 -> -3454, flat;
+#: * gSDE (the zoo's setting for PyBullet robots), noise redrawn every 50 steps:
+#:   400k steps at lr 3e-4: -31852 (worst -42598); 100k at lr 1e-4: -11121; with
+#:   ``n_epochs: 5, target_kl: 0.03``: -6154; with ``gamma: 0.998``: -12169; ``gamma: 0.999``
+#:   and ``target_kl: 0.03``: -13185. Correlated noise changes what the vehicle does,
+#:   but PPO's updates drive it away from the plan (on the 10 deg rotation alone gSDE
+#:   once went from -233 to -89 in 50k steps, then not on the randomised tasks);
+#: * white noise of std 0.14-0.37 (log_std_init -2, -1): no better than the untrained
+#:   policy either (torque noise at 100 Hz averages out in the 800 kg chassis).
+#:
+#: So the default is the setting that does no harm; a pure policy that tracks the
+#: plan needs more than this budget or a different method.
+_PURE: dict[str, Any] = {
+    **_COMMON,
+    "n_timesteps": 400_000,
+    "policy_kwargs": {
+        "log_std_init": -3.0,
+        "ortho_init": True,
+        "activation_fn": "tanh",
+        "net_arch": {"pi": [64, 64], "vf": [64, 64]},
+    },
+}
+
+#: Residual policies start at their base controller (the action layer is zeroed,
+#: :func:`agents.ppo.train`) and explore with white noise of std exp(-2.5) = 0.08
+#: (1.6 % of the torque limit after the 0.2 scale). With gSDE (log_std_init -3, redrawn
+#: every 50 steps) both residual variants fell below their base controller within 30k
+#: steps on the 10 deg rotation (independent -42.0 -> -52.9, force -5.1 -> -6.2).
+_RESIDUAL_POLICY: dict[str, Any] = {
+    "log_std_init": -2.5,
+    "ortho_init": True,
+    "activation_fn": "tanh",
+    "net_arch": {"pi": [64, 64], "vf": [64, 64]},
+}
+
+
+def _residual(base: str, n_timesteps: int) -> dict[str, Any]:
+    return {
+        **_COMMON,
+        "n_timesteps": n_timesteps,
+        "policy_kwargs": dict(_RESIDUAL_POLICY),
+        "env_wrapper": [{"agents.residual.ResidualWrapper": {"base": base, "scale": 0.2}}],
+    }
+
+
+#: ``PPO_HYPERPARAMS[variant][env_id]``: the zoo's ``ppo.yml``, one per variant.
+#: ``n_timesteps`` of ``HermiesRandom-v0`` is the comparison's per-variant budget.
+PPO_HYPERPARAMS: dict[str, dict[str, dict[str, Any]]] = {
+    "pure": {env_id: _PURE for env_id in ENV_IDS},
+    "residual-independent": {env_id: _residual("independent", 250_000) for env_id in ENV_IDS},
+    "residual-force": {env_id: _residual("force", 200_000) for env_id in ENV_IDS},
+}
+
+#: Why the budgets suffice (measured figures; repeated in the README text that
+#: ``experiments.compare`` writes, ``comparison.md``).
+BUDGET_NOTE = """\
+Budget per variant (environment steps per training run; `n_timesteps` in
+`agents/config.py`): **pure 400k, residual-independent 250k, residual-force 200k**
+(rounded up to whole 4,096-step rollouts), 5 seeds each, 8 native sub-envs, one
+process per run, two runs at a time on the 2-core machine.
+
+Measured (seed 0 of each variant at these budgets, `python -m experiments.compare
+--seeds 1`, 2 jobs): end-to-end training throughput, evaluation during training
+included, pure 2,225 env steps/s (180 s per run), residual-independent 1,684
+(151 s), residual-force 473 (425 s: the force/position controller costs about 1.5 ms
+per step on the randomised tasks, whose steering moves continuously). That whole
+1-seed run took 966 s (training 582 s, evaluation 351 s). Five seeds: 5 x 756 s of
+runs, 2 at a time, about 32 min, plus about 20 min of evaluation (the PPO share of
+it grows 5x, the classical share stays): **about 55 min, under half the 2-hour
+budget**, which leaves room for a machine that is also busy with other work.
+
+Why it suffices: the learning curves (`learning_curves.png`, validation reward on
+5 unseen seeds) show no improving trend to extrapolate. pure stays within 43 of
+its untrained -3436 (1.3 %: the vehicle hardly moves); residual-force levels off
+0.45-0.66 below its base controller's -10.07 after 115k steps; residual-independent
+drifts slowly down from its base's -119.5 (-126.5 at 250k). More steps of the same
+method would move them away from the classical controllers, not towards them.
+"""
+
+
+def _parse_value(raw: str) -> Any:
+    import ast
+
+    try:
+        return ast.literal_eval(raw)
+    except (ValueError, SyntaxError):
+        return raw
+
+
+def hyperparams_for(variant: str, env_id: str, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """A copy of the hyperparameters of ``variant`` on ``env_id`` (``hermies_env:`` prefix allowed),
+    with ``overrides`` applied (zoo style: ``policy_kwargs`` entries merge into the dict).
+    """
+    if variant not in PPO_HYPERPARAMS:
+        raise ValueError(f"variant must be one of {list(VARIANTS)}, got {variant!r}")
+    env_id = env_id.split(":")[-1]
+    table = PPO_HYPERPARAMS[variant]
+    if env_id not in table:
+        raise ValueError(f"no hyperparameters for env {env_id!r}; known: {sorted(table)}")
+    hp = _deep_copy(table[env_id])
+    for key, value in (overrides or {}).items():
+        if key not in hp and key not in _ALLOWED_NEW_KEYS:
+            raise ValueError(f"unknown hyperparameter {key!r}; known: {sorted(set(hp) | _ALLOWED_NEW_KEYS)}")
+        if key == "policy_kwargs" and isinstance(value, dict):
+            hp[key] = {**hp.get(key, {}), **value}
+        else:
+            hp[key] = value
+    return hp
+
+
+_ALLOWED_NEW_KEYS = {
+    "target_kl",
+    "use_sde",
+    "sde_sample_freq",
+    "normalize_advantage",
+    "clip_range_vf",
+    "policy_kwargs",
+}
+
+
+def parse_overrides(items: list[str] | tuple[str, ...]) -> dict[str, Any]:
+    """Zoo-style ``KEY:VALUE`` overrides (``learning_rate:1e-4``, ``n_envs:4``) as a dict."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, raw = item.partition(":")
+        if not sep or not key.isidentifier():
+            raise ValueError(f"a hyperparameter override must look like KEY:VALUE, got {item!r}")
+        out[key] = _parse_value(raw)
+    return out
+
+
+def residual_spec(hp: dict[str, Any]) -> dict[str, Any] | None:
+    """The residual wrapper's kwargs (``base``, ``scale``, ...) of a zoo ``env_wrapper`` entry, or None."""
+    for entry in hp.get("env_wrapper") or []:
+        name, kwargs = next(iter(entry.items())) if isinstance(entry, dict) else (entry, {})
+        if name.rsplit(".", 1)[-1] in ("ResidualWrapper", "VecResidual"):
+            return dict(kwargs or {})
+        raise ValueError(f"unsupported env_wrapper {name!r}: only agents.residual.ResidualWrapper")
+    return None
+
+
+def _deep_copy(d: Any) -> Any:
+    if isinstance(d, dict):
+        return {k: _deep_copy(v) for k, v in d.items()}
+    if isinstance(d, list):
+        return [_deep_copy(v) for v in d]
+    return d
+
+
+# ------------------------------------------------------------------- the training run
+@dataclass
+class TrainConfig:
+    """One PPO training run (``python -m experiments.train``)."""
+
+    variant: Variant = "pure"
+    """pure: the policy outputs the wheel torques; residual-independent / residual-force:
+    a bounded correction to that classical controller."""
+    env: str = "HermiesRandom-v0"
+    """A registered env id (``hermies_env`` ids need no prefix)."""
+    timesteps: int | None = None
+    """Environment steps to train for; default: the variant's ``n_timesteps``."""
+    seed: int = 0
+    """Training seed, 0..999: torch, numpy, random, the PPO sampler and the envs (run ``S``'s
+    sub-env ``i`` starts from env seed ``1000 S + i``)."""
+    out: Path | None = None
+    """Model directory; default ``results/train/{variant}/{env}/seed{S}``."""
+    vec: VecKind | None = None
+    """Vector env: native (many vehicles in one Pymunk space, the default when
+    ``hermies_env.vector`` is available), dummy or subproc (SB3's)."""
+    n_envs: int | None = None
+    """Sub-envs; default the hyperparameters' ``n_envs``."""
+    env_kwarg: tuple[str, ...] = ()
+    """Env kwargs as KEY=VALUE Python literals (``angle_deg=10``, ``direction=-1``)."""
+    hyperparams: tuple[str, ...] = ()
+    """Zoo-style overrides KEY:VALUE (``learning_rate:1e-4``, ``n_steps:256``)."""
+    eval_freq: int | None = None
+    """Environment steps between evaluations on the validation seeds (at the next rollout end);
+    default timesteps / 10."""
+    n_eval_episodes: int = 5
+    """Validation episodes per evaluation (seeds 1,000,000 + k, never trained on)."""
+    checkpoint_freq: int | None = None
+    """Environment steps between checkpoints (at the next rollout end, and at the end); default
+    timesteps / 10."""
+    resume: bool = False
+    """Continue from the last checkpoint in ``out`` (a finished run is left as it is)."""
+    progress_bar: bool = True
+    """SB3's progress bar (tqdm + rich)."""
+    torch_threads: int = 1
+    """torch CPU threads (the envs are the bottleneck on 2 cores)."""
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    """Env kwargs as objects (the library's form of ``env_kwarg``; not a CLI flag)."""
+
+    def __post_init__(self) -> None:
+        if self.variant not in VARIANTS:
+            raise ValueError(f"variant must be one of {list(VARIANTS)}, got {self.variant!r}")
+        if self.timesteps is not None and self.timesteps < 1:
+            raise ValueError(f"timesteps must be >= 1, got {self.timesteps}")
+        if not 0 <= self.seed <= MAX_TRAIN_SEED:
+            raise ValueError(f"seed must lie in [0, {MAX_TRAIN_SEED}], got {self.seed}")
+        if self.vec not in (None, "native", "dummy", "subproc"):
+            raise ValueError(f"vec must be native, dummy or subproc, got {self.vec!r}")
+        if self.n_envs is not None and self.n_envs < 1:
+            raise ValueError(f"n_envs must be >= 1, got {self.n_envs}")
+        if self.n_eval_episodes < 0:
+            raise ValueError(f"n_eval_episodes must be >= 0, got {self.n_eval_episodes}")
+        for name in ("eval_freq", "checkpoint_freq"):
+            v = getattr(self, name)
+            if v is not None and v < 1:
+                raise ValueError(f"{name} must be >= 1 step, got {v}")
+        if self.torch_threads < 1:
+            raise ValueError(f"torch_threads must be >= 1, got {self.torch_threads}")
+        for item in self.env_kwarg:
+            key, sep, raw = item.partition("=")
+            if not sep or not key.isidentifier():
+                raise ValueError(f"env_kwarg must look like KEY=VALUE, got {item!r}")
+            self.env_kwargs.setdefault(key, _parse_value(raw))
+        self.env_kwarg = ()
+
+    @property
+    def env_id(self) -> str:
+        """The id without the ``hermies_env:`` prefix."""
+        return self.env.split(":")[-1]
+
+    def model_dir(self) -> Path:
+        if self.out is not None:
+            return Path(self.out)
+        return Path("results") / "train" / self.variant / self.env_id / f"seed{self.seed}"

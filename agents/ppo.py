@@ -1,0 +1,687 @@
+"""PPO on the Hermies envs: training runs with checkpoints and resume, and loading trained models.
+
+:func:`train` runs one :class:`~agents.config.TrainConfig`; its model directory holds
+
+| file | content |
+|---|---|
+| ``model.zip`` | the final SB3 PPO model |
+| ``vecnormalize.pkl`` | its ``VecNormalize`` statistics (load with ``training=False``) |
+| ``config.json`` | variant, env id and kwargs, hyperparameters, seed, timesteps, wall-clock, steps/s |
+| ``checkpoints/`` | ``ppo_{t}_steps.zip``, ``ppo_vecnormalize_{t}_steps.pkl`` and ``state.json`` every ``checkpoint_freq`` steps |
+| ``evaluations.npz`` | SB3 ``EvalCallback`` format (``timesteps``, ``results``, ``ep_lengths``) plus the episode metrics, on fixed validation seeds |
+| ``tensorboard/`` | TensorBoard logs (SB3's ``rollout/``, ``train/`` and this module's ``eval/``) |
+
+:func:`load_policy` turns such a directory into a :class:`TrainedPolicy`, a policy with
+SB3's ``predict`` that normalises observations with the saved statistics and,
+for a residual variant, adds the correction to its own base controller; so
+``python -m experiments.evaluate --policy DIR`` treats it as the classical
+controllers.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import pickle
+import re
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.utils import set_random_seed
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecNormalize
+
+from agents.config import (
+    VALIDATION_SEED_BASE,
+    TrainConfig,
+    hyperparams_for,
+    parse_overrides,
+    residual_spec,
+    train_env_seed,
+)
+from agents.residual import ResidualAction, ResidualWrapper, VecResidual, make_base_controller
+from agents.rollouts import evaluate_batch, make_eval_vec_env, native_available
+
+__all__ = ["LinearSchedule", "TrainResult", "TrainedPolicy", "load_policy", "make_train_env", "train"]
+
+METRICS = (
+    "ratio_error_pct",
+    "rotation_error_pct",
+    "final_position_error_m",
+    "peak_friction_utilization",
+    "rms_torque",
+)
+_CKPT = re.compile(r"ppo_(\d+)_steps\.zip$")
+
+
+# ------------------------------------------------------------------ small helpers
+class LinearSchedule:
+    """The zoo's ``lin_X``: ``X * progress_remaining`` (1 at the start, 0 at the end)."""
+
+    def __init__(self, initial: float) -> None:
+        self.initial = float(initial)
+
+    def __call__(self, progress_remaining: float) -> float:
+        return progress_remaining * self.initial
+
+    def __repr__(self) -> str:
+        return f"lin_{self.initial:g}"
+
+
+def _schedule(value: Any) -> float | LinearSchedule:
+    if isinstance(value, str) and value.startswith("lin_"):
+        return LinearSchedule(float(value[4:]))
+    return float(value)
+
+
+_ACTIVATIONS = {
+    "tanh": torch.nn.Tanh,
+    "relu": torch.nn.ReLU,
+    "elu": torch.nn.ELU,
+    "leaky_relu": torch.nn.LeakyReLU,
+}
+
+
+def _policy_kwargs(raw: dict[str, Any]) -> dict[str, Any]:
+    kw = dict(raw)
+    act = kw.get("activation_fn")
+    if isinstance(act, str):
+        if act not in _ACTIVATIONS:
+            raise ValueError(f"activation_fn must be one of {sorted(_ACTIVATIONS)}, got {act!r}")
+        kw["activation_fn"] = _ACTIVATIONS[act]
+    return kw
+
+
+@contextmanager
+def _atomic(path: Path) -> Iterator[Path]:
+    """A temporary path beside ``path`` that replaces it when the block succeeds."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _write_json(path: Path, data: Any) -> None:
+    with _atomic(path) as tmp:
+        tmp.write_text(json.dumps(data, indent=2, default=_jsonable) + "\n")
+
+
+def _jsonable(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return repr(o)
+
+
+def _vec_kind(requested: str | None) -> str:
+    if requested is None:
+        return "native" if native_available() else "dummy"
+    if requested == "native" and not native_available():
+        raise ValueError(
+            "vec='native' needs hermies_env.vector, which cannot be imported: use dummy or subproc"
+        )
+    return requested
+
+
+# -------------------------------------------------------------------- environments
+def make_train_env(
+    env_id: str,
+    n_envs: int,
+    seed: int,
+    vec: str | None = None,
+    env_kwargs: dict[str, Any] | None = None,
+    residual: dict[str, Any] | None = None,
+) -> VecEnv:
+    """The training ``VecEnv`` (before ``VecNormalize``): ``n_envs`` sub-envs seeded ``seed + i``.
+
+    ``vec``: ``"native"`` (:func:`hermies_env.vector.make_vec_env`; a residual
+    variant is a :class:`~agents.residual.VecResidual` over it), ``"dummy"`` or
+    ``"subproc"`` (SB3's ``make_vec_env``, a ``Monitor`` and, for a residual
+    variant, a :class:`~agents.residual.ResidualWrapper` around each sub-env);
+    ``None``: native when available. ``residual``: the wrapper's kwargs, or None.
+    """
+    kind = _vec_kind(vec)
+    full_id = env_id if ":" in env_id else f"hermies_env:{env_id}"
+    env_kwargs = dict(env_kwargs or {})
+    if kind == "native":
+        from hermies_env.vector import make_vec_env as native_make_vec_env
+
+        venv = native_make_vec_env(full_id, n_envs, seed=seed, native=True, **env_kwargs)
+        return VecResidual(venv, **residual) if residual is not None else venv
+    from stable_baselines3.common.env_util import make_vec_env as sb3_make_vec_env
+
+    return sb3_make_vec_env(
+        full_id,
+        n_envs=n_envs,
+        seed=seed,
+        vec_env_cls=SubprocVecEnv if kind == "subproc" else DummyVecEnv,
+        env_kwargs=env_kwargs,
+        wrapper_class=ResidualWrapper if residual is not None else None,
+        wrapper_kwargs=residual,
+    )
+
+
+# -------------------------------------------------------------------- the policy
+class TrainedPolicy:
+    """A PPO model as a policy with SB3's ``predict``, on the env's own observations.
+
+    ``predict(observation, state=None, episode_start=None, deterministic=True)``
+    takes one observation ``(obs_dim,)`` or a batch ``(n_envs, obs_dim)`` of the
+    env, and returns ``(action, None)``, the torque fractions the env takes. In
+    between: the base controller's action and the learner's observation (residual
+    variants, :class:`~agents.residual.ResidualAction`), the observation
+    normalisation (``normalizer.normalize_obs``, statistics frozen), the model's
+    action (the mean when ``deterministic``), and the residual composition.
+    ``episode_start`` resets the base controller's integrators of those envs;
+    ``reset()`` resets all of them.
+    """
+
+    def __init__(
+        self,
+        model: PPO,
+        normalizer: VecNormalize | None,
+        residual: ResidualAction | None,
+        obs_dim: int,
+    ) -> None:
+        self.model = model
+        self.normalizer = normalizer
+        self.residual = residual
+        self.obs_dim = int(obs_dim)
+
+    def reset(self) -> None:
+        if self.residual is not None:
+            self.residual.controller.reset()
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: np.ndarray | bool | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, None]:
+        obs = np.asarray(observation, dtype=np.float32)
+        single = obs.ndim == 1
+        batch = obs[None, :] if single else obs
+        if batch.ndim != 2 or batch.shape[1] != self.obs_dim:
+            raise ValueError(
+                f"observation must have shape ({self.obs_dim},) or (n_envs, {self.obs_dim}), got {obs.shape}"
+            )
+        if self.residual is not None:
+            base = self.residual.base_action(batch, episode_start)
+            x = self.residual.observation(batch, base)
+        else:
+            x = batch
+        if self.normalizer is not None:
+            x = self.normalizer.normalize_obs(x)
+        out, _ = self.model.predict(x, deterministic=deterministic)
+        if self.residual is not None:
+            action = self.residual.action(base, out)
+        else:
+            action = np.clip(out, -1.0, 1.0).astype(np.float32)
+        return (action[0] if single else action), None
+
+
+def _model_dir(path: str | Path) -> Path:
+    p = Path(path)
+    if p.is_file() and p.name == "model.zip":
+        p = p.parent
+    if not (p / "config.json").is_file() or not (p / "model.zip").is_file():
+        raise ValueError(f"{path} is not a trained model directory (it needs model.zip and config.json)")
+    return p
+
+
+def load_vecnormalize(path: str | Path) -> VecNormalize:
+    """Saved ``VecNormalize`` statistics, frozen for evaluation (``training=False``, rewards raw).
+
+    Unpickled as ``VecNormalize.load`` does, without attaching a venv: only
+    ``normalize_obs`` is used, which needs none.
+    """
+    with open(path, "rb") as f:
+        vn = pickle.load(f)
+    if not isinstance(vn, VecNormalize):
+        raise ValueError(f"{path} does not hold VecNormalize statistics")
+    vn.training = False
+    vn.norm_reward = False
+    return vn
+
+
+def load_policy(path: str | Path, env: gym.Env) -> TrainedPolicy:
+    """The trained model in directory ``path`` (or its ``model.zip``) as a policy for ``env``.
+
+    Raises ``ValueError`` when ``env``'s observations do not fit the model (e.g. a
+    two-wheel model on the four-wheel vehicle).
+    """
+    d = _model_dir(path)
+    cfg = json.loads((d / "config.json").read_text())
+    obs_dim = int(cfg["obs_dim"])
+    shape = env.observation_space.shape
+    if shape != (obs_dim,):
+        raise ValueError(
+            f"the model in {d} was trained on observations of {obs_dim} values "
+            f"({cfg.get('n_wheels', '?')} wheels); this env's have shape {shape}"
+        )
+    model = PPO.load(d / "model.zip", device="cpu")
+    normalizer = load_vecnormalize(d / "vecnormalize.pkl") if (d / "vecnormalize.pkl").is_file() else None
+    residual = None
+    spec = cfg.get("residual")
+    if spec is not None:
+        base = env.unwrapped
+        controller = make_base_controller(spec["base"], base.base_vehicle, base.dt)
+        residual = ResidualAction(controller, spec.get("scale", 0.2), spec.get("observe_base_action", True))
+    return TrainedPolicy(model, normalizer, residual, obs_dim)
+
+
+# --------------------------------------------------------------------- callbacks
+class HeldOutEvalCallback(BaseCallback):
+    """Evaluate the current policy every ``eval_freq`` env steps on fixed validation seeds.
+
+    Deterministic actions, observations normalised with the training statistics
+    (frozen during the evaluation), on a separate vector env with autoreset
+    disabled (:func:`agents.rollouts.evaluate_batch`). Writes ``evaluations.npz``
+    (SB3 ``EvalCallback`` format plus ``metric_*`` arrays, and the cumulative
+    ``wall_clock``) and logs ``eval/*`` to TensorBoard. The untrained policy is
+    evaluated at the start of a fresh run.
+    """
+
+    def __init__(
+        self,
+        eval_env: gym.vector.VectorEnv,
+        seeds: list[int],
+        eval_freq: int,
+        path: Path,
+        make_policy: Callable[[], TrainedPolicy],
+        clock: Callable[[], float],
+    ) -> None:
+        super().__init__()
+        self.eval_env = eval_env
+        self.seeds = list(seeds)
+        self.eval_freq = int(eval_freq)
+        self.path = Path(path)
+        self.make_policy = make_policy
+        self.clock = clock
+        self.eval_seconds = 0.0
+        self.history: dict[str, list] = {"timesteps": [], "results": [], "ep_lengths": [], "wall_clock": []}
+        for m in METRICS:
+            self.history[f"metric_{m}"] = []
+        self._last = -1
+
+    def load(self, up_to: int) -> None:
+        """Keep the evaluations of an earlier session up to timestep ``up_to`` (resume)."""
+        if not self.path.is_file():
+            return
+        with np.load(self.path) as data:
+            keep = data["timesteps"] <= up_to
+            for key in self.history:
+                if key in data:
+                    self.history[key] = list(data[key][keep])
+        if self.history["timesteps"]:
+            self._last = int(self.history["timesteps"][-1])
+
+    # Evaluations happen at the start of a rollout, i.e. after the update that ended the
+    # previous one, so that the policy evaluated at ``t`` steps is the one trained on them
+    # (SB3's EvalCallback evaluates in ``on_step``, before the last rollout's update).
+    def _on_training_start(self) -> None:
+        if not self.history["timesteps"]:
+            self._evaluate()
+
+    def _on_rollout_start(self) -> None:
+        if self.num_timesteps - max(self._last, 0) >= self.eval_freq:
+            self._evaluate()
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_training_end(self) -> None:
+        if self._last != self.num_timesteps:
+            self._evaluate()
+
+    def _evaluate(self) -> None:
+        t0 = time.perf_counter()
+        episodes = evaluate_batch(self.make_policy(), self.eval_env, self.seeds)
+        self.eval_seconds += time.perf_counter() - t0
+        h = self.history
+        h["timesteps"].append(self.num_timesteps)
+        h["results"].append([e.total_reward for e in episodes])
+        h["ep_lengths"].append([e.steps for e in episodes])
+        h["wall_clock"].append(self.clock())
+        for m in METRICS:
+            h[f"metric_{m}"].append([e.metrics.get(m, math.nan) for e in episodes])
+        self._last = self.num_timesteps
+        with _atomic(self.path) as tmp:
+            with open(tmp, "wb") as f:
+                np.savez(f, **{k: np.asarray(v) for k, v in h.items()})
+        self.logger.record("eval/mean_reward", float(np.mean(h["results"][-1])))
+        self.logger.record("eval/mean_ep_length", float(np.mean(h["ep_lengths"][-1])))
+        for m in METRICS:
+            vals = np.abs(np.asarray(h[f"metric_{m}"][-1], dtype=float))
+            self.logger.record(
+                f"eval/abs_{m}", float(np.nanmean(vals)) if np.isfinite(vals).any() else math.nan
+            )
+        self.logger.dump(self.num_timesteps)
+
+
+class CheckpointCallback(BaseCallback):
+    """Save model, ``VecNormalize`` statistics and the run's clock every ``save_freq`` env steps.
+
+    Files as SB3's ``CheckpointCallback(save_vecnormalize=True)`` names them
+    (``ppo_{t}_steps.zip``, ``ppo_vecnormalize_{t}_steps.pkl``), each written
+    atomically, plus ``state.json`` (timesteps, wall-clock so far) for resume.
+    """
+
+    def __init__(self, save_freq: int, directory: Path, state: Callable[[], dict[str, Any]]) -> None:
+        super().__init__()
+        self.save_freq = int(save_freq)
+        self.directory = Path(directory)
+        self.state = state
+        self._last = 0
+
+    def _init_callback(self) -> None:
+        self._last = self.num_timesteps
+
+    def _on_rollout_start(self) -> None:  # after an update: a resumed run loses no update
+        if self.num_timesteps - self._last >= self.save_freq:
+            self.save()
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_training_end(self) -> None:
+        if self.num_timesteps != self._last:
+            self.save()
+
+    def save(self) -> None:
+        t = self.num_timesteps
+        self.directory.mkdir(parents=True, exist_ok=True)
+        with _atomic(self.directory / f"ppo_{t}_steps.zip") as tmp:
+            self.model.save(tmp)
+        vn = self.model.get_vec_normalize_env()
+        if vn is not None:
+            with _atomic(self.directory / f"ppo_vecnormalize_{t}_steps.pkl") as tmp:
+                vn.save(str(tmp))
+        _write_json(self.directory / "state.json", {"num_timesteps": t, **self.state()})
+        self._last = t
+
+
+def latest_checkpoint(model_dir: Path) -> tuple[int, Path, Path | None] | None:
+    """(timesteps, model zip, vecnormalize pkl or None) of the newest checkpoint, or None."""
+    d = Path(model_dir) / "checkpoints"
+    if not d.is_dir():
+        return None
+    found = [(int(m.group(1)), p) for p in d.iterdir() if (m := _CKPT.search(p.name))]
+    if not found:
+        return None
+    t, zip_path = max(found)
+    vn = d / f"ppo_vecnormalize_{t}_steps.pkl"
+    return t, zip_path, vn if vn.is_file() else None
+
+
+# ----------------------------------------------------------------------- training
+@dataclass
+class TrainResult:
+    """What a training run produced (also in its ``config.json``)."""
+
+    model_dir: Path
+    variant: str
+    env_id: str
+    seed: int
+    timesteps: int
+    wall_clock_s: float
+    eval_wall_clock_s: float
+    steps_per_s: float
+    resumed: bool
+    skipped: bool
+
+
+def _env_kwargs_json(kwargs: dict[str, Any]) -> dict[str, Any]:
+    out = {}
+    for k, v in kwargs.items():
+        try:
+            json.dumps(v)
+            out[k] = v
+        except TypeError:
+            out[k] = repr(v)
+    return out
+
+
+def is_finished(model_dir: Path, timesteps: int | None = None) -> bool:
+    """True when ``model_dir`` holds a finished run (of at least ``timesteps`` steps, if given)."""
+    cfg_path = Path(model_dir) / "config.json"
+    if not cfg_path.is_file() or not (Path(model_dir) / "model.zip").is_file():
+        return False
+    cfg = json.loads(cfg_path.read_text())
+    return bool(cfg.get("finished")) and (timesteps is None or cfg.get("num_timesteps", 0) >= timesteps)
+
+
+def _result_from_config(d: Path, skipped: bool) -> TrainResult:
+    cfg = json.loads((d / "config.json").read_text())
+    return TrainResult(
+        d, cfg["variant"], cfg["env_id"], cfg["seed"], cfg["num_timesteps"], cfg["wall_clock_s"],
+        cfg["eval_wall_clock_s"], cfg["steps_per_s"], cfg["resumes"] > 0, skipped,
+    )  # fmt: skip
+
+
+def train(config: TrainConfig, verbose: int = 0) -> TrainResult:
+    """Train (or, with ``config.resume``, continue) one PPO run; see the module docstring.
+
+    A run that is already finished in its directory is returned as it is
+    (``skipped=True``) when ``resume`` is set; without ``resume`` an existing run
+    directory raises ``ValueError`` instead of being overwritten.
+    """
+    out = config.model_dir()
+    hp = hyperparams_for(config.variant, config.env_id, parse_overrides(config.hyperparams))
+    timesteps = int(config.timesteps if config.timesteps is not None else hp["n_timesteps"])
+    if is_finished(out, timesteps) and config.resume:
+        return _result_from_config(out, skipped=True)
+    ckpt = latest_checkpoint(out)
+    if not config.resume and (ckpt is not None or (out / "model.zip").exists()):
+        raise ValueError(
+            f"{out} already holds a training run: pass --resume to continue it, or another --out"
+        )
+
+    n_envs = int(config.n_envs if config.n_envs is not None else hp["n_envs"])
+    vec = _vec_kind(config.vec)
+    residual = residual_spec(hp)
+    torch.set_num_threads(config.torch_threads)
+    state: dict[str, Any] = {"wall_clock_s": 0.0, "eval_wall_clock_s": 0.0, "resume_index": 0}
+    if config.resume and ckpt is not None:
+        prior = json.loads((out / "checkpoints" / "state.json").read_text())
+        state.update({k: prior[k] for k in ("wall_clock_s", "eval_wall_clock_s") if k in prior})
+        state["resume_index"] = int(prior.get("resume_index", 0)) + 1
+    resume_index = state["resume_index"]
+    run_seed = config.seed + 7919 * resume_index  # a fresh torch/numpy stream after each resume
+    set_random_seed(run_seed)
+
+    venv = make_train_env(
+        config.env_id,
+        n_envs,
+        train_env_seed(config.seed, n_envs, resume_index),
+        vec,
+        config.env_kwargs,
+        residual,
+    )
+    norm = hp.get("normalize")
+    if ckpt is not None and config.resume and ckpt[2] is not None:
+        venv = VecNormalize.load(str(ckpt[2]), venv)
+        venv.training = True
+    elif norm:
+        norm = norm if isinstance(norm, dict) else {}
+        venv = VecNormalize(venv, **norm)
+
+    ppo_kwargs = {
+        k: hp[k]
+        for k in (
+            "n_steps", "batch_size", "gamma", "gae_lambda", "n_epochs", "ent_coef", "vf_coef", "max_grad_norm",
+            "target_kl", "use_sde", "sde_sample_freq", "normalize_advantage",
+        )
+        if k in hp
+    }  # fmt: skip
+    tb_dir = out / "tensorboard"
+    if ckpt is not None and config.resume:
+        model = PPO.load(ckpt[1], env=venv, device="cpu", tensorboard_log=str(tb_dir))
+        model.set_random_seed(run_seed)
+        done_steps = int(model.num_timesteps)
+    else:
+        model = PPO(
+            hp.get("policy", "MlpPolicy"),
+            venv,
+            learning_rate=_schedule(hp.get("learning_rate", 3e-4)),
+            clip_range=_schedule(hp.get("clip_range", 0.2)),
+            policy_kwargs=_policy_kwargs(hp.get("policy_kwargs", {})),
+            tensorboard_log=str(tb_dir),
+            seed=run_seed,
+            device="cpu",
+            verbose=verbose,
+            **ppo_kwargs,
+        )
+        if residual is not None:
+            _zero_action_net(model)
+        done_steps = 0
+
+    raw_obs_dim = int(venv.observation_space.shape[0]) - (
+        venv.get_attr("n_wheels", indices=[0])[0]
+        if residual and residual.get("observe_base_action", True)
+        else 0
+    )
+    n_wheels = int(venv.get_attr("n_wheels", indices=[0])[0])
+    t_start = time.perf_counter()
+    base_wall = state["wall_clock_s"]
+
+    def clock() -> float:
+        return base_wall + time.perf_counter() - t_start
+
+    callbacks: list[BaseCallback] = []
+    eval_cb = None
+    if config.n_eval_episodes > 0:
+        eval_env = make_eval_vec_env(
+            config.env_id, min(config.n_eval_episodes, n_envs), native=(vec == "native"), **config.env_kwargs
+        )
+        vehicle, dt = eval_env.unwrapped.get_attr("base_vehicle")[0], eval_env.unwrapped.get_attr("dt")[0]
+
+        def current_policy() -> TrainedPolicy:
+            res = None
+            if residual is not None:
+                res = ResidualAction(
+                    make_base_controller(residual["base"], vehicle, dt),
+                    residual.get("scale", 0.2),
+                    residual.get("observe_base_action", True),
+                )
+            return TrainedPolicy(model, model.get_vec_normalize_env(), res, raw_obs_dim)
+
+        seeds = [VALIDATION_SEED_BASE + k for k in range(config.n_eval_episodes)]
+        eval_cb = HeldOutEvalCallback(
+            eval_env,
+            seeds,
+            config.eval_freq or max(timesteps // 10, 1),
+            out / "evaluations.npz",
+            current_policy,
+            clock,
+        )
+        if config.resume:
+            eval_cb.load(done_steps)
+        callbacks.append(eval_cb)
+    prior_eval = state["eval_wall_clock_s"]
+
+    def eval_clock() -> float:
+        return prior_eval + (eval_cb.eval_seconds if eval_cb is not None else 0.0)
+
+    ckpt_cb = CheckpointCallback(
+        config.checkpoint_freq or max(timesteps // 10, 1),
+        out / "checkpoints",
+        lambda: {"wall_clock_s": clock(), "eval_wall_clock_s": eval_clock(), "resume_index": resume_index},
+    )
+    callbacks.append(ckpt_cb)
+
+    record = {
+        "variant": config.variant,
+        "env_id": config.env_id,
+        "env_kwargs": _env_kwargs_json(config.env_kwargs),
+        "seed": config.seed,
+        "timesteps": timesteps,
+        "n_envs": n_envs,
+        "vec": vec,
+        "hyperparams": hp,
+        "residual": residual,
+        "obs_dim": raw_obs_dim,
+        "n_wheels": n_wheels,
+        "validation_seeds": [VALIDATION_SEED_BASE, VALIDATION_SEED_BASE + config.n_eval_episodes],
+        "train_env_seed": train_env_seed(config.seed, n_envs, resume_index),
+        "versions": _versions(),
+        "finished": False,
+        "resumes": resume_index,
+        "config": {
+            k: str(v) if isinstance(v, Path) else v for k, v in asdict(config).items() if k != "env_kwargs"
+        },
+    }
+    _write_json(out / "config.json", {**record, "num_timesteps": done_steps, **state})
+
+    remaining = max(timesteps - done_steps, 0)
+    try:
+        if remaining > 0:
+            model.learn(
+                total_timesteps=remaining,
+                callback=CallbackList(callbacks),
+                tb_log_name="PPO",
+                reset_num_timesteps=not (config.resume and ckpt is not None),
+                progress_bar=config.progress_bar,
+            )
+    except KeyboardInterrupt:
+        ckpt_cb.save()  # resume loses nothing but the partial rollout
+        raise
+    finally:
+        venv.close()
+    wall = clock()
+    with _atomic(out / "model.zip") as tmp:
+        model.save(tmp)
+    vn = model.get_vec_normalize_env()
+    if vn is not None:
+        with _atomic(out / "vecnormalize.pkl") as tmp:
+            vn.save(str(tmp))
+    steps = int(model.num_timesteps)
+    result = {
+        **record,
+        "num_timesteps": steps,
+        "wall_clock_s": wall,
+        "eval_wall_clock_s": eval_clock(),
+        "steps_per_s": steps / wall if wall > 0 else math.nan,
+        "train_steps_per_s": steps / max(wall - eval_clock(), 1e-9),
+        "finished": True,
+    }
+    _write_json(out / "config.json", result)
+    return _result_from_config(out, skipped=False)
+
+
+def _zero_action_net(model: PPO) -> None:
+    """Zero the last layer of the policy mean: an untrained residual policy's mean correction is
+    exactly 0, so it starts as its base controller (the layer still learns: its gradient
+    is the hidden features times the advantage-weighted score)."""
+    with torch.no_grad():
+        model.policy.action_net.weight.zero_()
+        model.policy.action_net.bias.zero_()
+
+
+def _versions() -> dict[str, str]:
+    import stable_baselines3
+
+    return {
+        "stable_baselines3": stable_baselines3.__version__,
+        "torch": torch.__version__,
+        "gymnasium": gym.__version__,
+    }

@@ -1,0 +1,134 @@
+"""Evaluate a policy on many seeded episodes at once, on a vector env.
+
+:func:`evaluate_batch` is :func:`agents.evaluation.run_episode` for a list of
+seeds, ``n_envs`` episodes at a time: episode ``k`` is reset with ``seeds[k]``,
+actions are deterministic, and each episode's metrics are its
+``info["episode_metrics"]``. The policy sees a batch ``(n_envs, obs_dim)`` with
+``episode_start`` marking the sub-envs whose episode has just begun (the
+classical controllers and :class:`agents.ppo.TrainedPolicy` reset those envs'
+integrators). The vector env is the native one of :mod:`hermies_env.vector`
+when it is available, else Gymnasium's ``SyncVectorEnv``; both with autoreset
+disabled, so every episode starts from the seed given.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode
+
+from agents.evaluation import Episode, Policy
+
+__all__ = ["evaluate_batch", "make_eval_vec_env", "native_available"]
+
+
+def native_available() -> bool:
+    """True when :mod:`hermies_env.vector` (the native many-vehicles vector env) can be imported."""
+    try:
+        import hermies_env.vector  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _full_id(env_id: str) -> str:
+    return env_id if ":" in env_id else f"hermies_env:{env_id}"
+
+
+def make_eval_vec_env(
+    env_id: str, n_envs: int, native: bool | None = None, **env_kwargs: Any
+) -> gym.vector.VectorEnv:
+    """``n_envs`` copies of ``env_id`` with autoreset disabled (``native=None``: native when available)."""
+    if n_envs < 1:
+        raise ValueError(f"n_envs must be >= 1, got {n_envs}")
+    if native is None:
+        native = native_available()
+    if native:
+        return gym.make_vec(
+            _full_id(env_id),
+            num_envs=n_envs,
+            vectorization_mode="vector_entry_point",
+            autoreset_mode=AutoresetMode.DISABLED,
+            **env_kwargs,
+        )
+    return gym.make_vec(
+        _full_id(env_id),
+        num_envs=n_envs,
+        vectorization_mode="sync",
+        vector_kwargs={"autoreset_mode": AutoresetMode.DISABLED},
+        **env_kwargs,
+    )
+
+
+def _metrics_of(info: dict[str, Any], m: int) -> dict[str, float] | None:
+    nested = info.get("episode_metrics")
+    if nested is None or not info.get("_episode_metrics", np.zeros(m + 1, bool))[m]:
+        return None
+    return {k: float(v[m]) for k, v in nested.items() if not k.startswith("_")}
+
+
+def evaluate_batch(policy: Policy, venv: gym.vector.VectorEnv, seeds: Sequence[int]) -> list[Episode]:
+    """One deterministic episode of ``policy`` per seed, on ``venv`` (autoreset disabled).
+
+    Returns the episodes in the order of ``seeds``. When fewer seeds remain than
+    sub-envs, the idle sub-envs run episodes whose results are discarded.
+    """
+    seeds = [int(s) for s in seeds]
+    if not seeds:
+        return []
+    if getattr(venv, "autoreset_mode", None) != AutoresetMode.DISABLED:
+        raise ValueError("venv must have autoreset_mode=DISABLED (see make_eval_vec_env)")
+    n = venv.num_envs
+    queue = list(range(len(seeds)))  # episode indices still to start
+    slot = np.full(n, -1)  # episode index of each sub-env, -1 for a discarded one
+
+    def next_seed(m: int) -> int:
+        if queue:
+            slot[m] = queue.pop(0)
+            return seeds[slot[m]]
+        slot[m] = -1
+        return seeds[m % len(seeds)]
+
+    first = [next_seed(m) for m in range(n)]
+    obs, _ = venv.reset(seed=first)
+    if hasattr(policy, "reset"):
+        policy.reset()
+    starts = np.ones(n, dtype=bool)
+    totals = np.zeros(n)
+    steps = np.zeros(n, dtype=np.int64)
+    done_eps: dict[int, Episode] = {}
+    while len(done_eps) < len(seeds):
+        actions, _ = policy.predict(obs, episode_start=starts, deterministic=True)
+        obs, reward, terminated, truncated, info = venv.step(actions)
+        starts[:] = False
+        totals += reward
+        steps += 1
+        done = np.asarray(terminated) | np.asarray(truncated)
+        if not done.any():
+            continue
+        fallback = None
+        new_seeds: list[int | None] = [None] * n
+        for m in np.flatnonzero(done).tolist():
+            k = int(slot[m])
+            if k >= 0:
+                metrics = _metrics_of(info, m)
+                if metrics is None:  # truncated: ask the sub-env
+                    fallback = fallback if fallback is not None else venv.call("episode_metrics")
+                    metrics = {key: float(v) for key, v in fallback[m].items()}
+                done_eps[k] = Episode(seeds[k], metrics, float(totals[m]), int(steps[m]))
+            new_seeds[m] = next_seed(m)
+            totals[m], steps[m] = 0.0, 0
+        if len(done_eps) == len(seeds):
+            break
+        obs, _ = venv.reset(seed=new_seeds, options={"reset_mask": done.copy()})
+        starts |= done
+    return [done_eps[k] for k in range(len(seeds))]
+
+
+def mean_reward(episodes: Sequence[Episode]) -> float:
+    """Mean total reward of ``episodes`` (NaN for none)."""
+    return float(np.mean([e.total_reward for e in episodes])) if episodes else math.nan

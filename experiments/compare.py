@@ -1,0 +1,581 @@
+"""The learning comparison: PPO policies (pure and residual) against the report's controllers.
+
+    python -m experiments.compare [--quick] [--out DIR] [--seeds N] [--jobs J] [--variants V ...]
+
+1. Trains (or loads, or resumes) every PPO variant for ``--seeds`` training seeds on
+   ``HermiesRandom-v0`` (``agents.config.PPO_HYPERPARAMS``: budget per variant), into
+   ``DIR/runs/{variant}/seed{S}``; a finished run there is loaded, not retrained.
+2. Evaluates them and the classical ``independent`` and ``force`` controllers on the
+   sets of :mod:`agents.comparison` (Table 3, held-out randomised conditions, stress).
+3. Writes into ``DIR``: ``comparison.json`` (one object per policy, set and metric:
+   ``policy``, ``set``, ``metric``, ``iqm``, ``ci_low``, ``ci_high``, ``n``), ``comparison.csv``,
+   ``comparison.md`` (tables and who wins where, README-ready), ``episodes.csv``
+   (every episode's metrics), ``training.json``, and the figures ``iqm.png`` (IQM bars with
+   95 % CIs per metric), ``learning_curves.png`` (validation reward across seeds, with the
+   classical controllers' on the same seeds) and ``trajectories.png`` (one example path per
+   policy).
+
+Statistics: the interquartile mean over seeds x conditions with a 95 % stratified-bootstrap
+interval (``agents.stats``: rliable's method, conditions also resampled). Signed errors
+enter as absolute values. ``--quick`` (2 seeds, a few thousand steps, small sets) finishes
+within 10 minutes and writes every file; its numbers only show that the pipeline works.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import tyro
+
+from agents.comparison import METRICS, EvalSet, Scores, aggregate, evaluate_on_set, evaluation_sets
+from agents.config import BUDGET_NOTE, VALIDATION_SEED_BASE, VARIANTS, TrainConfig, hyperparams_for
+from agents.evaluation import run_episode
+from agents.registry import CLASSICAL
+from experiments._io import save_figure_atomic, write_csv_atomic, write_json_atomic, write_text_atomic
+
+TRAIN_ENV = "HermiesRandom-v0"
+#: Friction use and torque only mean something for a policy that drives the plan: a policy
+#: whose IQM true rotation/distance error exceeds this (%) is left out of those two verdicts.
+EFFORT_TASK_LIMIT_PCT = 25.0
+EFFORT_METRICS = ("peak_friction_utilization", "rms_torque")
+CLASSICAL_NAMES = ("independent", "force")
+
+
+@dataclass
+class CompareConfig:
+    """Settings of ``python -m experiments.compare`` (defaults: the full, 2-hour run)."""
+
+    quick: bool = False
+    """Smoke-test size: 2 seeds, a few thousand steps per run, small sets (< 10 min)."""
+    out: Path | None = None
+    """Output directory; default results/compare (results/compare_quick with --quick)."""
+    seeds: int | None = None
+    """Training seeds per variant (0 .. N-1); default 5 (2 with --quick)."""
+    variants: tuple[Literal["pure", "residual-independent", "residual-force"], ...] = VARIANTS  # type: ignore[assignment]
+    """PPO variants to train and compare."""
+    timesteps: int | None = None
+    """Override every variant's budget (environment steps per run)."""
+    held_out: int | None = None
+    """Held-out randomised conditions; default 50 (6 with --quick)."""
+    stress: int | None = None
+    """Conditions per stress set; default 15 (3 with --quick)."""
+    jobs: int | None = None
+    """Training runs and evaluations in parallel processes; default min(2, CPU count)."""
+    vec: Literal["native", "dummy", "subproc"] | None = None
+    """Training vector env; default native when hermies_env.vector is available."""
+    eval_envs: int = 8
+    """Episodes evaluated at once (sub-envs of the evaluation vector env)."""
+    bootstrap_reps: int | None = None
+    """Bootstrap replicates; default 10,000 (2,000 with --quick)."""
+    progress_bar: bool = True
+    """SB3's progress bar during training."""
+    train_overrides: dict[str, Any] = field(default_factory=dict)
+    """(library use) extra TrainConfig fields for every run."""
+
+    def resolved(self) -> CompareConfig:
+        q = self.quick
+        return CompareConfig(
+            quick=q,
+            out=self.out or Path("results") / ("compare_quick" if q else "compare"),
+            seeds=self.seeds or (2 if q else 5),
+            variants=tuple(self.variants),
+            timesteps=self.timesteps or (QUICK_TIMESTEPS if q else None),
+            held_out=self.held_out or (6 if q else 50),
+            stress=self.stress or (3 if q else 15),
+            jobs=self.jobs or min(2, os.cpu_count() or 1),
+            vec=self.vec,
+            eval_envs=self.eval_envs,
+            bootstrap_reps=self.bootstrap_reps or (2_000 if q else 10_000),
+            progress_bar=self.progress_bar,
+            train_overrides=dict(self.train_overrides),
+        )
+
+
+#: --quick: steps per run, and the hyperparameter changes that let PPO update a few times in them.
+QUICK_TIMESTEPS = 6_144
+QUICK_HYPERPARAMS = ("n_steps:256", "batch_size:256", "n_epochs:5")
+QUICK_N_ENVS = 4
+
+
+# ------------------------------------------------------------------------ training
+def train_configs(cfg: CompareConfig) -> list[TrainConfig]:
+    out = []
+    for variant in cfg.variants:
+        for seed in range(cfg.seeds):
+            budget = cfg.timesteps or int(hyperparams_for(variant, TRAIN_ENV)["n_timesteps"])
+            extra: dict[str, Any] = {
+                "n_eval_episodes": 5 if not cfg.quick else 2,
+                "eval_freq": max(budget // 8, 1),
+                "checkpoint_freq": max(budget // 5, 1),
+            }
+            if cfg.quick:
+                extra.update(
+                    hyperparams=QUICK_HYPERPARAMS, n_envs=QUICK_N_ENVS, eval_freq=max(budget // 3, 1)
+                )
+            extra.update(cfg.train_overrides)
+            out.append(
+                TrainConfig(
+                    variant=variant, env=TRAIN_ENV, timesteps=budget, seed=seed,
+                    out=Path(cfg.out) / "runs" / variant / f"seed{seed}", vec=cfg.vec, resume=True,
+                    progress_bar=cfg.progress_bar and cfg.jobs == 1, **extra,
+                )
+            )  # fmt: skip
+    return out
+
+
+def _check_existing(tc: TrainConfig) -> None:
+    """Refuse to resume a run directory made with other hyperparameters (e.g. a --quick run)."""
+    path = tc.model_dir() / "config.json"
+    if not path.is_file():
+        return
+    from agents.config import parse_overrides
+
+    saved = json.loads(path.read_text())
+    wanted = hyperparams_for(tc.variant, tc.env_id, parse_overrides(tc.hyperparams))
+    if json.loads(json.dumps(saved.get("hyperparams"))) != json.loads(json.dumps(wanted)):
+        raise ValueError(
+            f"{tc.model_dir()} holds a run with other hyperparameters (a --quick run?): use another --out"
+        )
+
+
+def _train_one(tc: TrainConfig) -> dict[str, Any]:
+    from agents.ppo import train
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    r = train(tc)
+    return {
+        "variant": r.variant, "seed": r.seed, "model_dir": str(r.model_dir), "timesteps": r.timesteps,
+        "wall_clock_s": r.wall_clock_s, "eval_wall_clock_s": r.eval_wall_clock_s,
+        "steps_per_s": r.steps_per_s, "skipped": r.skipped, "resumed": r.resumed,
+    }  # fmt: skip
+
+
+def _pool(jobs: int) -> ProcessPoolExecutor:
+    return ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"))
+
+
+def train_all(cfg: CompareConfig) -> list[dict[str, Any]]:
+    configs = train_configs(cfg)
+    for tc in configs:
+        _check_existing(tc)
+    if cfg.jobs <= 1:
+        results = []
+        for tc in configs:
+            print(
+                f"[train] {tc.variant} seed {tc.seed} ({tc.timesteps} steps) -> {tc.model_dir()}", flush=True
+            )
+            results.append(_train_one(tc))
+        return results
+    # longest first (the force controller costs most per step), so the pool ends together
+    cost = {"residual-force": 0, "pure": 1, "residual-independent": 2}
+    order = sorted(range(len(configs)), key=lambda i: (cost.get(configs[i].variant, 3), i))
+    with _pool(cfg.jobs) as pool:
+        done = dict(zip(order, pool.map(_train_one, [configs[i] for i in order]), strict=True))
+    return [done[i] for i in range(len(configs))]
+
+
+# ---------------------------------------------------------------------- evaluation
+def _policy_factory(name: str, model_dir: str | None):
+    if model_dir is None:
+        cls = CLASSICAL[name]
+        return lambda env: cls.from_env(env)
+
+    def make(env):
+        from agents.ppo import load_policy
+
+        return load_policy(model_dir, env)
+
+    return make
+
+
+def _evaluate_one(
+    task: tuple[str, int, str | None, EvalSet, int, bool | None],
+) -> tuple[str, int, str, list | None]:
+    name, run, model_dir, eval_set, n_envs, native = task
+    import torch
+
+    torch.set_num_threads(1)
+    episodes = evaluate_on_set(_policy_factory(name, model_dir), eval_set, n_envs=n_envs, native=native)
+    return name, run, eval_set.name, episodes
+
+
+def evaluate_all(
+    cfg: CompareConfig, runs: list[dict[str, Any]], sets: list[EvalSet]
+) -> dict[tuple[str, str], Scores]:
+    native = None if cfg.vec is None else cfg.vec == "native"
+    tasks = []
+    for s in sets:
+        for name in CLASSICAL_NAMES:
+            tasks.append((name, 0, None, s, cfg.eval_envs, native))
+        for r in runs:
+            tasks.append((r["variant"], r["seed"], r["model_dir"], s, cfg.eval_envs, native))
+    if cfg.jobs <= 1:
+        results = []
+        for t in tasks:
+            t0 = time.perf_counter()
+            results.append(_evaluate_one(t))
+            print(f"[eval] {t[0]} run {t[1]} on {t[3].name}: {time.perf_counter() - t0:.1f} s", flush=True)
+    else:
+        with _pool(cfg.jobs) as pool:
+            results = list(pool.map(_evaluate_one, tasks))
+    grouped: dict[tuple[str, str], list] = {}
+    for name, run, set_name, episodes in results:
+        grouped.setdefault((name, set_name), []).append((run, episodes))
+    return {
+        key: Scores.from_runs(key[0], key[1], sorted(v, key=lambda x: x[0])) for key, v in grouped.items()
+    }
+
+
+def classical_validation_rewards(n_episodes: int) -> dict[str, float]:
+    """Mean reward of the classical controllers on the validation seeds (the learning curves' references)."""
+    from agents.rollouts import evaluate_batch, make_eval_vec_env
+
+    seeds = [VALIDATION_SEED_BASE + k for k in range(n_episodes)]
+    out = {}
+    for name in CLASSICAL_NAMES:
+        venv = make_eval_vec_env(TRAIN_ENV, len(seeds))
+        policy = CLASSICAL[name](venv.unwrapped.get_attr("base_vehicle")[0], venv.unwrapped.get_attr("dt")[0])
+        out[name] = float(np.mean([e.total_reward for e in evaluate_batch(policy, venv, seeds)]))
+        venv.close()
+    return out
+
+
+# ------------------------------------------------------------------------- results
+def _policy_names(cfg: CompareConfig) -> list[str]:
+    return [*CLASSICAL_NAMES, *cfg.variants]
+
+
+def comparison_rows(
+    cfg: CompareConfig, scores: dict[tuple[str, str], Scores], sets: list[EvalSet], runs: list[dict[str, Any]]
+) -> list[dict[str, Any]]:
+    rows = []
+    for policy in _policy_names(cfg):
+        for s in sets:
+            sc = scores[(policy, s.name)]
+            for m in METRICS:
+                est = aggregate(sc, m.key, reps=cfg.bootstrap_reps)
+                rows.append(_row(policy, s.name, m.key, est))
+        mine = [r for r in runs if r["variant"] == policy]
+        for key in ("timesteps", "wall_clock_s", "steps_per_s"):
+            vals = np.array([[r[key]] for r in mine], dtype=float)  # (runs, 1)
+            if vals.size:
+                from agents.stats import stratified_bootstrap_ci
+
+                est = stratified_bootstrap_ci(vals, reps=cfg.bootstrap_reps, task_bootstrap=False)
+            else:
+                from agents.stats import nan_estimate
+
+                est = nan_estimate()
+            rows.append(_row(policy, "training", f"training_{key}", est))
+    return rows
+
+
+def _row(policy: str, set_name: str, metric: str, est) -> dict[str, Any]:
+    def f(x: float) -> float | None:
+        return float(x) if math.isfinite(x) else None
+
+    return {"policy": policy, "set": set_name, "metric": metric, "iqm": f(est.point),
+            "ci_low": f(est.low), "ci_high": f(est.high), "n": int(est.n)}  # fmt: skip
+
+
+def _fmt(x: float | None, metric: str) -> str:
+    if x is None:
+        return "-"
+    if metric.endswith("_m"):
+        return f"{x:.3f}"
+    if "utilization" in metric:
+        return f"{x:.3f}"
+    if metric.startswith("training_timesteps"):
+        return f"{x:,.0f}"
+    if abs(x) >= 100:
+        return f"{x:.0f}"
+    return f"{x:.2f}"
+
+
+def _cell(row: dict[str, Any]) -> str:
+    if row["n"] == 0:
+        return "unsupported"
+    m = row["metric"]
+    return f"{_fmt(row['iqm'], m)} [{_fmt(row['ci_low'], m)}, {_fmt(row['ci_high'], m)}]"
+
+
+def winners(rows: list[dict[str, Any]], sets: list[EvalSet]) -> list[str]:
+    """One sentence per set and metric: the lowest IQM, and whether its CI separates it from the next."""
+    lines = []
+    for s in sets:
+        moving = {
+            r["policy"]
+            for r in rows
+            if r["set"] == s.name and r["metric"] == "rotation_error_pct" and r["iqm"] is not None
+            and r["iqm"] < EFFORT_TASK_LIMIT_PCT
+        }  # fmt: skip
+        for m in METRICS:
+            cand = [
+                r
+                for r in rows
+                if r["set"] == s.name and r["metric"] == m.key and r["n"] > 0 and r["iqm"] is not None
+            ]
+            if m.key in EFFORT_METRICS:
+                dropped = sorted({r["policy"] for r in cand} - moving)
+                cand = [r for r in cand if r["policy"] in moving]
+                if dropped:
+                    note = f" (not counted: {', '.join(f'`{p}`' for p in dropped)}, which miss the motion by more than {EFFORT_TASK_LIMIT_PCT:.0f} %)"
+                else:
+                    note = ""
+            else:
+                note = ""
+            if not cand:
+                continue
+            cand.sort(key=lambda r: r["iqm"])
+            best = cand[0]
+            if len(cand) == 1:
+                lines.append(
+                    f"- **{s.name}**, {m.label}: only `{best['policy']}` counts here ({_cell(best)}){note}."
+                )
+                continue
+            tied = [
+                r["policy"] for r in cand[1:] if r["ci_low"] is not None and r["ci_low"] <= best["ci_high"]
+            ]
+            verdict = (
+                f"tied within the 95 % CIs with {', '.join(f'`{p}`' for p in tied)}"
+                if tied
+                else f"ahead of `{cand[1]['policy']}` ({_cell(cand[1])}) with separated CIs"
+            )
+            lines.append(
+                f"- **{s.name}**, {m.label}: `{best['policy']}` lowest ({_cell(best)}), {verdict}{note}."
+            )
+    return lines
+
+
+def markdown(cfg: CompareConfig, rows: list[dict[str, Any]], sets: list[EvalSet], wall: float, runs) -> str:
+    policies = _policy_names(cfg)
+    idx = {(r["policy"], r["set"], r["metric"]): r for r in rows}
+    head = "| policy | " + " | ".join(f"{m.label}{f' ({m.unit})' if m.unit else ''}" for m in METRICS) + " |"
+    sep = "|---" * (len(METRICS) + 1) + "|"
+    out = [
+        "# PPO against the report's controller",
+        "",
+        f"IQM [95 % stratified-bootstrap CI] over {cfg.seeds} training seeds x the conditions of each set "
+        "(a classical controller is one deterministic run). Signed errors are taken as absolute values; "
+        "lower is better everywhere.",
+        "",
+    ]
+    for s in sets:
+        out += [f"## {s.name}: {s.description} ({s.size} conditions)", "", head, sep]
+        for p in policies:
+            out.append(f"| `{p}` | " + " | ".join(_cell(idx[(p, s.name, m.key)]) for m in METRICS) + " |")
+        out.append("")
+    out += [
+        "## Training",
+        "",
+        "| policy | steps per run | wall-clock per run (s) | env steps/s end to end |",
+        "|---|---|---|---|",
+    ]
+    for p in policies:
+        cells = [idx[(p, "training", f"training_{k}")] for k in ("timesteps", "wall_clock_s", "steps_per_s")]
+        out.append(f"| `{p}` | " + " | ".join("-" if c["n"] == 0 else _cell(c) for c in cells) + " |")
+    total_steps = sum(r["timesteps"] for r in runs)
+    total_train = sum(r["wall_clock_s"] for r in runs)
+    out += [
+        "",
+        f"Training throughput: {total_steps:,} environment steps in {total_train:.0f} s of training runs "
+        f"= {total_steps / max(total_train, 1e-9):.0f} steps/s end to end (evaluation during training included). "
+        f"Whole comparison: {wall:.0f} s wall-clock.",
+        "",
+        "## Who wins where",
+        "",
+        *winners(rows, sets),
+        "",
+        "## Budget",
+        "",
+        BUDGET_NOTE.strip()
+        if not cfg.quick
+        else "`--quick`: a smoke test of the pipeline, far too short to learn anything.",
+        "",
+    ]
+    return "\n".join(out)
+
+
+def episode_rows(scores: dict[tuple[str, str], Scores], sets: list[EvalSet]) -> list[dict[str, Any]]:
+    rows = []
+    for (policy, set_name), sc in sorted(scores.items()):
+        labels = next(s.labels for s in sets if s.name == set_name)
+        for i, run in enumerate(sc.runs):
+            for j, label in enumerate(labels):
+                row = {"policy": policy, "run": run, "set": set_name, "condition": label,
+                       "reward": float(sc.rewards[i, j])}  # fmt: skip
+                row.update({m.key: float(sc.values[m.key][i, j]) for m in METRICS})
+                rows.append(row)
+    return rows
+
+
+# ------------------------------------------------------------------------- figures
+def figure_iqm(cfg: CompareConfig, rows, sets, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    policies = _policy_names(cfg)
+    idx = {(r["policy"], r["set"], r["metric"]): r for r in rows}
+    fig, axes = plt.subplots(len(METRICS), 1, figsize=(11, 2.6 * len(METRICS)), constrained_layout=True)
+    width = 0.8 / len(policies)
+    x = np.arange(len(sets))
+    for ax, m in zip(axes, METRICS, strict=True):
+        for k, p in enumerate(policies):
+            vals = [idx[(p, s.name, m.key)] for s in sets]
+            y = np.array([v["iqm"] if v["iqm"] is not None else np.nan for v in vals])
+            lo = np.array([v["ci_low"] if v["ci_low"] is not None else np.nan for v in vals])
+            hi = np.array([v["ci_high"] if v["ci_high"] is not None else np.nan for v in vals])
+            ax.bar(x + (k - (len(policies) - 1) / 2) * width, y, width, label=p,
+                   yerr=np.vstack([y - lo, hi - y]), capsize=2)  # fmt: skip
+        ax.set_xticks(x, [s.name for s in sets])
+        ax.set_ylabel(f"{m.label}\n{m.unit}".strip())
+        if m.absolute or m.key == "final_position_error_m":
+            ax.set_yscale("symlog", linthresh=0.1 if m.absolute else 0.01)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].legend(ncol=len(policies), fontsize=8, loc="upper left")
+    axes[0].set_title("IQM with 95 % stratified-bootstrap CI (missing bar: unsupported)")
+    save_figure_atomic(fig, path, dpi=120)
+    plt.close(fig)
+
+
+def figure_learning_curves(
+    cfg: CompareConfig, runs, references: dict[str, float], path: Path
+) -> dict[str, Any]:
+    """Top: validation reward (log-like scale) with the classical controllers' on the same seeds.
+    Bottom: its change since the untrained policy (linear), where flattening shows."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter
+
+    n = len(cfg.variants)
+    fig, axes = plt.subplots(2, n, figsize=(4.6 * n, 6.4), squeeze=False, constrained_layout=True)
+    curves: dict[str, Any] = {}
+    for k, variant in enumerate(cfg.variants):
+        top, bottom = axes[0][k], axes[1][k]
+        curves[variant] = []
+        for r in (r for r in runs if r["variant"] == variant):
+            with np.load(Path(r["model_dir"]) / "evaluations.npz") as ev:
+                t, y = ev["timesteps"], ev["results"].mean(axis=1)
+            top.plot(t, y, lw=1, alpha=0.8, label=f"seed {r['seed']}")
+            bottom.plot(t, y - y[0], lw=1, alpha=0.8)
+            curves[variant].append({"seed": r["seed"], "timesteps": t.tolist(), "mean_reward": y.tolist()})
+        for name, style in (("independent", ":"), ("force", "--")):
+            if name in references:
+                top.axhline(references[name], color="k", ls=style, lw=1, label=name)
+        top.set_title(variant)
+        top.set_yscale("symlog", linthresh=10)
+        top.set_ylabel("validation reward (episode mean)")
+        bottom.axhline(0.0, color="k", lw=0.8)
+        bottom.set_ylabel("change since step 0")
+        bottom.set_xlabel("environment steps")
+        for ax in (top, bottom):
+            ax.grid(alpha=0.3)
+            ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x / 1000:.0f}k"))
+        top.legend(fontsize=7)
+    save_figure_atomic(fig, path, dpi=120)
+    plt.close(fig)
+    return curves
+
+
+def figure_trajectories(cfg: CompareConfig, runs, path: Path) -> None:
+    """Each policy on experiment 1 (120 deg about (2 m, 2 m), positive): planned and driven path."""
+    import gymnasium as gym
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    policies = _policy_names(cfg)
+    fig, axes = plt.subplots(1, len(policies), figsize=(3.4 * len(policies), 3.6), squeeze=False,
+                             constrained_layout=True)  # fmt: skip
+    for ax, name in zip(axes[0], policies, strict=True):
+        env = gym.make("hermies_env:HermiesRotate-v0", direction=1)
+        model_dir = next((r["model_dir"] for r in runs if r["variant"] == name and r["seed"] == 0), None)
+        policy = _policy_factory(name, model_dir)(env)
+        ep = run_episode(policy, env, seed=0, record=True)
+        plan = env.unwrapped.plan.pose
+        pose = ep.trace["pose"]
+        ax.plot(plan[:, 0], plan[:, 1], "k--", lw=1, label="plan")
+        ax.plot(pose[:, 0], pose[:, 1], lw=1.5, label="driven")
+        ax.plot(*plan[-1, :2], "kx")
+        ax.plot(*pose[-1, :2], "o", ms=4)
+        ax.set_aspect("equal")
+        m = ep.metrics
+        ax.set_title(f"{name}{' (seed 0)' if model_dir else ''}\nratio err {m['ratio_error_pct']:.2f} %, "
+                     f"rot. err {m['rotation_error_pct']:.1f} %", fontsize=8)  # fmt: skip
+        ax.set_xlabel("x (m)")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("y (m)")
+    axes[0][0].legend(fontsize=7)
+    save_figure_atomic(fig, path, dpi=120)
+    plt.close(fig)
+
+
+# ---------------------------------------------------------------------------- main
+def run(cfg: CompareConfig) -> dict[str, Any]:
+    cfg = cfg.resolved()
+    out = Path(cfg.out)
+    t0 = time.perf_counter()
+    sets = evaluation_sets(cfg.held_out, cfg.stress)
+
+    t_train = time.perf_counter()
+    runs = train_all(cfg)
+    train_wall = time.perf_counter() - t_train
+    t_eval = time.perf_counter()
+    scores = evaluate_all(cfg, runs, sets)
+    eval_wall = time.perf_counter() - t_eval
+
+    rows = comparison_rows(cfg, scores, sets, runs)
+    write_json_atomic(out / "comparison.json", rows)
+    write_csv_atomic(out / "comparison.csv", rows)
+    write_csv_atomic(out / "episodes.csv", episode_rows(scores, sets))
+
+    n_val = 2 if cfg.quick else 5
+    references = classical_validation_rewards(n_val)
+    figure_iqm(cfg, rows, sets, out / "iqm.png")
+    curves = figure_learning_curves(cfg, runs, references, out / "learning_curves.png")
+    figure_trajectories(cfg, runs, out / "trajectories.png")
+    wall = time.perf_counter() - t0
+    total_steps = sum(r["timesteps"] for r in runs)
+    total_run_wall = sum(r["wall_clock_s"] for r in runs)
+    training = {
+        "runs": runs,
+        "steps_per_s_end_to_end": total_steps / max(total_run_wall, 1e-9),
+        "training_phase_wall_s": train_wall,
+        "evaluation_phase_wall_s": eval_wall,
+        "total_wall_s": wall,
+        "validation_reference_rewards": references,
+        "learning_curves": curves,
+        "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(cfg).items()},
+        "argv": sys.argv[1:],
+    }
+    write_json_atomic(out / "training.json", training)
+    md = markdown(cfg, rows, sets, wall, runs)
+    write_text_atomic(out / "comparison.md", md)
+    print(md)
+    print(f"wrote {out}/comparison.{{json,csv,md}}, episodes.csv, training.json, iqm.png, "
+          f"learning_curves.png, trajectories.png in {wall:.0f} s (training {train_wall:.0f} s, "
+          f"evaluation {eval_wall:.0f} s)")  # fmt: skip
+    return training
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    return run(tyro.cli(CompareConfig, args=argv, description=__doc__))
+
+
+if __name__ == "__main__":
+    main()
