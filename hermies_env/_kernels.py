@@ -31,6 +31,14 @@ LINE_SEARCH_ABOVE = 1e-6
 
 
 @njit(cache=True)
+def _caster_velocity(cp, j, cy, sy, vx, vy, w):
+    """World offset (rx, ry) of caster ``j`` from the centre of mass and its velocity (cvx, cvy)."""
+    rx = cy * cp[j, 0] - sy * cp[j, 1]
+    ry = sy * cp[j, 0] + cy * cp[j, 1]
+    return rx, ry, vx - w * ry, vy + w * rx
+
+
+@njit(cache=True)
 def _energy(vx, vy, w, wp, cp, ws, kc, scratch, cy, sy, vx0, vy0, w0, spin_new, step):
     """The incremental potential of the implicit step, at chassis twist (vx, vy, w)
     and spins ``spin_new + step * scratch[:, 8]`` (the Newton direction of the spins)."""
@@ -54,10 +62,7 @@ def _energy(vx, vy, w, wp, cp, ws, kc, scratch, cy, sy, vx0, vy0, w0, spin_new, 
         drag = cp[j, 2]
         if drag == 0.0:
             continue
-        rx = cy * cp[j, 0] - sy * cp[j, 1]
-        ry = sy * cp[j, 0] + cy * cp[j, 1]
-        cvx = vx - w * ry
-        cvy = vy + w * rx
+        rx, ry, cvx, cvy = _caster_velocity(cp, j, cy, sy, vx, vy, w)
         e += dt * drag * math.sqrt(cvx * cvx + cvy * cvy + eps2)
     return e
 
@@ -198,10 +203,7 @@ def contact_step(yaw, vx, vy, w, wp, cp, ws, kc, scratch, steer):
             drag = cp[j, 2]
             if drag == 0.0:
                 continue
-            rx = cy * cp[j, 0] - sy * cp[j, 1]
-            ry = sy * cp[j, 0] + cy * cp[j, 1]
-            cvx = ux - uw * ry
-            cvy = uy + uw * rx
+            rx, ry, cvx, cvy = _caster_velocity(cp, j, cy, sy, ux, uy, uw)
             rho2 = cvx * cvx + cvy * cvy + eps2
             rho = math.sqrt(rho2)
             k = drag / rho
@@ -311,10 +313,7 @@ def contact_step(yaw, vx, vy, w, wp, cp, ws, kc, scratch, steer):
         drag = cp[j, 2]
         if drag == 0.0:
             continue
-        rx = cy * cp[j, 0] - sy * cp[j, 1]
-        ry = sy * cp[j, 0] + cy * cp[j, 1]
-        cvx = ux - uw * ry
-        cvy = uy + uw * rx
+        rx, ry, cvx, cvy = _caster_velocity(cp, j, cy, sy, ux, uy, uw)
         k = drag / math.sqrt(cvx * cvx + cvy * cvy + eps2)
         fx = -k * cvx
         fy = -k * cvy
