@@ -234,20 +234,21 @@ class HermiesEnv(gym.Env):
         goal = self.plan.goal_ratio
         return ratio, 100.0 * (ratio - goal) / goal if math.isfinite(goal) else math.nan
 
-    def _info(self, action: np.ndarray, torque: np.ndarray, terms: dict[str, float]) -> dict[str, Any]:
+    def _info(self, action, torque, terms, pose, contact, slip_speed) -> dict[str, Any]:
         plant = self.plant
         q = self._enc
         ratio, ratio_err = self._ratio(q)
+        force = np.hypot(contact.force[:, 0], contact.force[:, 1])
         info: dict[str, Any] = {
             "time": self.k * self.dt,
             "wheel_distance": q.copy(),
             "rotation_ratio": ratio,
             "ratio_error_pct": ratio_err,
-            "pose": plant.pose,
-            "slip_velocity": np.hypot(plant.contact.slip[:, 0], plant.contact.slip[:, 1]),
-            "tyre_force": np.hypot(plant.contact.force[:, 0], plant.contact.force[:, 1]),
+            "pose": pose.copy(),
+            "slip_velocity": slip_speed,
+            "tyre_force": force,
             "normal_load": plant.wheel_loads.copy(),
-            "friction_utilization": plant.friction_utilization(),
+            "friction_utilization": force / plant.friction_limit,
             "torque": torque.copy(),
             **terms,
         }
@@ -343,17 +344,19 @@ class HermiesEnv(gym.Env):
         p = self.plan.distance[self.k]
         pn = float(np.linalg.norm(p))
         orth = enc - (enc @ p) / (pn * pn) * p if pn > 0 else enc
-        slip = plant.contact.slip
+        contact = plant.contact
+        slip_speed = np.hypot(contact.slip[:, 0], contact.slip[:, 1])
+        n = self.n_wheels
         terms = {
             "reward_ratio": -w.ratio * 100.0 * float(np.linalg.norm(orth)) / max(pn, 0.1),
-            "reward_tracking": -w.tracking * float(np.mean(np.abs(enc - p))),
-            "reward_effort": -w.effort * float(np.mean(a * a)),
-            "reward_slip": -w.slip * float(np.mean(np.hypot(slip[:, 0], slip[:, 1]))),
+            "reward_tracking": -w.tracking * (float(np.abs(enc - p).sum()) / n),
+            "reward_effort": -w.effort * (float((a * a).sum()) / n),
+            "reward_slip": -w.slip * (float(slip_speed.sum()) / n),
         }
         reward = sum(terms.values())
         # info
         terminated = self.k >= self.plan.n_steps
-        info = self._info(a, torque, terms)
+        info = self._info(a, torque, terms, pose, contact, slip_speed)
         if terminated:
             info["episode_metrics"] = self.episode_metrics()
         if self.render_mode == "human":

@@ -312,3 +312,8 @@ class VehiclePlant:
         """(N,) |F| / (mu N) of the last step; below 1 by construction."""
         f = np.hypot(self.contact.force[:, 0], self.contact.force[:, 1])
         return f / self._muN
+
+    @property
+    def friction_limit(self) -> np.ndarray:
+        """(N,) mu N of each drive wheel, N."""
+        return self._muN
