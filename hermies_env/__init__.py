@@ -34,6 +34,18 @@ MAX_EPISODE_STEPS = 10_000
 
 ENV_IDS = ("HermiesRotate-v0", "HermiesTranslate-v0", "HermiesRandom-v0")
 
+
+def full_env_id(env_id: str) -> str:
+    """``env_id`` with the ``hermies_env:`` module prefix that ``gym.make`` uses to import the package.
+
+    An id that already names a module (``"pkg:Id"``) is returned unchanged, so that
+    subprocesses and other packages' ids work too.
+    """
+    if not isinstance(env_id, str) or not env_id:
+        raise ValueError(f"env_id must be a non-empty string, got {env_id!r}")
+    return env_id if ":" in env_id else f"hermies_env:{env_id}"
+
+
 # ``gym.make_vec(id, num_envs=M, vectorization_mode="vector_entry_point")`` steps M vehicles in one
 # Pymunk space (hermies_env.vector).
 for _id, _cls in zip(ENV_IDS, ("HermiesRotate", "HermiesTranslate", "HermiesRandom"), strict=True):
@@ -47,6 +59,7 @@ for _id, _cls in zip(ENV_IDS, ("HermiesRotate", "HermiesTranslate", "HermiesRand
 
 __all__ = [
     "ENV_IDS",
+    "full_env_id",
     "FOUR_WHEEL",
     "HERMIES_III",
     "Caster",
