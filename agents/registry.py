@@ -1,4 +1,4 @@
-"""Policies by name: the classical controllers, or a trained model saved by ``agents``."""
+"""Policies by name: a classical controller of :data:`controllers.CONTROLLERS`, or a trained model."""
 
 from __future__ import annotations
 
@@ -7,9 +7,7 @@ from typing import Any
 
 import gymnasium as gym
 
-from controllers import ForcePositionController, IndependentWheelController
-
-CLASSICAL = {"independent": IndependentWheelController, "force": ForcePositionController}
+from controllers import CONTROLLERS
 
 
 def make_policy(spec: str | Path, env: gym.Env, **kwargs: Any):
@@ -19,13 +17,13 @@ def make_policy(spec: str | Path, env: gym.Env, **kwargs: Any):
     for anything else, naming what is allowed.
     """
     name = str(spec)
-    if name in CLASSICAL:
-        return CLASSICAL[name].from_env(env, **kwargs)
+    if name in CONTROLLERS:
+        return CONTROLLERS[name].from_env(env, **kwargs)
     path = Path(name)
     if path.exists():
         from agents.ppo import load_policy
 
         return load_policy(path, env)
     raise ValueError(
-        f"policy must be one of {sorted(CLASSICAL)} or the path of a trained model, got {name!r}"
+        f"policy must be one of {sorted(CONTROLLERS)} or the path of a trained model, got {name!r}"
     )

@@ -31,25 +31,24 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
-from controllers import ForcePositionController, IndependentWheelController, WheelPolicy
+from controllers import CONTROLLERS, WheelPolicy, make_controller
+from hermies_env.vehicle import VehicleSpec
 
-__all__ = ["BASE_CONTROLLERS", "DEFAULT_SCALE", "ResidualAction", "ResidualWrapper", "VecResidual"]
-
-#: The classical controllers a residual policy can correct.
-BASE_CONTROLLERS: dict[str, type[WheelPolicy]] = {
-    "independent": IndependentWheelController,
-    "force": ForcePositionController,
-}
+__all__ = ["DEFAULT_SCALE", "ResidualAction", "ResidualWrapper", "VecResidual", "make_base_controller"]
 
 #: Default bound of the correction, as a fraction of each wheel's torque limit.
 DEFAULT_SCALE = 0.2
 
 
-def make_base_controller(base: str, vehicle, dt: float) -> WheelPolicy:
-    """The base controller ``base`` (a key of :data:`BASE_CONTROLLERS`) for a nominal vehicle."""
-    if base not in BASE_CONTROLLERS:
-        raise ValueError(f"base must be one of {sorted(BASE_CONTROLLERS)}, got {base!r}")
-    return BASE_CONTROLLERS[base](vehicle, dt)
+def _check_base(base: str) -> None:
+    if base not in CONTROLLERS:
+        raise ValueError(f"base must be one of {sorted(CONTROLLERS)}, got {base!r}")
+
+
+def make_base_controller(base: str, vehicle: VehicleSpec, dt: float) -> WheelPolicy:
+    """The base controller ``base`` (a name of :data:`controllers.CONTROLLERS`) for a nominal vehicle."""
+    _check_base(base)
+    return make_controller(base, vehicle, dt)
 
 
 class ResidualAction:
@@ -74,6 +73,16 @@ class ResidualAction:
         self.scale = float(scale)
         self.observe_base_action = bool(observe_base_action)
         self.n_wheels = controller.n_wheels
+
+    @classmethod
+    def from_spec(cls, spec: dict[str, Any], vehicle: VehicleSpec, dt: float) -> ResidualAction:
+        """The arithmetic of a residual variant's wrapper kwargs (``base``, ``scale``,
+        ``observe_base_action``; :func:`agents.config.residual_spec`) for a nominal vehicle."""
+        return cls(
+            make_base_controller(spec["base"], vehicle, dt),
+            spec.get("scale", DEFAULT_SCALE),
+            spec.get("observe_base_action", True),
+        )
 
     def base_action(self, obs: np.ndarray, episode_start: np.ndarray | bool | None) -> np.ndarray:
         """The base controller's action for ``obs`` (one or a batch); advances its integrators."""
@@ -139,9 +148,8 @@ class ResidualWrapper(gym.Wrapper):
         observe_base_action: bool = True,
     ) -> None:
         super().__init__(env)
-        if base not in BASE_CONTROLLERS:
-            raise ValueError(f"base must be one of {sorted(BASE_CONTROLLERS)}, got {base!r}")
-        controller = BASE_CONTROLLERS[base].from_env(env)
+        _check_base(base)
+        controller = CONTROLLERS[base].from_env(env)
         self.base = base
         self.residual = ResidualAction(controller, scale, observe_base_action)
         self.observation_space = self.residual.observation_space(env.observation_space)

@@ -5,7 +5,9 @@
 * :mod:`controllers.motor_driver`: the per-wheel Motor Driver, in floating point
   and as the robot's integer loop (Section 6);
 * :mod:`controllers.policies`: the independent-wheel baseline and the
-  force/position controller (Sections 4-5) as SB3-style policies.
+  force/position controller (Sections 4-5) as SB3-style policies;
+* :mod:`controllers.registry`: those policies by name (:data:`CONTROLLERS`,
+  :func:`make_controller`).
 """
 
 from controllers.motor_driver import Int32Checker, IntegerMotorDriver, MotorDriver
@@ -16,8 +18,10 @@ from controllers.policies import (
     Signals,
     WheelPolicy,
 )
+from controllers.registry import CONTROLLERS, controller_class, make_controller
 
 __all__ = [
+    "CONTROLLERS",
     "ForceGains",
     "ForcePositionController",
     "IndependentWheelController",
@@ -26,4 +30,6 @@ __all__ = [
     "MotorDriver",
     "Signals",
     "WheelPolicy",
+    "controller_class",
+    "make_controller",
 ]

@@ -40,7 +40,7 @@ import tyro
 from agents.comparison import METRICS, EvalSet, Scores, aggregate, evaluate_on_set, evaluation_sets
 from agents.config import BUDGET_NOTE, VALIDATION_SEED_BASE, VARIANTS, TrainConfig, hyperparams_for
 from agents.evaluation import run_episode
-from agents.registry import CLASSICAL
+from controllers import CONTROLLERS
 from experiments._io import save_figure_atomic, write_csv_atomic, write_json_atomic, write_text_atomic
 
 TRAIN_ENV = "HermiesRandom-v0"
@@ -48,7 +48,7 @@ TRAIN_ENV = "HermiesRandom-v0"
 #: whose IQM true rotation/distance error exceeds this (%) is left out of those two verdicts.
 EFFORT_TASK_LIMIT_PCT = 25.0
 EFFORT_METRICS = ("peak_friction_utilization", "rms_torque")
-CLASSICAL_NAMES = ("independent", "force")
+CLASSICAL_NAMES = tuple(CONTROLLERS)
 
 
 @dataclass
@@ -187,7 +187,7 @@ def train_all(cfg: CompareConfig) -> list[dict[str, Any]]:
 # ---------------------------------------------------------------------- evaluation
 def _policy_factory(name: str, model_dir: str | None):
     if model_dir is None:
-        cls = CLASSICAL[name]
+        cls = CONTROLLERS[name]
         return lambda env: cls.from_env(env)
 
     def make(env):
@@ -244,7 +244,7 @@ def classical_validation_rewards(n_episodes: int) -> dict[str, float]:
     out = {}
     for name in CLASSICAL_NAMES:
         venv = make_eval_vec_env(TRAIN_ENV, len(seeds))
-        policy = CLASSICAL[name](venv.unwrapped.get_attr("base_vehicle")[0], venv.unwrapped.get_attr("dt")[0])
+        policy = CONTROLLERS[name].from_env(venv)
         out[name] = float(np.mean([e.total_reward for e in evaluate_batch(policy, venv, seeds)]))
         venv.close()
     return out

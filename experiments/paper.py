@@ -14,7 +14,7 @@ import gymnasium as gym
 import numpy as np
 
 from agents.evaluation import Episode, run_episode
-from controllers import ForcePositionController, IndependentWheelController
+from controllers import CONTROLLERS
 from hermies_env.vehicle import VehicleSpec
 
 
@@ -33,6 +33,11 @@ class Case:
     @property
     def env_id(self) -> str:
         return "hermies_env:HermiesRotate-v0" if self.experiment == 1 else "hermies_env:HermiesTranslate-v0"
+
+    @property
+    def controller(self) -> str:
+        """The controller's name in :data:`controllers.CONTROLLERS`: force control on or off."""
+        return "force" if self.force_control else "independent"
 
     @property
     def direction_name(self) -> str:
@@ -99,8 +104,7 @@ def run_case(
     ``integer`` runs the controller's Motor Driver as the robot's int32 loop.
     """
     env = make_case_env(case, vehicle, **env_kwargs)
-    cls = ForcePositionController if case.force_control else IndependentWheelController
-    policy = cls.from_env(env, record=record, integer=integer)
+    policy = CONTROLLERS[case.controller].from_env(env, record=record, integer=integer)
     episode = run_episode(policy, env, seed=0, record=record)
     plan = env.unwrapped.plan
     return CaseResult(
