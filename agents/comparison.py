@@ -31,6 +31,7 @@ from agents.config import HELD_OUT_SEED_BASE, STRESS_SEED_BASE
 from agents.evaluation import Episode
 from agents.rollouts import evaluate_batch, make_eval_vec_env
 from agents.stats import IntervalEstimate, finite_columns, nan_estimate, stratified_bootstrap_ci
+from hermies_env import full_env_id
 from hermies_env.randomization import Randomization
 from hermies_env.vehicle import FOUR_WHEEL
 
@@ -156,7 +157,7 @@ def evaluate_on_set(
     """Every condition of ``eval_set`` with the policy, batched; ``None`` if the policy does not fit the env."""
     episodes: list[Episode] = []
     for group in eval_set.groups:
-        probe = gym.make(_full_id(group.env_id), **group.env_kwargs)
+        probe = gym.make(full_env_id(group.env_id), **group.env_kwargs)
         try:
             policy = make_policy(probe)
         except ValueError:
@@ -169,10 +170,6 @@ def evaluate_on_set(
         finally:
             venv.close()
     return episodes
-
-
-def _full_id(env_id: str) -> str:
-    return env_id if ":" in env_id else f"hermies_env:{env_id}"
 
 
 @dataclass

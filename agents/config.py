@@ -36,6 +36,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+from hermies_env import ENV_IDS
+
 __all__ = [
     "BUDGET_NOTE",
     "ENV_IDS",
@@ -51,7 +53,6 @@ Variant = Literal["pure", "residual-independent", "residual-force"]
 VecKind = Literal["native", "dummy", "subproc"]
 
 VARIANTS: tuple[str, ...] = ("pure", "residual-independent", "residual-force")
-ENV_IDS: tuple[str, ...] = ("HermiesRotate-v0", "HermiesTranslate-v0", "HermiesRandom-v0")
 
 # ---------------------------------------------------------------------------- seeds
 #: Training run ``S`` seeds sub-env ``i`` with ``S * TRAIN_SEED_STRIDE + block + i``

@@ -51,6 +51,7 @@ from agents.config import (
 )
 from agents.residual import ResidualAction, ResidualWrapper, VecResidual, make_base_controller
 from agents.rollouts import evaluate_batch, make_eval_vec_env, native_available
+from hermies_env import full_env_id
 
 __all__ = ["LinearSchedule", "TrainResult", "TrainedPolicy", "load_policy", "make_train_env", "train"]
 
@@ -159,7 +160,7 @@ def make_train_env(
     ``None``: native when available. ``residual``: the wrapper's kwargs, or None.
     """
     kind = _vec_kind(vec)
-    full_id = env_id if ":" in env_id else f"hermies_env:{env_id}"
+    full_id = full_env_id(env_id)
     env_kwargs = dict(env_kwargs or {})
     if kind == "native":
         from hermies_env.vector import make_vec_env as native_make_vec_env

@@ -22,6 +22,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 
 from agents.evaluation import Episode, Policy
+from hermies_env import full_env_id
 
 __all__ = ["evaluate_batch", "make_eval_vec_env", "native_available"]
 
@@ -35,10 +36,6 @@ def native_available() -> bool:
     return True
 
 
-def _full_id(env_id: str) -> str:
-    return env_id if ":" in env_id else f"hermies_env:{env_id}"
-
-
 def make_eval_vec_env(
     env_id: str, n_envs: int, native: bool | None = None, **env_kwargs: Any
 ) -> gym.vector.VectorEnv:
@@ -49,14 +46,14 @@ def make_eval_vec_env(
         native = native_available()
     if native:
         return gym.make_vec(
-            _full_id(env_id),
+            full_env_id(env_id),
             num_envs=n_envs,
             vectorization_mode="vector_entry_point",
             autoreset_mode=AutoresetMode.DISABLED,
             **env_kwargs,
         )
     return gym.make_vec(
-        _full_id(env_id),
+        full_env_id(env_id),
         num_envs=n_envs,
         vectorization_mode="sync",
         vector_kwargs={"autoreset_mode": AutoresetMode.DISABLED},

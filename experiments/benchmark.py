@@ -125,7 +125,7 @@ def main(argv: list[str] | None = None) -> dict:
     # 1. single envs
     results: dict[str, float] = {}
     for env_id in hermies_env.ENV_IDS:
-        env = gym.make(f"hermies_env:{env_id}")
+        env = gym.make(hermies_env.full_env_id(env_id))
         results[env_id] = steps_per_second(env, args.seconds)
         print(f"{env_id:24s} {results[env_id]:10.0f} steps/s  (100 Hz control, 1 kHz physics)")
     ref_id, ref = reference_env()
@@ -135,7 +135,7 @@ def main(argv: list[str] | None = None) -> dict:
     out: dict = {"envs": results, "reference": {"id": ref_id, "steps_per_s": ref_sps}}
 
     # 2. vector envs
-    vid = f"hermies_env:{args.vector_env}"
+    vid = hermies_env.full_env_id(args.vector_env)
     single = results[args.vector_env]
     print(f"\n{args.vector_env}: vehicle-steps/s (one process unless async)")
     print(f"{'M':>5s} {'native':>9s} {'sync':>9s} {'async':>9s}   native / single, sync, async")

@@ -22,6 +22,7 @@ import gymnasium as gym
 from agents.evaluation import run_episode, summarize
 from agents.registry import make_policy
 from experiments._io import write_json_atomic
+from hermies_env import full_env_id
 
 
 def parse_kwargs(items: list[str]) -> dict[str, Any]:
@@ -48,8 +49,7 @@ def evaluate(
 ) -> dict[str, Any]:
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    if ":" not in env_id and env_id.startswith("Hermies"):
-        env_id = f"hermies_env:{env_id}"
+    env_id = full_env_id(env_id)
     env = gym.make(env_id, **(env_kwargs or {}))
     kwargs = {"integer": True} if integer else {}
     policy = make_policy(policy_spec, env, **kwargs)
