@@ -8,6 +8,8 @@
 * :mod:`agents.ppo`: training with checkpoints and resume; :func:`~agents.ppo.load_policy`.
 * :mod:`agents.stats`: interquartile mean and stratified-bootstrap intervals (rliable's method).
 * :mod:`agents.comparison`: the comparison's evaluation sets and aggregates.
+* :mod:`agents.registry`: a policy by name (a classical controller) or by model directory.
+* :mod:`agents.io`: atomic writes of result files (text, JSON, CSV, figures).
 
 The names below are imported lazily (stable-baselines3 and torch load only when used).
 """

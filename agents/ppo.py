@@ -22,13 +22,10 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import pickle
 import re
-import tempfile
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -49,6 +46,7 @@ from agents.config import (
     residual_spec,
     train_env_seed,
 )
+from agents.io import atomic_path, write_json_atomic
 from agents.residual import ResidualAction, ResidualWrapper, VecResidual, make_base_controller
 from agents.rollouts import evaluate_batch, make_eval_vec_env, native_available
 from hermies_env import full_env_id
@@ -101,35 +99,6 @@ def _policy_kwargs(raw: dict[str, Any]) -> dict[str, Any]:
             raise ValueError(f"activation_fn must be one of {sorted(_ACTIVATIONS)}, got {act!r}")
         kw["activation_fn"] = _ACTIVATIONS[act]
     return kw
-
-
-@contextmanager
-def _atomic(path: Path) -> Iterator[Path]:
-    """A temporary path beside ``path`` that replaces it when the block succeeds."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
-    os.close(fd)
-    try:
-        yield Path(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def _write_json(path: Path, data: Any) -> None:
-    with _atomic(path) as tmp:
-        tmp.write_text(json.dumps(data, indent=2, default=_jsonable) + "\n")
-
-
-def _jsonable(o: Any) -> Any:
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    return repr(o)
 
 
 def _vec_kind(requested: str | None) -> str:
@@ -366,7 +335,7 @@ class HeldOutEvalCallback(BaseCallback):
         for m in METRICS:
             h[f"metric_{m}"].append([e.metrics.get(m, math.nan) for e in episodes])
         self._last = self.num_timesteps
-        with _atomic(self.path) as tmp:
+        with atomic_path(self.path) as tmp:
             with open(tmp, "wb") as f:
                 np.savez(f, **{k: np.asarray(v) for k, v in h.items()})
         self.logger.record("eval/mean_reward", float(np.mean(h["results"][-1])))
@@ -411,13 +380,13 @@ class CheckpointCallback(BaseCallback):
     def save(self) -> None:
         t = self.num_timesteps
         self.directory.mkdir(parents=True, exist_ok=True)
-        with _atomic(self.directory / f"ppo_{t}_steps.zip") as tmp:
+        with atomic_path(self.directory / f"ppo_{t}_steps.zip") as tmp:
             self.model.save(tmp)
         vn = self.model.get_vec_normalize_env()
         if vn is not None:
-            with _atomic(self.directory / f"ppo_vecnormalize_{t}_steps.pkl") as tmp:
+            with atomic_path(self.directory / f"ppo_vecnormalize_{t}_steps.pkl") as tmp:
                 vn.save(str(tmp))
-        _write_json(self.directory / "state.json", {"num_timesteps": t, **self.state()})
+        write_json_atomic(self.directory / "state.json", {"num_timesteps": t, **self.state()})
         self._last = t
 
 
@@ -631,7 +600,7 @@ def train(config: TrainConfig, verbose: int = 0) -> TrainResult:
             k: str(v) if isinstance(v, Path) else v for k, v in asdict(config).items() if k != "env_kwargs"
         },
     }
-    _write_json(out / "config.json", {**record, "num_timesteps": done_steps, **state})
+    write_json_atomic(out / "config.json", {**record, "num_timesteps": done_steps, **state})
 
     remaining = max(timesteps - done_steps, 0)
     try:
@@ -649,11 +618,11 @@ def train(config: TrainConfig, verbose: int = 0) -> TrainResult:
     finally:
         venv.close()
     wall = clock()
-    with _atomic(out / "model.zip") as tmp:
+    with atomic_path(out / "model.zip") as tmp:
         model.save(tmp)
     vn = model.get_vec_normalize_env()
     if vn is not None:
-        with _atomic(out / "vecnormalize.pkl") as tmp:
+        with atomic_path(out / "vecnormalize.pkl") as tmp:
             vn.save(str(tmp))
     steps = int(model.num_timesteps)
     result = {
@@ -665,7 +634,7 @@ def train(config: TrainConfig, verbose: int = 0) -> TrainResult:
         "train_steps_per_s": steps / max(wall - eval_clock(), 1e-9),
         "finished": True,
     }
-    _write_json(out / "config.json", result)
+    write_json_atomic(out / "config.json", result)
     return _result_from_config(out, skipped=False)
 
 

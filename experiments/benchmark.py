@@ -22,9 +22,7 @@ of wall time after a warm-up:
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import tempfile
 import time
 from pathlib import Path
 
@@ -32,6 +30,7 @@ import gymnasium as gym
 import numpy as np
 
 import hermies_env
+from agents.io import write_json_atomic
 
 
 def steps_per_second(env: gym.Env, seconds: float, seed: int = 0) -> float:
@@ -92,14 +91,6 @@ def reference_env() -> tuple[str, gym.Env]:
         return "HalfCheetah-v5", gym.make("HalfCheetah-v5")
     except Exception:  # mujoco missing or broken
         return "Pendulum-v1", gym.make("Pendulum-v1")
-
-
-def write_json_atomic(path: Path, data: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(data, f, indent=2)
-    os.replace(tmp, path)
 
 
 def main(argv: list[str] | None = None) -> dict:

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import minimize
 
-from experiments._io import write_json_atomic
+from agents.io import write_json_atomic
 from experiments.paper import TABLE3, run_case
 from hermies_env.vehicle import CALIBRATION_RANGES, HERMIES_III_CALIBRATION, build_hermies_iii
 

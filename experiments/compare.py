@@ -40,8 +40,8 @@ import tyro
 from agents.comparison import METRICS, EvalSet, Scores, aggregate, evaluate_on_set, evaluation_sets
 from agents.config import BUDGET_NOTE, VALIDATION_SEED_BASE, VARIANTS, TrainConfig, hyperparams_for
 from agents.evaluation import run_episode
+from agents.io import save_figure_atomic, write_csv_atomic, write_json_atomic, write_text_atomic
 from controllers import CONTROLLERS
-from experiments._io import save_figure_atomic, write_csv_atomic, write_json_atomic, write_text_atomic
 
 TRAIN_ENV = "HermiesRandom-v0"
 #: Friction use and torque only mean something for a policy that drives the plan: a policy

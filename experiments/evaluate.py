@@ -20,8 +20,8 @@ from typing import Any
 import gymnasium as gym
 
 from agents.evaluation import run_episode, summarize
+from agents.io import write_json_atomic
 from agents.registry import make_policy
-from experiments._io import write_json_atomic
 from hermies_env import full_env_id
 
 

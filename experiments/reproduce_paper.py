@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments._io import save_figure_atomic, write_csv_atomic, write_json_atomic
+from agents.io import save_figure_atomic, write_csv_atomic, write_json_atomic
 from experiments.paper import TABLE3, CaseResult, pulling_fraction, run_case
 
 
