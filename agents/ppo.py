@@ -47,7 +47,7 @@ from agents.config import (
     train_env_seed,
 )
 from agents.io import atomic_path, write_json_atomic
-from agents.residual import ResidualAction, ResidualWrapper, VecResidual, make_base_controller
+from agents.residual import ResidualAction, ResidualWrapper, VecResidual
 from agents.rollouts import evaluate_batch, make_eval_vec_env, native_available
 from hermies_env import full_env_id
 
@@ -254,8 +254,7 @@ def load_policy(path: str | Path, env: gym.Env) -> TrainedPolicy:
     spec = cfg.get("residual")
     if spec is not None:
         base = env.unwrapped
-        controller = make_base_controller(spec["base"], base.base_vehicle, base.dt)
-        residual = ResidualAction(controller, spec.get("scale", 0.2), spec.get("observe_base_action", True))
+        residual = ResidualAction.from_spec(spec, base.base_vehicle, base.dt)
     return TrainedPolicy(model, normalizer, residual, obs_dim)
 
 
@@ -460,182 +459,277 @@ def train(config: TrainConfig, verbose: int = 0) -> TrainResult:
     timesteps = int(config.timesteps if config.timesteps is not None else hp["n_timesteps"])
     if is_finished(out, timesteps) and config.resume:
         return _result_from_config(out, skipped=True)
-    ckpt = latest_checkpoint(out)
-    if not config.resume and (ckpt is not None or (out / "model.zip").exists()):
-        raise ValueError(
-            f"{out} already holds a training run: pass --resume to continue it, or another --out"
-        )
-
-    n_envs = int(config.n_envs if config.n_envs is not None else hp["n_envs"])
-    vec = _vec_kind(config.vec)
-    residual = residual_spec(hp)
+    run = _resolve_run(config, out, hp, timesteps)
     torch.set_num_threads(config.torch_threads)
-    state: dict[str, Any] = {"wall_clock_s": 0.0, "eval_wall_clock_s": 0.0, "resume_index": 0}
-    if config.resume and ckpt is not None:
-        prior = json.loads((out / "checkpoints" / "state.json").read_text())
-        state.update({k: prior[k] for k in ("wall_clock_s", "eval_wall_clock_s") if k in prior})
-        state["resume_index"] = int(prior.get("resume_index", 0)) + 1
-    resume_index = state["resume_index"]
-    run_seed = config.seed + 7919 * resume_index  # a fresh torch/numpy stream after each resume
-    set_random_seed(run_seed)
+    set_random_seed(run.run_seed)
 
-    venv = make_train_env(
-        config.env_id,
-        n_envs,
-        train_env_seed(config.seed, n_envs, resume_index),
-        vec,
-        config.env_kwargs,
-        residual,
-    )
-    norm = hp.get("normalize")
-    if ckpt is not None and config.resume and ckpt[2] is not None:
-        venv = VecNormalize.load(str(ckpt[2]), venv)
-        venv.training = True
-    elif norm:
-        norm = norm if isinstance(norm, dict) else {}
-        venv = VecNormalize(venv, **norm)
-
-    ppo_kwargs = {
-        k: hp[k]
-        for k in (
-            "n_steps", "batch_size", "gamma", "gae_lambda", "n_epochs", "ent_coef", "vf_coef", "max_grad_norm",
-            "target_kl", "use_sde", "sde_sample_freq", "normalize_advantage",
-        )
-        if k in hp
-    }  # fmt: skip
-    tb_dir = out / "tensorboard"
-    if ckpt is not None and config.resume:
-        model = PPO.load(ckpt[1], env=venv, device="cpu", tensorboard_log=str(tb_dir))
-        model.set_random_seed(run_seed)
-        done_steps = int(model.num_timesteps)
-    else:
-        model = PPO(
-            hp.get("policy", "MlpPolicy"),
-            venv,
-            learning_rate=_schedule(hp.get("learning_rate", 3e-4)),
-            clip_range=_schedule(hp.get("clip_range", 0.2)),
-            policy_kwargs=_policy_kwargs(hp.get("policy_kwargs", {})),
-            tensorboard_log=str(tb_dir),
-            seed=run_seed,
-            device="cpu",
-            verbose=verbose,
-            **ppo_kwargs,
-        )
-        if residual is not None:
-            _zero_action_net(model)
-        done_steps = 0
-
-    raw_obs_dim = int(venv.observation_space.shape[0]) - (
-        venv.get_attr("n_wheels", indices=[0])[0]
-        if residual and residual.get("observe_base_action", True)
-        else 0
-    )
-    n_wheels = int(venv.get_attr("n_wheels", indices=[0])[0])
-    t_start = time.perf_counter()
-    base_wall = state["wall_clock_s"]
-
-    def clock() -> float:
-        return base_wall + time.perf_counter() - t_start
-
-    callbacks: list[BaseCallback] = []
-    eval_cb = None
-    if config.n_eval_episodes > 0:
-        eval_env = make_eval_vec_env(
-            config.env_id, min(config.n_eval_episodes, n_envs), native=(vec == "native"), **config.env_kwargs
-        )
-        vehicle, dt = eval_env.unwrapped.get_attr("base_vehicle")[0], eval_env.unwrapped.get_attr("dt")[0]
-
-        def current_policy() -> TrainedPolicy:
-            res = None
-            if residual is not None:
-                res = ResidualAction(
-                    make_base_controller(residual["base"], vehicle, dt),
-                    residual.get("scale", 0.2),
-                    residual.get("observe_base_action", True),
-                )
-            return TrainedPolicy(model, model.get_vec_normalize_env(), res, raw_obs_dim)
-
-        seeds = [VALIDATION_SEED_BASE + k for k in range(config.n_eval_episodes)]
-        eval_cb = HeldOutEvalCallback(
-            eval_env,
-            seeds,
-            config.eval_freq or max(timesteps // 10, 1),
-            out / "evaluations.npz",
-            current_policy,
-            clock,
-        )
-        if config.resume:
-            eval_cb.load(done_steps)
-        callbacks.append(eval_cb)
-    prior_eval = state["eval_wall_clock_s"]
-
-    def eval_clock() -> float:
-        return prior_eval + (eval_cb.eval_seconds if eval_cb is not None else 0.0)
-
+    venv = _normalized_train_env(run)
+    model = _build_model(run, venv, verbose)
+    done_steps = int(model.num_timesteps) if run.checkpoint is not None else 0
+    obs_dim = _env_obs_dim(venv, run.residual)
+    clock = _RunClock(run.prior_wall_clock_s, run.prior_eval_wall_clock_s)
+    eval_cb = clock.eval_callback = _eval_callback(run, model, obs_dim, clock, done_steps)
     ckpt_cb = CheckpointCallback(
         config.checkpoint_freq or max(timesteps // 10, 1),
         out / "checkpoints",
-        lambda: {"wall_clock_s": clock(), "eval_wall_clock_s": eval_clock(), "resume_index": resume_index},
+        lambda: {**clock.state(), "resume_index": run.resume_index},
     )
-    callbacks.append(ckpt_cb)
+    record = _run_record(run, obs_dim, int(venv.get_attr("n_wheels", indices=[0])[0]))
+    write_json_atomic(out / "config.json", {**record, "num_timesteps": done_steps, **run.prior_state()})
 
-    record = {
-        "variant": config.variant,
-        "env_id": config.env_id,
-        "env_kwargs": _env_kwargs_json(config.env_kwargs),
-        "seed": config.seed,
-        "timesteps": timesteps,
-        "n_envs": n_envs,
-        "vec": vec,
-        "hyperparams": hp,
-        "residual": residual,
-        "obs_dim": raw_obs_dim,
-        "n_wheels": n_wheels,
-        "validation_seeds": [VALIDATION_SEED_BASE, VALIDATION_SEED_BASE + config.n_eval_episodes],
-        "train_env_seed": train_env_seed(config.seed, n_envs, resume_index),
-        "versions": _versions(),
-        "finished": False,
-        "resumes": resume_index,
-        "config": {
-            k: str(v) if isinstance(v, Path) else v for k, v in asdict(config).items() if k != "env_kwargs"
-        },
-    }
-    write_json_atomic(out / "config.json", {**record, "num_timesteps": done_steps, **state})
-
-    remaining = max(timesteps - done_steps, 0)
     try:
-        if remaining > 0:
-            model.learn(
-                total_timesteps=remaining,
-                callback=CallbackList(callbacks),
-                tb_log_name="PPO",
-                reset_num_timesteps=not (config.resume and ckpt is not None),
-                progress_bar=config.progress_bar,
-            )
+        _learn(model, run, [cb for cb in (eval_cb, ckpt_cb) if cb is not None], timesteps - done_steps)
     except KeyboardInterrupt:
         ckpt_cb.save()  # resume loses nothing but the partial rollout
         raise
     finally:
         venv.close()
-    wall = clock()
+    wall = clock.wall()
+    _save_final(model, out)
+    write_json_atomic(
+        out / "config.json", _finished_record(record, int(model.num_timesteps), wall, clock.eval())
+    )
+    return _result_from_config(out, skipped=False)
+
+
+@dataclass(frozen=True)
+class _Run:
+    """A training run resolved from its config and its directory: what to build, where to resume."""
+
+    config: TrainConfig
+    out: Path
+    hp: dict[str, Any]
+    timesteps: int
+    n_envs: int
+    vec: str
+    residual: dict[str, Any] | None
+    """The residual wrapper's kwargs (:func:`~agents.config.residual_spec`), None for ``pure``."""
+    checkpoint: tuple[int, Path, Path | None] | None
+    """The checkpoint to continue from (:func:`latest_checkpoint`); None for a fresh run."""
+    resume_index: int
+    """0 for a fresh run, +1 at every resume."""
+    prior_wall_clock_s: float
+    prior_eval_wall_clock_s: float
+
+    @property
+    def run_seed(self) -> int:
+        """torch/numpy/PPO seed of this session: a fresh stream after each resume."""
+        return self.config.seed + 7919 * self.resume_index
+
+    @property
+    def env_seed(self) -> int:
+        """Seed of training sub-env 0 in this session (:func:`~agents.config.train_env_seed`)."""
+        return train_env_seed(self.config.seed, self.n_envs, self.resume_index)
+
+    def prior_state(self) -> dict[str, Any]:
+        """The clocks and resume count the run starts this session with (``config.json`` fields)."""
+        return {
+            "wall_clock_s": self.prior_wall_clock_s,
+            "eval_wall_clock_s": self.prior_eval_wall_clock_s,
+            "resume_index": self.resume_index,
+        }
+
+
+def _resolve_run(config: TrainConfig, out: Path, hp: dict[str, Any], timesteps: int) -> _Run:
+    """The run in ``out``: fresh, or resumed from its last checkpoint (its clocks carried on).
+
+    Raises ``ValueError`` if ``out`` already holds a run and ``config.resume`` is not set.
+    """
+    ckpt = latest_checkpoint(out)
+    if not config.resume and (ckpt is not None or (out / "model.zip").exists()):
+        raise ValueError(
+            f"{out} already holds a training run: pass --resume to continue it, or another --out"
+        )
+    wall, eval_wall, resume_index = 0.0, 0.0, 0
+    if ckpt is not None:
+        prior = json.loads((out / "checkpoints" / "state.json").read_text())
+        wall = prior.get("wall_clock_s", wall)
+        eval_wall = prior.get("eval_wall_clock_s", eval_wall)
+        resume_index = int(prior.get("resume_index", 0)) + 1
+    return _Run(
+        config=config,
+        out=out,
+        hp=hp,
+        timesteps=timesteps,
+        n_envs=int(config.n_envs if config.n_envs is not None else hp["n_envs"]),
+        vec=_vec_kind(config.vec),
+        residual=residual_spec(hp),
+        checkpoint=ckpt,
+        resume_index=resume_index,
+        prior_wall_clock_s=wall,
+        prior_eval_wall_clock_s=eval_wall,
+    )
+
+
+def _normalized_train_env(run: _Run) -> VecEnv:
+    """The training env inside ``VecNormalize``: the checkpoint's statistics on resume, else fresh."""
+    config = run.config
+    venv = make_train_env(config.env_id, run.n_envs, run.env_seed, run.vec, config.env_kwargs, run.residual)
+    if run.checkpoint is not None and run.checkpoint[2] is not None:
+        venv = VecNormalize.load(str(run.checkpoint[2]), venv)
+        venv.training = True
+        return venv
+    norm = run.hp.get("normalize")
+    if norm:
+        venv = VecNormalize(venv, **(norm if isinstance(norm, dict) else {}))
+    return venv
+
+
+_PPO_KEYS = (
+    "n_steps", "batch_size", "gamma", "gae_lambda", "n_epochs", "ent_coef", "vf_coef", "max_grad_norm",
+    "target_kl", "use_sde", "sde_sample_freq", "normalize_advantage",
+)  # fmt: skip
+
+
+def _build_model(run: _Run, venv: VecEnv, verbose: int) -> PPO:
+    """The checkpoint's model on resume; else a new PPO from the hyperparameters (a residual
+    variant's action layer zeroed, so that it starts as its base controller)."""
+    tb_dir = str(run.out / "tensorboard")
+    if run.checkpoint is not None:
+        model = PPO.load(run.checkpoint[1], env=venv, device="cpu", tensorboard_log=tb_dir)
+        model.set_random_seed(run.run_seed)
+        return model
+    hp = run.hp
+    model = PPO(
+        hp.get("policy", "MlpPolicy"),
+        venv,
+        learning_rate=_schedule(hp.get("learning_rate", 3e-4)),
+        clip_range=_schedule(hp.get("clip_range", 0.2)),
+        policy_kwargs=_policy_kwargs(hp.get("policy_kwargs", {})),
+        tensorboard_log=tb_dir,
+        seed=run.run_seed,
+        device="cpu",
+        verbose=verbose,
+        **{k: hp[k] for k in _PPO_KEYS if k in hp},
+    )
+    if run.residual is not None:
+        _zero_action_net(model)
+    return model
+
+
+def _env_obs_dim(venv: VecEnv, residual: dict[str, Any] | None) -> int:
+    """Size of the env's own observation: the learner's minus the base action it may observe."""
+    n = int(venv.observation_space.shape[0])
+    if residual is not None and residual.get("observe_base_action", True):
+        n -= int(venv.get_attr("n_wheels", indices=[0])[0])
+    return n
+
+
+class _RunClock:
+    """Wall-clock seconds of a run across its sessions: the earlier sessions' plus this one's."""
+
+    def __init__(self, prior_wall_s: float, prior_eval_s: float) -> None:
+        self.prior_wall_s = float(prior_wall_s)
+        self.prior_eval_s = float(prior_eval_s)
+        self.eval_callback: HeldOutEvalCallback | None = None
+        self._t0 = time.perf_counter()
+
+    def wall(self) -> float:
+        return self.prior_wall_s + time.perf_counter() - self._t0
+
+    def eval(self) -> float:
+        """Of :meth:`wall`, the seconds spent in the evaluations during training."""
+        return self.prior_eval_s + (
+            self.eval_callback.eval_seconds if self.eval_callback is not None else 0.0
+        )
+
+    def state(self) -> dict[str, float]:
+        return {"wall_clock_s": self.wall(), "eval_wall_clock_s": self.eval()}
+
+
+def _eval_callback(
+    run: _Run, model: PPO, obs_dim: int, clock: _RunClock, done_steps: int
+) -> HeldOutEvalCallback | None:
+    """The evaluation on the validation seeds (None with ``n_eval_episodes=0``); on resume it
+    keeps the evaluations up to the checkpoint."""
+    config = run.config
+    if config.n_eval_episodes <= 0:
+        return None
+    eval_env = make_eval_vec_env(
+        config.env_id,
+        min(config.n_eval_episodes, run.n_envs),
+        native=(run.vec == "native"),
+        **config.env_kwargs,
+    )
+    vehicle, dt = eval_env.unwrapped.get_attr("base_vehicle")[0], eval_env.unwrapped.get_attr("dt")[0]
+
+    def current_policy() -> TrainedPolicy:
+        res = None if run.residual is None else ResidualAction.from_spec(run.residual, vehicle, dt)
+        return TrainedPolicy(model, model.get_vec_normalize_env(), res, obs_dim)
+
+    callback = HeldOutEvalCallback(
+        eval_env,
+        [VALIDATION_SEED_BASE + k for k in range(config.n_eval_episodes)],
+        config.eval_freq or max(run.timesteps // 10, 1),
+        run.out / "evaluations.npz",
+        current_policy,
+        clock.wall,
+    )
+    if config.resume:
+        callback.load(done_steps)
+    return callback
+
+
+def _run_record(run: _Run, obs_dim: int, n_wheels: int) -> dict[str, Any]:
+    """The fields of ``config.json`` that do not change during the run."""
+    config = run.config
+    return {
+        "variant": config.variant,
+        "env_id": config.env_id,
+        "env_kwargs": _env_kwargs_json(config.env_kwargs),
+        "seed": config.seed,
+        "timesteps": run.timesteps,
+        "n_envs": run.n_envs,
+        "vec": run.vec,
+        "hyperparams": run.hp,
+        "residual": run.residual,
+        "obs_dim": obs_dim,
+        "n_wheels": n_wheels,
+        "validation_seeds": [VALIDATION_SEED_BASE, VALIDATION_SEED_BASE + config.n_eval_episodes],
+        "train_env_seed": run.env_seed,
+        "versions": _versions(),
+        "finished": False,
+        "resumes": run.resume_index,
+        "config": {
+            k: str(v) if isinstance(v, Path) else v for k, v in asdict(config).items() if k != "env_kwargs"
+        },
+    }
+
+
+def _learn(model: PPO, run: _Run, callbacks: list[BaseCallback], remaining: int) -> None:
+    """``remaining`` more steps of PPO (none if the run already has them), with the callbacks."""
+    if remaining <= 0:
+        return
+    model.learn(
+        total_timesteps=remaining,
+        callback=CallbackList(callbacks),
+        tb_log_name="PPO",
+        reset_num_timesteps=run.checkpoint is None,
+        progress_bar=run.config.progress_bar,
+    )
+
+
+def _finished_record(record: dict[str, Any], steps: int, wall: float, eval_wall: float) -> dict[str, Any]:
+    """``config.json`` of the finished run: ``record`` with the steps, clocks and throughputs."""
+    return {
+        **record,
+        "num_timesteps": steps,
+        "wall_clock_s": wall,
+        "eval_wall_clock_s": eval_wall,
+        "steps_per_s": steps / wall if wall > 0 else math.nan,
+        "train_steps_per_s": steps / max(wall - eval_wall, 1e-9),
+        "finished": True,
+    }
+
+
+def _save_final(model: PPO, out: Path) -> None:
+    """``model.zip`` and ``vecnormalize.pkl`` (if the env is normalised), each atomically."""
     with atomic_path(out / "model.zip") as tmp:
         model.save(tmp)
     vn = model.get_vec_normalize_env()
     if vn is not None:
         with atomic_path(out / "vecnormalize.pkl") as tmp:
             vn.save(str(tmp))
-    steps = int(model.num_timesteps)
-    result = {
-        **record,
-        "num_timesteps": steps,
-        "wall_clock_s": wall,
-        "eval_wall_clock_s": eval_clock(),
-        "steps_per_s": steps / wall if wall > 0 else math.nan,
-        "train_steps_per_s": steps / max(wall - eval_clock(), 1e-9),
-        "finished": True,
-    }
-    write_json_atomic(out / "config.json", result)
-    return _result_from_config(out, skipped=False)
 
 
 def _zero_action_net(model: PPO) -> None:
