@@ -13,7 +13,6 @@ disabled, so every episode starts from the seed given.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -124,8 +123,3 @@ def evaluate_batch(policy: Policy, venv: gym.vector.VectorEnv, seeds: Sequence[i
         obs, _ = venv.reset(seed=new_seeds, options={"reset_mask": done.copy()})
         starts |= done
     return [done_eps[k] for k in range(len(seeds))]
-
-
-def mean_reward(episodes: Sequence[Episode]) -> float:
-    """Mean total reward of ``episodes`` (NaN for none)."""
-    return float(np.mean([e.total_reward for e in episodes])) if episodes else math.nan

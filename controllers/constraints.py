@@ -1,8 +1,8 @@
 """Rigid-body wheel-velocity constraints and the pseudovelocity decomposition.
 
-Sections 2 and 3 of Reister & Unseren (HERMIES-III; see
-``/work/shared/paper/DIGEST.md``) for a vehicle with N >= 2 steerable drive
-wheels. Pure numpy/scipy; nothing else from the project is imported.
+Sections 2 and 3 of the report (Reister & Unseren, HERMIES-III) for a vehicle
+with N >= 2 steerable drive wheels. Pure numpy/scipy; nothing else from the
+project is imported.
 
 Conventions
 -----------

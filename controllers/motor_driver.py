@@ -1,6 +1,6 @@
 """The Motor Driver: the per-wheel velocity loop, in floating point and as the robot's integer loop.
 
-Section 6 of Reister & Unseren (``/work/shared/paper/DIGEST.md``): the Wheel Driver
+Section 6 of the report (Reister & Unseren): the Wheel Driver
 (about 20 Hz, floating point, SI units) sends the Motor Driver a setpoint ``sp``, a
 rate ``sp_dot`` and the array ``sine``; the Motor Driver (guaranteed 100 Hz,
 integers only, encoder clicks and clock ticks) turns them into motor torques and

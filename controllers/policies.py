@@ -1,5 +1,5 @@
-"""The classical controllers as policies: the independent-wheel baseline and the report's
-force/position controller (Reister & Unseren, Sections 4-6; ``/work/shared/paper/DIGEST.md``).
+"""The classical controllers as policies: the independent-wheel baseline and the
+force/position controller of the report (Reister & Unseren, Sections 4-6).
 
 Both follow stable-baselines3's calling convention, so evaluation code treats them
 exactly like a trained PPO model::
@@ -344,7 +344,7 @@ class WheelPolicy:
         """
         sp_dot = np.abs(sp - md.sp)
         counts = md.drive(sp, sp_dot)
-        torque = counts * md.torque_unit
+        torque = md.torque_nm()
         cmd = md.torque_command * md.torque_unit
         return cmd, torque, md.saturated.copy(), (counts / TORQUE_FULL_SCALE).astype(np.float32)
 
