@@ -25,9 +25,9 @@ Variants
 
 Budget of the comparison (``python -m experiments.compare``, 2 h on 2 cores)
 ---------------------------------------------------------------------------
-``n_timesteps`` of each variant's ``HermiesRandom-v0`` entry; why these numbers, with
-the throughput measured by ``python -m experiments.compare --seeds 1``, is
-:data:`BUDGET_NOTE` (also written into ``comparison.md``).
+``n_timesteps`` of each variant's ``HermiesRandom-v0`` entry (:data:`BUDGET_NOTE`, also
+written into ``comparison.md``). The settings tried and the measurements behind the
+budgets are recorded in ``docs/ppo_hyperparameter_sweeps.md``.
 """
 
 from __future__ import annotations
@@ -86,12 +86,9 @@ def train_env_seed(seed: int, n_envs: int, resume_index: int = 0) -> int:
 
 
 # ------------------------------------------------------------------ hyperparameters
-#: Shared by all variants (the zoo's YAML anchor). Control runs at 100 Hz and the reward
-#: penalises cumulative encoder errors, which persist for the rest of the episode once
-#: made; gamma = 0.999 (a 10 s horizon, episodes last 10-40 s) counts them. With the
-#: zoo's gamma = 0.99 (1 s) the residual-independent policy's validation reward fell
-#: steadily from its base controller's -119.5 to -130.5 in 250k steps (seed 0); with
-#: 0.999 (and gae_lambda 0.98) it stayed within -118.3 .. -120.6 over 100k steps.
+#: Shared by all variants (the zoo's YAML anchor). gamma = 0.999, a 10 s horizon: the
+#: reward's cumulative encoder errors persist for the rest of a 10-40 s episode once made.
+#: The discount factors tried: docs/ppo_hyperparameter_sweeps.md.
 _COMMON: dict[str, Any] = {
     "n_envs": 8,
     "policy": "MlpPolicy",
@@ -109,23 +106,9 @@ _COMMON: dict[str, Any] = {
 }
 
 #: The pure policy: white Gaussian exploration noise of std exp(-3) = 0.05 of the torque
-#: limit: the useful torques are a few percent of the limit (a constant 0.1 already
-#: overshoots a 10 deg rotation five times). What was tried (seed 0, validation reward
-#: of the 5 validation episodes, untrained -3441; gamma 0.99 unless stated):
-#:
-#: * white noise, 100k steps: -3460 (flat: the policy learns nothing, the vehicle stays
-#:   put); with this file's gamma 0.999 over the full 400k: -3436 -> -3454, flat;
-#: * gSDE (the zoo's setting for PyBullet robots), noise redrawn every 50 steps:
-#:   400k steps at lr 3e-4: -31852 (worst -42598); 100k at lr 1e-4: -11121; with
-#:   ``n_epochs: 5, target_kl: 0.03``: -6154; with ``gamma: 0.998``: -12169; ``gamma: 0.999``
-#:   and ``target_kl: 0.03``: -13185. Correlated noise changes what the vehicle does,
-#:   but PPO's updates drive it away from the plan (on the 10 deg rotation alone gSDE
-#:   once went from -233 to -89 in 50k steps, then not on the randomised tasks);
-#: * white noise of std 0.14-0.37 (log_std_init -2, -1): no better than the untrained
-#:   policy either (torque noise at 100 Hz averages out in the 800 kg chassis).
-#:
-#: So the default is the setting that does no harm; a pure policy that tracks the
-#: plan needs more than this budget or a different method.
+#: limit (the useful torques are a few percent of it). No setting tried (white noise of
+#: other widths, gSDE, other discount factors; docs/ppo_hyperparameter_sweeps.md) learned
+#: to follow the plan within this budget; this one does no harm.
 _PURE: dict[str, Any] = {
     **_COMMON,
     "n_timesteps": 400_000,
@@ -139,9 +122,8 @@ _PURE: dict[str, Any] = {
 
 #: Residual policies start at their base controller (the action layer is zeroed,
 #: :func:`agents.ppo.train`) and explore with white noise of std exp(-2.5) = 0.08
-#: (1.6 % of the torque limit after the 0.2 scale). With gSDE (log_std_init -3, redrawn
-#: every 50 steps) both residual variants fell below their base controller within 30k
-#: steps on the 10 deg rotation (independent -42.0 -> -52.9, force -5.1 -> -6.2).
+#: (1.6 % of the torque limit after the 0.2 scale); gSDE did worse
+#: (docs/ppo_hyperparameter_sweeps.md).
 _RESIDUAL_POLICY: dict[str, Any] = {
     "log_std_init": -2.5,
     "ortho_init": True,
@@ -167,31 +149,16 @@ PPO_HYPERPARAMS: dict[str, dict[str, dict[str, Any]]] = {
     "residual-force": {env_id: _residual("force", 200_000) for env_id in ENV_IDS},
 }
 
-#: Why the budgets suffice (measured figures; repeated in the README text that
-#: ``experiments.compare`` writes, ``comparison.md``).
-BUDGET_NOTE = """\
-Budget per variant (environment steps per training run; `n_timesteps` in
-`agents/config.py`): **pure 400k, residual-independent 250k, residual-force 200k**
-(rounded up to whole 4,096-step rollouts), 5 seeds each, 8 native sub-envs, one
-process per run, two runs at a time on the 2-core machine.
-
-Measured (seed 0 of each variant at these budgets, `python -m experiments.compare
---seeds 1`, 2 jobs): end-to-end training throughput, evaluation during training
-included, pure 2,225 env steps/s (180 s per run), residual-independent 1,684
-(151 s), residual-force 473 (425 s: the force/position controller costs about 1.5 ms
-per step on the randomised tasks, whose steering moves continuously). That whole
-1-seed run took 966 s (training 582 s, evaluation 351 s). Five seeds: 5 x 756 s of
-runs, 2 at a time, about 32 min, plus about 20 min of evaluation (the PPO share of
-it grows 5x, the classical share stays): **about 55 min, under half the 2-hour
-budget**, which leaves room for a machine that is also busy with other work.
-
-Why it suffices: the learning curves (`learning_curves.png`, validation reward on
-5 unseen seeds) show no improving trend to extrapolate. pure stays within 43 of
-its untrained -3436 (1.3 %: the vehicle hardly moves); residual-force levels off
-0.45-0.66 below its base controller's -10.07 after 115k steps; residual-independent
-drifts slowly down from its base's -119.5 (-126.5 at 250k). More steps of the same
-method would move them away from the classical controllers, not towards them.
-"""
+#: The comparison's budget, for the Budget section of ``comparison.md`` (``experiments.compare``).
+#: The measurements behind it: docs/ppo_hyperparameter_sweeps.md.
+BUDGET_NOTE = (
+    "Budget per variant (environment steps per training run; `n_timesteps` in `agents/config.py`): **"
+    + ", ".join(f"{v} {PPO_HYPERPARAMS[v]['HermiesRandom-v0']['n_timesteps'] / 1000:g}k" for v in VARIANTS)
+    + f"** (rounded up to whole {_COMMON['n_steps'] * _COMMON['n_envs']:,}-step rollouts), "
+    f"{_COMMON['n_envs']} native sub-envs per run. Why these "
+    "budgets suffice, with the throughput and learning curves measured when they were chosen: "
+    "`docs/ppo_hyperparameter_sweeps.md`.\n"
+)
 
 
 def _parse_value(raw: str) -> Any:
