@@ -15,6 +15,11 @@ Metrics (:data:`METRICS`), per episode: the absolute rotation-ratio error and th
 absolute true rotation (or distance) error, in percent of the plan; the final
 position error (m); the peak friction utilisation; the RMS torque (N*m). Signed
 errors enter the statistics as absolute values, so lower is better for all five.
+
+Results: :func:`comparison_rows` (the IQM and CI of every policy, set and metric, and of
+the training runs), :func:`episode_rows`, :func:`winners` (a :func:`verdict` per set and
+metric: the lowest IQM and whether its CI separates it from the next) and
+:func:`markdown_report` (``comparison.md``).
 """
 
 from __future__ import annotations
@@ -27,15 +32,34 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from agents.config import HELD_OUT_SEED_BASE, STRESS_SEED_BASE
+from agents.config import HELD_OUT_SEED_BASE, STRESS_SEED_BASE, VALIDATION_SEED_BASE
 from agents.evaluation import Episode
 from agents.rollouts import evaluate_batch, make_eval_vec_env
 from agents.stats import IntervalEstimate, finite_columns, nan_estimate, stratified_bootstrap_ci
+from controllers import CONTROLLERS
 from hermies_env import full_env_id
 from hermies_env.randomization import Randomization
 from hermies_env.vehicle import FOUR_WHEEL
 
-__all__ = ["METRICS", "EvalSet", "Group", "Metric", "aggregate", "evaluate_on_set", "evaluation_sets"]
+__all__ = [
+    "EFFORT_METRICS",
+    "EFFORT_TASK_LIMIT_PCT",
+    "METRICS",
+    "EvalSet",
+    "Group",
+    "Metric",
+    "Scores",
+    "aggregate",
+    "classical_validation_rewards",
+    "comparison_rows",
+    "episode_rows",
+    "evaluate_on_set",
+    "evaluation_sets",
+    "format_cell",
+    "markdown_report",
+    "verdict",
+    "winners",
+]
 
 
 @dataclass(frozen=True)
@@ -206,3 +230,246 @@ def aggregate(scores: Scores, metric: str, reps: int = 10_000, seed: int = 0) ->
     if s.size == 0:
         return nan_estimate()
     return stratified_bootstrap_ci(s, reps=reps, task_bootstrap=True, seed=seed)
+
+
+def classical_validation_rewards(env_id: str, n_episodes: int) -> dict[str, float]:
+    """Mean reward of each classical controller on the first ``n_episodes`` validation seeds of
+    ``env_id`` (the references drawn beside the learning curves)."""
+    seeds = [VALIDATION_SEED_BASE + k for k in range(n_episodes)]
+    out = {}
+    for name, cls in CONTROLLERS.items():
+        venv = make_eval_vec_env(env_id, len(seeds))
+        try:
+            out[name] = float(
+                np.mean([e.total_reward for e in evaluate_batch(cls.from_env(venv), venv, seeds)])
+            )
+        finally:
+            venv.close()
+    return out
+
+
+# ------------------------------------------------------------------ result rows
+Row = dict[str, Any]
+"""One aggregate (a line of ``comparison.json``/``.csv``): ``policy``, ``set``, ``metric``,
+``iqm``, ``ci_low``, ``ci_high`` (None where not finite) and ``n`` (scores behind it, 0: unsupported)."""
+
+#: Training statistics of :func:`comparison_rows`: the ``set`` ``"training"``, metric ``training_{key}``.
+TRAINING_KEYS = ("timesteps", "wall_clock_s", "steps_per_s")
+
+
+def result_row(policy: str, set_name: str, metric: str, est: IntervalEstimate) -> Row:
+    def finite(x: float) -> float | None:
+        return float(x) if math.isfinite(x) else None
+
+    return {"policy": policy, "set": set_name, "metric": metric, "iqm": finite(est.point),
+            "ci_low": finite(est.low), "ci_high": finite(est.high), "n": int(est.n)}  # fmt: skip
+
+
+def comparison_rows(
+    policies: Sequence[str],
+    scores: dict[tuple[str, str], Scores],
+    sets: Sequence[EvalSet],
+    runs: Sequence[dict[str, Any]],
+    reps: int = 10_000,
+) -> list[Row]:
+    """Per policy: a row per set and metric (:func:`aggregate`), then its training statistics.
+
+    ``scores[(policy, set_name)]`` holds every policy on every set; ``runs`` are the
+    training runs (``variant`` and the :data:`TRAINING_KEYS`), whose statistics are
+    the IQM and interval over the runs of that variant (none for a classical controller).
+    """
+    rows = []
+    for policy in policies:
+        for s in sets:
+            for m in METRICS:
+                rows.append(
+                    result_row(policy, s.name, m.key, aggregate(scores[(policy, s.name)], m.key, reps))
+                )
+        mine = [r for r in runs if r["variant"] == policy]
+        for key in TRAINING_KEYS:
+            vals = np.array([[r[key]] for r in mine], dtype=float)  # (runs, 1)
+            est = (
+                stratified_bootstrap_ci(vals, reps=reps, task_bootstrap=False)
+                if vals.size
+                else nan_estimate()
+            )
+            rows.append(result_row(policy, "training", f"training_{key}", est))
+    return rows
+
+
+def episode_rows(scores: dict[tuple[str, str], Scores], sets: Sequence[EvalSet]) -> list[dict[str, Any]]:
+    """Every episode (``episodes.csv``): policy, run, set, condition, reward and each metric."""
+    rows = []
+    for (policy, set_name), sc in sorted(scores.items()):
+        labels = next(s.labels for s in sets if s.name == set_name)
+        for i, run in enumerate(sc.runs):
+            for j, label in enumerate(labels):
+                row = {"policy": policy, "run": run, "set": set_name, "condition": label,
+                       "reward": float(sc.rewards[i, j])}  # fmt: skip
+                row.update({m.key: float(sc.values[m.key][i, j]) for m in METRICS})
+                rows.append(row)
+    return rows
+
+
+def format_value(x: float | None, metric: str) -> str:
+    """``x`` with the digits its metric deserves (``-`` for None)."""
+    if x is None:
+        return "-"
+    if metric.endswith("_m") or "utilization" in metric:
+        return f"{x:.3f}"
+    if metric.startswith("training_timesteps"):
+        return f"{x:,.0f}"
+    if abs(x) >= 100:
+        return f"{x:.0f}"
+    return f"{x:.2f}"
+
+
+def format_cell(row: Row) -> str:
+    """``IQM [low, high]``, or ``unsupported`` for a row without scores."""
+    if row["n"] == 0:
+        return "unsupported"
+    m = row["metric"]
+    return (
+        f"{format_value(row['iqm'], m)} [{format_value(row['ci_low'], m)}, {format_value(row['ci_high'], m)}]"
+    )
+
+
+# --------------------------------------------------------------------- verdicts
+#: Friction use and torque only mean something for a policy that drives the plan: a policy
+#: whose IQM true rotation/distance error exceeds this (%) is left out of those two verdicts.
+EFFORT_TASK_LIMIT_PCT = 25.0
+EFFORT_METRICS = ("peak_friction_utilization", "rms_torque")
+
+
+def moving_policies(rows: Sequence[Row], set_name: str) -> set[str]:
+    """The policies whose IQM true rotation/distance error on ``set_name`` is below
+    :data:`EFFORT_TASK_LIMIT_PCT`: those that drive the plan."""
+    return {
+        r["policy"]
+        for r in rows
+        if r["set"] == set_name and r["metric"] == "rotation_error_pct" and r["iqm"] is not None
+        and r["iqm"] < EFFORT_TASK_LIMIT_PCT
+    }  # fmt: skip
+
+
+def _policy_list(policies: Sequence[str]) -> str:
+    return ", ".join(f"`{p}`" for p in policies)
+
+
+def verdict(rows: Sequence[Row], set_name: str, metric: Metric, moving: set[str]) -> str | None:
+    """One Markdown bullet: the lowest IQM of ``metric`` on ``set_name``, and whether its CI
+    separates it from the next; None if no policy has a score there.
+
+    For the :data:`EFFORT_METRICS` only the ``moving`` policies count (the others are named).
+    """
+    cand = [
+        r for r in rows
+        if r["set"] == set_name and r["metric"] == metric.key and r["n"] > 0 and r["iqm"] is not None
+    ]  # fmt: skip
+    note = ""
+    if metric.key in EFFORT_METRICS:
+        dropped = sorted({r["policy"] for r in cand} - moving)
+        cand = [r for r in cand if r["policy"] in moving]
+        if dropped:
+            note = (
+                f" (not counted: {_policy_list(dropped)}, which miss the motion by more than "
+                f"{EFFORT_TASK_LIMIT_PCT:.0f} %)"
+            )
+    if not cand:
+        return None
+    cand.sort(key=lambda r: r["iqm"])
+    best, rest = cand[0], cand[1:]
+    head = f"- **{set_name}**, {metric.label}:"
+    if not rest:
+        return f"{head} only `{best['policy']}` counts here ({format_cell(best)}){note}."
+    tied = [r["policy"] for r in rest if r["ci_low"] is not None and r["ci_low"] <= best["ci_high"]]
+    ranking = (
+        f"tied within the 95 % CIs with {_policy_list(tied)}"
+        if tied
+        else f"ahead of `{rest[0]['policy']}` ({format_cell(rest[0])}) with separated CIs"
+    )
+    return f"{head} `{best['policy']}` lowest ({format_cell(best)}), {ranking}{note}."
+
+
+def winners(rows: Sequence[Row], sets: Sequence[EvalSet]) -> list[str]:
+    """Who wins where: a :func:`verdict` per set and metric."""
+    lines = []
+    for s in sets:
+        moving = moving_policies(rows, s.name)
+        for m in METRICS:
+            line = verdict(rows, s.name, m, moving)
+            if line is not None:
+                lines.append(line)
+    return lines
+
+
+# --------------------------------------------------------------------- markdown
+def _metric_header(m: Metric) -> str:
+    return f"{m.label}{f' ({m.unit})' if m.unit else ''}"
+
+
+def _set_table(policies: Sequence[str], index: dict[tuple[str, str, str], Row], s: EvalSet) -> list[str]:
+    lines = [
+        f"## {s.name}: {s.description} ({s.size} conditions)",
+        "",
+        "| policy | " + " | ".join(_metric_header(m) for m in METRICS) + " |",
+        "|---" * (len(METRICS) + 1) + "|",
+    ]
+    for p in policies:
+        lines.append(
+            f"| `{p}` | " + " | ".join(format_cell(index[(p, s.name, m.key)]) for m in METRICS) + " |"
+        )
+    return [*lines, ""]
+
+
+def _training_section(
+    policies: Sequence[str],
+    index: dict[tuple[str, str, str], Row],
+    runs: Sequence[dict[str, Any]],
+    wall_s: float,
+) -> list[str]:
+    lines = [
+        "## Training",
+        "",
+        "| policy | steps per run | wall-clock per run (s) | env steps/s end to end |",
+        "|---|---|---|---|",
+    ]
+    for p in policies:
+        cells = [index[(p, "training", f"training_{k}")] for k in TRAINING_KEYS]
+        lines.append(f"| `{p}` | " + " | ".join("-" if c["n"] == 0 else format_cell(c) for c in cells) + " |")
+    total_steps = sum(r["timesteps"] for r in runs)
+    total_train = sum(r["wall_clock_s"] for r in runs)
+    return [
+        *lines,
+        "",
+        f"Training throughput: {total_steps:,} environment steps in {total_train:.0f} s of training runs "
+        f"= {total_steps / max(total_train, 1e-9):.0f} steps/s end to end (evaluation during training included). "
+        f"Whole comparison: {wall_s:.0f} s wall-clock.",
+        "",
+    ]
+
+
+def markdown_report(
+    policies: Sequence[str],
+    rows: Sequence[Row],
+    sets: Sequence[EvalSet],
+    runs: Sequence[dict[str, Any]],
+    n_seeds: int,
+    wall_s: float,
+    budget: str,
+) -> str:
+    """``comparison.md``: a table per set, the training table, who wins where and the ``budget`` text."""
+    index = {(r["policy"], r["set"], r["metric"]): r for r in rows}
+    out = [
+        "# PPO against the report's controller",
+        "",
+        f"IQM [95 % stratified-bootstrap CI] over {n_seeds} training seeds x the conditions of each set "
+        "(a classical controller is one deterministic run). Signed errors are taken as absolute values; "
+        "lower is better everywhere.",
+        "",
+    ]
+    for s in sets:
+        out += _set_table(policies, index, s)
+    out += _training_section(policies, index, runs, wall_s)
+    out += ["## Who wins where", "", *winners(rows, sets), "", "## Budget", "", budget, ""]
+    return "\n".join(out)

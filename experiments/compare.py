@@ -24,7 +24,6 @@ within 10 minutes and writes every file; its numbers only show that the pipeline
 from __future__ import annotations
 
 import json
-import math
 import os
 import sys
 import time
@@ -37,17 +36,23 @@ from typing import Any, Literal
 import numpy as np
 import tyro
 
-from agents.comparison import METRICS, EvalSet, Scores, aggregate, evaluate_on_set, evaluation_sets
-from agents.config import BUDGET_NOTE, VALIDATION_SEED_BASE, VARIANTS, TrainConfig, hyperparams_for
+from agents.comparison import (
+    METRICS,
+    EvalSet,
+    Scores,
+    classical_validation_rewards,
+    comparison_rows,
+    episode_rows,
+    evaluate_on_set,
+    evaluation_sets,
+    markdown_report,
+)
+from agents.config import BUDGET_NOTE, VARIANTS, TrainConfig, hyperparams_for
 from agents.evaluation import run_episode
 from agents.io import save_figure_atomic, write_csv_atomic, write_json_atomic, write_text_atomic
 from controllers import CONTROLLERS
 
 TRAIN_ENV = "HermiesRandom-v0"
-#: Friction use and torque only mean something for a policy that drives the plan: a policy
-#: whose IQM true rotation/distance error exceeds this (%) is left out of those two verdicts.
-EFFORT_TASK_LIMIT_PCT = 25.0
-EFFORT_METRICS = ("peak_friction_utilization", "rms_torque")
 CLASSICAL_NAMES = tuple(CONTROLLERS)
 
 
@@ -105,6 +110,12 @@ class CompareConfig:
 QUICK_TIMESTEPS = 6_144
 QUICK_HYPERPARAMS = ("n_steps:256", "batch_size:256", "n_epochs:5")
 QUICK_N_ENVS = 4
+QUICK_BUDGET_NOTE = "`--quick`: a smoke test of the pipeline, far too short to learn anything."
+
+
+def _policy_names(cfg: CompareConfig) -> list[str]:
+    """Every compared policy, in the order of the tables: the classical controllers, then the variants."""
+    return [*CLASSICAL_NAMES, *cfg.variants]
 
 
 # ------------------------------------------------------------------------ training
@@ -236,189 +247,6 @@ def evaluate_all(
     }
 
 
-def classical_validation_rewards(n_episodes: int) -> dict[str, float]:
-    """Mean reward of the classical controllers on the validation seeds (the learning curves' references)."""
-    from agents.rollouts import evaluate_batch, make_eval_vec_env
-
-    seeds = [VALIDATION_SEED_BASE + k for k in range(n_episodes)]
-    out = {}
-    for name in CLASSICAL_NAMES:
-        venv = make_eval_vec_env(TRAIN_ENV, len(seeds))
-        policy = CONTROLLERS[name].from_env(venv)
-        out[name] = float(np.mean([e.total_reward for e in evaluate_batch(policy, venv, seeds)]))
-        venv.close()
-    return out
-
-
-# ------------------------------------------------------------------------- results
-def _policy_names(cfg: CompareConfig) -> list[str]:
-    return [*CLASSICAL_NAMES, *cfg.variants]
-
-
-def comparison_rows(
-    cfg: CompareConfig, scores: dict[tuple[str, str], Scores], sets: list[EvalSet], runs: list[dict[str, Any]]
-) -> list[dict[str, Any]]:
-    rows = []
-    for policy in _policy_names(cfg):
-        for s in sets:
-            sc = scores[(policy, s.name)]
-            for m in METRICS:
-                est = aggregate(sc, m.key, reps=cfg.bootstrap_reps)
-                rows.append(_row(policy, s.name, m.key, est))
-        mine = [r for r in runs if r["variant"] == policy]
-        for key in ("timesteps", "wall_clock_s", "steps_per_s"):
-            vals = np.array([[r[key]] for r in mine], dtype=float)  # (runs, 1)
-            if vals.size:
-                from agents.stats import stratified_bootstrap_ci
-
-                est = stratified_bootstrap_ci(vals, reps=cfg.bootstrap_reps, task_bootstrap=False)
-            else:
-                from agents.stats import nan_estimate
-
-                est = nan_estimate()
-            rows.append(_row(policy, "training", f"training_{key}", est))
-    return rows
-
-
-def _row(policy: str, set_name: str, metric: str, est) -> dict[str, Any]:
-    def f(x: float) -> float | None:
-        return float(x) if math.isfinite(x) else None
-
-    return {"policy": policy, "set": set_name, "metric": metric, "iqm": f(est.point),
-            "ci_low": f(est.low), "ci_high": f(est.high), "n": int(est.n)}  # fmt: skip
-
-
-def _fmt(x: float | None, metric: str) -> str:
-    if x is None:
-        return "-"
-    if metric.endswith("_m"):
-        return f"{x:.3f}"
-    if "utilization" in metric:
-        return f"{x:.3f}"
-    if metric.startswith("training_timesteps"):
-        return f"{x:,.0f}"
-    if abs(x) >= 100:
-        return f"{x:.0f}"
-    return f"{x:.2f}"
-
-
-def _cell(row: dict[str, Any]) -> str:
-    if row["n"] == 0:
-        return "unsupported"
-    m = row["metric"]
-    return f"{_fmt(row['iqm'], m)} [{_fmt(row['ci_low'], m)}, {_fmt(row['ci_high'], m)}]"
-
-
-def winners(rows: list[dict[str, Any]], sets: list[EvalSet]) -> list[str]:
-    """One sentence per set and metric: the lowest IQM, and whether its CI separates it from the next."""
-    lines = []
-    for s in sets:
-        moving = {
-            r["policy"]
-            for r in rows
-            if r["set"] == s.name and r["metric"] == "rotation_error_pct" and r["iqm"] is not None
-            and r["iqm"] < EFFORT_TASK_LIMIT_PCT
-        }  # fmt: skip
-        for m in METRICS:
-            cand = [
-                r
-                for r in rows
-                if r["set"] == s.name and r["metric"] == m.key and r["n"] > 0 and r["iqm"] is not None
-            ]
-            if m.key in EFFORT_METRICS:
-                dropped = sorted({r["policy"] for r in cand} - moving)
-                cand = [r for r in cand if r["policy"] in moving]
-                if dropped:
-                    note = f" (not counted: {', '.join(f'`{p}`' for p in dropped)}, which miss the motion by more than {EFFORT_TASK_LIMIT_PCT:.0f} %)"
-                else:
-                    note = ""
-            else:
-                note = ""
-            if not cand:
-                continue
-            cand.sort(key=lambda r: r["iqm"])
-            best = cand[0]
-            if len(cand) == 1:
-                lines.append(
-                    f"- **{s.name}**, {m.label}: only `{best['policy']}` counts here ({_cell(best)}){note}."
-                )
-                continue
-            tied = [
-                r["policy"] for r in cand[1:] if r["ci_low"] is not None and r["ci_low"] <= best["ci_high"]
-            ]
-            verdict = (
-                f"tied within the 95 % CIs with {', '.join(f'`{p}`' for p in tied)}"
-                if tied
-                else f"ahead of `{cand[1]['policy']}` ({_cell(cand[1])}) with separated CIs"
-            )
-            lines.append(
-                f"- **{s.name}**, {m.label}: `{best['policy']}` lowest ({_cell(best)}), {verdict}{note}."
-            )
-    return lines
-
-
-def markdown(cfg: CompareConfig, rows: list[dict[str, Any]], sets: list[EvalSet], wall: float, runs) -> str:
-    policies = _policy_names(cfg)
-    idx = {(r["policy"], r["set"], r["metric"]): r for r in rows}
-    head = "| policy | " + " | ".join(f"{m.label}{f' ({m.unit})' if m.unit else ''}" for m in METRICS) + " |"
-    sep = "|---" * (len(METRICS) + 1) + "|"
-    out = [
-        "# PPO against the report's controller",
-        "",
-        f"IQM [95 % stratified-bootstrap CI] over {cfg.seeds} training seeds x the conditions of each set "
-        "(a classical controller is one deterministic run). Signed errors are taken as absolute values; "
-        "lower is better everywhere.",
-        "",
-    ]
-    for s in sets:
-        out += [f"## {s.name}: {s.description} ({s.size} conditions)", "", head, sep]
-        for p in policies:
-            out.append(f"| `{p}` | " + " | ".join(_cell(idx[(p, s.name, m.key)]) for m in METRICS) + " |")
-        out.append("")
-    out += [
-        "## Training",
-        "",
-        "| policy | steps per run | wall-clock per run (s) | env steps/s end to end |",
-        "|---|---|---|---|",
-    ]
-    for p in policies:
-        cells = [idx[(p, "training", f"training_{k}")] for k in ("timesteps", "wall_clock_s", "steps_per_s")]
-        out.append(f"| `{p}` | " + " | ".join("-" if c["n"] == 0 else _cell(c) for c in cells) + " |")
-    total_steps = sum(r["timesteps"] for r in runs)
-    total_train = sum(r["wall_clock_s"] for r in runs)
-    out += [
-        "",
-        f"Training throughput: {total_steps:,} environment steps in {total_train:.0f} s of training runs "
-        f"= {total_steps / max(total_train, 1e-9):.0f} steps/s end to end (evaluation during training included). "
-        f"Whole comparison: {wall:.0f} s wall-clock.",
-        "",
-        "## Who wins where",
-        "",
-        *winners(rows, sets),
-        "",
-        "## Budget",
-        "",
-        BUDGET_NOTE.strip()
-        if not cfg.quick
-        else "`--quick`: a smoke test of the pipeline, far too short to learn anything.",
-        "",
-    ]
-    return "\n".join(out)
-
-
-def episode_rows(scores: dict[tuple[str, str], Scores], sets: list[EvalSet]) -> list[dict[str, Any]]:
-    rows = []
-    for (policy, set_name), sc in sorted(scores.items()):
-        labels = next(s.labels for s in sets if s.name == set_name)
-        for i, run in enumerate(sc.runs):
-            for j, label in enumerate(labels):
-                row = {"policy": policy, "run": run, "set": set_name, "condition": label,
-                       "reward": float(sc.rewards[i, j])}  # fmt: skip
-                row.update({m.key: float(sc.values[m.key][i, j]) for m in METRICS})
-                rows.append(row)
-    return rows
-
-
 # ------------------------------------------------------------------------- figures
 def figure_iqm(cfg: CompareConfig, rows, sets, path: Path) -> None:
     import matplotlib
@@ -539,13 +367,14 @@ def run(cfg: CompareConfig) -> dict[str, Any]:
     scores = evaluate_all(cfg, runs, sets)
     eval_wall = time.perf_counter() - t_eval
 
-    rows = comparison_rows(cfg, scores, sets, runs)
+    policies = _policy_names(cfg)
+    rows = comparison_rows(policies, scores, sets, runs, reps=cfg.bootstrap_reps)
     write_json_atomic(out / "comparison.json", rows)
     write_csv_atomic(out / "comparison.csv", rows)
     write_csv_atomic(out / "episodes.csv", episode_rows(scores, sets))
 
     n_val = 2 if cfg.quick else 5
-    references = classical_validation_rewards(n_val)
+    references = classical_validation_rewards(TRAIN_ENV, n_val)
     figure_iqm(cfg, rows, sets, out / "iqm.png")
     curves = figure_learning_curves(cfg, runs, references, out / "learning_curves.png")
     figure_trajectories(cfg, runs, out / "trajectories.png")
@@ -564,7 +393,8 @@ def run(cfg: CompareConfig) -> dict[str, Any]:
         "argv": sys.argv[1:],
     }
     write_json_atomic(out / "training.json", training)
-    md = markdown(cfg, rows, sets, wall, runs)
+    budget = QUICK_BUDGET_NOTE if cfg.quick else BUDGET_NOTE.strip()
+    md = markdown_report(policies, rows, sets, runs, cfg.seeds, wall, budget)
     write_text_atomic(out / "comparison.md", md)
     print(md)
     print(f"wrote {out}/comparison.{{json,csv,md}}, episodes.csv, training.json, iqm.png, "
