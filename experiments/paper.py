@@ -65,6 +65,9 @@ class CaseResult:
     goal_ratio: float
     signals: list = field(default_factory=list)
     plan_pose: np.ndarray | None = None
+    """(T, 3) planned pose ``x, y, yaw`` (m, m, rad) per control step."""
+    plan_steering: np.ndarray | None = None
+    """(T, N) planned steering angles per control step, rad."""
 
     def row(self) -> dict[str, Any]:
         m = self.episode.metrics
@@ -108,7 +111,12 @@ def run_case(
     episode = run_episode(policy, env, seed=0, record=record)
     plan = env.unwrapped.plan
     return CaseResult(
-        case, episode, plan.goal_ratio, list(policy.history) if record else [], plan.pose.copy()
+        case,
+        episode,
+        plan.goal_ratio,
+        list(policy.history) if record else [],
+        plan.pose.copy(),
+        plan.steering.copy(),
     )
 
 

@@ -85,108 +85,128 @@ def smooth(y: np.ndarray, dt: float = 0.01) -> np.ndarray:
     return np.convolve(y, np.ones(n) / n, mode="same")
 
 
-def make_figures(results: list[CaseResult], out: Path) -> list[Path]:
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from hermies_env.render import draw_vehicle
-    from hermies_env.vehicle import HERMIES_III
+    return plt
 
-    paths = []
-    by = {r.case.number: r for r in results}
-    # Figs. 2 and 3: the rotation ratio over time
-    for exp, fig_no in ((1, 2), (2, 3)):
-        fig, ax = plt.subplots(figsize=(7, 4))
-        goal = None
-        for r in results:
-            if r.case.experiment != exp:
-                continue
-            t = r.episode.trace["time"]
-            ratio = r.episode.trace["rotation_ratio"]
-            style = "-" if r.case.force_control else "--"
-            label = f"case {r.case.number}: {r.case.direction_name}, force {'on' if r.case.force_control else 'off'}"
-            ax.plot(t, ratio, style, lw=1.3, label=label)
-            goal = r.goal_ratio
-        ax.axhline(goal, color="k", lw=0.8, ls=":", label=f"goal {goal:.4f}")
-        ax.set_ylim(goal * 0.85, goal * 1.15)
-        ax.set_xlabel("time (s)")
-        ax.set_ylabel("rotation ratio w1 / w2")
-        ax.set_title(f"Fig. {fig_no}: rotation ratio, experiment {exp} (simulated)")
-        ax.legend(fontsize=8)
-        ax.grid(True, lw=0.3)
-        p = out / f"fig{fig_no}_rotation_ratio_exp{exp}.png"
-        save_figure_atomic(fig, p, dpi=120, bbox_inches="tight")
-        plt.close(fig)
-        paths.append(p)
-    # Fig. 4: u1 and u2 of case 3; Fig. 5: torques of case 3
-    sig = by[3].signals
+
+def _save(fig, path: Path) -> Path:
+    save_figure_atomic(fig, path, dpi=120, bbox_inches="tight")
+    _pyplot().close(fig)
+    return path
+
+
+def figure_rotation_ratio(results: list[CaseResult], experiment: int, fig_no: int, path: Path) -> Path:
+    """Figs. 2 and 3: the rotation ratio over time of every case of ``experiment``, and its goal."""
+    fig, ax = _pyplot().subplots(figsize=(7, 4))
+    goal = None
+    for r in results:
+        if r.case.experiment != experiment:
+            continue
+        style = "-" if r.case.force_control else "--"
+        label = (
+            f"case {r.case.number}: {r.case.direction_name}, force {'on' if r.case.force_control else 'off'}"
+        )
+        ax.plot(r.episode.trace["time"], r.episode.trace["rotation_ratio"], style, lw=1.3, label=label)
+        goal = r.goal_ratio
+    ax.axhline(goal, color="k", lw=0.8, ls=":", label=f"goal {goal:.4f}")
+    ax.set_ylim(goal * 0.85, goal * 1.15)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("rotation ratio w1 / w2")
+    ax.set_title(f"Fig. {fig_no}: rotation ratio, experiment {experiment} (simulated)")
+    ax.legend(fontsize=8)
+    ax.grid(True, lw=0.3)
+    return _save(fig, path)
+
+
+def _figure_smoothed(
+    t: np.ndarray, curves: list[tuple[np.ndarray, str]], title: str, unit: str, path: Path
+) -> Path:
+    """Raw signals (faint) with their :func:`smooth` moving mean on top."""
+    fig, ax = _pyplot().subplots(figsize=(7, 4))
+    for j, (y, name) in enumerate(curves):
+        ax.plot(t, y, color=f"C{j}", lw=0.4, alpha=0.35)
+        ax.plot(t, smooth(y), color=f"C{j}", lw=1.6, label=f"{name}, {SMOOTH_S:.2f} s mean")
+    ax.axhline(0, color="k", lw=0.6)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel(unit)
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    ax.grid(True, lw=0.3)
+    return _save(fig, path)
+
+
+def figure_control_signals(result: CaseResult, path: Path) -> Path:
+    """Fig. 4: the force/position controller's u1 (constraint) and u2 (pseudovelocity) channels."""
+    sig = result.signals
     t = np.array([s.t for s in sig])
     u1 = np.array([s.u1[0] if len(s.u1) else np.nan for s in sig])
     u2 = np.array([s.u2[0] if len(s.u2) else np.nan for s in sig])
+    return _figure_smoothed(
+        t,
+        [(u1, "u1 (constraint force channel)"), (u2, "u2 (pseudovelocity channel)")],
+        f"Fig. 4: control signals u1, u2, case {result.case.number} (simulated)",
+        "m/s^2",
+        path,
+    )
+
+
+def figure_torques(result: CaseResult, path: Path) -> Path:
+    """Fig. 5: the two wheels' motor torques."""
+    sig = result.signals
+    t = np.array([s.t for s in sig])
     torque = np.array([s.torque for s in sig])
-    for fig_name, title, unit, curves in (
-        (
-            "fig4_u1_u2_case3.png",
-            "Fig. 4: control signals u1, u2, case 3 (simulated)",
-            "m/s^2",
-            ((u1, "u1 (constraint force channel)"), (u2, "u2 (pseudovelocity channel)")),
-        ),
-        (
-            "fig5_torques_case3.png",
-            "Fig. 5: torques, case 3 (simulated)",
-            "motor torque (N m)",
-            ((torque[:, 0], "tau_R (wheel 1, right)"), (torque[:, 1], "tau_L (wheel 2, left)")),
-        ),
-    ):
-        fig, ax = plt.subplots(figsize=(7, 4))
-        for j, (y, name) in enumerate(curves):
-            ax.plot(t, y, color=f"C{j}", lw=0.4, alpha=0.35)
-            ax.plot(t, smooth(y), color=f"C{j}", lw=1.6, label=f"{name}, {SMOOTH_S:.2f} s mean")
-        ax.axhline(0, color="k", lw=0.6)
-        ax.set_xlabel("time (s)")
-        ax.set_ylabel(unit)
-        ax.set_title(title)
-        ax.legend(fontsize=8)
-        ax.grid(True, lw=0.3)
-        p = out / fig_name
-        save_figure_atomic(fig, p, dpi=120, bbox_inches="tight")
-        plt.close(fig)
-        paths.append(p)
-    # top-down: planned vs actual path, cases 1 and 3
-    fig, axes = plt.subplots(1, 2, figsize=(11, 5.5))
-    for ax, num in zip(axes, (1, 3)):
-        r = by[num]
+    return _figure_smoothed(
+        t,
+        [(torque[:, 0], "tau_R (wheel 1, right)"), (torque[:, 1], "tau_L (wheel 2, left)")],
+        f"Fig. 5: torques, case {result.case.number} (simulated)",
+        "motor torque (N m)",
+        path,
+    )
+
+
+def figure_paths(results: list[CaseResult], path: Path) -> Path:
+    """Top-down view of experiment-1 cases (rotation about (2 m, 2 m)): planned and driven path,
+    the vehicle at the end of each."""
+    from hermies_env.render import draw_vehicle
+    from hermies_env.vehicle import HERMIES_III
+
+    fig, axes = _pyplot().subplots(1, len(results), figsize=(5.5 * len(results), 5.5), squeeze=False)
+    for ax, r in zip(axes[0], results, strict=True):
         pose = r.episode.trace["pose"]
-        draw_vehicle(
-            ax,
-            HERMIES_III,
-            pose[-1],
-            np.array([-0.6985, -0.8905]),
-            r.episode.trace["friction_utilization"][-1],
-            None,
-            None,
-        )
+        steering = r.plan_steering[-1]
+        draw_vehicle(ax, HERMIES_III, pose[-1], steering, r.episode.trace["friction_utilization"][-1])
         ax.plot(r.plan_pose[:, 0], r.plan_pose[:, 1], "--", color="#5e81ac", label="planned")
         ax.plot(pose[:, 0], pose[:, 1], "-", color="#d08770", label="actual")
         ax.plot(2.0, 2.0, "x", color="#bf616a", ms=9, mew=2, label="centre (2, 2)")
-        draw_vehicle(ax, HERMIES_III, r.plan_pose[-1], np.array([-0.6985, -0.8905]), np.zeros(2), None, None)
+        draw_vehicle(ax, HERMIES_III, r.plan_pose[-1], steering, np.zeros(len(steering)))
         ax.set_aspect("equal")
         ax.grid(True, lw=0.3)
         ax.set_title(
-            f"case {num}: force {'on' if r.case.force_control else 'off'}; "
+            f"case {r.case.number}: force {'on' if r.case.force_control else 'off'}; "
             f"rotation {r.episode.metrics['rotation_error_pct']:+.1f} %, "
             f"end {r.episode.metrics['final_position_error_m']:.2f} m off"
         )
         ax.legend(fontsize=8, loc="lower left")
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
-    p = out / "path_cases_1_3.png"
-    save_figure_atomic(fig, p, dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    paths.append(p)
-    return paths
+    return _save(fig, path)
+
+
+def make_figures(results: list[CaseResult], out: Path) -> list[Path]:
+    """Figs. 2-5 of the report and the paths of cases 1 and 3, as PNG files in ``out``."""
+    by = {r.case.number: r for r in results}
+    return [
+        figure_rotation_ratio(results, 1, 2, out / "fig2_rotation_ratio_exp1.png"),
+        figure_rotation_ratio(results, 2, 3, out / "fig3_rotation_ratio_exp2.png"),
+        figure_control_signals(by[3], out / "fig4_u1_u2_case3.png"),
+        figure_torques(by[3], out / "fig5_torques_case3.png"),
+        figure_paths([by[1], by[3]], out / "path_cases_1_3.png"),
+    ]
 
 
 def main(argv: list[str] | None = None) -> list[CaseResult]:
