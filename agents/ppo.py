@@ -122,7 +122,7 @@ def make_train_env(
 ) -> VecEnv:
     """The training ``VecEnv`` (before ``VecNormalize``): ``n_envs`` sub-envs seeded ``seed + i``.
 
-    ``vec``: ``"native"`` (:func:`hermies_env.vector.make_vec_env`; a residual
+    ``vec``: ``"native"`` (:func:`agents.vec_env.make_vec_env`; a residual
     variant is a :class:`~agents.residual.VecResidual` over it), ``"dummy"`` or
     ``"subproc"`` (SB3's ``make_vec_env``, a ``Monitor`` and, for a residual
     variant, a :class:`~agents.residual.ResidualWrapper` around each sub-env);
@@ -132,7 +132,7 @@ def make_train_env(
     full_id = full_env_id(env_id)
     env_kwargs = dict(env_kwargs or {})
     if kind == "native":
-        from hermies_env.vector import make_vec_env as native_make_vec_env
+        from agents.vec_env import make_vec_env as native_make_vec_env
 
         venv = native_make_vec_env(full_id, n_envs, seed=seed, native=True, **env_kwargs)
         return VecResidual(venv, **residual) if residual is not None else venv

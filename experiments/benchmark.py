@@ -156,7 +156,7 @@ def main(argv: list[str] | None = None) -> dict:
     if not args.skip_ppo:
         import torch
 
-        from hermies_env.vector import make_vec_env
+        from agents.vec_env import make_vec_env
 
         torch.set_num_threads(1)
         ppo: dict = {"env_id": args.vector_env, "n_envs": args.ppo_envs, "n_steps": args.ppo_steps}

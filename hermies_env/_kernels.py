@@ -1,75 +1,407 @@
-"""Compiled hot path of the plant: the linearised-implicit contact solve of one physics step.
+"""Compiled physics of the plant: servos, motors and the implicit contact solve of one physics step.
 
-See :mod:`hermies_env.plant` for the method. Written as plain loops over the
-wheels and casters and compiled by Numba; :func:`physics_step` advances one vehicle;
-the arrays are packed in the layout below so that a call costs little.
+The method is described in :mod:`hermies_env.plant`. Everything here is plain
+loops over wheels and casters compiled by Numba, on structured arrays whose
+fields have names (the dtypes below); a batch of ``M`` vehicles is the same
+arrays with a leading ``M`` axis, and :func:`substep_batch` runs the very same
+:func:`physics_step` on each vehicle, so vehicle ``m`` of a batch gives the
+numbers a batch of one gives, operation for operation.
 """
 
 from __future__ import annotations
 
 import math
 
-from numba import njit
+import numpy as np
+from llvmlite import ir
+from numba import config, njit, prange, types, vectorize
+from numba.extending import intrinsic
 
-# --- packed layout -------------------------------------------------------------
-# wheel parameters wp (N, 9): offset x, offset y (from the centre of mass), rolling
-# radius, spin inertia, mu N, rolling-resistance torque scale, torque limit,
-# steering offset, motor gain (actual / commanded torque)
-WP_OX, WP_OY, WP_R, WP_J, WP_MUN, WP_RRN, WP_TMAX, WP_STEER_OFF, WP_MOTOR_GAIN = range(9)
-# caster parameters cp (C, 3): offset x, offset y, drag force
-# wheel state ws (N, 10): spin, spin angle, servo angle, slip (2), force (2),
-# ground speed, peak utilisation, applied torque
-WS_SPIN, WS_ANGLE, WS_SERVO, WS_SLIP_X, WS_SLIP_Y, WS_FX, WS_FY, WS_GROUND, WS_PEAK, WS_TAU = range(10)
-# constants k (7,): mass, yaw inertia, dt, s_ref^2, eps^2, steering step, max turn per step
-K_MASS, K_INERTIA, K_DT, K_SREF2, K_EPS2, K_STEER_Q, K_MAX_TURN = range(7)
+# The parallel loop over vehicles must survive fork() (SubprocVecEnv, AsyncVectorEnv and
+# multiprocessing fork their workers): GNU OpenMP does not, so unless the user chose a threading
+# layer, Numba picks a fork-safe one (TBB if installed, else its own workqueue).
+if config.THREADING_LAYER == "default":
+    config.THREADING_LAYER = "forksafe"
+
+# --- structured layouts ---------------------------------------------------------
+#: Per drive wheel, constant over an episode.
+WHEEL_PARAMS = np.dtype(
+    [
+        ("offset_x", np.float64),  # steering axis from the centre of mass, vehicle frame, m
+        ("offset_y", np.float64),
+        ("radius", np.float64),  # true rolling radius, m
+        ("spin_inertia", np.float64),  # kg m^2
+        ("mu_n", np.float64),  # friction limit mu N, N
+        ("rolling_torque", np.float64),  # rolling-resistance torque scale c_rr N r, N m
+        ("torque_limit", np.float64),  # N m
+        ("steering_offset", np.float64),  # true minus read steering angle, rad
+        ("motor_gain", np.float64),  # delivered over commanded torque
+        ("normal_load", np.float64),  # static normal load, N
+        ("clicks_per_rad", np.float64),  # encoder clicks per radian of wheel rotation
+        ("metres_per_click", np.float64),  # nominal rolled distance per encoder click, m
+    ]
+)
+#: Per drive wheel, evolving.
+WHEEL_STATE = np.dtype(
+    [
+        ("spin", np.float64),  # rad/s
+        ("angle", np.float64),  # cumulative rotation, rad (what the encoder counts)
+        ("servo", np.float64),  # steering servo angle, rad (what the steering encoder reads)
+        ("slip_x", np.float64),  # slip velocity, rolling direction, m/s
+        ("slip_y", np.float64),  # slip velocity, lateral direction, m/s
+        ("force_x", np.float64),  # tyre force on the chassis, rolling direction, N
+        ("force_y", np.float64),  # lateral, N
+        ("ground_speed", np.float64),  # contact velocity along the rolling direction, m/s
+        ("peak_utilization", np.float64),  # running max of |F| / (mu N)
+        ("torque", np.float64),  # delivered motor torque, N m
+    ]
+)
+#: Per caster, constant over an episode.
+CASTER_PARAMS = np.dtype(
+    [
+        ("offset_x", np.float64),  # from the centre of mass, vehicle frame, m
+        ("offset_y", np.float64),
+        ("drag", np.float64),  # rolling-resistance force c_rr N, N
+        ("normal_load", np.float64),  # static normal load, N
+    ]
+)
+#: Per vehicle, constant over an episode.
+VEHICLE_PARAMS = np.dtype(
+    [
+        ("mass", np.float64),  # kg
+        ("inertia", np.float64),  # yaw inertia about the centre of mass, kg m^2
+        ("slip_ref2", np.float64),  # tyre s_ref^2, (m/s)^2
+        ("eps2", np.float64),  # rolling-resistance smoothing speed^2, (m/s)^2
+        ("steering_step", np.float64),  # steering encoder resolution, rad
+        ("steering_rate", np.float64),  # servo rate limit, rad/s
+        ("com_x", np.float64),  # centre of mass in vehicle coordinates, m
+        ("com_y", np.float64),
+    ]
+)
+#: Per vehicle, the chassis as the envs report it: its reference point (the origin of vehicle
+#: coordinates), not its centre of mass.
+VEHICLE_STATE = np.dtype(
+    [
+        ("pose", np.float64, (3,)),  # world (x, y, yaw), m and rad
+        ("twist", np.float64, (3,)),  # world (vx, vy, w), m/s and rad/s
+        ("time", np.float64),  # simulated time since the reset, s
+    ]
+)
+#: ``SpaceIO.handles``: Chipmunk entry points and pointers, and the batch buffers' layouts.
+(
+    H_EACH_BODY, H_SPACE_STEP, H_SPACE, H_GET_FUNC, H_SET_FUNC, H_GET_DATA, H_SET_DATA,
+    H_STATE_STRIDE, H_ANGLE, H_POSITION, H_VELOCITY, H_ANGULAR_VELOCITY,
+    H_FORCE_STRIDE, H_FORCE, H_TORQUE, H_GET_MAX, H_SET_MAX,
+) = range(17)  # fmt: skip
+N_HANDLES = 17
+#: Per drive wheel, the Newton solve's working values (rewritten every physics step).
+WHEEL_SCRATCH = np.dtype(
+    [
+        # slip Jacobian rows: slip = G (vx, vy, w) - (R spin, 0)
+        ("roll_x", np.float64),
+        ("roll_y", np.float64),
+        ("roll_w", np.float64),
+        ("lat_x", np.float64),
+        ("lat_y", np.float64),
+        ("lat_w", np.float64),
+        ("steer", np.float64),  # true steering angle of this step, rad
+        ("spin_new", np.float64),  # the Newton iterate of the end-of-step spin, rad/s
+        ("grad_spin", np.float64),  # gradient of the potential along the spin
+        ("free_step", np.float64),  # spin step at a fixed chassis twist, -grad / hess
+        ("couple_x", np.float64),  # chassis-spin coupling of the Hessian over its spin entry
+        ("couple_y", np.float64),
+        ("couple_w", np.float64),
+        ("spin_step", np.float64),  # the spin part of the Newton step
+    ]
+)
 
 #: Newton iterations of the implicit step: at most, and the velocity step (m/s) below which it stops.
 MAX_NEWTON = 12
 NEWTON_TOL = 1e-11
 #: Newton steps smaller than this (m/s) are taken whole: the potential is locally quadratic.
 LINE_SEARCH_ABOVE = 1e-6
+#: Armijo constant and the most halvings of the backtracking line search.
+ARMIJO = 1e-4
+MAX_HALVINGS = 30
+
+
+# --- the steering encoder -------------------------------------------------------------
+@njit(cache=True)
+def quantize(angle, step):
+    """``angle`` rounded to the nearest multiple of ``step`` (rad): the steering encoder's reading,
+    and the servo's target (it aims at encoder values)."""
+    return round(angle / step) * step
+
+
+@vectorize(["float64(float64, float64)"], cache=True)
+def quantize_array(angle, step):
+    """:func:`quantize` elementwise (numpy arrays)."""
+    return round(angle / step) * step
+
+
+# --- pieces of the contact solve --------------------------------------------------------
+@njit(cache=True)
+def _slip_jacobians(yaw, wheel, scratch):
+    """Rows of the slip Jacobian of every wheel at the step's chassis yaw and steering."""
+    cy = math.cos(yaw)
+    sy = math.sin(yaw)
+    for i in range(wheel.shape[0]):
+        sc = scratch[i]
+        rx = cy * wheel[i].offset_x - sy * wheel[i].offset_y
+        ry = sy * wheel[i].offset_x + cy * wheel[i].offset_y
+        phi = yaw + sc.steer
+        ce = math.cos(phi)
+        se = math.sin(phi)
+        sc.roll_x = ce
+        sc.roll_y = se
+        sc.roll_w = se * rx - ce * ry
+        sc.lat_x = -se
+        sc.lat_y = ce
+        sc.lat_w = ce * rx + se * ry
 
 
 @njit(cache=True)
-def _caster_velocity(cp, j, cy, sy, vx, vy, w):
-    """World offset (rx, ry) of caster ``j`` from the centre of mass and its velocity (cvx, cvy)."""
-    rx = cy * cp[j, 0] - sy * cp[j, 1]
-    ry = sy * cp[j, 0] + cy * cp[j, 1]
+def _caster_velocity(caster, cy, sy, vx, vy, w):
+    """World offset (rx, ry) of a caster from the centre of mass and its velocity (cvx, cvy)."""
+    rx = cy * caster.offset_x - sy * caster.offset_y
+    ry = sy * caster.offset_x + cy * caster.offset_y
     return rx, ry, vx - w * ry, vy + w * rx
 
 
 @njit(cache=True)
-def _energy(vx, vy, w, wp, cp, ws, kc, scratch, cy, sy, vx0, vy0, w0, spin_new, step):
-    """The incremental potential of the implicit step, at chassis twist (vx, vy, w)
-    and spins ``spin_new + step * scratch[:, 8]`` (the Newton direction of the spins)."""
-    m = kc[K_MASS]
-    dt = kc[K_DT]
-    s_ref2 = kc[K_SREF2]
-    eps2 = kc[K_EPS2]
-    e = 0.5 * m * ((vx - vx0) ** 2 + (vy - vy0) ** 2) + 0.5 * kc[K_INERTIA] * (w - w0) ** 2
-    for i in range(wp.shape[0]):
+def _slips(sc, radius, spin, vx, vy, w):
+    """(rolling, lateral) slip velocity of one wheel, m/s."""
+    return (
+        sc.roll_x * vx + sc.roll_y * vy + sc.roll_w * w - radius * spin,
+        sc.lat_x * vx + sc.lat_y * vy + sc.lat_w * w,
+    )
+
+
+@njit(cache=True)
+def _potential(vx, vy, w, step, wheel, caster, ws, veh, scratch, cy, sy, vx0, vy0, w0, dt):
+    """The incremental potential of the implicit step at chassis twist (vx, vy, w) and spins
+    ``spin_new + step * spin_step`` (the spin part of the Newton direction)."""
+    e = 0.5 * veh.mass * ((vx - vx0) ** 2 + (vy - vy0) ** 2) + 0.5 * veh.inertia * (w - w0) ** 2
+    for i in range(wheel.shape[0]):
         sc = scratch[i]
-        om = spin_new[i] + step * sc[8]
-        Ri = wp[i, WP_R]
-        sx = sc[0] * vx + sc[1] * vy + sc[2] * w - Ri * om
-        sl = sc[3] * vx + sc[4] * vy + sc[5] * w
-        d = om - ws[i, WS_SPIN]
-        e += 0.5 * wp[i, WP_J] * d * d - dt * ws[i, WS_TAU] * om
-        e += dt * wp[i, WP_MUN] * math.sqrt(s_ref2 + sx * sx + sl * sl)
-        ug = Ri * om
-        e += dt * (wp[i, WP_RRN] / Ri) * math.sqrt(ug * ug + eps2)
-    for j in range(cp.shape[0]):
-        drag = cp[j, 2]
-        if drag == 0.0:
+        wp = wheel[i]
+        om = sc.spin_new + step * sc.spin_step
+        sx, sl = _slips(sc, wp.radius, om, vx, vy, w)
+        d = om - ws[i].spin
+        e += 0.5 * wp.spin_inertia * d * d - dt * ws[i].torque * om
+        e += dt * wp.mu_n * math.sqrt(veh.slip_ref2 + sx * sx + sl * sl)
+        ug = wp.radius * om
+        e += dt * (wp.rolling_torque / wp.radius) * math.sqrt(ug * ug + veh.eps2)
+    for j in range(caster.shape[0]):
+        if caster[j].drag == 0.0:
             continue
-        rx, ry, cvx, cvy = _caster_velocity(cp, j, cy, sy, vx, vy, w)
-        e += dt * drag * math.sqrt(cvx * cvx + cvy * cvy + eps2)
+        _, _, cvx, cvy = _caster_velocity(caster[j], cy, sy, vx, vy, w)
+        e += dt * caster[j].drag * math.sqrt(cvx * cvx + cvy * cvy + veh.eps2)
     return e
 
 
 @njit(cache=True)
-def contact_step(yaw, vx, vy, w, wp, cp, ws, kc, scratch, steer):
-    """Contact solve of one physics step of one vehicle (packed arrays, layout above).
+def _newton_system(ux, uy, uw, vx, vy, w, wheel, caster, ws, veh, scratch, cy, sy, dt):
+    """The Newton system of the potential at (ux, uy, uw) and the spin iterates, spins eliminated.
+
+    Returns the 3x3 Schur-reduced Hessian ``a`` (row-major, 9 values), its
+    right-hand side ``r`` and ``q``, minus the chassis part of the gradient (for
+    the line search's slope). Stores each wheel's spin gradient, free step and
+    coupling in ``scratch``.
+    """
+    m = veh.mass
+    a00 = m
+    a01 = 0.0
+    a02 = 0.0
+    a10 = 0.0
+    a11 = m
+    a12 = 0.0
+    a20 = 0.0
+    a21 = 0.0
+    a22 = veh.inertia
+    q0 = -(m * (ux - vx))
+    q1 = -(m * (uy - vy))
+    q2 = -(veh.inertia * (uw - w))
+    r0 = q0
+    r1 = q1
+    r2 = q2
+    for i in range(wheel.shape[0]):
+        sc = scratch[i]
+        wp = wheel[i]
+        radius = wp.radius
+        om = sc.spin_new
+        sx, sl = _slips(sc, radius, om, ux, uy, uw)
+        # the tyre: F = -mu N s / rho, K = dF/ds = -mu N (I / rho - s s^T / rho^3)
+        rho2 = veh.slip_ref2 + sx * sx + sl * sl
+        rho = math.sqrt(rho2)
+        k = wp.mu_n / rho
+        fx = -k * sx
+        fy = -k * sl
+        k3 = wp.mu_n / (rho2 * rho)
+        kxx = -k + k3 * sx * sx
+        kxy = k3 * sx * sl
+        kyy = -k + k3 * sl * sl
+        # smooth Coulomb rolling resistance of the wheel
+        ug = radius * om
+        den = math.sqrt(ug * ug + veh.eps2)
+        t_rr = -wp.rolling_torque * ug / den
+        d_rr = -wp.rolling_torque * radius * veh.eps2 / (den * den * den)
+        # the wheel's row: H_ww d_spin + H_wc . dU = -g_w
+        h_ww = wp.spin_inertia - dt * (radius * radius * kxx + d_rr)
+        g_w = wp.spin_inertia * (om - ws[i].spin) - dt * (ws[i].torque - radius * fx + t_rr)
+        c = dt * radius
+        hw0 = c * (kxx * sc.roll_x + kxy * sc.lat_x)
+        hw1 = c * (kxx * sc.roll_y + kxy * sc.lat_y)
+        hw2 = c * (kxx * sc.roll_w + kxy * sc.lat_w)
+        sc.grad_spin = g_w
+        sc.free_step = -g_w / h_ww
+        sc.couple_x = hw0 / h_ww
+        sc.couple_y = hw1 / h_ww
+        sc.couple_w = hw2 / h_ww
+        # K G (2x3)
+        kg0 = kxx * sc.roll_x + kxy * sc.lat_x
+        kg1 = kxx * sc.roll_y + kxy * sc.lat_y
+        kg2 = kxx * sc.roll_w + kxy * sc.lat_w
+        kl0 = kxy * sc.roll_x + kyy * sc.lat_x
+        kl1 = kxy * sc.roll_y + kyy * sc.lat_y
+        kl2 = kxy * sc.roll_w + kyy * sc.lat_w
+        # chassis rows: H_cc -= dt G^T K G, and the Schur term H_cw H_wc^T / H_ww
+        a00 -= dt * (sc.roll_x * kg0 + sc.lat_x * kl0) + hw0 * sc.couple_x
+        a01 -= dt * (sc.roll_x * kg1 + sc.lat_x * kl1) + hw0 * sc.couple_y
+        a02 -= dt * (sc.roll_x * kg2 + sc.lat_x * kl2) + hw0 * sc.couple_w
+        a10 -= dt * (sc.roll_y * kg0 + sc.lat_y * kl0) + hw1 * sc.couple_x
+        a11 -= dt * (sc.roll_y * kg1 + sc.lat_y * kl1) + hw1 * sc.couple_y
+        a12 -= dt * (sc.roll_y * kg2 + sc.lat_y * kl2) + hw1 * sc.couple_w
+        a20 -= dt * (sc.roll_w * kg0 + sc.lat_w * kl0) + hw2 * sc.couple_x
+        a21 -= dt * (sc.roll_w * kg1 + sc.lat_w * kl1) + hw2 * sc.couple_y
+        a22 -= dt * (sc.roll_w * kg2 + sc.lat_w * kl2) + hw2 * sc.couple_w
+        # right-hand side: -g_c - H_cw (-g_w / H_ww), with -g_c += dt G^T F
+        gx = dt * (sc.roll_x * fx + sc.lat_x * fy)
+        gy = dt * (sc.roll_y * fx + sc.lat_y * fy)
+        gw = dt * (sc.roll_w * fx + sc.lat_w * fy)
+        q0 += gx
+        q1 += gy
+        q2 += gw
+        r0 += gx - hw0 * sc.free_step
+        r1 += gy - hw1 * sc.free_step
+        r2 += gw - hw2 * sc.free_step
+    for j in range(caster.shape[0]):
+        drag = caster[j].drag
+        if drag == 0.0:
+            continue
+        rx, ry, cvx, cvy = _caster_velocity(caster[j], cy, sy, ux, uy, uw)
+        rho2 = cvx * cvx + cvy * cvy + veh.eps2
+        rho = math.sqrt(rho2)
+        k = drag / rho
+        k3 = drag / (rho2 * rho)
+        kxx = -k + k3 * cvx * cvx
+        kxy = k3 * cvx * cvy
+        kyy = -k + k3 * cvy * cvy
+        # the caster's velocity is J (vx, vy, w), J = [[1, 0, -ry], [0, 1, rx]]; H_cc -= dt J^T K J
+        hk0 = -ry * kxx + rx * kxy
+        hk1 = -ry * kxy + rx * kyy
+        a00 -= dt * kxx
+        a01 -= dt * kxy
+        a02 -= dt * hk0
+        a10 -= dt * kxy
+        a11 -= dt * kyy
+        a12 -= dt * hk1
+        a20 -= dt * hk0
+        a21 -= dt * hk1
+        a22 -= dt * (-ry * hk0 + rx * hk1)
+        fx = -k * cvx
+        fy = -k * cvy
+        q0 += dt * fx
+        q1 += dt * fy
+        q2 += dt * (rx * fy - ry * fx)
+        r0 += dt * fx
+        r1 += dt * fy
+        r2 += dt * (rx * fy - ry * fx)
+    return a00, a01, a02, a10, a11, a12, a20, a21, a22, r0, r1, r2, q0, q1, q2
+
+
+@njit(cache=True)
+def _solve3(a00, a01, a02, a10, a11, a12, a20, a21, a22, r0, r1, r2):
+    """``A^-1 r`` for a 3x3 ``A`` (Cramer's rule)."""
+    c00 = a11 * a22 - a12 * a21
+    c01 = a12 * a20 - a10 * a22
+    c02 = a10 * a21 - a11 * a20
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    d0 = (r0 * c00 + r1 * (a02 * a21 - a01 * a22) + r2 * (a01 * a12 - a02 * a11)) / det
+    d1 = (r0 * c01 + r1 * (a00 * a22 - a02 * a20) + r2 * (a02 * a10 - a00 * a12)) / det
+    d2 = (r0 * c02 + r1 * (a01 * a20 - a00 * a21) + r2 * (a00 * a11 - a01 * a10)) / det
+    return d0, d1, d2
+
+
+@njit(cache=True)
+def _line_search(ux, uy, uw, d0, d1, d2, q0, q1, q2, wheel, caster, ws, veh, scratch, cy, sy, vx, vy, w, dt):
+    """Backtracking (Armijo) step length along the Newton direction on the convex potential.
+
+    The slope ``g . d = -d^T H d`` is negative for the Newton direction.
+    """
+    slope = -(q0 * d0 + q1 * d1 + q2 * d2)
+    for i in range(wheel.shape[0]):
+        slope += scratch[i].grad_spin * scratch[i].spin_step
+    e0 = _potential(ux, uy, uw, 0.0, wheel, caster, ws, veh, scratch, cy, sy, vx, vy, w, dt)
+    t = 1.0
+    for _ in range(MAX_HALVINGS):
+        e1 = _potential(
+            ux + t * d0, uy + t * d1, uw + t * d2, t, wheel, caster, ws, veh, scratch, cy, sy, vx, vy, w, dt
+        )
+        if e1 <= e0 + ARMIJO * t * slope:
+            break
+        t *= 0.5
+    return t
+
+
+@njit(cache=True)
+def _apply_end_forces(ux, uy, uw, wheel, caster, ws, veh, scratch, cy, sy, dt):
+    """Forces on the exact curves at the converged end-of-step state; updates the wheel states and
+    returns the world force and torque on the chassis about its centre of mass."""
+    fwx = 0.0
+    fwy = 0.0
+    tq = 0.0
+    for i in range(wheel.shape[0]):
+        sc = scratch[i]
+        st = ws[i]
+        radius = wheel[i].radius
+        om = sc.spin_new
+        sx, sl = _slips(sc, radius, om, ux, uy, uw)
+        s_p = math.sqrt(sx * sx + sl * sl)
+        rho = math.sqrt(veh.slip_ref2 + s_p * s_p)
+        k = wheel[i].mu_n / rho
+        fx = -k * sx
+        fy = -k * sl
+        util = s_p / rho
+        if util > st.peak_utilization:
+            st.peak_utilization = util
+        st.spin = om
+        st.angle += om * dt
+        fwx += sc.roll_x * fx + sc.lat_x * fy
+        fwy += sc.roll_y * fx + sc.lat_y * fy
+        tq += sc.roll_w * fx + sc.lat_w * fy
+        st.slip_x = sx
+        st.slip_y = sl
+        st.force_x = fx
+        st.force_y = fy
+        st.ground_speed = sx + radius * om
+    for j in range(caster.shape[0]):
+        drag = caster[j].drag
+        if drag == 0.0:
+            continue
+        rx, ry, cvx, cvy = _caster_velocity(caster[j], cy, sy, ux, uy, uw)
+        k = drag / math.sqrt(cvx * cvx + cvy * cvy + veh.eps2)
+        fx = -k * cvx
+        fy = -k * cvy
+        fwx += fx
+        fwy += fy
+        tq += rx * fy - ry * fx
+    return fwx, fwy, tq
+
+
+@njit(cache=True)
+def contact_step(yaw, vx, vy, w, wheel, caster, ws, veh, scratch, dt):
+    """Contact solve of one physics step of one vehicle.
 
     Backward Euler on the chassis twist and the wheel spins with the tyre,
     caster and rolling-resistance forces at the END of the step. Every one of
@@ -80,322 +412,253 @@ def contact_step(yaw, vx, vy, w, wp, cp, ws, kc, scratch, steer):
     iterations). The wheel spins are eliminated in each Newton solve (each
     couples only to its own contact), leaving a 3x3 system.
 
-    Reads the applied torques ``ws[:, WS_TAU]`` and the true steering angles
-    ``steer``; updates the spins, spin angles, slips, forces (wheel frame, on
+    Reads the delivered torques ``ws.torque`` and the true steering angles
+    ``scratch.steer``; updates spins, spin angles, slips, forces (wheel frame, on
     the exact curve, so inside the friction circle), ground speeds and peak
     utilisations in ``ws``; returns the world force and torque on the chassis
-    (about its centre of mass) for Pymunk to integrate. ``scratch`` is an
-    (N, 19) buffer.
+    (about its centre of mass) for Pymunk to integrate.
     """
-    n = wp.shape[0]
-    m = kc[K_MASS]
-    inertia = kc[K_INERTIA]
-    dt = kc[K_DT]
-    s_ref2 = kc[K_SREF2]
-    eps2 = kc[K_EPS2]
     cy = math.cos(yaw)
     sy = math.sin(yaw)
-    # slip Jacobians G (rows: rolling, lateral; columns: vx, vy, w), fixed over the step
-    for i in range(n):
-        ox = wp[i, WP_OX]
-        oy = wp[i, WP_OY]
-        rx = cy * ox - sy * oy
-        ry = sy * ox + cy * oy
-        phi = yaw + steer[i]
-        ce = math.cos(phi)
-        se = math.sin(phi)
-        sc = scratch[i]
-        sc[0] = ce
-        sc[1] = se
-        sc[2] = se * rx - ce * ry
-        sc[3] = -se
-        sc[4] = ce
-        sc[5] = ce * rx + se * ry
-    spin_new = scratch[:, 18]  # the spin iterate
-    for i in range(n):
-        spin_new[i] = ws[i, WS_SPIN]
+    _slip_jacobians(yaw, wheel, scratch)
+    for i in range(wheel.shape[0]):
+        scratch[i].spin_new = ws[i].spin
     ux = vx
     uy = vy
     uw = w
-    for _it in range(MAX_NEWTON):
-        # gradient g = M (u - u0) - dt Q(u) and Hessian H = M - dt dQ/du, spins eliminated
-        a00 = m
-        a01 = 0.0
-        a02 = 0.0
-        a10 = 0.0
-        a11 = m
-        a12 = 0.0
-        a20 = 0.0
-        a21 = 0.0
-        a22 = inertia
-        # q = -g_c (the chassis gradient), r = the Schur-reduced right-hand side
-        q0 = -(m * (ux - vx))
-        q1 = -(m * (uy - vy))
-        q2 = -(inertia * (uw - w))
-        r0 = q0
-        r1 = q1
-        r2 = q2
-        for i in range(n):
-            sc = scratch[i]
-            g00 = sc[0]
-            g01 = sc[1]
-            g02 = sc[2]
-            g10 = sc[3]
-            g11 = sc[4]
-            g12 = sc[5]
-            Ri = wp[i, WP_R]
-            om = spin_new[i]
-            sx = g00 * ux + g01 * uy + g02 * uw - Ri * om
-            sl = g10 * ux + g11 * uy + g12 * uw
-            muN = wp[i, WP_MUN]
-            rho2 = s_ref2 + sx * sx + sl * sl
-            rho = math.sqrt(rho2)
-            k = muN / rho
-            fx = -k * sx
-            fy = -k * sl
-            k3 = muN / (rho2 * rho)
-            # K = dF/ds = -mu N (I / rho - s s^T / rho^3), negative definite
-            kxx = -k + k3 * sx * sx
-            kxy = k3 * sx * sl
-            kyy = -k + k3 * sl * sl
-            ug = Ri * om
-            den_rr = math.sqrt(ug * ug + eps2)
-            t_rr = -wp[i, WP_RRN] * ug / den_rr
-            d_rr = -wp[i, WP_RRN] * Ri * eps2 / (den_rr * den_rr * den_rr)
-            # wheel row: H_ww dOm + H_wc . dU = -g_w
-            hww = wp[i, WP_J] - dt * (Ri * Ri * kxx + d_rr)
-            gw = wp[i, WP_J] * (om - ws[i, WS_SPIN]) - dt * (ws[i, WS_TAU] - Ri * fx + t_rr)
-            c = dt * Ri
-            hw0 = c * (kxx * g00 + kxy * g10)
-            hw1 = c * (kxx * g01 + kxy * g11)
-            hw2 = c * (kxx * g02 + kxy * g12)
-            # dOm = (-g_w - H_wc . dU) / H_ww
-            sc[6] = -gw / hww
-            sc[7] = gw
-            sc[9] = hw0 / hww
-            sc[10] = hw1 / hww
-            sc[11] = hw2 / hww
-            # K G (2x3)
-            kg0 = kxx * g00 + kxy * g10
-            kg1 = kxx * g01 + kxy * g11
-            kg2 = kxx * g02 + kxy * g12
-            kl0 = kxy * g00 + kyy * g10
-            kl1 = kxy * g01 + kyy * g11
-            kl2 = kxy * g02 + kyy * g12
-            # chassis rows: H_cc -= dt G^T K G, Schur term - H_cw H_wc^T / H_ww (H_cw = H_wc)
-            a00 -= dt * (g00 * kg0 + g10 * kl0) + hw0 * sc[9]
-            a01 -= dt * (g00 * kg1 + g10 * kl1) + hw0 * sc[10]
-            a02 -= dt * (g00 * kg2 + g10 * kl2) + hw0 * sc[11]
-            a10 -= dt * (g01 * kg0 + g11 * kl0) + hw1 * sc[9]
-            a11 -= dt * (g01 * kg1 + g11 * kl1) + hw1 * sc[10]
-            a12 -= dt * (g01 * kg2 + g11 * kl2) + hw1 * sc[11]
-            a20 -= dt * (g02 * kg0 + g12 * kl0) + hw2 * sc[9]
-            a21 -= dt * (g02 * kg1 + g12 * kl1) + hw2 * sc[10]
-            a22 -= dt * (g02 * kg2 + g12 * kl2) + hw2 * sc[11]
-            # rhs: -g_c - H_cw (-g_w / H_ww), with -g_c += dt G^T F
-            q0 += dt * (g00 * fx + g10 * fy)
-            q1 += dt * (g01 * fx + g11 * fy)
-            q2 += dt * (g02 * fx + g12 * fy)
-            r0 += dt * (g00 * fx + g10 * fy) - hw0 * sc[6]
-            r1 += dt * (g01 * fx + g11 * fy) - hw1 * sc[6]
-            r2 += dt * (g02 * fx + g12 * fy) - hw2 * sc[6]
-        for j in range(cp.shape[0]):
-            drag = cp[j, 2]
-            if drag == 0.0:
-                continue
-            rx, ry, cvx, cvy = _caster_velocity(cp, j, cy, sy, ux, uy, uw)
-            rho2 = cvx * cvx + cvy * cvy + eps2
-            rho = math.sqrt(rho2)
-            k = drag / rho
-            k3 = drag / (rho2 * rho)
-            kxx = -k + k3 * cvx * cvx
-            kxy = k3 * cvx * cvy
-            kyy = -k + k3 * cvy * cvy
-            # H = [[1, 0, -ry], [0, 1, rx]];  H_cc -= dt H^T K H
-            hk0 = -ry * kxx + rx * kxy
-            hk1 = -ry * kxy + rx * kyy
-            a00 -= dt * kxx
-            a01 -= dt * kxy
-            a02 -= dt * hk0
-            a10 -= dt * kxy
-            a11 -= dt * kyy
-            a12 -= dt * hk1
-            a20 -= dt * hk0
-            a21 -= dt * hk1
-            a22 -= dt * (-ry * hk0 + rx * hk1)
-            fx = -k * cvx
-            fy = -k * cvy
-            q0 += dt * fx
-            q1 += dt * fy
-            q2 += dt * (rx * fy - ry * fx)
-            r0 += dt * fx
-            r1 += dt * fy
-            r2 += dt * (rx * fy - ry * fx)
-        # Cramer's rule for the 3x3 Newton system
-        c00 = a11 * a22 - a12 * a21
-        c01 = a12 * a20 - a10 * a22
-        c02 = a10 * a21 - a11 * a20
-        det = a00 * c00 + a01 * c01 + a02 * c02
-        d0 = (r0 * c00 + r1 * (a02 * a21 - a01 * a22) + r2 * (a01 * a12 - a02 * a11)) / det
-        d1 = (r0 * c01 + r1 * (a00 * a22 - a02 * a20) + r2 * (a02 * a10 - a00 * a12)) / det
-        d2 = (r0 * c02 + r1 * (a01 * a20 - a00 * a21) + r2 * (a00 * a11 - a01 * a10)) / det
+    for _ in range(MAX_NEWTON):
+        a00, a01, a02, a10, a11, a12, a20, a21, a22, r0, r1, r2, q0, q1, q2 = _newton_system(
+            ux, uy, uw, vx, vy, w, wheel, caster, ws, veh, scratch, cy, sy, dt
+        )
+        d0, d1, d2 = _solve3(a00, a01, a02, a10, a11, a12, a20, a21, a22, r0, r1, r2)
         big = abs(d0) + abs(d1) + abs(d2)
-        for i in range(n):
+        for i in range(wheel.shape[0]):
             sc = scratch[i]
-            sc[8] = sc[6] - (sc[9] * d0 + sc[10] * d1 + sc[11] * d2)  # dOm
-            big += abs(wp[i, WP_R] * sc[8])
+            sc.spin_step = sc.free_step - (sc.couple_x * d0 + sc.couple_y * d1 + sc.couple_w * d2)
+            big += abs(wheel[i].radius * sc.spin_step)
         t = 1.0
         if big > LINE_SEARCH_ABOVE:
-            # backtracking (Armijo) line search on the convex potential; the slope
-            # g . d = -d^T H d is negative for the Newton direction
-            slope = -(q0 * d0 + q1 * d1 + q2 * d2)
-            for i in range(n):
-                slope += scratch[i, 7] * scratch[i, 8]
-            e0 = _energy(ux, uy, uw, wp, cp, ws, kc, scratch, cy, sy, vx, vy, w, spin_new, 0.0)
-            for _ls in range(30):
-                e1 = _energy(
-                    ux + t * d0,
-                    uy + t * d1,
-                    uw + t * d2,
-                    wp,
-                    cp,
-                    ws,
-                    kc,
-                    scratch,
-                    cy,
-                    sy,
-                    vx,
-                    vy,
-                    w,
-                    spin_new,
-                    t,
-                )
-                if e1 <= e0 + 1e-4 * t * slope:
-                    break
-                t *= 0.5
+            t = _line_search(
+                ux, uy, uw, d0, d1, d2, q0, q1, q2, wheel, caster, ws, veh, scratch, cy, sy, vx, vy, w, dt
+            )
         ux += t * d0
         uy += t * d1
         uw += t * d2
-        for i in range(n):
-            spin_new[i] += t * scratch[i, 8]
+        for i in range(wheel.shape[0]):
+            scratch[i].spin_new += t * scratch[i].spin_step
         if big * t < NEWTON_TOL:
             break
-
-    # forces on the exact curves at the converged end-of-step state
-    fwx = 0.0
-    fwy = 0.0
-    tq = 0.0
-    for i in range(n):
-        sc = scratch[i]
-        Ri = wp[i, WP_R]
-        om = spin_new[i]
-        sx = sc[0] * ux + sc[1] * uy + sc[2] * uw - Ri * om
-        sl = sc[3] * ux + sc[4] * uy + sc[5] * uw
-        s_p = math.sqrt(sx * sx + sl * sl)
-        rho = math.sqrt(s_ref2 + s_p * s_p)
-        k = wp[i, WP_MUN] / rho
-        fx = -k * sx
-        fy = -k * sl
-        util = s_p / rho
-        if util > ws[i, WS_PEAK]:
-            ws[i, WS_PEAK] = util
-        ws[i, WS_SPIN] = om
-        ws[i, WS_ANGLE] += om * dt
-        fwx += sc[0] * fx + sc[3] * fy
-        fwy += sc[1] * fx + sc[4] * fy
-        tq += sc[2] * fx + sc[5] * fy
-        ws[i, WS_SLIP_X] = sx
-        ws[i, WS_SLIP_Y] = sl
-        ws[i, WS_FX] = fx
-        ws[i, WS_FY] = fy
-        ws[i, WS_GROUND] = sx + Ri * om
-    for j in range(cp.shape[0]):
-        drag = cp[j, 2]
-        if drag == 0.0:
-            continue
-        rx, ry, cvx, cvy = _caster_velocity(cp, j, cy, sy, ux, uy, uw)
-        k = drag / math.sqrt(cvx * cvx + cvy * cvy + eps2)
-        fx = -k * cvx
-        fy = -k * cvy
-        fwx += fx
-        fwy += fy
-        tq += rx * fy - ry * fx
-    return fwx, fwy, tq
+    return _apply_end_forces(ux, uy, uw, wheel, caster, ws, veh, scratch, cy, sy, dt)
 
 
 @njit(cache=True)
-def physics_step(yaw, vx, vy, w, torque, target, wp, cp, ws, kc, scratch, steer):
-    """Servos, torque saturation and contact solve of one physics step (packed arrays)."""
-    n = wp.shape[0]
-    q = kc[K_STEER_Q]
-    max_turn = kc[K_MAX_TURN]
-    for i in range(n):
-        goal = round(target[i] / q) * q
-        d = goal - ws[i, WS_SERVO]
+def servos_and_motors(torque, target, wheel, ws, veh, scratch, dt):
+    """Move each steering servo toward its quantised target at the rate limit; saturate the torque
+    command at the limit and scale it by the motor's gain (into ``ws.torque``)."""
+    max_turn = veh.steering_rate * dt
+    for i in range(wheel.shape[0]):
+        st = ws[i]
+        d = quantize(target[i], veh.steering_step) - st.servo
         if d > max_turn:
             d = max_turn
         elif d < -max_turn:
             d = -max_turn
-        ws[i, WS_SERVO] += d
-        steer[i] = ws[i, WS_SERVO] + wp[i, WP_STEER_OFF]
+        st.servo += d
+        scratch[i].steer = st.servo + wheel[i].steering_offset
         t = torque[i]
-        lim = wp[i, WP_TMAX]
-        ws[i, WS_TAU] = wp[i, WP_MOTOR_GAIN] * (lim if t > lim else (-lim if t < -lim else t))
-    return contact_step(yaw, vx, vy, w, wp, cp, ws, kc, scratch, steer)
+        lim = wheel[i].torque_limit
+        st.torque = wheel[i].motor_gain * (lim if t > lim else (-lim if t < -lim else t))
 
 
-# --- many vehicles per call (hermies_env.vector) --------------------------------
 @njit(cache=True)
-def physics_step_batch(
-    state, state_stride, o_angle, o_vel, o_w, record, active,
-    torque, target, wp, cp, ws, kc, scratch, steer,
-    out, out_stride, o_force, o_torque,
+def physics_step(yaw, vx, vy, w, torque, target, wheel, caster, ws, veh, scratch, dt):
+    """Servos, motors and contact solve of one physics step of one vehicle; returns the chassis'
+    world force and torque."""
+    servos_and_motors(torque, target, wheel, ws, veh, scratch, dt)
+    return contact_step(yaw, vx, vy, w, wheel, caster, ws, veh, scratch, dt)
+
+
+# --- many vehicles per call -------------------------------------------------------------
+def _substep_batch(
+    state, s_stride, o_angle, o_vel, o_w, record, active,
+    torque, target, wheel, caster, ws, veh, scratch, dt,
+    out, f_stride, o_force, o_torque,
 ):  # fmt: skip
-    """:func:`physics_step` for M vehicles in one call: every wheel's tyre force at once.
+    """:func:`physics_step` for every vehicle of a batch, reading and writing Pymunk records.
 
     Vehicle ``m`` reads its chassis angle, velocity and angular velocity from
-    record ``record[m]`` of ``state`` (a flat ``pymunk.batch`` float buffer of
-    ``state_stride`` values a record; the field offsets ``o_*`` come from
-    ``pymunk.batch.get_body_layout``) and writes its force and torque into
-    record ``record[m]`` of ``out`` (laid out for ``pymunk.batch.set_space_bodies``).
-    The per-vehicle arrays are stacked along a leading axis: ``torque``,
-    ``target``, ``steer`` (M, N); ``wp`` (M, N, 9); ``cp`` (M, C, 3); ``ws``
-    (M, N, 10); ``kc`` (M, 7); ``scratch`` (M, N, 12). An inactive vehicle
-    (``active[m]`` false) is left alone and gets zero force and torque.
-
-    Each vehicle goes through the very same :func:`physics_step` as a single
-    plant, so the numbers are identical, operation for operation.
+    record ``record[m]`` of ``state`` (a flat float buffer of ``s_stride`` values
+    a record, laid out as ``pymunk.batch.get_body_layout`` says: the ``o_*``
+    offsets) and writes its force and torque into record ``record[m]`` of
+    ``out``. The per-vehicle arrays carry a leading ``M`` axis. An inactive
+    vehicle (``active[m]`` false) is left alone and gets zero force and torque.
     """
-    for m in range(wp.shape[0]):
-        o = record[m] * out_stride
+    for m in prange(wheel.shape[0]):
+        o = record[m] * f_stride
         if not active[m]:
             out[o + o_force] = 0.0
             out[o + o_force + 1] = 0.0
             out[o + o_torque] = 0.0
             continue
-        s = record[m] * state_stride
+        s = record[m] * s_stride
         fx, fy, tq = physics_step(
             state[s + o_angle], state[s + o_vel], state[s + o_vel + 1], state[s + o_w],
-            torque[m], target[m], wp[m], cp[m], ws[m], kc[m], scratch[m], steer[m],
+            torque[m], target[m], wheel[m], caster[m], ws[m], veh[m], scratch[m], dt,
         )  # fmt: skip
         out[o + o_force] = fx
         out[o + o_force + 1] = fy
         out[o + o_torque] = tq
 
 
-@njit(cache=True)
-def reference_poses(state, state_stride, o_angle, o_pos, record, com, pose):
-    """(x, y, yaw) of each vehicle's reference point from its body's record (see ``VehiclePlant.pose``).
+#: One thread, and both cores: the same loop (``prange`` is ``range`` without ``parallel``).
+substep_batch = njit(cache=True)(_substep_batch)
+substep_batch_parallel = njit(cache=True, parallel=True)(_substep_batch)
 
-    ``com`` (M, 2) holds the centre of mass in vehicle coordinates; ``pose`` (M, 3) is written.
-    """
-    for m in range(com.shape[0]):
-        s = record[m] * state_stride
-        yaw = state[s + o_angle]
+
+# --- calls into Chipmunk from compiled code -------------------------------------------
+@intrinsic
+def _call_each_body(typingctx, func, space, iterator, data):
+    """``cpSpaceEachBody(space, iterator, data)`` through the function's address ``func``
+    (every argument an int64 address)."""
+    sig = types.void(types.int64, types.int64, types.int64, types.int64)
+
+    def codegen(context, builder, signature, args):
+        ptr = ir.IntType(8).as_pointer()
+        fnty = ir.FunctionType(ir.VoidType(), [ptr, ptr, ptr])
+        fn = builder.inttoptr(args[0], fnty.as_pointer())
+        builder.call(fn, [builder.inttoptr(a, ptr) for a in args[1:]])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def _call_space_step(typingctx, func, space, dt):
+    """``cpSpaceStep(space, dt)`` through the function's address ``func``."""
+    sig = types.void(types.int64, types.int64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        ptr = ir.IntType(8).as_pointer()
+        fnty = ir.FunctionType(ir.VoidType(), [ptr, ir.DoubleType()])
+        fn = builder.inttoptr(args[0], fnty.as_pointer())
+        builder.call(fn, [builder.inttoptr(args[1], ptr), args[2]])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@njit(cache=True)
+def body_states(state, h, record, veh, out):
+    """Reference-point pose and world twist of each vehicle (into ``out``, ``VEHICLE_STATE``) from
+    its body's record in ``state`` (the body's origin is the centre of mass)."""
+    stride = h[H_STATE_STRIDE]
+    for m in range(veh.shape[0]):
+        s = record[m] * stride
+        yaw = state[s + h[H_ANGLE]]
         c = math.cos(yaw)
         sn = math.sin(yaw)
-        gx = com[m, 0]
-        gy = com[m, 1]
-        pose[m, 0] = state[s + o_pos] - (c * gx - sn * gy)
-        pose[m, 1] = state[s + o_pos + 1] - (sn * gx + c * gy)
-        pose[m, 2] = yaw
+        rx = c * veh[m].com_x - sn * veh[m].com_y  # centre of mass from the reference point, world frame
+        ry = sn * veh[m].com_x + c * veh[m].com_y
+        w = state[s + h[H_ANGULAR_VELOCITY]]
+        pose = out[m].pose
+        twist = out[m].twist
+        pose[0] = state[s + h[H_POSITION]] - rx
+        pose[1] = state[s + h[H_POSITION] + 1] - ry
+        pose[2] = yaw
+        twist[0] = state[s + h[H_VELOCITY]] + w * ry
+        twist[1] = state[s + h[H_VELOCITY] + 1] - w * rx
+        twist[2] = w
+
+
+@njit(cache=True)
+def physics_period(
+    h,
+    get_count,
+    set_count,
+    state,
+    out,
+    record,
+    active,
+    torque,
+    target,
+    wheel,
+    caster,
+    ws,
+    veh,
+    scratch,
+    body,
+    dt,
+    steps,
+    parallel,
+):
+    """``steps`` physics steps of every vehicle of a space, then their chassis states, in one call.
+
+    Each step: every body's state in one pass (``cpSpaceEachBody`` with
+    Pymunk's batched getter, into ``state``), :func:`substep_batch` (or its
+    parallel twin), every body's force and torque in one pass (the batched
+    setter, from ``out``), one ``cpSpaceStep``. ``h``: the entry points, pointers
+    and layouts (``H_*``, :class:`hermies_env.fleet.SpaceIO`); ``get_count`` and
+    ``set_count``: views of each buffer's (element count, capacity), the count
+    reset before each pass (the getter appends, the setter reads from the
+    start). Returns False if Pymunk changed a buffer's capacity (it reallocated
+    it, and no longer writes into ``state``): the caller must raise.
+    """
+    ss, fs = h[H_STATE_STRIDE], h[H_FORCE_STRIDE]
+    oa, ov, ow, of, ot = h[H_ANGLE], h[H_VELOCITY], h[H_ANGULAR_VELOCITY], h[H_FORCE], h[H_TORQUE]
+    for _ in range(steps):
+        get_count[0] = 0
+        _call_each_body(h[H_EACH_BODY], h[H_SPACE], h[H_GET_FUNC], h[H_GET_DATA])
+        if parallel:
+            substep_batch_parallel(
+                state,
+                ss,
+                oa,
+                ov,
+                ow,
+                record,
+                active,
+                torque,
+                target,
+                wheel,
+                caster,
+                ws,
+                veh,
+                scratch,
+                dt,
+                out,
+                fs,
+                of,
+                ot,
+            )
+        else:
+            substep_batch(
+                state,
+                ss,
+                oa,
+                ov,
+                ow,
+                record,
+                active,
+                torque,
+                target,
+                wheel,
+                caster,
+                ws,
+                veh,
+                scratch,
+                dt,
+                out,
+                fs,
+                of,
+                ot,
+            )
+        set_count[0] = 0
+        _call_each_body(h[H_EACH_BODY], h[H_SPACE], h[H_SET_FUNC], h[H_SET_DATA])
+        _call_space_step(h[H_SPACE_STEP], h[H_SPACE], dt)
+    get_count[0] = 0
+    _call_each_body(h[H_EACH_BODY], h[H_SPACE], h[H_GET_FUNC], h[H_GET_DATA])
+    body_states(state, h, record, veh, body)
+    for m in range(active.shape[0]):
+        if active[m]:
+            body[m].time += steps * dt
+    return get_count[1] == h[H_GET_MAX] and set_count[1] == h[H_SET_MAX]

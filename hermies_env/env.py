@@ -15,10 +15,15 @@ from hermies_env import tasks
 from hermies_env.observation import ObservationLayout
 from hermies_env.plant import VehiclePlant
 from hermies_env.randomization import Randomization
+from hermies_env.simulation import Simulation
 from hermies_env.tasks import Plan
 from hermies_env.vehicle import VehicleSpec, resolve_vehicle
 
 TaskFactory = Callable[[VehicleSpec, np.random.Generator, float], Plan]
+
+#: The default physics rate, Hz (a multiple of the 100 Hz control rate; see the README's
+#: convergence study).
+DEFAULT_PHYSICS_HZ = 1000.0
 
 
 @dataclass(frozen=True)
@@ -48,8 +53,30 @@ class RewardWeights:
     def __post_init__(self) -> None:
         for name in ("ratio", "tracking", "effort", "slip"):
             v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating):
+                raise ValueError(f"reward weight {name} must be a number >= 0, got {v!r}")
             if not math.isfinite(v) or v < 0:
                 raise ValueError(f"reward weight {name} must be >= 0, got {v!r}")
+
+    @classmethod
+    def resolve(cls, weights: RewardWeights | dict[str, float] | None) -> RewardWeights:
+        """``weights`` as a :class:`RewardWeights` (``None``: the defaults; a dict: its fields)."""
+        if weights is None:
+            return cls()
+        if isinstance(weights, cls):
+            return weights
+        if isinstance(weights, dict):
+            unknown = sorted(set(weights) - {"ratio", "tracking", "effort", "slip"})
+            if unknown:
+                raise ValueError(
+                    f"reward_weights has unknown keys {unknown}; allowed: ratio, tracking, effort, slip"
+                )
+            return cls(**weights)
+        raise ValueError(f"reward_weights must be a RewardWeights, a dict or None, got {weights!r}")
+
+    def as_tuple(self) -> tuple[float, float, float, float]:
+        """(ratio, tracking, effort, slip)."""
+        return (self.ratio, self.tracking, self.effort, self.slip)
 
 
 class HermiesEnv(gym.Env):
@@ -134,16 +161,15 @@ class HermiesEnv(gym.Env):
         vehicle: VehicleSpec | str = "hermies_iii",
         task: Plan | TaskFactory | None = None,
         control_hz: float = 100.0,
-        physics_hz: float = 1000.0,
+        physics_hz: float = DEFAULT_PHYSICS_HZ,
         randomization: Randomization | None = None,
         reward_weights: RewardWeights | dict[str, float] | None = None,
         observe_ground_truth: bool = False,
         render_mode: str | None = None,
     ) -> None:
         self.base_vehicle = resolve_vehicle(vehicle)
-        for name, hz in (("control_hz", control_hz), ("physics_hz", physics_hz)):
-            if not math.isfinite(hz) or hz <= 0:
-                raise ValueError(f"{name} must be > 0 Hz, got {hz!r}")
+        check_rate("control_hz", control_hz)
+        check_rate("physics_hz", physics_hz)
         ratio = physics_hz / control_hz
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ValueError(
@@ -168,16 +194,14 @@ class HermiesEnv(gym.Env):
         if randomization is not None and not isinstance(randomization, Randomization):
             raise ValueError(f"randomization must be a Randomization or None, got {randomization!r}")
         self.randomization = randomization
-        if reward_weights is None:
-            reward_weights = RewardWeights()
-        elif isinstance(reward_weights, dict):
-            reward_weights = RewardWeights(**reward_weights)
-        self.reward_weights = reward_weights
+        self.reward_weights = RewardWeights.resolve(reward_weights)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}"
             )
         self.render_mode = render_mode
+        if not isinstance(observe_ground_truth, bool | np.bool_):
+            raise ValueError(f"observe_ground_truth must be True or False, got {observe_ground_truth!r}")
         self.observe_ground_truth = bool(observe_ground_truth)
 
         n = self.base_vehicle.n_wheels
@@ -187,181 +211,121 @@ class HermiesEnv(gym.Env):
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(n,), dtype=np.float32)
         self.vehicle = self.base_vehicle
-        self.plant = VehiclePlant(self.vehicle)
         self.plan: Plan = (
             task if isinstance(task, Plan) else task(self.vehicle, np.random.default_rng(0), self.dt)
         )
         self._renderer = None
-        self._reset_episode()
+        self._shared = False
+        self._action = np.zeros((1, n))
+        self.attach(self.make_simulation(1), 0)
+        self._shared = False
 
-    # ---------------------------------------------------------------- helpers
-    def _reset_episode(self) -> None:
-        n = self.n_wheels
-        self.k = 0
-        self._enc = np.zeros(n)
-        self._enc_vel = np.zeros(n)
-        self._torque_sq = 0.0
-        self._path_length = 0.0
-        self._last_pose = self.plant.pose
-        self.history: list[np.ndarray] = [self._last_pose.copy()]
-        self._torque_limit = np.array([w.torque_limit for w in self.vehicle.wheels])
-        self._mpc = min(w.metres_per_click for w in self.vehicle.wheels)
+    # ------------------------------------------------------------ the simulation
+    def make_simulation(self, num_vehicles: int) -> Simulation:
+        """A :class:`~hermies_env.simulation.Simulation` of ``num_vehicles`` vehicles of this env's kind."""
+        return Simulation(
+            num_vehicles,
+            self.n_wheels,
+            len(self.base_vehicle.casters),
+            self.dt,
+            self.substeps,
+            self.observe_ground_truth,
+        )
 
-    def _observation(self) -> np.ndarray:
-        p = self.plan
-        k = self.k
-        nxt = min(k + 1, p.n_steps)
-        blocks = [
-            self._enc,
-            self._enc_vel,
-            self.plant.steering_reading,
-            p.velocity[nxt],
-            p.distance[nxt],
-            p.steering[nxt],
-            p.acceleration[k],
-            p.steering_rate[k],
-            [k / p.n_steps],
-        ]
-        if self.observe_ground_truth:
-            blocks += [self.plant.pose, self.plant.contact.ground_speed]
-        return np.concatenate(blocks).astype(np.float32)
+    def attach(self, simulation: Simulation, slot: int) -> None:
+        """Become vehicle ``slot`` of ``simulation`` (a vector env's), with this env's current episode.
 
-    def _ratio(self, q: np.ndarray) -> tuple[float, float]:
-        """(rotation ratio, its error in percent against the plan's goal)."""
-        if abs(q[1]) < self._mpc:
-            return math.nan, math.nan
-        ratio = float(q[0] / q[1])
-        goal = self.plan.goal_ratio
-        return ratio, 100.0 * (ratio - goal) / goal if math.isfinite(goal) else math.nan
+        Afterwards the owner of ``simulation`` steps it; this env's ``step``
+        refuses, while ``reset``, ``episode_metrics``, ``render`` and the state
+        views (:attr:`k`, :attr:`plant`, :attr:`history`) work on the slot.
+        """
+        if not isinstance(simulation, Simulation):
+            raise ValueError(f"simulation must be a Simulation, got {type(simulation).__name__}")
+        if not 0 <= slot < simulation.num_vehicles:
+            raise ValueError(f"slot must lie in [0, {simulation.num_vehicles}), got {slot!r}")
+        if (
+            simulation.n_wheels != self.n_wheels
+            or simulation.dt != self.dt
+            or simulation.substeps != self.substeps
+        ):
+            raise ValueError("simulation must have this env's wheel count, control period and substeps")
+        self._sim = simulation
+        self._slot = int(slot)
+        self._shared = True
+        self.plant = VehiclePlant(fleet=simulation.fleet, index=self._slot)
+        simulation.load(self._slot, self.vehicle, self.plan, self.reward_weights.as_tuple())
 
-    def _info(self, action, torque, terms, pose, contact, slip_speed) -> dict[str, Any]:
-        plant = self.plant
-        q = self._enc
-        ratio, ratio_err = self._ratio(q)
-        force = np.hypot(contact.force[:, 0], contact.force[:, 1])
-        info: dict[str, Any] = {
-            "time": self.k * self.dt,
-            "wheel_distance": q.copy(),
-            "rotation_ratio": ratio,
-            "ratio_error_pct": ratio_err,
-            "pose": pose.copy(),
-            "slip_velocity": slip_speed,
-            "tyre_force": force,
-            "normal_load": plant.wheel_loads.copy(),
-            "friction_utilization": force / plant.friction_limit,
-            "torque": torque.copy(),
-            **terms,
-        }
-        if self.n_wheels > 2:
-            p = self.plan.distance[self.k]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                rel = (
-                    (q / q[0]) / (p / p[0]) - 1.0
-                    if abs(q[0]) >= self._mpc and abs(p[0]) > 1e-9
-                    else np.full(self.n_wheels, np.nan)
-                )
-            info["wheel_ratio_error_pct"] = 100.0 * rel
-        return info
+    @property
+    def simulation(self) -> Simulation:
+        """The simulation this env is a vehicle of (its own, unless attached to a vector env's)."""
+        return self._sim
+
+    @property
+    def space(self):
+        """The Pymunk space the vehicle lives in."""
+        return self._sim.fleet.space
+
+    @property
+    def k(self) -> int:
+        """Control steps since the reset."""
+        return int(self._sim.episode[self._slot]["k"])
+
+    @property
+    def history(self) -> np.ndarray:
+        """(k + 1, 3) the true pose (x, y, yaw) after every step since the reset (row 0: at the reset)."""
+        return self._sim.pose_history(self._slot)
+
+    @property
+    def torque_limit(self) -> np.ndarray:
+        """(N,) each wheel's torque limit, N m: the action's scale."""
+        return self._sim.fleet.wheel[self._slot]["torque_limit"].copy()
+
+    def observation(self) -> np.ndarray:
+        """The current observation (a copy)."""
+        return self._sim.obs[self._slot].copy()
 
     def episode_metrics(self) -> dict[str, float]:
         """The episode's summary so far (complete once the plan has terminated)."""
-        plan = self.plan
-        pose = self.plant.pose
-        planned_end = plan.pose[min(self.k, plan.n_steps)]
-        if plan.progress_kind == "rotation":
-            planned = plan.pose[min(self.k, plan.n_steps), 2]
-            achieved = pose[2] - self.history[0][2]
-        else:
-            planned = float(np.hypot(*np.diff(plan.pose[: self.k + 1, :2], axis=0).T).sum())
-            achieved = self._path_length
-        progress = 100.0 * (achieved - planned) / planned if abs(planned) > 1e-9 else math.nan
-        _, ratio_err = self._ratio(self._enc)
-        steps = max(self.k, 1)
-        return {
-            "ratio_error_pct": ratio_err,
-            "rotation_error_pct": progress,
-            "final_position_error_m": float(np.hypot(*(pose[:2] - planned_end[:2]))),
-            "peak_friction_utilization": float(self.plant.peak_utilization.max()),
-            "rms_torque": math.sqrt(self._torque_sq / (steps * self.n_wheels)),
-        }
+        return self._sim.episode_metrics(self._slot)
+
+    def draw_episode(self, rng: np.random.Generator) -> tuple[VehicleSpec, Plan]:
+        """The vehicle and plan of a new episode: the randomised vehicle (if this env randomises)
+        and the task's plan for it, drawn from ``rng`` in that order."""
+        vehicle = self.vehicle
+        if self.randomization is not None:
+            vehicle = self.randomization.sample_vehicle(self.base_vehicle, rng)
+        plan = self.plan if isinstance(self.task, Plan) else self.task(vehicle, rng, self.dt)
+        return vehicle, plan
 
     # -------------------------------------------------------------------- API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        if self.randomization is not None:
-            self.vehicle = self.randomization.sample_vehicle(self.base_vehicle, self.np_random)
-            self.plant = VehiclePlant(self.vehicle)
-        else:
-            self.plant.reset()
-        if not isinstance(self.task, Plan):
-            self.plan = self.task(self.vehicle, self.np_random, self.dt)
-        self._reset_episode()
+        self.vehicle, self.plan = self.draw_episode(self.np_random)
+        self._sim.load(self._slot, self.vehicle, self.plan, self.reward_weights.as_tuple())
         info = {"goal_ratio": self.plan.goal_ratio, "plan_kind": self.plan.kind}
         if self.render_mode == "human":
             self.render()
-        return self._observation(), info
+        return self.observation(), info
 
     def step(self, action):
-        a, torque = self.prepare_action(action)
-        # simulate the substeps (zero-order hold on torque and steering target)
-        self.plant.run(torque, self.plan.steering[self.k + 1], self.physics_dt, self.substeps)
-        return self.finish_step(a, torque)
-
-    # The two halves of ``step`` around the physics, so that a vector env can step
-    # many plants at once in between (hermies_env.vector).
-    def prepare_action(self, action) -> tuple[np.ndarray, np.ndarray]:
-        """Validate an action; return it clipped to [-1, 1] and as motor torques (N*m)."""
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != (self.n_wheels,):
-            raise ValueError(f"action must have shape ({self.n_wheels},), got {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"action must be finite, got {a.tolist()}")
-        if self.k >= self.plan.n_steps:
+        a = check_action(action, self.n_wheels)
+        if self._shared:
+            raise RuntimeError(
+                "this env is a vehicle of a vector env's simulation: step the vector env instead"
+            )
+        sim = self._sim
+        if sim.episode[0]["k"] >= sim.episode[0]["n_steps"]:
             raise RuntimeError("step() called after the plan terminated: call reset()")
-        a = np.clip(a, -1.0, 1.0)
-        return a, a * self._torque_limit
-
-    @property
-    def steering_target(self) -> np.ndarray:
-        """The servos' target during the current control step, rad."""
-        return self.plan.steering[self.k + 1]
-
-    def finish_step(self, a: np.ndarray, torque: np.ndarray):
-        """After the physics of one control step: observe, reward, info (the rest of ``step``)."""
-        plant = self.plant
-        self.k += 1
-        # observe
-        enc = plant.encoder_distance
-        self._enc_vel = (enc - self._enc) / self.dt
-        self._enc = enc
-        pose = plant.pose
-        self._path_length += float(np.hypot(*(pose[:2] - self._last_pose[:2])))
-        self._last_pose = pose
-        self.history.append(pose)
-        self._torque_sq += float(np.dot(torque, torque))
-        # reward terms
-        w = self.reward_weights
-        p = self.plan.distance[self.k]
-        pn = float(np.linalg.norm(p))
-        orth = enc - (enc @ p) / (pn * pn) * p if pn > 0 else enc
-        contact = plant.contact
-        slip_speed = np.hypot(contact.slip[:, 0], contact.slip[:, 1])
-        n = self.n_wheels
-        terms = {
-            "reward_ratio": -w.ratio * 100.0 * float(np.linalg.norm(orth)) / max(pn, 0.1),
-            "reward_tracking": -w.tracking * (float(np.abs(enc - p).sum()) / n),
-            "reward_effort": -w.effort * (float((a * a).sum()) / n),
-            "reward_slip": -w.slip * (float(slip_speed.sum()) / n),
-        }
-        reward = sum(terms.values())
-        # info
-        terminated = self.k >= self.plan.n_steps
-        info = self._info(a, torque, terms, pose, contact, slip_speed)
+        self._action[0] = a
+        sim.step(self._action)
+        ep = sim.episode[0]
+        terminated = bool(ep["terminated"])
+        info = sim.info(0)
         if terminated:
-            info["episode_metrics"] = self.episode_metrics()
+            info["episode_metrics"] = sim.episode_metrics(0)
         if self.render_mode == "human":
             self.render()
-        return self._observation(), float(reward), terminated, False, info
+        return sim.obs[0].copy(), float(ep["reward"]), terminated, False, info
 
     def render(self):
         if self.render_mode is None:
@@ -377,6 +341,42 @@ class HermiesEnv(gym.Env):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+def check_rate(name: str, value: Any) -> float:
+    """``value`` as a rate in Hz; ``ValueError`` naming ``name`` unless it is a finite number > 0."""
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise ValueError(f"{name} must be a number of Hz > 0, got {value!r}")
+    if not math.isfinite(value) or value <= 0:
+        raise ValueError(f"{name} must be > 0 Hz, got {value!r}")
+    return float(value)
+
+
+def check_action(action: Any, n_wheels: int) -> np.ndarray:
+    """``action`` as a float64 array of shape (N,); ``ValueError`` for a wrong shape or a NaN/inf."""
+    try:
+        a = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"action must be an array of {n_wheels} numbers, got {action!r}") from e
+    if a.shape != (n_wheels,):
+        raise ValueError(f"action must have shape ({n_wheels},), got {a.shape}")
+    if not np.isfinite(a).all():
+        raise ValueError(f"action must be finite, got {a.tolist()}")
+    return a
+
+
+def _check_number(name: str, value: Any, positive: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    if not math.isfinite(value) or (positive and value <= 0):
+        raise ValueError(f"{name} must be {'> 0' if positive else 'finite'}, got {value!r}")
+    return float(value)
+
+
+def _check_direction(direction: Any) -> int:
+    if isinstance(direction, bool) or direction not in (1, -1):
+        raise ValueError(f"direction must be +1 or -1, got {direction!r}")
+    return int(direction)
 
 
 # ---------------------------------------------------------------- registered
@@ -396,12 +396,17 @@ class HermiesRotateEnv(HermiesEnv):
         control_hz: float = 100.0,
         **kwargs: Any,
     ) -> None:
-        if direction not in (1, -1):
-            raise ValueError(f"direction must be +1 or -1, got {direction!r}")
-        if not math.isfinite(angle_deg) or angle_deg <= 0:
-            raise ValueError(f"angle_deg must be > 0, got {angle_deg!r}")
+        direction = _check_direction(direction)
+        angle_deg = _check_number("angle_deg", angle_deg, positive=True)
+        try:
+            center = tuple(_check_number(f"center[{i}]", c) for i, c in enumerate(center))
+        except TypeError as e:
+            raise ValueError(f"center must be a pair (x, y) in metres, got {center!r}") from e
+        if len(center) != 2:
+            raise ValueError(f"center must be a pair (x, y) in metres, got {center!r}")
+        dt = 1.0 / check_rate("control_hz", control_hz)
         spec = resolve_vehicle(vehicle)
-        plan = tasks.rotation(spec, direction * math.radians(angle_deg), tuple(center), dt=1.0 / control_hz)
+        plan = tasks.rotation(spec, direction * math.radians(angle_deg), center, dt=dt)
         super().__init__(vehicle=spec, task=plan, control_hz=control_hz, **kwargs)
 
 
@@ -421,12 +426,14 @@ class HermiesTranslateEnv(HermiesEnv):
         control_hz: float = 100.0,
         **kwargs: Any,
     ) -> None:
-        if direction not in (1, -1):
-            raise ValueError(f"direction must be +1 or -1, got {direction!r}")
-        if not math.isfinite(distance) or distance <= 0:
-            raise ValueError(f"distance must be > 0 m, got {distance!r}")
+        direction = _check_direction(direction)
+        distance = _check_number("distance", distance, positive=True)
+        heading_deg = _check_number("heading_deg", heading_deg)
+        if not -90.0 < heading_deg <= 90.0:
+            raise ValueError(f"heading_deg must lie in (-90, 90], got {heading_deg!r}")
+        dt = 1.0 / check_rate("control_hz", control_hz)
         spec = resolve_vehicle(vehicle)
-        plan = tasks.translation(spec, direction * distance, math.radians(heading_deg), dt=1.0 / control_hz)
+        plan = tasks.translation(spec, direction * distance, math.radians(heading_deg), dt=dt)
         super().__init__(vehicle=spec, task=plan, control_hz=control_hz, **kwargs)
 
 

@@ -68,7 +68,7 @@ def test_residual_correction_is_bounded_and_added():
     _, _, _, _, info = wrapped.step(np.array([5.0, -5.0], np.float32))  # clipped to +-1, times 0.2
     np.testing.assert_allclose(info["base_action"], base)
     expected = np.clip(base + 0.2 * np.array([1.0, -1.0]), -1, 1)
-    np.testing.assert_allclose(info["torque"] / wrapped.unwrapped._torque_limit, expected, atol=1e-6)
+    np.testing.assert_allclose(info["torque"] / wrapped.unwrapped.torque_limit, expected, atol=1e-6)
     with pytest.raises(ValueError, match="scale"):
         ResidualWrapper(_short_env(), base="force", scale=0.0)
     with pytest.raises(ValueError, match="base must be one of"):

@@ -8,8 +8,9 @@ import pytest
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from gymnasium.wrappers import TimeLimit
 
+from agents.vec_env import make_vec_env, to_sb3
 from hermies_env import ENV_IDS, HermiesEnv, Randomization, tasks
-from hermies_env.vector import HermiesVectorEnv, make_vec_env, to_sb3
+from hermies_env.vector import HermiesVectorEnv
 
 #: Tolerance of every comparison with the single env that is not bit-for-bit: the
 #: reward terms and infos go through numpy reductions in batch where the single env
@@ -270,8 +271,8 @@ def test_construction_errors():
         HermiesVectorEnv(1, autoreset_mode="sometimes")
 
     class Custom(HermiesEnv):
-        def finish_step(self, a, torque):
-            return super().finish_step(a, torque)
+        def step(self, action):
+            return super().step(action)
 
     with pytest.raises(TypeError, match="SyncVectorEnv"):
         HermiesVectorEnv(1, env_cls=Custom)

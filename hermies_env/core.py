@@ -1,0 +1,332 @@
+"""The step of ``M`` vehicles, written once: readings, observation, reward terms, info and metrics.
+
+Pure functions on arrays with a leading ``M`` axis (compiled by Numba). The
+single env is the batch of one and the vector env the batch of many; both run
+:func:`control_step` and build their infos from the arrays it writes. The
+functions per vehicle are the definitions:
+
+* :func:`read_encoders`: whole encoder clicks times the *nominal* metres per click;
+* :func:`observe`: the observation of :mod:`hermies_env.observation`;
+* :func:`reward_terms`: the four terms of ``HermiesEnv``'s reward;
+* :func:`rotation_ratio` and :func:`wheel_ratio_errors`: the report's metric;
+* :func:`episode_metrics`: the episode's summary.
+
+The state of ``M`` episodes is three structured arrays: :data:`EPISODE` (M,)
+(step count, plan constants, running sums, reward weights and the last step's
+scalar results), :data:`WHEEL_READINGS` (M, N) (each wheel's last readings,
+command and contact summary) and the plans as padded tables of
+:data:`PLAN_SAMPLE` (M, R, N) and :data:`PLAN_POSE` (M, R), with the driven
+poses in ``history`` (M, R, 3).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from hermies_env._kernels import physics_period, quantize
+from hermies_env.tasks import Plan
+
+#: The reward's named terms, in the order of ``EPISODE["terms"]``.
+REWARD_TERMS = ("reward_ratio", "reward_tracking", "reward_effort", "reward_slip")
+#: The ratio term's distance floor, m (``max(|p|, 0.1 m)``).
+RATIO_DISTANCE_FLOOR = 0.1
+
+#: Per vehicle: its episode so far and the scalar results of its last step.
+EPISODE = np.dtype(
+    [
+        ("k", np.int64),  # control steps since the reset
+        ("n_steps", np.int64),  # the plan's length T
+        ("goal_ratio", np.float64),  # the plan's rotation-ratio goal (NaN: undefined)
+        ("rotation", np.bool_),  # progress measured as rotation (else as distance)
+        ("min_metres_per_click", np.float64),  # the ratio is undefined below one click of wheel 2
+        ("start_yaw", np.float64),  # yaw at the reset, rad
+        ("path_length", np.float64),  # reference-point path length driven so far, m
+        ("torque_sq", np.float64),  # sum of squared commanded torques, (N m)^2
+        ("weights", np.float64, (4,)),  # reward weights (ratio, tracking, effort, slip)
+        # the last step's results
+        ("reward", np.float64),
+        ("terms", np.float64, (4,)),  # REWARD_TERMS
+        ("rotation_ratio", np.float64),  # NaN until wheel 2 moved one click
+        ("ratio_error", np.float64),  # percent
+        ("terminated", np.bool_),
+    ]
+)
+#: Per drive wheel: the last step's command, readings and contact summary.
+WHEEL_READINGS = np.dtype(
+    [
+        ("action", np.float64),  # torque fraction, clipped to [-1, 1]
+        ("encoder", np.float64),  # encoder distance, m
+        ("encoder_velocity", np.float64),  # from the last two encoder readings, m/s
+        ("slip_speed", np.float64),  # |slip velocity|, m/s (ground truth)
+        ("force", np.float64),  # |tyre force|, N (ground truth)
+        ("utilization", np.float64),  # |F| / (mu N)
+        ("ratio_error", np.float64),  # movement relative to wheel 1 against the plan's, percent
+    ]
+)
+#: A plan's per-wheel sample ``k``.
+PLAN_SAMPLE = np.dtype(
+    [
+        ("velocity", np.float64),  # m/s
+        ("distance", np.float64),  # m
+        ("steering", np.float64),  # rad
+        ("acceleration", np.float64),  # over the interval from sample k, m/s^2
+        ("steering_rate", np.float64),  # over the interval from sample k, rad/s
+    ]
+)
+#: A plan's pose at sample ``k``.
+PLAN_POSE = np.dtype(
+    [
+        ("pose", np.float64, (3,)),  # planned (x, y, yaw) of the reference point
+        ("path", np.float64),  # planned reference-point path length up to sample k, m
+    ]
+)
+
+
+def load_plan(plan: Plan, samples: np.ndarray, poses: np.ndarray) -> None:
+    """Write ``plan`` into one vehicle's padded tables (``samples`` (R, N), ``poses`` (R,));
+    rows past its end repeat its last sample."""
+    t = plan.n_steps + 1
+    for name in PLAN_SAMPLE.names:
+        samples[name][:t] = getattr(plan, name)
+        samples[name][t:] = samples[name][t - 1]
+    poses["pose"][:t] = plan.pose
+    poses["pose"][t:] = plan.pose[-1]
+    path = poses["path"]
+    path[0] = 0.0
+    path[1:t] = np.cumsum(np.hypot(*np.diff(plan.pose[:, :2], axis=0).T))
+    path[t:] = path[t - 1]
+
+
+# ------------------------------------------------------------------------ readings
+@njit(cache=True)
+def read_encoders(wheel_state, wheel, out):
+    """Encoder wheel distances of one vehicle, m: whole clicks times the nominal metres per click."""
+    for i in range(out.shape[0]):
+        out[i] = math.floor(wheel_state[i].angle * wheel[i].clicks_per_rad) * wheel[i].metres_per_click
+
+
+# --------------------------------------------------------------------- observation
+@njit(cache=True)
+def observe(readings, wheel_state, steering_step, plan, k, n_steps, pose, ground_truth, out):
+    """The observation of one vehicle at step ``k`` (layout of :mod:`hermies_env.observation`).
+
+    ``readings`` (N,) :data:`WHEEL_READINGS`, ``plan`` (R, N) :data:`PLAN_SAMPLE`.
+    """
+    n = readings.shape[0]
+    nxt = min(k + 1, n_steps)
+    for i in range(n):
+        out[i] = readings[i].encoder
+        out[n + i] = readings[i].encoder_velocity
+        out[2 * n + i] = quantize(wheel_state[i].servo, steering_step)
+        out[3 * n + i] = plan[nxt, i].velocity
+        out[4 * n + i] = plan[nxt, i].distance
+        out[5 * n + i] = plan[nxt, i].steering
+        out[6 * n + i] = plan[k, i].acceleration
+        out[7 * n + i] = plan[k, i].steering_rate
+    out[8 * n] = k / n_steps
+    if ground_truth:
+        base = 8 * n + 1
+        for j in range(3):
+            out[base + j] = pose[j]
+        for i in range(n):
+            out[base + 3 + i] = wheel_state[i].ground_speed
+
+
+# ------------------------------------------------------------------------- rewards
+@njit(cache=True)
+def reward_terms(readings, plan_k, weights):
+    """The reward's four terms (each <= 0) of one vehicle after a step:
+
+    * ratio: ``-w.ratio * 100 * |q - (q.p) p / |p|^2| / max(|p|, 0.1 m)``;
+    * tracking: ``-w.tracking * mean_i |q_i - p_i|``;
+    * effort: ``-w.effort * mean_i a_i^2``;
+    * slip: ``-w.slip * mean_i |s_i|``
+
+    with ``q`` the encoder distances, ``p`` the planned distances (``plan_k``:
+    the plan's sample at the step), ``a`` the action and ``s`` the true slip speeds.
+    """
+    n = readings.shape[0]
+    pp = 0.0
+    qp = 0.0
+    for i in range(n):
+        pp += plan_k[i].distance * plan_k[i].distance
+        qp += readings[i].encoder * plan_k[i].distance
+    pn = math.sqrt(pp)
+    orth2 = 0.0
+    track = 0.0
+    effort = 0.0
+    slip = 0.0
+    for i in range(n):
+        q = readings[i].encoder
+        p = plan_k[i].distance
+        o = q - qp / pp * p if pn > 0.0 else q
+        orth2 += o * o
+        track += abs(q - p)
+        effort += readings[i].action * readings[i].action
+        slip += readings[i].slip_speed
+    return (
+        -weights[0] * 100.0 * math.sqrt(orth2) / max(pn, RATIO_DISTANCE_FLOOR),
+        -weights[1] * (track / n),
+        -weights[2] * (effort / n),
+        -weights[3] * (slip / n),
+    )
+
+
+# ---------------------------------------------------------------- the report's metric
+@njit(cache=True)
+def rotation_ratio(enc0, enc1, min_metres_per_click, goal):
+    """(total encoder movement of wheel 1 over wheel 2, its error against ``goal`` in percent).
+
+    NaN until wheel 2 has moved one click; the error is NaN when the goal is undefined.
+    """
+    if abs(enc1) < min_metres_per_click:
+        return math.nan, math.nan
+    ratio = enc0 / enc1
+    if not math.isfinite(goal):
+        return ratio, math.nan
+    return ratio, 100.0 * (ratio - goal) / goal
+
+
+@njit(cache=True)
+def wheel_ratio_errors(readings, plan_k, min_metres_per_click):
+    """Each wheel's movement relative to wheel 1, against the plan's, in percent (NaN before
+    wheel 1 moves), into ``readings.ratio_error``."""
+    q0 = readings[0].encoder
+    p0 = plan_k[0].distance
+    ok = abs(q0) >= min_metres_per_click and abs(p0) > 1e-9
+    for i in range(readings.shape[0]):
+        r = readings[i]
+        r.ratio_error = 100.0 * ((r.encoder / q0) / (plan_k[i].distance / p0) - 1.0) if ok else math.nan
+
+
+# ------------------------------------------------------------------------ one step
+@njit(cache=True)
+def command(action, wheel, episode, plan, readings, torque, target):
+    """The commands of one control step: clipped actions (into ``readings``), motor torques
+    ``torque`` (M, N) and the servos' targets ``target`` (M, N): each vehicle's plan steering at
+    the end of the step."""
+    last = plan.shape[1] - 1
+    for m in range(readings.shape[0]):
+        row = min(episode[m].k + 1, last)
+        for i in range(readings.shape[1]):
+            a = action[m, i]
+            a = 1.0 if a > 1.0 else (-1.0 if a < -1.0 else a)
+            readings[m, i].action = a
+            torque[m, i] = a * wheel[m, i].torque_limit
+            target[m, i] = plan[m, row, i].steering
+
+
+@njit(cache=True)
+def finish_step(wheel_state, wheel, veh, body, ep, readings, torque, plan, history, dt, ground_truth, obs):
+    """After the physics of a control step: one vehicle's readings, episode state, reward terms,
+    metric and observation (``torque``: its commanded torques)."""
+    n = readings.shape[0]
+    ep.k += 1
+    k = ep.k
+    tsq = 0.0
+    for i in range(n):
+        st = wheel_state[i]
+        r = readings[i]
+        q = math.floor(st.angle * wheel[i].clicks_per_rad) * wheel[i].metres_per_click
+        r.encoder_velocity = (q - r.encoder) / dt
+        r.encoder = q
+        r.slip_speed = math.hypot(st.slip_x, st.slip_y)
+        r.force = math.hypot(st.force_x, st.force_y)
+        r.utilization = r.force / wheel[i].mu_n
+        tsq += torque[i] * torque[i]
+    ep.torque_sq += tsq
+    pose = body.pose
+    last = history[k - 1]
+    ep.path_length += math.hypot(pose[0] - last[0], pose[1] - last[1])
+    for j in range(3):
+        history[k, j] = pose[j]
+    r0, r1, r2, r3 = reward_terms(readings, plan[k], ep.weights)
+    ep.terms[0] = r0
+    ep.terms[1] = r1
+    ep.terms[2] = r2
+    ep.terms[3] = r3
+    ep.reward = r0 + r1 + r2 + r3
+    ep.rotation_ratio, ep.ratio_error = rotation_ratio(
+        readings[0].encoder, readings[1].encoder, ep.min_metres_per_click, ep.goal_ratio
+    )
+    if n > 2:
+        wheel_ratio_errors(readings, plan[k], ep.min_metres_per_click)
+    ep.terminated = k >= ep.n_steps
+    observe(readings, wheel_state, veh.steering_step, plan, k, ep.n_steps, pose, ground_truth, obs)
+
+
+@njit(cache=True)
+def finish_steps(
+    active, wheel_state, wheel, veh, body, episode, readings, torque, plan, history, dt, ground_truth, obs
+):
+    """:func:`finish_step` of every active vehicle."""
+    for m in range(active.shape[0]):
+        if active[m]:
+            finish_step(
+                wheel_state[m], wheel[m], veh[m], body[m], episode[m], readings[m], torque[m], plan[m],
+                history[m], dt, ground_truth, obs[m],
+            )  # fmt: skip
+
+
+@njit(cache=True)
+def control_step(
+    action, active, handles, get_count, set_count, state, out, record,
+    wheel, caster, wheel_state, veh, scratch, body, parallel,
+    episode, readings, torque, target, plan, history, obs, dt, substeps, ground_truth,
+):  # fmt: skip
+    """One control step of every active vehicle, in one call: :func:`command`, ``substeps``
+    physics steps (:func:`~hermies_env._kernels.physics_period`), :func:`finish_steps`.
+
+    ``action`` (M, N): finite torque fractions (clipped here: the motor
+    saturates). The caller makes sure no active vehicle's plan has ended.
+    Returns False if the physics' buffers went wrong (see ``physics_period``).
+    """
+    command(action, wheel, episode, plan, readings, torque, target)
+    ok = physics_period(
+        handles, get_count, set_count, state, out, record, active, torque, target,
+        wheel, caster, wheel_state, veh, scratch, body, dt / substeps, substeps, parallel,
+    )  # fmt: skip
+    finish_steps(
+        active, wheel_state, wheel, veh, body, episode, readings, torque, plan, history, dt, ground_truth, obs
+    )
+    return ok
+
+
+def episode_metrics(
+    ep: np.void, readings: np.ndarray, pose: np.ndarray, poses: np.ndarray, peak: np.ndarray
+) -> dict[str, float]:
+    """The summary of one vehicle's episode so far (complete once its plan has terminated).
+
+    ``ep``: its :data:`EPISODE` record; ``readings``: its (N,) :data:`WHEEL_READINGS`;
+    ``pose``: its current pose; ``poses``: its (R,) :data:`PLAN_POSE` table;
+    ``peak``: its wheels' peak friction utilisation.
+
+    * ``ratio_error_pct``: the rotation-ratio error (:func:`rotation_ratio`);
+    * ``rotation_error_pct``: the true rotation about the planned centre (or the
+      true path length, for a plan whose progress is a distance) against the plan so far;
+    * ``final_position_error_m``: distance of the reference point from its planned position;
+    * ``peak_friction_utilization``: the largest ``|F| / (mu N)`` of any wheel;
+    * ``rms_torque``: RMS commanded torque over steps and wheels, N m.
+    """
+    k = int(ep["k"])
+    row = min(k, int(ep["n_steps"]))
+    planned_end = poses["pose"][row]
+    if ep["rotation"]:
+        planned = float(planned_end[2])
+        achieved = float(pose[2] - ep["start_yaw"])
+    else:
+        planned = float(poses["path"][row])
+        achieved = float(ep["path_length"])
+    progress = 100.0 * (achieved - planned) / planned if abs(planned) > 1e-9 else math.nan
+    enc = readings["encoder"]
+    _, ratio_err = rotation_ratio(enc[0], enc[1], float(ep["min_metres_per_click"]), float(ep["goal_ratio"]))
+    return {
+        "ratio_error_pct": float(ratio_err),
+        "rotation_error_pct": progress,
+        "final_position_error_m": float(math.hypot(pose[0] - planned_end[0], pose[1] - planned_end[1])),
+        "peak_friction_utilization": float(peak.max()),
+        "rms_torque": math.sqrt(float(ep["torque_sq"]) / (max(k, 1) * enc.shape[0])),
+    }

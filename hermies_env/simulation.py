@@ -1,0 +1,249 @@
+"""The batch-first simulation behind every environment: ``M`` vehicles, each on its own plan.
+
+:class:`Simulation` owns a :class:`~hermies_env.fleet.Fleet` (the physics) and
+the episode arrays of :mod:`hermies_env.core` (episode state, wheel readings,
+padded plan tables, pose history, observations). One :meth:`Simulation.step` is
+the whole control step of every active vehicle in one compiled call
+(:func:`hermies_env.core.control_step`). :class:`~hermies_env.env.HermiesEnv` is
+a view on one vehicle of a simulation (by default a simulation of one), and
+:class:`~hermies_env.vector.HermiesVectorEnv` steps one simulation of ``M``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from hermies_env import core
+from hermies_env.fleet import Fleet
+from hermies_env.observation import ObservationLayout
+from hermies_env.tasks import Plan
+from hermies_env.vehicle import VehicleSpec
+
+
+class Simulation:
+    """``num_vehicles`` vehicles with ``n_wheels`` drive wheels and ``n_casters`` casters each.
+
+    Parameters
+    ----------
+    num_vehicles, n_wheels, n_casters:
+        Sizes ``M``, ``N``, ``C`` (every vehicle loaded must have ``N`` and ``C``).
+    dt:
+        Control period, s (> 0).
+    substeps:
+        Physics steps per control period (>= 1).
+    ground_truth:
+        Observations carry the ground-truth blocks.
+    compiled_io:
+        See :class:`~hermies_env.fleet.SpaceIO` (``None``: compiled when available).
+
+    Attributes
+    ----------
+    fleet:
+        The physics.
+    episode:
+        (M,) :data:`~hermies_env.core.EPISODE`.
+    readings:
+        (M, N) :data:`~hermies_env.core.WHEEL_READINGS`.
+    torque, target:
+        (M, N) the last step's commanded torques (N m) and steering targets (rad).
+    plan, plan_pose:
+        (M, R, N) :data:`~hermies_env.core.PLAN_SAMPLE` and (M, R)
+        :data:`~hermies_env.core.PLAN_POSE`: the plans, padded to ``R`` samples.
+    history:
+        (M, R, 3) the pose after each control step (row 0: at the reset).
+    obs:
+        (M, D) float32 observations (row ``m`` current after :meth:`load` and
+        after each step of vehicle ``m``).
+    plans:
+        The :class:`~hermies_env.tasks.Plan` objects loaded.
+    """
+
+    def __init__(
+        self,
+        num_vehicles: int,
+        n_wheels: int,
+        n_casters: int,
+        dt: float,
+        substeps: int,
+        ground_truth: bool = False,
+        compiled_io: bool | None = None,
+    ) -> None:
+        if isinstance(dt, bool) or not isinstance(dt, float | int) or not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be > 0 s, got {dt!r}")
+        if isinstance(substeps, bool) or not isinstance(substeps, int | np.integer) or substeps < 1:
+            raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
+        self.fleet = Fleet(num_vehicles, n_wheels, n_casters, compiled_io)
+        m, n = self.fleet.num_vehicles, self.fleet.n_wheels
+        self.num_vehicles, self.n_wheels = m, n
+        self.dt = float(dt)
+        self.substeps = int(substeps)
+        self.physics_dt = self.dt / self.substeps
+        self.ground_truth = bool(ground_truth)
+        self.layout = ObservationLayout(n, self.ground_truth)
+        self.episode = np.zeros(m, core.EPISODE)
+        self.episode["n_steps"] = 1
+        self.readings = np.zeros((m, n), core.WHEEL_READINGS)
+        self.torque = np.zeros((m, n))
+        self.target = np.zeros((m, n))
+        self.plan = np.zeros((m, 2, n), core.PLAN_SAMPLE)
+        self.plan_pose = np.zeros((m, 2), core.PLAN_POSE)
+        self.history = np.zeros((m, 2, 3))
+        self.obs = np.zeros((m, self.layout.size), dtype=np.float32)
+        self.plans: list[Plan | None] = [None] * m
+        self._all = np.ones(m, dtype=bool)
+
+    # ------------------------------------------------------------------ episodes
+    def load(
+        self, m: int, vehicle: VehicleSpec, plan: Plan, weights: tuple[float, float, float, float]
+    ) -> None:
+        """Start vehicle ``m``'s episode: ``vehicle`` at rest at the origin on ``plan``.
+
+        ``weights``: the reward weights (ratio, tracking, effort, slip). Row ``m``
+        of :attr:`obs` is the first observation afterwards.
+        """
+        if not isinstance(plan, Plan):
+            raise ValueError(f"plan must be a Plan, got {type(plan).__name__}")
+        if plan.n_wheels != self.n_wheels:
+            raise ValueError(f"plan has {plan.n_wheels} wheels, the vehicles {self.n_wheels}")
+        if abs(plan.dt - self.dt) > 1e-12:
+            raise ValueError(f"plan was sampled at dt={plan.dt} s, the control period is {self.dt} s")
+        self.fleet.load(m, vehicle)
+        rows = plan.n_steps + 1
+        if rows > self.plan.shape[1]:
+            self._grow(rows)
+        core.load_plan(plan, self.plan[m], self.plan_pose[m])
+        self.plans[m] = plan
+        pose = self.fleet.pose[m]
+        ep = self.episode[m : m + 1]  # a view: field assignments write through
+        ep[0] = 0
+        ep["n_steps"] = plan.n_steps
+        ep["goal_ratio"] = plan.goal_ratio
+        ep["rotation"] = plan.progress_kind == "rotation"
+        ep["min_metres_per_click"] = min(w.metres_per_click for w in vehicle.wheels)
+        ep["start_yaw"] = pose[2]
+        ep["weights"] = weights
+        ep["rotation_ratio"] = math.nan
+        ep["ratio_error"] = math.nan
+        self.readings[m] = 0
+        self.readings[m]["ratio_error"] = math.nan
+        self.torque[m] = 0.0
+        self.history[m, 0] = pose
+        core.observe(
+            self.readings[m], self.fleet.wheel_state[m], self.fleet.vehicle[m]["steering_step"], self.plan[m],
+            0, plan.n_steps, pose, self.ground_truth, self.obs[m],
+        )  # fmt: skip
+
+    def _grow(self, rows: int) -> None:
+        m, n = self.num_vehicles, self.n_wheels
+        old = self.plan.shape[1]
+        plan = np.zeros((m, rows, n), core.PLAN_SAMPLE)
+        plan[:, :old] = self.plan
+        plan_pose = np.zeros((m, rows), core.PLAN_POSE)
+        plan_pose[:, :old] = self.plan_pose
+        history = np.zeros((m, rows, 3))
+        history[:, :old] = self.history
+        self.plan, self.plan_pose, self.history = plan, plan_pose, history
+
+    def set_weights(self, m: int, weights: tuple[float, float, float, float]) -> None:
+        """Change vehicle ``m``'s reward weights from its next step on."""
+        self.episode["weights"][m] = weights
+
+    # ---------------------------------------------------------------------- step
+    def step(self, action: np.ndarray, active: np.ndarray | None = None) -> None:
+        """One control step of the ``active`` vehicles (default all).
+
+        ``action`` (M, N) float64: finite torque fractions; they are clipped to
+        ``[-1, 1]`` (the motor saturates) and scaled by each wheel's torque
+        limit. The caller makes sure that no active vehicle's plan has ended.
+        The results are in the active rows of :attr:`obs`, :attr:`episode`,
+        :attr:`readings`, :attr:`torque` and the fleet's arrays.
+        """
+        active = self._all if active is None else active
+        f = self.fleet
+        io = f.io
+        if io.compiled:
+            ok = core.control_step(
+                action, active, io.handles, io.get_count, io.set_count, io.state, io.out, f.record,
+                f.wheel, f.caster, f.wheel_state, f.vehicle, f.scratch, f.body, f.parallel,
+                self.episode, self.readings, self.torque, self.target, self.plan, self.history, self.obs,
+                self.dt, self.substeps, self.ground_truth,
+            )  # fmt: skip
+            if not ok:
+                raise RuntimeError(
+                    "a Pymunk batch buffer was reallocated: the space holds more bodies than expected"
+                )
+            return
+        core.command(action, f.wheel, self.episode, self.plan, self.readings, self.torque, self.target)
+        f.run(self.torque, self.target, self.physics_dt, self.substeps, active)
+        core.finish_steps(
+            active, f.wheel_state, f.wheel, f.vehicle, f.body, self.episode, self.readings, self.torque,
+            self.plan, self.history, self.dt, self.ground_truth, self.obs,
+        )  # fmt: skip
+
+    # ---------------------------------------------------------------- reporting
+    def info(self, m: int) -> dict[str, Any]:
+        """Vehicle ``m``'s per-step info of its last step (copies), as the single env reports it."""
+        ep = self.episode[m]
+        r = self.readings[m]
+        terms = ep["terms"]
+        info: dict[str, Any] = {
+            "time": int(ep["k"]) * self.dt,
+            "wheel_distance": r["encoder"].copy(),
+            "rotation_ratio": float(ep["rotation_ratio"]),
+            "ratio_error_pct": float(ep["ratio_error"]),
+            "pose": self.fleet.body[m]["pose"].copy(),
+            "slip_velocity": r["slip_speed"].copy(),
+            "tyre_force": r["force"].copy(),
+            "normal_load": self.fleet.wheel[m]["normal_load"].copy(),
+            "friction_utilization": r["utilization"].copy(),
+            "torque": self.torque[m].copy(),
+            "reward_ratio": float(terms[0]),
+            "reward_tracking": float(terms[1]),
+            "reward_effort": float(terms[2]),
+            "reward_slip": float(terms[3]),
+        }
+        if self.n_wheels > 2:
+            info["wheel_ratio_error_pct"] = r["ratio_error"].copy()
+        return info
+
+    def batch_info(self, index: np.ndarray) -> dict[str, np.ndarray]:
+        """The per-step info of the vehicles ``index`` (rows in that order), as new arrays."""
+        ep = self.episode[index]
+        r = self.readings[index]
+        terms = ep["terms"]
+        info: dict[str, np.ndarray] = {
+            "time": ep["k"] * self.dt,
+            "wheel_distance": r["encoder"],
+            "rotation_ratio": ep["rotation_ratio"],
+            "ratio_error_pct": ep["ratio_error"],
+            "pose": self.fleet.body["pose"][index],
+            "slip_velocity": r["slip_speed"],
+            "tyre_force": r["force"],
+            "normal_load": self.fleet.wheel["normal_load"][index],
+            "friction_utilization": r["utilization"],
+            "torque": self.torque[index],
+            "reward_ratio": terms[:, 0],
+            "reward_tracking": terms[:, 1],
+            "reward_effort": terms[:, 2],
+            "reward_slip": terms[:, 3],
+        }
+        if self.n_wheels > 2:
+            info["wheel_ratio_error_pct"] = r["ratio_error"]
+        return {key: np.ascontiguousarray(value) for key, value in info.items()}
+
+    def episode_metrics(self, m: int) -> dict[str, float]:
+        """Vehicle ``m``'s episode summary so far (:func:`hermies_env.core.episode_metrics`)."""
+        return core.episode_metrics(
+            self.episode[m],
+            self.readings[m],
+            self.fleet.body[m]["pose"],
+            self.plan_pose[m],
+            self.fleet.wheel_state[m]["peak_utilization"],
+        )
+
+    def pose_history(self, m: int) -> np.ndarray:
+        """(k + 1, 3) vehicle ``m``'s poses since its reset (a view)."""
+        return self.history[m, : int(self.episode[m]["k"]) + 1]
