@@ -24,6 +24,7 @@ if config.THREADING_LAYER == "default":
     config.THREADING_LAYER = "forksafe"
 
 # --- structured layouts ---------------------------------------------------------
+# Every layout is aligned (``align=True``): Numba's code for unaligned records is many times slower.
 #: Per drive wheel, constant over an episode.
 WHEEL_PARAMS = np.dtype(
     [
@@ -39,7 +40,8 @@ WHEEL_PARAMS = np.dtype(
         ("normal_load", np.float64),  # static normal load, N
         ("clicks_per_rad", np.float64),  # encoder clicks per radian of wheel rotation
         ("metres_per_click", np.float64),  # nominal rolled distance per encoder click, m
-    ]
+    ],
+    align=True,
 )
 #: Per drive wheel, evolving.
 WHEEL_STATE = np.dtype(
@@ -54,7 +56,8 @@ WHEEL_STATE = np.dtype(
         ("ground_speed", np.float64),  # contact velocity along the rolling direction, m/s
         ("peak_utilization", np.float64),  # running max of |F| / (mu N)
         ("torque", np.float64),  # delivered motor torque, N m
-    ]
+    ],
+    align=True,
 )
 #: Per caster, constant over an episode.
 CASTER_PARAMS = np.dtype(
@@ -63,7 +66,8 @@ CASTER_PARAMS = np.dtype(
         ("offset_y", np.float64),
         ("drag", np.float64),  # rolling-resistance force c_rr N, N
         ("normal_load", np.float64),  # static normal load, N
-    ]
+    ],
+    align=True,
 )
 #: Per vehicle, constant over an episode.
 VEHICLE_PARAMS = np.dtype(
@@ -76,7 +80,8 @@ VEHICLE_PARAMS = np.dtype(
         ("steering_rate", np.float64),  # servo rate limit, rad/s
         ("com_x", np.float64),  # centre of mass in vehicle coordinates, m
         ("com_y", np.float64),
-    ]
+    ],
+    align=True,
 )
 #: Per vehicle, the chassis as the envs report it: its reference point (the origin of vehicle
 #: coordinates), not its centre of mass.
@@ -85,7 +90,8 @@ VEHICLE_STATE = np.dtype(
         ("pose", np.float64, (3,)),  # world (x, y, yaw), m and rad
         ("twist", np.float64, (3,)),  # world (vx, vy, w), m/s and rad/s
         ("time", np.float64),  # simulated time since the reset, s
-    ]
+    ],
+    align=True,
 )
 #: ``SpaceIO.handles``: Chipmunk entry points and pointers, and the batch buffers' layouts.
 (
@@ -112,7 +118,8 @@ WHEEL_SCRATCH = np.dtype(
         ("couple_y", np.float64),
         ("couple_w", np.float64),
         ("spin_step", np.float64),  # the spin part of the Newton step
-    ]
+    ],
+    align=True,
 )
 
 #: Newton iterations of the implicit step: at most, and the velocity step (m/s) below which it stops.

@@ -52,7 +52,8 @@ EPISODE = np.dtype(
         ("rotation_ratio", np.float64),  # NaN until wheel 2 moved one click
         ("ratio_error", np.float64),  # percent
         ("terminated", np.bool_),
-    ]
+    ],
+    align=True,
 )
 #: Per drive wheel: the last step's command, readings and contact summary.
 WHEEL_READINGS = np.dtype(
@@ -64,7 +65,8 @@ WHEEL_READINGS = np.dtype(
         ("force", np.float64),  # |tyre force|, N (ground truth)
         ("utilization", np.float64),  # |F| / (mu N)
         ("ratio_error", np.float64),  # movement relative to wheel 1 against the plan's, percent
-    ]
+    ],
+    align=True,
 )
 #: A plan's per-wheel sample ``k``.
 PLAN_SAMPLE = np.dtype(
@@ -74,14 +76,16 @@ PLAN_SAMPLE = np.dtype(
         ("steering", np.float64),  # rad
         ("acceleration", np.float64),  # over the interval from sample k, m/s^2
         ("steering_rate", np.float64),  # over the interval from sample k, rad/s
-    ]
+    ],
+    align=True,
 )
 #: A plan's pose at sample ``k``.
 PLAN_POSE = np.dtype(
     [
         ("pose", np.float64, (3,)),  # planned (x, y, yaw) of the reference point
         ("path", np.float64),  # planned reference-point path length up to sample k, m
-    ]
+    ],
+    align=True,
 )
 
 
