@@ -17,8 +17,14 @@ from hermies_env.vehicle import Payload, VehicleSpec
 
 
 def _check_range(name: str, lo_hi: tuple[float, float], lo_min: float = -math.inf) -> None:
-    lo, hi = lo_hi
-    if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi or lo < lo_min:
+    try:
+        lo, hi = lo_hi
+        finite = (
+            math.isfinite(lo) and math.isfinite(hi) and not isinstance(lo, bool) and not isinstance(hi, bool)
+        )
+    except (TypeError, ValueError):
+        finite = False
+    if not finite or lo > hi or lo < lo_min:
         raise ValueError(
             f"{name} must be a finite range (low, high) with {lo_min} <= low <= high, got {lo_hi!r}"
         )
@@ -76,7 +82,11 @@ class Randomization:
 
     def __post_init__(self) -> None:
         w = self.task_weights
-        if len(w) != 3 or any((not math.isfinite(x)) or x < 0 for x in w) or sum(w) <= 0:
+        try:
+            ok = len(w) == 3 and all(math.isfinite(x) and x >= 0 for x in w) and sum(w) > 0
+        except TypeError:
+            ok = False
+        if not ok:
             raise ValueError(f"task_weights must be 3 non-negative numbers with a positive sum, got {w!r}")
         _check_range("rotation_deg", self.rotation_deg, 1.0)
         _check_range("icr_distance", self.icr_distance, 0.0)
@@ -95,7 +105,12 @@ class Randomization:
         _check_range("payload_offset_y", self.payload_offset_y)
         _check_range("radius_error", self.radius_error, -0.19)
         _check_range("steering_offset_deg", self.steering_offset_deg, -10.0)
-        if not 0 <= self.gain_spread < 0.5:
+        _check_range("icr_clearance", (self.icr_clearance, self.icr_clearance), 0.0)
+        if (
+            isinstance(self.gain_spread, bool)
+            or not isinstance(self.gain_spread, int | float)
+            or not 0 <= self.gain_spread < 0.5
+        ):
             raise ValueError(f"gain_spread must lie in [0, 0.5), got {self.gain_spread!r}")
 
     # ------------------------------------------------------------------

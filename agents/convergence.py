@@ -1,0 +1,136 @@
+"""How the episode metrics depend on the physics rate: the evidence behind the default ``physics_hz``.
+
+:func:`convergence_study` runs the same episodes at several physics rates (the
+control rate fixed at the report's 100 Hz) and measures, per metric, how far
+each rate lies from the finest: Table 3's eight cases with the report's
+controllers, and randomised ``HermiesRandom-v0`` tasks (rotations, straight
+moves, moving-ICR paths on randomised vehicles) with both classical controllers.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+
+from agents.evaluation import run_episode
+from controllers import CONTROLLERS
+
+#: The metrics compared, with the unit of their deviation.
+METRICS = {
+    "ratio_error_pct": "points",
+    "rotation_error_pct": "points",
+    "final_position_error_m": "m",
+    "peak_friction_utilization": "",
+    "rms_torque": "N m",
+}
+
+
+@dataclass(frozen=True)
+class Run:
+    """One episode of the study: an env (id and kwargs), a controller and a seed."""
+
+    name: str
+    env_id: str
+    env_kwargs: tuple[tuple[str, object], ...]
+    controller: str
+    seed: int
+
+
+def table3_runs() -> list[Run]:
+    """The report's eight cases (Table 3)."""
+    runs = []
+    for experiment, env_id in ((1, "hermies_env:HermiesRotate-v0"), (2, "hermies_env:HermiesTranslate-v0")):
+        for force in (False, True):
+            for direction in (1, -1):
+                case = 4 * (experiment - 1) + 2 * force + (1 if direction > 0 else 2)
+                controller = "force" if force else "independent"
+                runs.append(Run(f"case {case}", env_id, (("direction", direction),), controller, 0))
+    return runs
+
+
+def random_runs(n: int, seed: int = 0) -> list[Run]:
+    """``n`` randomised tasks (seeds ``seed .. seed + n - 1``), each with both classical controllers."""
+    return [
+        Run(f"random {s} {c}", "hermies_env:HermiesRandom-v0", (), c, s)
+        for s in range(seed, seed + n)
+        for c in ("independent", "force")
+    ]
+
+
+def run_metrics(run: Run, physics_hz: float) -> dict[str, float]:
+    """The episode metrics of ``run`` at ``physics_hz``."""
+    env = gym.make(run.env_id, physics_hz=physics_hz, **dict(run.env_kwargs))
+    policy = CONTROLLERS[run.controller].from_env(env)
+    episode = run_episode(policy, env, seed=run.seed)
+    env.close()
+    return {k: episode.metrics[k] for k in METRICS}
+
+
+def convergence_study(
+    rates: Sequence[float],
+    runs: Sequence[Run],
+    progress: Callable[[str], None] | None = None,
+) -> dict:
+    """Every run at every rate; per rate and metric, the largest deviation from the finest rate.
+
+    Returns ``{"rates": [...], "reference_hz": ..., "runs": {name: {rate: metrics}},
+    "deviation": {group: {rate: {metric: max |x - x_ref|}}}}`` with the groups
+    ``"table3"`` and ``"random"``.
+    """
+    rates = sorted(float(r) for r in rates)
+    if len(rates) < 2:
+        raise ValueError(f"rates must hold at least two physics rates, got {rates}")
+    ref = rates[-1]
+    results: dict[str, dict[float, dict[str, float]]] = {}
+    for run in runs:
+        results[run.name] = {}
+        for hz in rates:
+            results[run.name][hz] = run_metrics(run, hz)
+        if progress is not None:
+            progress(run.name)
+    deviation: dict[str, dict[float, dict[str, float]]] = {}
+    for group, prefix in (("table3", "case"), ("random", "random")):
+        names = [r.name for r in runs if r.name.startswith(prefix)]
+        if not names:
+            continue
+        deviation[group] = {}
+        for hz in rates[:-1]:
+            deviation[group][hz] = {
+                metric: _max_abs([results[n][hz][metric] - results[n][ref][metric] for n in names])
+                for metric in METRICS
+            }
+    return {"rates": rates, "reference_hz": ref, "runs": results, "deviation": deviation}
+
+
+def _max_abs(values: list[float]) -> float:
+    finite = [abs(v) for v in values if math.isfinite(v)]
+    return max(finite) if finite else math.nan
+
+
+def markdown(study: dict) -> str:
+    """The deviation tables of a study as Markdown."""
+    ref = study["reference_hz"]
+    lines = []
+    for group, title in (("table3", "Table 3's eight cases"), ("random", "randomised tasks, both controllers")):
+        if group not in study["deviation"]:
+            continue
+        n = sum(1 for name in study["runs"] if name.startswith("case" if group == "table3" else "random"))
+        lines.append(f"Largest deviation from {ref:g} Hz over {title} ({n} episodes):\n")
+        head = " | ".join(f"{m} ({u})" if u else m for m, u in METRICS.items())
+        lines.append(f"| physics_hz | {head} |")
+        lines.append("|" + "---|" * (len(METRICS) + 1))
+        for hz, dev in study["deviation"][group].items():
+            cells = " | ".join(_fmt(dev[m]) for m in METRICS)
+            lines.append(f"| {float(hz):g} | {cells} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _fmt(x: float) -> str:
+    if not np.isfinite(x):
+        return "-"
+    return f"{x:.2g}" if x < 0.01 else f"{x:.3f}"
