@@ -57,7 +57,7 @@ class HermiesSB3VecEnv(VecEnv):
         r = v.step_envs(v.check_actions(self._actions), self._index)
         obs = r.obs
         dones = r.terminated | r.truncated
-        infos = [r.env_info(i) for i in range(self.num_envs)]
+        infos = r.env_infos()
         for info, term, trunc in zip(infos, r.terminated.tolist(), r.truncated.tolist(), strict=True):
             info["TimeLimit.truncated"] = trunc and not term
         for m in np.flatnonzero(dones).tolist():

@@ -30,6 +30,7 @@ import gymnasium as gym
 import numpy as np
 
 import hermies_env
+from hermies_env.env import DEFAULT_PHYSICS_HZ
 from agents.io import write_json_atomic
 
 
@@ -118,7 +119,7 @@ def main(argv: list[str] | None = None) -> dict:
     for env_id in hermies_env.ENV_IDS:
         env = gym.make(hermies_env.full_env_id(env_id))
         results[env_id] = steps_per_second(env, args.seconds)
-        print(f"{env_id:24s} {results[env_id]:10.0f} steps/s  (100 Hz control, 1 kHz physics)")
+        print(f"{env_id:24s} {results[env_id]:10.0f} steps/s  (100 Hz control, {DEFAULT_PHYSICS_HZ:g} Hz physics)")
     ref_id, ref = reference_env()
     ref_sps = steps_per_second(ref, args.seconds)
     print(f"{ref_id:24s} {ref_sps:10.0f} steps/s  (reference)")

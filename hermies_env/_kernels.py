@@ -14,14 +14,8 @@ import math
 
 import numpy as np
 from llvmlite import ir
-from numba import config, njit, prange, types, vectorize
+from numba import njit, types, vectorize
 from numba.extending import intrinsic
-
-# The parallel loop over vehicles must survive fork() (SubprocVecEnv, AsyncVectorEnv and
-# multiprocessing fork their workers): GNU OpenMP does not, so unless the user chose a threading
-# layer, Numba picks a fork-safe one (TBB if installed, else its own workqueue).
-if config.THREADING_LAYER == "default":
-    config.THREADING_LAYER = "forksafe"
 
 # --- structured layouts ---------------------------------------------------------
 # Every layout is aligned (``align=True``): Numba's code for unaligned records is many times slower.
@@ -127,9 +121,15 @@ MAX_NEWTON = 12
 NEWTON_TOL = 1e-11
 #: Newton steps smaller than this (m/s) are taken whole: the potential is locally quadratic.
 LINE_SEARCH_ABOVE = 1e-6
+#: A whole Newton step smaller than this (m/s) ends the iteration: Newton's quadratic convergence
+#: makes the next step of the order of its square, below NEWTON_TOL.
+QUADRATIC_BELOW = 1e-7
 #: Armijo constant and the most halvings of the backtracking line search.
 ARMIJO = 1e-4
 MAX_HALVINGS = 30
+#: The quasi-static first guess of a wheel's spin is used while its torque asks for less than this
+#: share of its friction limit.
+QUASI_STATIC_BELOW = 0.9
 
 
 # --- the steering encoder -------------------------------------------------------------
@@ -341,16 +341,21 @@ def _solve3(a00, a01, a02, a10, a11, a12, a20, a21, a22, r0, r1, r2):
 
 
 @njit(cache=True)
-def _line_search(ux, uy, uw, d0, d1, d2, q0, q1, q2, wheel, caster, ws, veh, scratch, cy, sy, vx, vy, w, dt):
-    """Backtracking (Armijo) step length along the Newton direction on the convex potential.
+def _line_search(
+    ux, uy, uw, d0, d1, d2, q0, q1, q2, e0, wheel, caster, ws, veh, scratch, cy, sy, vx, vy, w, dt
+):
+    """Backtracking (Armijo) step length along the Newton direction on the convex potential, and
+    the potential there. ``e0``: the potential at the current iterate (NaN: not known yet).
 
     The slope ``g . d = -d^T H d`` is negative for the Newton direction.
     """
     slope = -(q0 * d0 + q1 * d1 + q2 * d2)
     for i in range(wheel.shape[0]):
         slope += scratch[i].grad_spin * scratch[i].spin_step
-    e0 = _potential(ux, uy, uw, 0.0, wheel, caster, ws, veh, scratch, cy, sy, vx, vy, w, dt)
+    if math.isnan(e0):
+        e0 = _potential(ux, uy, uw, 0.0, wheel, caster, ws, veh, scratch, cy, sy, vx, vy, w, dt)
     t = 1.0
+    e1 = e0
     for _ in range(MAX_HALVINGS):
         e1 = _potential(
             ux + t * d0, uy + t * d1, uw + t * d2, t, wheel, caster, ws, veh, scratch, cy, sy, vx, vy, w, dt
@@ -358,7 +363,29 @@ def _line_search(ux, uy, uw, d0, d1, d2, q0, q1, q2, wheel, caster, ws, veh, scr
         if e1 <= e0 + ARMIJO * t * slope:
             break
         t *= 0.5
-    return t
+    return t, e1
+
+
+@njit(cache=True)
+def _quasi_static_spins(vx, vy, w, wheel, ws, veh, scratch):
+    """A first guess of each wheel's end-of-step spin: the spin at which its tyre's rolling force
+    balances its motor torque at the chassis twist of the step's start.
+
+    The spin modes are much faster than a physics step (J / (R^2 mu N / s_ref) is tens of
+    microseconds), so after a torque change the end-of-step slip is close to this balance. A
+    wheel driven near or past the friction limit keeps its present spin as the guess.
+    """
+    for i in range(wheel.shape[0]):
+        sc = scratch[i]
+        wp = wheel[i]
+        spin = ws[i].spin
+        u = -ws[i].torque / (wp.radius * wp.mu_n)  # the rolling slip's share of the friction circle
+        if abs(u) < QUASI_STATIC_BELOW:
+            roll = sc.roll_x * vx + sc.roll_y * vy + sc.roll_w * w
+            lat = sc.lat_x * vx + sc.lat_y * vy + sc.lat_w * w
+            c = math.sqrt(veh.slip_ref2 + lat * lat)
+            spin = (roll - u * c / math.sqrt(1.0 - u * u)) / wp.radius
+        sc.spin_new = spin
 
 
 @njit(cache=True)
@@ -428,11 +455,11 @@ def contact_step(yaw, vx, vy, w, wheel, caster, ws, veh, scratch, dt):
     cy = math.cos(yaw)
     sy = math.sin(yaw)
     _slip_jacobians(yaw, wheel, scratch)
-    for i in range(wheel.shape[0]):
-        scratch[i].spin_new = ws[i].spin
+    _quasi_static_spins(vx, vy, w, wheel, ws, veh, scratch)
     ux = vx
     uy = vy
     uw = w
+    e = math.nan  # the potential at the current iterate, once a line search has computed it
     for _ in range(MAX_NEWTON):
         a00, a01, a02, a10, a11, a12, a20, a21, a22, r0, r1, r2, q0, q1, q2 = _newton_system(
             ux, uy, uw, vx, vy, w, wheel, caster, ws, veh, scratch, cy, sy, dt
@@ -445,15 +472,17 @@ def contact_step(yaw, vx, vy, w, wheel, caster, ws, veh, scratch, dt):
             big += abs(wheel[i].radius * sc.spin_step)
         t = 1.0
         if big > LINE_SEARCH_ABOVE:
-            t = _line_search(
-                ux, uy, uw, d0, d1, d2, q0, q1, q2, wheel, caster, ws, veh, scratch, cy, sy, vx, vy, w, dt
+            t, e = _line_search(
+                ux, uy, uw, d0, d1, d2, q0, q1, q2, e, wheel, caster, ws, veh, scratch, cy, sy, vx, vy, w, dt
             )
+        else:
+            e = math.nan
         ux += t * d0
         uy += t * d1
         uw += t * d2
         for i in range(wheel.shape[0]):
             scratch[i].spin_new += t * scratch[i].spin_step
-        if big * t < NEWTON_TOL:
+        if big * t < NEWTON_TOL or (t == 1.0 and big < QUADRATIC_BELOW):
             break
     return _apply_end_forces(ux, uy, uw, wheel, caster, ws, veh, scratch, cy, sy, dt)
 
@@ -486,7 +515,8 @@ def physics_step(yaw, vx, vy, w, torque, target, wheel, caster, ws, veh, scratch
 
 
 # --- many vehicles per call -------------------------------------------------------------
-def _substep_batch(
+@njit(cache=True)
+def substep_batch(
     state, s_stride, o_angle, o_vel, o_w, record, active,
     torque, target, wheel, caster, ws, veh, scratch, dt,
     out, f_stride, o_force, o_torque,
@@ -500,7 +530,7 @@ def _substep_batch(
     ``out``. The per-vehicle arrays carry a leading ``M`` axis. An inactive
     vehicle (``active[m]`` false) is left alone and gets zero force and torque.
     """
-    for m in prange(wheel.shape[0]):
+    for m in range(wheel.shape[0]):
         o = record[m] * f_stride
         if not active[m]:
             out[o + o_force] = 0.0
@@ -515,11 +545,6 @@ def _substep_batch(
         out[o + o_force] = fx
         out[o + o_force + 1] = fy
         out[o + o_torque] = tq
-
-
-#: One thread, and both cores: the same loop (``prange`` is ``range`` without ``parallel``).
-substep_batch = njit(cache=True)(_substep_batch)
-substep_batch_parallel = njit(cache=True, parallel=True)(_substep_batch)
 
 
 # --- calls into Chipmunk from compiled code -------------------------------------------
@@ -596,14 +621,13 @@ def physics_period(
     body,
     dt,
     steps,
-    parallel,
 ):
     """``steps`` physics steps of every vehicle of a space, then their chassis states, in one call.
 
     Each step: every body's state in one pass (``cpSpaceEachBody`` with
-    Pymunk's batched getter, into ``state``), :func:`substep_batch` (or its
-    parallel twin), every body's force and torque in one pass (the batched
-    setter, from ``out``), one ``cpSpaceStep``. ``h``: the entry points, pointers
+    Pymunk's batched getter, into ``state``), :func:`substep_batch`, every
+    body's force and torque in one pass (the batched setter, from ``out``), one
+    ``cpSpaceStep``. ``h``: the entry points, pointers
     and layouts (``H_*``, :class:`hermies_env.fleet.SpaceIO`); ``get_count`` and
     ``set_count``: views of each buffer's (element count, capacity), the count
     reset before each pass (the getter appends, the setter reads from the
@@ -615,50 +639,27 @@ def physics_period(
     for _ in range(steps):
         get_count[0] = 0
         _call_each_body(h[H_EACH_BODY], h[H_SPACE], h[H_GET_FUNC], h[H_GET_DATA])
-        if parallel:
-            substep_batch_parallel(
-                state,
-                ss,
-                oa,
-                ov,
-                ow,
-                record,
-                active,
-                torque,
-                target,
-                wheel,
-                caster,
-                ws,
-                veh,
-                scratch,
-                dt,
-                out,
-                fs,
-                of,
-                ot,
-            )
-        else:
-            substep_batch(
-                state,
-                ss,
-                oa,
-                ov,
-                ow,
-                record,
-                active,
-                torque,
-                target,
-                wheel,
-                caster,
-                ws,
-                veh,
-                scratch,
-                dt,
-                out,
-                fs,
-                of,
-                ot,
-            )
+        substep_batch(
+            state,
+            ss,
+            oa,
+            ov,
+            ow,
+            record,
+            active,
+            torque,
+            target,
+            wheel,
+            caster,
+            ws,
+            veh,
+            scratch,
+            dt,
+            out,
+            fs,
+            of,
+            ot,
+        )
         set_count[0] = 0
         _call_each_body(h[H_EACH_BODY], h[H_SPACE], h[H_SET_FUNC], h[H_SET_DATA])
         _call_space_step(h[H_SPACE_STEP], h[H_SPACE], dt)

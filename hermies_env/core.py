@@ -11,12 +11,13 @@ functions per vehicle are the definitions:
 * :func:`rotation_ratio` and :func:`wheel_ratio_errors`: the report's metric;
 * :func:`episode_metrics`: the episode's summary.
 
-The state of ``M`` episodes is three structured arrays: :data:`EPISODE` (M,)
-(step count, plan constants, running sums, reward weights and the last step's
-scalar results), :data:`WHEEL_READINGS` (M, N) (each wheel's last readings,
-command and contact summary) and the plans as padded tables of
+The state of ``M`` episodes is :data:`EPISODE` (M,) (step count, plan
+constants, running sums, reward weights), :data:`WHEEL_READINGS` (M, N) (each
+wheel's last command and encoder readings) and the plans as padded tables of
 :data:`PLAN_SAMPLE` (M, R, N) and :data:`PLAN_POSE` (M, R), with the driven
-poses in ``history`` (M, R, 3).
+poses in ``history`` (M, R, 3). Each step's info values go into one float row
+per vehicle, its slots named by :data:`INFO_SCALARS`, :data:`INFO_WHEEL_BLOCKS`
+and :func:`info_slices`.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ REWARD_TERMS = ("reward_ratio", "reward_tracking", "reward_effort", "reward_slip
 #: The ratio term's distance floor, m (``max(|p|, 0.1 m)``).
 RATIO_DISTANCE_FLOOR = 0.1
 
-#: Per vehicle: its episode so far and the scalar results of its last step.
+#: Per vehicle: its episode so far.
 EPISODE = np.dtype(
     [
         ("k", np.int64),  # control steps since the reset
@@ -46,28 +47,81 @@ EPISODE = np.dtype(
         ("path_length", np.float64),  # reference-point path length driven so far, m
         ("torque_sq", np.float64),  # sum of squared commanded torques, (N m)^2
         ("weights", np.float64, (4,)),  # reward weights (ratio, tracking, effort, slip)
-        # the last step's results
-        ("reward", np.float64),
-        ("terms", np.float64, (4,)),  # REWARD_TERMS
-        ("rotation_ratio", np.float64),  # NaN until wheel 2 moved one click
-        ("ratio_error", np.float64),  # percent
-        ("terminated", np.bool_),
     ],
     align=True,
 )
-#: Per drive wheel: the last step's command, readings and contact summary.
+#: Per drive wheel: the last step's command and encoder readings.
 WHEEL_READINGS = np.dtype(
     [
         ("action", np.float64),  # torque fraction, clipped to [-1, 1]
         ("encoder", np.float64),  # encoder distance, m
         ("encoder_velocity", np.float64),  # from the last two encoder readings, m/s
-        ("slip_speed", np.float64),  # |slip velocity|, m/s (ground truth)
-        ("force", np.float64),  # |tyre force|, N (ground truth)
-        ("utilization", np.float64),  # |F| / (mu N)
-        ("ratio_error", np.float64),  # movement relative to wheel 1 against the plan's, percent
     ],
     align=True,
 )
+
+# --- the per-step info of one vehicle: one float row -------------------------------------
+#: Scalar slots of an info row (``Simulation.info_rows``): the names are the info keys.
+INFO_SCALARS = (
+    "time",
+    "rotation_ratio",
+    "ratio_error_pct",
+    "reward_ratio",
+    "reward_tracking",
+    "reward_effort",
+    "reward_slip",
+    "reward",
+    "terminated",
+)
+I_TIME, I_RATIO, I_RATIO_ERROR, I_TERMS, _, _, _, I_REWARD, I_TERMINATED = range(len(INFO_SCALARS))
+#: Then the pose (x, y, yaw), then one block of N values per name of :data:`INFO_WHEEL_BLOCKS`.
+I_POSE = len(INFO_SCALARS)
+I_WHEELS = I_POSE + 3
+INFO_WHEEL_BLOCKS = (
+    "wheel_distance",
+    "slip_velocity",
+    "tyre_force",
+    "normal_load",
+    "friction_utilization",
+    "torque",
+    "wheel_ratio_error_pct",
+)
+W_DISTANCE, W_SLIP, W_FORCE, W_LOAD, W_UTILIZATION, W_TORQUE, W_RATIO_ERROR = range(len(INFO_WHEEL_BLOCKS))
+
+
+def info_size(n_wheels: int) -> int:
+    """Length of an info row of a vehicle with ``n_wheels`` drive wheels."""
+    return I_WHEELS + len(INFO_WHEEL_BLOCKS) * n_wheels
+
+
+def info_slices(n_wheels: int) -> dict[str, int | slice]:
+    """Info key -> its slot (an int, for a scalar) or slice in an info row, in the order the envs
+    report them (the private ``reward`` and ``terminated`` slots are left out;
+    ``wheel_ratio_error_pct`` only for more than two wheels)."""
+    n = n_wheels
+
+    def block(b: int) -> slice:
+        return slice(I_WHEELS + b * n, I_WHEELS + (b + 1) * n)
+
+    out: dict[str, int | slice] = {
+        "time": I_TIME,
+        "wheel_distance": block(W_DISTANCE),
+        "rotation_ratio": I_RATIO,
+        "ratio_error_pct": I_RATIO_ERROR,
+        "pose": slice(I_POSE, I_POSE + 3),
+        "slip_velocity": block(W_SLIP),
+        "tyre_force": block(W_FORCE),
+        "normal_load": block(W_LOAD),
+        "friction_utilization": block(W_UTILIZATION),
+        "torque": block(W_TORQUE),
+    }
+    for j, name in enumerate(REWARD_TERMS):
+        out[name] = I_TERMS + j
+    if n > 2:
+        out["wheel_ratio_error_pct"] = block(W_RATIO_ERROR)
+    return out
+
+
 #: A plan's per-wheel sample ``k``.
 PLAN_SAMPLE = np.dtype(
     [
@@ -141,7 +195,7 @@ def observe(readings, wheel_state, steering_step, plan, k, n_steps, pose, ground
 
 # ------------------------------------------------------------------------- rewards
 @njit(cache=True)
-def reward_terms(readings, plan_k, weights):
+def reward_terms(readings, slip_speed, plan_k, weights):
     """The reward's four terms (each <= 0) of one vehicle after a step:
 
     * ratio: ``-w.ratio * 100 * |q - (q.p) p / |p|^2| / max(|p|, 0.1 m)``;
@@ -150,7 +204,8 @@ def reward_terms(readings, plan_k, weights):
     * slip: ``-w.slip * mean_i |s_i|``
 
     with ``q`` the encoder distances, ``p`` the planned distances (``plan_k``:
-    the plan's sample at the step), ``a`` the action and ``s`` the true slip speeds.
+    the plan's sample at the step), ``a`` the action and ``s`` the true slip speeds
+    (``slip_speed``, m/s).
     """
     n = readings.shape[0]
     pp = 0.0
@@ -170,7 +225,7 @@ def reward_terms(readings, plan_k, weights):
         orth2 += o * o
         track += abs(q - p)
         effort += readings[i].action * readings[i].action
-        slip += readings[i].slip_speed
+        slip += slip_speed[i]
     return (
         -weights[0] * 100.0 * math.sqrt(orth2) / max(pn, RATIO_DISTANCE_FLOOR),
         -weights[1] * (track / n),
@@ -195,15 +250,14 @@ def rotation_ratio(enc0, enc1, min_metres_per_click, goal):
 
 
 @njit(cache=True)
-def wheel_ratio_errors(readings, plan_k, min_metres_per_click):
+def wheel_ratio_errors(readings, plan_k, min_metres_per_click, out):
     """Each wheel's movement relative to wheel 1, against the plan's, in percent (NaN before
-    wheel 1 moves), into ``readings.ratio_error``."""
+    wheel 1 moves), into ``out``."""
     q0 = readings[0].encoder
     p0 = plan_k[0].distance
     ok = abs(q0) >= min_metres_per_click and abs(p0) > 1e-9
     for i in range(readings.shape[0]):
-        r = readings[i]
-        r.ratio_error = 100.0 * ((r.encoder / q0) / (plan_k[i].distance / p0) - 1.0) if ok else math.nan
+        out[i] = 100.0 * ((readings[i].encoder / q0) / (plan_k[i].distance / p0) - 1.0) if ok else math.nan
 
 
 # ------------------------------------------------------------------------ one step
@@ -224,12 +278,15 @@ def command(action, wheel, episode, plan, readings, torque, target):
 
 
 @njit(cache=True)
-def finish_step(wheel_state, wheel, veh, body, ep, readings, torque, plan, history, dt, ground_truth, obs):
+def finish_step(
+    wheel_state, wheel, veh, body, ep, readings, torque, plan, history, dt, ground_truth, obs, info
+):
     """After the physics of a control step: one vehicle's readings, episode state, reward terms,
-    metric and observation (``torque``: its commanded torques)."""
+    metric, observation and info row (``torque``: its commanded torques)."""
     n = readings.shape[0]
     ep.k += 1
     k = ep.k
+    slip = info[I_WHEELS + W_SLIP * n : I_WHEELS + (W_SLIP + 1) * n]
     tsq = 0.0
     for i in range(n):
         st = wheel_state[i]
@@ -237,9 +294,13 @@ def finish_step(wheel_state, wheel, veh, body, ep, readings, torque, plan, histo
         q = math.floor(st.angle * wheel[i].clicks_per_rad) * wheel[i].metres_per_click
         r.encoder_velocity = (q - r.encoder) / dt
         r.encoder = q
-        r.slip_speed = math.hypot(st.slip_x, st.slip_y)
-        r.force = math.hypot(st.force_x, st.force_y)
-        r.utilization = r.force / wheel[i].mu_n
+        force = math.hypot(st.force_x, st.force_y)
+        slip[i] = math.hypot(st.slip_x, st.slip_y)
+        info[I_WHEELS + W_DISTANCE * n + i] = q
+        info[I_WHEELS + W_FORCE * n + i] = force
+        info[I_WHEELS + W_LOAD * n + i] = wheel[i].normal_load
+        info[I_WHEELS + W_UTILIZATION * n + i] = force / wheel[i].mu_n
+        info[I_WHEELS + W_TORQUE * n + i] = torque[i]
         tsq += torque[i] * torque[i]
     ep.torque_sq += tsq
     pose = body.pose
@@ -247,39 +308,54 @@ def finish_step(wheel_state, wheel, veh, body, ep, readings, torque, plan, histo
     ep.path_length += math.hypot(pose[0] - last[0], pose[1] - last[1])
     for j in range(3):
         history[k, j] = pose[j]
-    r0, r1, r2, r3 = reward_terms(readings, plan[k], ep.weights)
-    ep.terms[0] = r0
-    ep.terms[1] = r1
-    ep.terms[2] = r2
-    ep.terms[3] = r3
-    ep.reward = r0 + r1 + r2 + r3
-    ep.rotation_ratio, ep.ratio_error = rotation_ratio(
+        info[I_POSE + j] = pose[j]
+    r0, r1, r2, r3 = reward_terms(readings, slip, plan[k], ep.weights)
+    info[I_TERMS] = r0
+    info[I_TERMS + 1] = r1
+    info[I_TERMS + 2] = r2
+    info[I_TERMS + 3] = r3
+    info[I_REWARD] = r0 + r1 + r2 + r3
+    info[I_TIME] = k * dt
+    info[I_RATIO], info[I_RATIO_ERROR] = rotation_ratio(
         readings[0].encoder, readings[1].encoder, ep.min_metres_per_click, ep.goal_ratio
     )
     if n > 2:
-        wheel_ratio_errors(readings, plan[k], ep.min_metres_per_click)
-    ep.terminated = k >= ep.n_steps
+        wheel_ratio_errors(readings, plan[k], ep.min_metres_per_click, info[I_WHEELS + W_RATIO_ERROR * n :])
+    info[I_TERMINATED] = 1.0 if k >= ep.n_steps else 0.0
     observe(readings, wheel_state, veh.steering_step, plan, k, ep.n_steps, pose, ground_truth, obs)
 
 
 @njit(cache=True)
 def finish_steps(
-    active, wheel_state, wheel, veh, body, episode, readings, torque, plan, history, dt, ground_truth, obs
+    active,
+    wheel_state,
+    wheel,
+    veh,
+    body,
+    episode,
+    readings,
+    torque,
+    plan,
+    history,
+    dt,
+    ground_truth,
+    obs,
+    info,
 ):
     """:func:`finish_step` of every active vehicle."""
     for m in range(active.shape[0]):
         if active[m]:
             finish_step(
                 wheel_state[m], wheel[m], veh[m], body[m], episode[m], readings[m], torque[m], plan[m],
-                history[m], dt, ground_truth, obs[m],
+                history[m], dt, ground_truth, obs[m], info[m],
             )  # fmt: skip
 
 
 @njit(cache=True)
 def control_step(
     action, active, handles, get_count, set_count, state, out, record,
-    wheel, caster, wheel_state, veh, scratch, body, parallel,
-    episode, readings, torque, target, plan, history, obs, dt, substeps, ground_truth,
+    wheel, caster, wheel_state, veh, scratch, body,
+    episode, readings, torque, target, plan, history, obs, info, dt, substeps, ground_truth,
 ):  # fmt: skip
     """One control step of every active vehicle, in one call: :func:`command`, ``substeps``
     physics steps (:func:`~hermies_env._kernels.physics_period`), :func:`finish_steps`.
@@ -291,10 +367,23 @@ def control_step(
     command(action, wheel, episode, plan, readings, torque, target)
     ok = physics_period(
         handles, get_count, set_count, state, out, record, active, torque, target,
-        wheel, caster, wheel_state, veh, scratch, body, dt / substeps, substeps, parallel,
+        wheel, caster, wheel_state, veh, scratch, body, dt / substeps, substeps,
     )  # fmt: skip
     finish_steps(
-        active, wheel_state, wheel, veh, body, episode, readings, torque, plan, history, dt, ground_truth, obs
+        active,
+        wheel_state,
+        wheel,
+        veh,
+        body,
+        episode,
+        readings,
+        torque,
+        plan,
+        history,
+        dt,
+        ground_truth,
+        obs,
+        info,
     )
     return ok
 

@@ -23,7 +23,7 @@ TaskFactory = Callable[[VehicleSpec, np.random.Generator, float], Plan]
 
 #: The default physics rate, Hz (a multiple of the 100 Hz control rate; see the README's
 #: convergence study).
-DEFAULT_PHYSICS_HZ = 1000.0
+DEFAULT_PHYSICS_HZ = 200.0
 
 
 @dataclass(frozen=True)
@@ -143,7 +143,7 @@ class HermiesEnv(gym.Env):
     | ``vehicle`` | ``"hermies_iii"`` | a ``VehicleSpec`` or a preset name |
     | ``task`` | rotation of 120 deg about (2, 2) | a ``Plan``, or a factory ``(vehicle, rng, dt) -> Plan`` |
     | ``control_hz`` | 100 | the Motor Driver's rate |
-    | ``physics_hz`` | 1000 | a multiple of ``control_hz`` |
+    | ``physics_hz`` | 200 | a multiple of ``control_hz`` (the README's convergence study) |
     | ``randomization`` | ``None`` | a ``Randomization``: redraw the vehicle at every reset |
     | ``reward_weights`` | ``RewardWeights()`` | or a dict of its fields |
     | ``observe_ground_truth`` | ``False`` | append pose and wheel ground speeds |
@@ -151,7 +151,9 @@ class HermiesEnv(gym.Env):
 
     ## Version History
 
-    * v0: initial version.
+    * v0: initial version. The default ``physics_hz`` is 200 Hz since the batch-first
+      core (it was 1000 Hz; every Table 3 metric moves by less than 0.003 points of
+      ratio error and 4 mm of final position).
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
@@ -314,18 +316,17 @@ class HermiesEnv(gym.Env):
                 "this env is a vehicle of a vector env's simulation: step the vector env instead"
             )
         sim = self._sim
-        if sim.episode[0]["k"] >= sim.episode[0]["n_steps"]:
+        if sim.terminated(0):
             raise RuntimeError("step() called after the plan terminated: call reset()")
         self._action[0] = a
         sim.step(self._action)
-        ep = sim.episode[0]
-        terminated = bool(ep["terminated"])
+        terminated = sim.terminated(0)
         info = sim.info(0)
         if terminated:
             info["episode_metrics"] = sim.episode_metrics(0)
         if self.render_mode == "human":
             self.render()
-        return sim.obs[0].copy(), float(ep["reward"]), terminated, False, info
+        return sim.obs[0].copy(), sim.reward(0), terminated, False, info
 
     def render(self):
         if self.render_mode is None:

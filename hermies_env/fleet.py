@@ -27,9 +27,6 @@ from hermies_env.vehicle import VehicleSpec
 #: linearly (a smooth Coulomb law), m/s.
 ROLLING_RESISTANCE_SPEED = 0.01
 
-#: Fleets of at least this many vehicles run their contact solves on every core.
-PARALLEL_FROM = 32
-
 _BF = pb.BodyFields
 _STATE_FIELDS = _BF.ANGLE | _BF.POSITION | _BF.VELOCITY | _BF.ANGULAR_VELOCITY
 _FORCE_FIELDS = _BF.FORCE | _BF.TORQUE
@@ -204,7 +201,6 @@ class Fleet:
         self.vehicle = np.zeros(m, K.VEHICLE_PARAMS)
         self.body = np.zeros(m, K.VEHICLE_STATE)
         self.specs: list[VehicleSpec | None] = [None] * m
-        self.parallel = m >= PARALLEL_FROM
         self._all = np.ones(m, dtype=bool)
         self._compiled_io = compiled_io
         self.space = make_space()
@@ -320,7 +316,7 @@ class Fleet:
         if io.compiled:
             ok = K.physics_period(
                 io.handles, io.get_count, io.set_count, io.state, io.out, self.record, active,
-                torque, target, *arrays, dt, steps, self.parallel,
+                torque, target, *arrays, dt, steps,
             )  # fmt: skip
             if not ok:
                 raise RuntimeError(
@@ -328,10 +324,9 @@ class Fleet:
                 )
             return
         h = io.handles
-        step = K.substep_batch_parallel if self.parallel else K.substep_batch
         for _ in range(steps):
             io.read()
-            step(
+            K.substep_batch(
                 io.state, h[K.H_STATE_STRIDE], h[K.H_ANGLE], h[K.H_VELOCITY], h[K.H_ANGULAR_VELOCITY],
                 self.record, active, torque, target, *arrays[:5], dt,
                 io.out, h[K.H_FORCE_STRIDE], h[K.H_FORCE], h[K.H_TORQUE],

@@ -57,6 +57,10 @@ class Simulation:
     obs:
         (M, D) float32 observations (row ``m`` current after :meth:`load` and
         after each step of vehicle ``m``).
+    info_rows:
+        (M, I) float64: each vehicle's last step's info values, reward and end
+        flag (slots: :func:`hermies_env.core.info_slices`, ``core.I_REWARD``,
+        ``core.I_TERMINATED``).
     plans:
         The :class:`~hermies_env.tasks.Plan` objects loaded.
     """
@@ -92,6 +96,10 @@ class Simulation:
         self.plan_pose = np.zeros((m, 2), core.PLAN_POSE)
         self.history = np.zeros((m, 2, 3))
         self.obs = np.zeros((m, self.layout.size), dtype=np.float32)
+        self.info_rows = np.full((m, core.info_size(n)), math.nan)
+        self.info_slices = core.info_slices(n)
+        self._scalar_info = [(k, v) for k, v in self.info_slices.items() if isinstance(v, int)]
+        self._vector_info = [(k, v) for k, v in self.info_slices.items() if isinstance(v, slice)]
         self.plans: list[Plan | None] = [None] * m
         self._all = np.ones(m, dtype=bool)
 
@@ -125,10 +133,9 @@ class Simulation:
         ep["min_metres_per_click"] = min(w.metres_per_click for w in vehicle.wheels)
         ep["start_yaw"] = pose[2]
         ep["weights"] = weights
-        ep["rotation_ratio"] = math.nan
-        ep["ratio_error"] = math.nan
         self.readings[m] = 0
-        self.readings[m]["ratio_error"] = math.nan
+        self.info_rows[m] = math.nan
+        self.info_rows[m, core.I_TERMINATED] = 0.0
         self.torque[m] = 0.0
         self.history[m, 0] = pose
         core.observe(
@@ -167,9 +174,9 @@ class Simulation:
         if io.compiled:
             ok = core.control_step(
                 action, active, io.handles, io.get_count, io.set_count, io.state, io.out, f.record,
-                f.wheel, f.caster, f.wheel_state, f.vehicle, f.scratch, f.body, f.parallel,
+                f.wheel, f.caster, f.wheel_state, f.vehicle, f.scratch, f.body,
                 self.episode, self.readings, self.torque, self.target, self.plan, self.history, self.obs,
-                self.dt, self.substeps, self.ground_truth,
+                self.info_rows, self.dt, self.substeps, self.ground_truth,
             )  # fmt: skip
             if not ok:
                 raise RuntimeError(
@@ -180,59 +187,26 @@ class Simulation:
         f.run(self.torque, self.target, self.physics_dt, self.substeps, active)
         core.finish_steps(
             active, f.wheel_state, f.wheel, f.vehicle, f.body, self.episode, self.readings, self.torque,
-            self.plan, self.history, self.dt, self.ground_truth, self.obs,
+            self.plan, self.history, self.dt, self.ground_truth, self.obs, self.info_rows,
         )  # fmt: skip
 
     # ---------------------------------------------------------------- reporting
-    def info(self, m: int) -> dict[str, Any]:
-        """Vehicle ``m``'s per-step info of its last step (copies), as the single env reports it."""
-        ep = self.episode[m]
-        r = self.readings[m]
-        terms = ep["terms"]
-        info: dict[str, Any] = {
-            "time": int(ep["k"]) * self.dt,
-            "wheel_distance": r["encoder"].copy(),
-            "rotation_ratio": float(ep["rotation_ratio"]),
-            "ratio_error_pct": float(ep["ratio_error"]),
-            "pose": self.fleet.body[m]["pose"].copy(),
-            "slip_velocity": r["slip_speed"].copy(),
-            "tyre_force": r["force"].copy(),
-            "normal_load": self.fleet.wheel[m]["normal_load"].copy(),
-            "friction_utilization": r["utilization"].copy(),
-            "torque": self.torque[m].copy(),
-            "reward_ratio": float(terms[0]),
-            "reward_tracking": float(terms[1]),
-            "reward_effort": float(terms[2]),
-            "reward_slip": float(terms[3]),
-        }
-        if self.n_wheels > 2:
-            info["wheel_ratio_error_pct"] = r["ratio_error"].copy()
-        return info
+    def reward(self, m: int) -> float:
+        """Vehicle ``m``'s reward of its last step."""
+        return float(self.info_rows[m, core.I_REWARD])
 
-    def batch_info(self, index: np.ndarray) -> dict[str, np.ndarray]:
-        """The per-step info of the vehicles ``index`` (rows in that order), as new arrays."""
-        ep = self.episode[index]
-        r = self.readings[index]
-        terms = ep["terms"]
-        info: dict[str, np.ndarray] = {
-            "time": ep["k"] * self.dt,
-            "wheel_distance": r["encoder"],
-            "rotation_ratio": ep["rotation_ratio"],
-            "ratio_error_pct": ep["ratio_error"],
-            "pose": self.fleet.body["pose"][index],
-            "slip_velocity": r["slip_speed"],
-            "tyre_force": r["force"],
-            "normal_load": self.fleet.wheel["normal_load"][index],
-            "friction_utilization": r["utilization"],
-            "torque": self.torque[index],
-            "reward_ratio": terms[:, 0],
-            "reward_tracking": terms[:, 1],
-            "reward_effort": terms[:, 2],
-            "reward_slip": terms[:, 3],
-        }
-        if self.n_wheels > 2:
-            info["wheel_ratio_error_pct"] = r["ratio_error"]
-        return {key: np.ascontiguousarray(value) for key, value in info.items()}
+    def terminated(self, m: int) -> bool:
+        """Whether vehicle ``m``'s plan ended with its last step."""
+        return bool(self.info_rows[m, core.I_TERMINATED])
+
+    def info(self, m: int) -> dict[str, Any]:
+        """Vehicle ``m``'s per-step info of its last step (new objects), as the single env reports it."""
+        row = self.info_rows[m]
+        values = row.tolist()
+        info: dict[str, Any] = {key: values[i] for key, i in self._scalar_info}
+        for key, sl in self._vector_info:
+            info[key] = row[sl].copy()
+        return info
 
     def episode_metrics(self, m: int) -> dict[str, float]:
         """Vehicle ``m``'s episode summary so far (:func:`hermies_env.core.episode_metrics`)."""

@@ -18,6 +18,7 @@ autoreset semantics, such as stable-baselines3's in :mod:`agents.vec_env`).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import gymnasium as gym
@@ -25,6 +26,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from hermies_env.core import I_REWARD, I_TERMINATED
 from hermies_env.env import HermiesEnv, HermiesRandomEnv, HermiesRotateEnv, HermiesTranslateEnv
 
 __all__ = [
@@ -49,14 +51,37 @@ class BatchStep:
     reward: np.ndarray  # (S,) float64
     terminated: np.ndarray  # (S,) bool
     truncated: np.ndarray  # (S,) bool
-    info: dict[str, np.ndarray]  # per-step info keys, (S, ...) each
+    rows: np.ndarray  # (S, I) the info rows (hermies_env.core.info_slices)
+    slices: dict[str, int | slice]  # info key -> slot in a row
     metrics: dict[int, dict[str, float]]  # sub-env index -> episode_metrics, for the terminated
+
+    @cached_property
+    def info(self) -> dict[str, np.ndarray]:
+        """The per-step info keys, (S, ...) each."""
+        return {key: self.rows[:, sl].copy() for key, sl in self.slices.items()}
+
+    def env_infos(self) -> list[dict[str, Any]]:
+        """Every row's info as the single env returns it (:meth:`env_info` of each row, faster)."""
+        values = self.rows.tolist()
+        blocks = {key: self.rows[:, sl].copy() for key, sl in self.slices.items() if isinstance(sl, slice)}
+        infos = []
+        for row, m in enumerate(self.index.tolist()):
+            v = values[row]
+            info = {
+                key: v[sl] if isinstance(sl, int) else blocks[key][row] for key, sl in self.slices.items()
+            }
+            if m in self.metrics:
+                info["episode_metrics"] = self.metrics[m]
+            infos.append(info)
+        return infos
 
     def env_info(self, row: int) -> dict[str, Any]:
         """Row ``row``'s info as the single env returns it."""
-        info: dict[str, Any] = {}
-        for key, arr in self.info.items():
-            info[key] = arr[row].item() if arr.ndim == 1 else arr[row]
+        r = self.rows[row]
+        values = r.tolist()
+        info: dict[str, Any] = {
+            key: values[sl] if isinstance(sl, int) else r[sl].copy() for key, sl in self.slices.items()
+        }
         m = int(self.index[row])
         if m in self.metrics:
             info["episode_metrics"] = self.metrics[m]
@@ -180,6 +205,7 @@ class HermiesVectorEnv(VectorEnv):
         self._done = np.zeros(self.num_envs, dtype=bool)  # finished at the last step, not yet reset
         self._ready = np.zeros(self.num_envs, dtype=bool)  # reset at least once
         self._all = np.arange(self.num_envs)
+        self._everyone = np.ones(self.num_envs, dtype=bool)
 
     # ------------------------------------------------------------ building blocks
     def observations(self) -> np.ndarray:
@@ -225,18 +251,21 @@ class HermiesVectorEnv(VectorEnv):
         ended = index[ep["k"][index] >= ep["n_steps"][index]]
         if ended.size:
             raise RuntimeError(f"sub-envs {ended.tolist()} have finished their plans: reset them first")
-        everyone = index.size == self.num_envs
-        active = np.ones(self.num_envs, dtype=bool) if everyone else np.isin(self._all, index)
+        if index.size == self.num_envs:
+            active = self._everyone
+        else:
+            active = np.zeros(self.num_envs, dtype=bool)
+            active[index] = True
         sim.step(actions, active)
-        ep = sim.episode[index]
-        terminated = ep["terminated"].copy()
+        rows = sim.info_rows[index]
+        terminated = rows[:, I_TERMINATED] > 0.5
         if self.max_episode_steps is None:
             truncated = np.zeros(index.size, dtype=bool)
         else:
-            truncated = ep["k"] >= self.max_episode_steps  # TimeLimit: steps since reset == k
+            truncated = sim.episode["k"][index] >= self.max_episode_steps  # TimeLimit: steps since reset == k
         metrics = {int(index[i]): sim.episode_metrics(int(index[i])) for i in np.flatnonzero(terminated)}
         return BatchStep(
-            index, sim.obs[index], ep["reward"].copy(), terminated, truncated, sim.batch_info(index), metrics
+            index, sim.obs[index], rows[:, I_REWARD], terminated, truncated, rows, sim.info_slices, metrics
         )
 
     # --------------------------------------------------------------------- API
@@ -336,10 +365,10 @@ class HermiesVectorEnv(VectorEnv):
             full[index] = arr[rows]
             mask[index] = True
             infos[key], infos[f"_{key}"] = full, mask
-        for i in rows.tolist():
-            m = int(r.index[i])
-            if m in r.metrics:
-                infos = self._add_info(infos, {"episode_metrics": r.metrics[m]}, m)
+        kept = set(index.tolist()) if r.metrics else set()
+        for m, metrics in r.metrics.items():
+            if m in kept:
+                infos = self._add_info(infos, {"episode_metrics": metrics}, m)
         return infos
 
     def render(self) -> tuple[Any, ...] | None:
