@@ -7,7 +7,9 @@ All in one run, random actions, every figure measured over about ``--seconds``
 of wall time after a warm-up:
 
 1. every registered env, one process, one core, against a Gymnasium reference
-   env (MuJoCo ``HalfCheetah-v5`` when mujoco is installed, else ``Pendulum-v1``);
+   env (MuJoCo ``HalfCheetah-v5`` when mujoco is installed, else ``Pendulum-v1``),
+   and the microseconds of one ``HermiesRotate-v0`` step in the compiled kernel,
+   in Chipmunk and in Python (:func:`step_costs`);
 2. vehicle-steps per second of the native vector env
    (``gym.make_vec(..., vectorization_mode="vector_entry_point")``, one process,
    one core) at each ``--num-envs`` M, against Gymnasium's ``SyncVectorEnv`` and
@@ -30,8 +32,8 @@ import gymnasium as gym
 import numpy as np
 
 import hermies_env
-from hermies_env.env import DEFAULT_PHYSICS_HZ
 from agents.io import write_json_atomic
+from hermies_env.env import DEFAULT_PHYSICS_HZ
 
 
 def steps_per_second(env: gym.Env, seconds: float, seed: int = 0) -> float:
@@ -68,6 +70,98 @@ def vehicle_steps_per_second(venv: gym.vector.VectorEnv, seconds: float, seed: i
         elapsed = time.perf_counter() - t0
         if elapsed >= seconds:
             return n / elapsed
+
+
+def step_costs(env_id: str, seconds: float, seed: int = 0) -> dict[str, float]:
+    """Microseconds per control step of one env with random actions, split into its parts.
+
+    ``total``: ``env.step`` of the registered env (wrappers included, action
+    sampling excluded); ``compiled``: the simulation's one compiled call
+    (contact solve, Chipmunk and readings), its argument passing excluded;
+    ``chipmunk``: the Chipmunk calls alone (batched reads and writes, space
+    steps) for the same space; ``kernel`` = ``compiled`` - ``chipmunk``;
+    ``python`` = ``total`` - ``compiled`` (the env's Python, the info dict,
+    the wrappers and the call into compiled code).
+    """
+    from hermies_env import _kernels
+
+    env = gym.make(hermies_env.full_env_id(env_id))
+    env.action_space.seed(seed)
+    u = env.unwrapped
+    sim = u.simulation
+    actions = [env.action_space.sample() for _ in range(1000)]
+
+    def timed(step, reset) -> float:
+        reset()
+        n, t0 = 0, time.perf_counter()
+        while True:
+            for _ in range(100):
+                if step(actions[n % 1000]):
+                    reset()
+                n += 1
+            if time.perf_counter() - t0 >= seconds:
+                return (time.perf_counter() - t0) / n * 1e6
+
+    def env_step(a) -> bool:
+        _, _, term, trunc, _ = env.step(a)
+        return term or trunc
+
+    batch = np.zeros((1, u.n_wheels))
+
+    def sim_step(a) -> bool:
+        batch[0] = a
+        sim.step(batch)
+        return sim.terminated(0)
+
+    io = sim.fleet.io
+    h, gc, sc = io.handles, io.get_count, io.set_count
+    dt, steps = sim.physics_dt, sim.substeps
+
+    def chipmunk(a) -> bool:
+        _kernels.space_calls(h, gc, sc, steps, dt)
+        return False
+
+    def passing(a) -> bool:
+        _kernels.space_calls(h, gc, sc, 0, dt)  # a compiled call that does nearly nothing
+        return False
+
+    def reset() -> None:
+        env.reset(seed=seed)
+
+    total = timed(env_step, reset)
+    compiled_call = timed(sim_step, reset)
+    chip = timed(chipmunk, reset) - timed(passing, reset)
+    # the argument passing of the simulation's call: its 26 arguments against space_calls' 5
+    compiled = compiled_call - _call_overhead(sim)
+    return {
+        "total": total,
+        "compiled": compiled,
+        "chipmunk": chip,
+        "kernel": compiled - chip,
+        "python": total - compiled,
+    }
+
+
+def _call_overhead(sim) -> float:
+    """Microseconds to pass the simulation's compiled step its arguments (a compiled no-op that takes them)."""
+    from numba import njit
+
+    @njit
+    def nop(*args):
+        return True
+
+    f, io = sim.fleet, sim.fleet.io
+    args = (
+        sim.readings["action"], f.record.astype(bool), io.handles, io.get_count, io.set_count, io.state, io.out,
+        f.record, f.wheel, f.caster, f.wheel_state, f.vehicle, f.scratch, f.body, sim.episode, sim.readings,
+        sim.torque, sim.target, sim.plan, sim.history, sim.obs, sim.info_rows, sim.dt, sim.substeps,
+        sim.ground_truth,
+    )  # fmt: skip
+    nop(*args)
+    n, t0 = 20000, time.perf_counter()
+    for _ in range(n):
+        nop(*args)
+    return (time.perf_counter() - t0) / n * 1e6
 
 
 def ppo_steps_per_second(vec_env, seconds: float, n_steps: int) -> float:
@@ -119,12 +213,21 @@ def main(argv: list[str] | None = None) -> dict:
     for env_id in hermies_env.ENV_IDS:
         env = gym.make(hermies_env.full_env_id(env_id))
         results[env_id] = steps_per_second(env, args.seconds)
-        print(f"{env_id:24s} {results[env_id]:10.0f} steps/s  (100 Hz control, {DEFAULT_PHYSICS_HZ:g} Hz physics)")
+        print(
+            f"{env_id:24s} {results[env_id]:10.0f} steps/s  (100 Hz control, {DEFAULT_PHYSICS_HZ:g} Hz physics)"
+        )
     ref_id, ref = reference_env()
     ref_sps = steps_per_second(ref, args.seconds)
     print(f"{ref_id:24s} {ref_sps:10.0f} steps/s  (reference)")
     print(f"HermiesRotate-v0 / {ref_id} = {results['HermiesRotate-v0'] / ref_sps:.2f}x")
     out: dict = {"envs": results, "reference": {"id": ref_id, "steps_per_s": ref_sps}}
+    costs = step_costs("HermiesRotate-v0", args.seconds)
+    print(
+        "HermiesRotate-v0 per step (us): "
+        + ", ".join(f"{k} {v:.1f}" for k, v in costs.items())
+        + "  (kernel = contact solve and readings, compiled)"
+    )
+    out["step_costs_us"] = costs
 
     # 2. vector envs
     vid = hermies_env.full_env_id(args.vector_env)

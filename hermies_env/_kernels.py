@@ -670,3 +670,17 @@ def physics_period(
         if active[m]:
             body[m].time += steps * dt
     return get_count[1] == h[H_GET_MAX] and set_count[1] == h[H_SET_MAX]
+
+
+@njit(cache=True)
+def space_calls(h, get_count, set_count, steps, dt):
+    """The Chipmunk calls of :func:`physics_period` alone (read, write, step, ``steps`` times, then a
+    read), with whatever forces the bodies hold: for timing them apart from the contact solve."""
+    for _ in range(steps):
+        get_count[0] = 0
+        _call_each_body(h[H_EACH_BODY], h[H_SPACE], h[H_GET_FUNC], h[H_GET_DATA])
+        set_count[0] = 0
+        _call_each_body(h[H_EACH_BODY], h[H_SPACE], h[H_SET_FUNC], h[H_SET_DATA])
+        _call_space_step(h[H_SPACE_STEP], h[H_SPACE], dt)
+    get_count[0] = 0
+    _call_each_body(h[H_EACH_BODY], h[H_SPACE], h[H_GET_FUNC], h[H_GET_DATA])

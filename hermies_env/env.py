@@ -23,7 +23,7 @@ TaskFactory = Callable[[VehicleSpec, np.random.Generator, float], Plan]
 
 #: The default physics rate, Hz (a multiple of the 100 Hz control rate; see the README's
 #: convergence study).
-DEFAULT_PHYSICS_HZ = 200.0
+DEFAULT_PHYSICS_HZ = 100.0
 
 
 @dataclass(frozen=True)
@@ -143,7 +143,7 @@ class HermiesEnv(gym.Env):
     | ``vehicle`` | ``"hermies_iii"`` | a ``VehicleSpec`` or a preset name |
     | ``task`` | rotation of 120 deg about (2, 2) | a ``Plan``, or a factory ``(vehicle, rng, dt) -> Plan`` |
     | ``control_hz`` | 100 | the Motor Driver's rate |
-    | ``physics_hz`` | 200 | a multiple of ``control_hz`` (the README's convergence study) |
+    | ``physics_hz`` | 100 | a multiple of ``control_hz`` (the README's convergence study) |
     | ``randomization`` | ``None`` | a ``Randomization``: redraw the vehicle at every reset |
     | ``reward_weights`` | ``RewardWeights()`` | or a dict of its fields |
     | ``observe_ground_truth`` | ``False`` | append pose and wheel ground speeds |
@@ -151,9 +151,10 @@ class HermiesEnv(gym.Env):
 
     ## Version History
 
-    * v0: initial version. The default ``physics_hz`` is 200 Hz since the batch-first
-      core (it was 1000 Hz; every Table 3 metric moves by less than 0.003 points of
-      ratio error and 4 mm of final position).
+    * v0: initial version. The default ``physics_hz`` is 100 Hz (one implicit physics
+      step per control step) since the batch-first core; it was 1000 Hz. Every Table 3
+      metric moves by less than 0.003 points of ratio error, 0.02 points of rotation
+      error and 8 mm of final position (``python -m experiments.convergence``).
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
+import os
 from itertools import combinations
 
-import os
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, assume, given, settings

@@ -5,7 +5,7 @@ import pytest
 from agents.convergence import run_metrics, table3_runs
 from hermies_env.env import DEFAULT_PHYSICS_HZ
 
-#: Largest allowed deviation from 1 kHz physics (the README's study finds 10-100x less at 200 Hz).
+#: Largest allowed deviation from 1 kHz physics (the README's study finds 5-100x less at 100 Hz).
 TOLERANCE = {
     "ratio_error_pct": 0.02,
     "rotation_error_pct": 0.1,
