@@ -8,7 +8,8 @@ returns encoder readings.
 
 :class:`MotorDriver`
     The floating-point loop of a vehicle's :class:`~hermies_env.vehicle.MotorDriverGains`:
-    ``torque = kp (v_sp - v_enc) + ki (d_sp - d_enc) + kff a_sp`` (N*m), stateless.
+    ``torque = kp (v_sp - v_enc) + ki (d_sp - d_enc) + kff a_sp`` (N*m), stateless
+    (:mod:`hermies_env.motor_driver`, re-exported here).
 
 :class:`IntegerMotorDriver`
     The same loop as the robot ran it, in 32-bit integers (emulated with numpy
@@ -62,7 +63,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hermies_env.vehicle import MotorDriverGains, VehicleSpec
+from hermies_env.motor_driver import MotorDriver
+from hermies_env.vehicle import VehicleSpec
 
 __all__ = [
     "INT16_MAX",
@@ -91,69 +93,8 @@ ALPHA_SHIFT = 12
 
 
 # ------------------------------------------------------------------ float loop
-class MotorDriver:
-    """The floating-point Motor Driver: one velocity loop per wheel (stateless).
-
-    ``torque_i = kp_i (v_sp_i - v_enc_i) + ki_i (d_sp_i - d_enc_i) + kff_i a_sp_i`` (N*m)
-
-    with ``v_sp``, ``d_sp``, ``a_sp`` the setpoint velocity (m/s), distance (m) and
-    acceleration (m/s^2) and ``v_enc``, ``d_enc`` the encoder velocity and distance.
-    The gains are the vehicle spec's :class:`~hermies_env.vehicle.MotorDriverGains`
-    (kp in N*m/(m/s), ki in N*m/m, kff in N*m/(m/s^2)).
-
-    Parameters
-    ----------
-    gains:
-        One :class:`MotorDriverGains` per wheel (or one for all wheels, then
-        ``torque_limit`` sets the wheel count).
-    torque_limit:
-        Per-wheel torque limit, N*m, each > 0.
-    """
-
-    def __init__(
-        self, gains: Sequence[MotorDriverGains] | MotorDriverGains, torque_limit: Sequence[float]
-    ) -> None:
-        limit = np.asarray(torque_limit, dtype=float).reshape(-1)
-        if limit.size < 1 or not np.all(np.isfinite(limit)) or np.any(limit <= 0):
-            raise ValueError(f"torque_limit must hold finite values > 0 N*m, got {limit.tolist()}")
-        if isinstance(gains, MotorDriverGains):
-            gains = [gains] * limit.size
-        gains = list(gains)
-        if len(gains) != limit.size:
-            raise ValueError(
-                f"gains must hold one MotorDriverGains per wheel ({limit.size}), got {len(gains)}"
-            )
-        self.gains = tuple(gains)
-        self.kp = np.array([g.kp for g in gains])
-        self.ki = np.array([g.ki for g in gains])
-        self.kff = np.array([g.kff for g in gains])
-        self.torque_limit = limit
-
-    @classmethod
-    def from_vehicle(cls, vehicle: VehicleSpec) -> MotorDriver:
-        """The Motor Driver of a vehicle spec's (nominal) wheels."""
-        return cls([w.gains for w in vehicle.wheels], [w.torque_limit for w in vehicle.wheels])
-
-    @property
-    def n_wheels(self) -> int:
-        return self.torque_limit.size
-
-    def torque(
-        self,
-        v_sp: np.ndarray,
-        d_sp: np.ndarray,
-        a_sp: np.ndarray,
-        v_enc: np.ndarray,
-        d_enc: np.ndarray,
-    ) -> np.ndarray:
-        """Unsaturated torque, N*m (see the class docstring)."""
-        return self.kp * (v_sp - v_enc) + self.ki * (d_sp - d_enc) + self.kff * a_sp
-
-    def saturate(self, torque: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(torque clipped to +-torque_limit, saturation sign: +1/-1 where clipped, else 0)."""
-        lim = self.torque_limit
-        sat = np.where(torque > lim, 1, np.where(torque < -lim, -1, 0))
-        return np.clip(torque, -lim, lim), sat
+# The floating-point Motor Driver is the robot's own loop, part of the simulator
+# (the envs run it in action_mode="motor_driver"): hermies_env.motor_driver.MotorDriver.
 
 
 # --------------------------------------------------------------- int32 checking

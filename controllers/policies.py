@@ -53,6 +53,7 @@ from controllers.constraints import (
     pair_constraint_rows,
 )
 from controllers.motor_driver import TORQUE_FULL_SCALE, IntegerMotorDriver, MotorDriver
+from hermies_env import ACTION_MODES
 from hermies_env.observation import Observation, ObservationLayout
 from hermies_env.vehicle import VehicleSpec
 
@@ -200,10 +201,21 @@ class WheelPolicy:
         instead of the floating-point :class:`MotorDriver`.
     record:
         Append every step's :class:`Signals` to :attr:`history`.
+    action_mode:
+        What the actions command, as the env's ``action_mode``: ``"torque"``
+        (torque fractions: the controller runs the Motor Driver itself) or
+        ``"motor_driver"`` (the setpoint and its rate, for the env's Motor Driver;
+        float Motor Driver only). :meth:`from_env` takes the env's.
     """
 
     def __init__(
-        self, vehicle: VehicleSpec, dt: float, *, integer: bool = False, record: bool = False
+        self,
+        vehicle: VehicleSpec,
+        dt: float,
+        *,
+        integer: bool = False,
+        record: bool = False,
+        action_mode: str = "torque",
     ) -> None:
         if not isinstance(vehicle, VehicleSpec):
             raise ValueError(f"vehicle must be a VehicleSpec, got {type(vehicle).__name__}")
@@ -215,12 +227,21 @@ class WheelPolicy:
         self.positions = vehicle.wheel_positions
         self.integer = bool(integer)
         self.record = bool(record)
+        if action_mode not in ACTION_MODES:
+            raise ValueError(f"action_mode must be one of {list(ACTION_MODES)}, got {action_mode!r}")
+        if action_mode == "motor_driver" and self.integer:
+            raise ValueError(
+                "action_mode='motor_driver' sends setpoints to the env's floating-point Motor Driver: "
+                "it cannot be combined with integer=True"
+            )
+        self.action_mode = action_mode
         self.motor_driver = MotorDriver.from_vehicle(vehicle)
         self.torque_limit = self.motor_driver.torque_limit
         layout = ObservationLayout(self.n_wheels)
         low, high = layout.bounds()
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(self.n_wheels,), dtype=np.float32)
+        size = self.n_wheels if action_mode == "torque" else 2 * self.n_wheels
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(size,), dtype=np.float32)
         with_truth = ObservationLayout(self.n_wheels, ground_truth=True)  # accepted, never read
         self._layouts: dict[int, ObservationLayout] = {layout.size: layout, with_truth.size: with_truth}
         self._states: list[Any] = []
@@ -236,18 +257,19 @@ class WheelPolicy:
         the batch of observations and pass ``episode_start`` = the previous step's
         ``terminated | truncated`` (with next-step autoreset, the observation after
         that is the first of a new episode), as SB3 does. ``kwargs`` go to the
-        constructor.
+        constructor; ``action_mode`` defaults to the env's.
         """
         base = env.unwrapped
         if hasattr(base, "base_vehicle"):
-            vehicle, dt = base.base_vehicle, base.dt
+            vehicle, dt, mode = base.base_vehicle, base.dt, getattr(base, "action_mode", "torque")
         elif hasattr(env, "get_attr"):  # a vector env: the sub-envs share one nominal vehicle
             vehicles, dts = env.get_attr("base_vehicle"), env.get_attr("dt")
             if any(v != vehicles[0] for v in vehicles) or any(d != dts[0] for d in dts):
                 raise ValueError("the sub-envs of env must share one base_vehicle and dt")
-            vehicle, dt = vehicles[0], dts[0]
+            vehicle, dt, mode = vehicles[0], dts[0], env.get_attr("action_mode")[0]
         else:
             raise ValueError(f"env must be a HermiesEnv or a vector env of them, got {env!r}")
+        kwargs.setdefault("action_mode", mode)
         policy = cls(vehicle, dt, **kwargs)
         space = getattr(env, "single_observation_space", getattr(env, "observation_space", None))
         shape = getattr(space, "shape", None)
@@ -303,7 +325,7 @@ class WheelPolicy:
             starts = es
         if len(self._states) != n_envs:
             self._states = [self._new_state() for _ in range(n_envs)]
-        actions = np.empty((n_envs, self.n_wheels), dtype=np.float32)
+        actions = np.empty((n_envs, *self.action_space.shape), dtype=np.float32)
         sigs = []
         for k in range(n_envs):
             if starts[k]:
@@ -329,8 +351,13 @@ class WheelPolicy:
         torque, sat = self.motor_driver.saturate(cmd)
         return cmd, torque, sat
 
-    def _action(self, torque: np.ndarray) -> np.ndarray:
-        return np.clip(torque / self.torque_limit, -1.0, 1.0).astype(np.float32)
+    def _action(self, torque: np.ndarray, v_sp: np.ndarray, a_sp: np.ndarray) -> np.ndarray:
+        """The action: ``torque`` as fractions of the limits (``action_mode="torque"``), or the
+        setpoint ``v_sp`` with a rate that lets it move by ``a_sp`` this tick (``"motor_driver"``:
+        a margin of 1e-5 of it plus 1e-6 m/s^2 keeps the float32 action from cutting it short)."""
+        if self.action_mode == "torque":
+            return np.clip(torque / self.torque_limit, -1.0, 1.0).astype(np.float32)
+        return self.motor_driver.setpoint_action(v_sp, np.abs(a_sp) * (1.0 + 1e-5) + 1e-6)
 
     @staticmethod
     def _integer_torque(
@@ -380,7 +407,7 @@ class IndependentWheelController(WheelPolicy):
         st.k += 1
         if st.driver is None:
             cmd, torque, sat = self._float_torque(o.plan_velocity, o.plan_distance, o.plan_acceleration, o)
-            action = self._action(torque)
+            action = self._action(torque, o.plan_velocity, o.plan_acceleration)
             d_sp = o.plan_distance.copy()
         else:
             md = st.driver
@@ -536,8 +563,9 @@ class ForcePositionController(WheelPolicy):
         anti_windup: bool = True,
         integer: bool = False,
         record: bool = False,
+        action_mode: str = "torque",
     ) -> None:
-        super().__init__(vehicle, dt, integer=integer, record=record)
+        super().__init__(vehicle, dt, integer=integer, record=record, action_mode=action_mode)
         self.anti_windup = bool(anti_windup)
         gains = ForceGains() if gains is None else gains
         if not isinstance(gains, ForceGains):
@@ -664,7 +692,7 @@ class ForcePositionController(WheelPolicy):
             hold = s * (st.v_sp - q_dot) > 0.0
             st.d_sp = np.where(hold, st.d_sp + q_dot * dt, d_sp)
             cmd, torque, sat = self._float_torque(st.v_sp, st.d_sp, tau, o)
-            action = self._action(torque)
+            action = self._action(torque, st.v_sp, (st.v_sp - v_sp_prev) / dt)
             d_sp_sig = st.d_sp.copy()
         else:
             cmd, torque, sat, action = self._integer_torque(md, md.velocity_counts(st.v_sp))

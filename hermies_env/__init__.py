@@ -11,6 +11,7 @@ Importing the package registers the Gymnasium environments:
 
 from gymnasium.envs.registration import register, registry
 
+from hermies_env.core import ACTION_MODES
 from hermies_env.env import HermiesEnv, HermiesRandomEnv, HermiesRotateEnv, HermiesTranslateEnv, RewardWeights
 from hermies_env.observation import Observation, ObservationLayout
 from hermies_env.plant import VehiclePlant
@@ -58,6 +59,7 @@ for _id, _cls in zip(ENV_IDS, ("HermiesRotate", "HermiesTranslate", "HermiesRand
         )
 
 __all__ = [
+    "ACTION_MODES",
     "ENV_IDS",
     "full_env_id",
     "FOUR_WHEEL",

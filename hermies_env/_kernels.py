@@ -34,6 +34,12 @@ WHEEL_PARAMS = np.dtype(
         ("normal_load", np.float64),  # static normal load, N
         ("clicks_per_rad", np.float64),  # encoder clicks per radian of wheel rotation
         ("metres_per_click", np.float64),  # nominal rolled distance per encoder click, m
+        # the Motor Driver (the robot's software: the spec's MotorDriverGains)
+        ("kp", np.float64),  # N m per m/s of encoder velocity error
+        ("ki", np.float64),  # N m per m of encoder distance error
+        ("kff", np.float64),  # N m per m/s^2 of setpoint acceleration
+        ("velocity_full_scale", np.float64),  # m/s
+        ("rate_full_scale", np.float64),  # m/s^2
     ],
     align=True,
 )

@@ -28,6 +28,7 @@ import numpy as np
 from numba import njit
 
 from hermies_env._kernels import physics_period, quantize
+from hermies_env.motor_driver import motor_torque, setpoint_step
 from hermies_env.tasks import Plan
 
 #: The reward's named terms, in the order of ``EPISODE["terms"]``.
@@ -53,12 +54,21 @@ EPISODE = np.dtype(
 #: Per drive wheel: the last step's command and encoder readings.
 WHEEL_READINGS = np.dtype(
     [
-        ("action", np.float64),  # torque fraction, clipped to [-1, 1]
+        ("action", np.float64),  # the commanded torque as a fraction of the limit, in [-1, 1]
         ("encoder", np.float64),  # encoder distance, m
         ("encoder_velocity", np.float64),  # from the last two encoder readings, m/s
+        # the Motor Driver's state (action_mode="motor_driver")
+        ("v_set", np.float64),  # setpoint velocity, m/s
+        ("d_set", np.float64),  # setpoint distance, m
+        ("saturated", np.float64),  # +1/-1 where the last torque command was clipped, else 0
     ],
     align=True,
 )
+
+#: What an action commands (``HermiesEnv(action_mode=...)``): per wheel a torque fraction, or the
+#: Wheel Driver's velocity target and setpoint rate for the Motor Driver.
+ACTION_MODES = ("torque", "motor_driver")
+TORQUE, MOTOR_DRIVER = range(len(ACTION_MODES))
 
 # --- the per-step info of one vehicle: one float row -------------------------------------
 #: Scalar slots of an info row (``Simulation.info_rows``): the names are the info keys.
@@ -262,18 +272,65 @@ def wheel_ratio_errors(readings, plan_k, min_metres_per_click, out):
 
 # ------------------------------------------------------------------------ one step
 @njit(cache=True)
-def command(action, wheel, episode, plan, readings, torque, target):
-    """The commands of one control step: clipped actions (into ``readings``), motor torques
-    ``torque`` (M, N) and the servos' targets ``target`` (M, N): each vehicle's plan steering at
-    the end of the step."""
+def _clip1(a):
+    return 1.0 if a > 1.0 else (-1.0 if a < -1.0 else a)
+
+
+@njit(cache=True)
+def motor_driver_tick(wp, r, sp, rate, dt):
+    """One tick of wheel ``r``'s Motor Driver (:mod:`hermies_env.motor_driver`) toward velocity
+    target ``sp`` (m/s) at setpoint rate ``rate`` (m/s^2); returns the saturated torque, N m."""
+    v_prev = r.v_set
+    v_new = setpoint_step(v_prev, sp, rate, dt)
+    if r.saturated * (v_new - r.encoder_velocity) > 0.0:
+        r.d_set += r.encoder_velocity * dt  # saturated and pushing: keep the distance error
+    else:
+        r.d_set += 0.5 * (v_prev + v_new) * dt
+    r.v_set = v_new
+    cmd = motor_torque(
+        wp.kp, wp.ki, wp.kff, v_new, r.d_set, (v_new - v_prev) / dt, r.encoder_velocity, r.encoder
+    )
+    lim = wp.torque_limit
+    if cmd > lim:
+        r.saturated = 1.0
+        return lim
+    if cmd < -lim:
+        r.saturated = -1.0
+        return -lim
+    r.saturated = 0.0
+    return cmd
+
+
+@njit(cache=True)
+def command(mode, action, active, wheel, episode, plan, readings, torque, target, dt):
+    """The commands of one control step: the motor torques ``torque`` (M, N), their fractions of
+    the limits (``readings.action``) and the servos' targets ``target`` (M, N): each vehicle's plan
+    steering at the end of the step.
+
+    ``mode`` :data:`TORQUE`: ``action`` (M, N) are torque fractions, clipped to [-1, 1] (the
+    motor saturates). :data:`MOTOR_DRIVER`: ``action`` (M, 2N), clipped to [-1, 1], holds per
+    wheel the velocity target ``a_i * velocity_full_scale`` and then the setpoint rate
+    ``(a_{N+i} + 1) / 2 * rate_full_scale``, which one tick of the Motor Driver turns into torques.
+    """
     last = plan.shape[1] - 1
+    n = readings.shape[1]
     for m in range(readings.shape[0]):
+        if not active[m]:
+            continue
         row = min(episode[m].k + 1, last)
-        for i in range(readings.shape[1]):
-            a = action[m, i]
-            a = 1.0 if a > 1.0 else (-1.0 if a < -1.0 else a)
-            readings[m, i].action = a
-            torque[m, i] = a * wheel[m, i].torque_limit
+        for i in range(n):
+            wp = wheel[m, i]
+            r = readings[m, i]
+            if mode == TORQUE:
+                a = _clip1(action[m, i])
+                tq = a * wp.torque_limit
+            else:
+                sp = _clip1(action[m, i]) * wp.velocity_full_scale
+                rate = 0.5 * (_clip1(action[m, n + i]) + 1.0) * wp.rate_full_scale
+                tq = motor_driver_tick(wp, r, sp, rate, dt)
+                a = tq / wp.torque_limit
+            r.action = a
+            torque[m, i] = tq
             target[m, i] = plan[m, row, i].steering
 
 
@@ -353,18 +410,18 @@ def finish_steps(
 
 @njit(cache=True)
 def control_step(
-    action, active, handles, get_count, set_count, state, out, record,
+    mode, action, active, handles, get_count, set_count, state, out, record,
     wheel, caster, wheel_state, veh, scratch, body,
     episode, readings, torque, target, plan, history, obs, info, dt, substeps, ground_truth,
 ):  # fmt: skip
     """One control step of every active vehicle, in one call: :func:`command`, ``substeps``
     physics steps (:func:`~hermies_env._kernels.physics_period`), :func:`finish_steps`.
 
-    ``action`` (M, N): finite torque fractions (clipped here: the motor
-    saturates). The caller makes sure no active vehicle's plan has ended.
+    ``mode`` and ``action``: see :func:`command` (finite values; clipped there).
+    The caller makes sure no active vehicle's plan has ended.
     Returns False if the physics' buffers went wrong (see ``physics_period``).
     """
-    command(action, wheel, episode, plan, readings, torque, target)
+    command(mode, action, active, wheel, episode, plan, readings, torque, target, dt)
     ok = physics_period(
         handles, get_count, set_count, state, out, record, active, torque, target,
         wheel, caster, wheel_state, veh, scratch, body, dt / substeps, substeps,

@@ -12,6 +12,7 @@ import numpy as np
 from gymnasium import spaces
 
 from hermies_env import tasks
+from hermies_env.core import ACTION_MODES
 from hermies_env.observation import ObservationLayout
 from hermies_env.plant import VehiclePlant
 from hermies_env.randomization import Randomization
@@ -94,11 +95,23 @@ class HermiesEnv(gym.Env):
 
     ## Action Space
 
-    ``Box(-1, 1, (N,), float32)``: motor torque command of each drive wheel as a
-    fraction of its torque limit (wheel order as in the vehicle spec; for
-    HERMIES-III wheel 1 is the right, wheel 2 the left). Values outside
-    ``[-1, 1]`` are clipped (the motor saturates); NaN, inf or a wrong shape
-    raise ``ValueError``.
+    ``action_mode="torque"`` (the default): ``Box(-1, 1, (N,), float32)``, the
+    motor torque command of each drive wheel as a fraction of its torque limit
+    (wheel order as in the vehicle spec; for HERMIES-III wheel 1 is the right,
+    wheel 2 the left).
+
+    ``action_mode="motor_driver"``: ``Box(-1, 1, (2 N,), float32)``, what the
+    report's Wheel Driver sends the robot's 100 Hz Motor Driver
+    (:mod:`hermies_env.motor_driver`), which turns it into the torques:
+
+    | index | meaning | unit | -1 | +1 |
+    |---|---|---|---|---|
+    | ``0 .. N-1`` | velocity target ``sp`` of wheel ``i`` | m/s | ``-velocity_full_scale`` | ``+velocity_full_scale`` |
+    | ``N .. 2N-1`` | setpoint rate ``sp_dot`` of wheel ``i`` | m/s^2 | 0 | ``rate_full_scale`` |
+
+    (full scales: the spec's ``MotorDriverGains``, 0.8 m/s and 4 m/s^2 by
+    default). Either way, values outside ``[-1, 1]`` are clipped (the motor and
+    the setpoint saturate); NaN, inf or a wrong shape raise ``ValueError``.
 
     ## Observation Space
 
@@ -116,7 +129,7 @@ class HermiesEnv(gym.Env):
     |---|---|
     | ``reward_ratio`` | ``-w.ratio * 100 * |q - (q.p) p / |p|^2| / max(|p|, 0.1 m)`` |
     | ``reward_tracking`` | ``-w.tracking * mean_i |q_i - p_i|`` (m) |
-    | ``reward_effort`` | ``-w.effort * mean_i a_i^2`` |
+    | ``reward_effort`` | ``-w.effort * mean_i a_i^2`` (``a``: the torque as a fraction of the limit) |
     | ``reward_slip`` | ``-w.slip * mean_i |s_i|`` (m/s, true slip) |
 
     with ``q`` the encoder distances, ``p`` the planned distances and ``a`` the action.
@@ -148,6 +161,7 @@ class HermiesEnv(gym.Env):
     | ``reward_weights`` | ``RewardWeights()`` | or a dict of its fields |
     | ``observe_ground_truth`` | ``False`` | append pose and wheel ground speeds |
     | ``render_mode`` | ``None`` | ``"rgb_array"`` or ``"human"`` |
+    | ``action_mode`` | ``"torque"`` | or ``"motor_driver"`` (see Action Space) |
 
     ## Version History
 
@@ -169,8 +183,12 @@ class HermiesEnv(gym.Env):
         reward_weights: RewardWeights | dict[str, float] | None = None,
         observe_ground_truth: bool = False,
         render_mode: str | None = None,
+        action_mode: str = "torque",
     ) -> None:
         self.base_vehicle = resolve_vehicle(vehicle)
+        if action_mode not in ACTION_MODES:
+            raise ValueError(f"action_mode must be one of {list(ACTION_MODES)}, got {action_mode!r}")
+        self.action_mode = action_mode
         check_rate("control_hz", control_hz)
         check_rate("physics_hz", physics_hz)
         ratio = physics_hz / control_hz
@@ -212,14 +230,15 @@ class HermiesEnv(gym.Env):
         self.layout = ObservationLayout(n, self.observe_ground_truth)
         low, high = self.layout.bounds()
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(n,), dtype=np.float32)
+        self.action_size = n if action_mode == "torque" else 2 * n
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(self.action_size,), dtype=np.float32)
         self.vehicle = self.base_vehicle
         self.plan: Plan = (
             task if isinstance(task, Plan) else task(self.vehicle, np.random.default_rng(0), self.dt)
         )
         self._renderer = None
         self._shared = False
-        self._action = np.zeros((1, n))
+        self._action = np.zeros((1, self.action_size))
         self.attach(self.make_simulation(1), 0)
         self._shared = False
 
@@ -233,6 +252,7 @@ class HermiesEnv(gym.Env):
             self.dt,
             self.substeps,
             self.observe_ground_truth,
+            action_mode=self.action_mode,
         )
 
     def attach(self, simulation: Simulation, slot: int) -> None:
@@ -311,7 +331,7 @@ class HermiesEnv(gym.Env):
         return self.observation(), info
 
     def step(self, action):
-        a = check_action(action, self.n_wheels)
+        a = check_action(action, self.action_size)
         if self._shared:
             raise RuntimeError(
                 "this env is a vehicle of a vector env's simulation: step the vector env instead"
@@ -354,14 +374,14 @@ def check_rate(name: str, value: Any) -> float:
     return float(value)
 
 
-def check_action(action: Any, n_wheels: int) -> np.ndarray:
-    """``action`` as a float64 array of shape (N,); ``ValueError`` for a wrong shape or a NaN/inf."""
+def check_action(action: Any, size: int) -> np.ndarray:
+    """``action`` as a float64 array of shape (size,); ``ValueError`` for a wrong shape or a NaN/inf."""
     try:
         a = np.asarray(action, dtype=np.float64)
     except (TypeError, ValueError) as e:
-        raise ValueError(f"action must be an array of {n_wheels} numbers, got {action!r}") from e
-    if a.shape != (n_wheels,):
-        raise ValueError(f"action must have shape ({n_wheels},), got {a.shape}")
+        raise ValueError(f"action must be an array of {size} numbers, got {action!r}") from e
+    if a.shape != (size,):
+        raise ValueError(f"action must have shape ({size},), got {a.shape}")
     if not np.isfinite(a).all():
         raise ValueError(f"action must be finite, got {a.tolist()}")
     return a

@@ -259,6 +259,11 @@ class Fleet:
                 loads[i],
                 w.encoder_clicks_per_rev / (2.0 * math.pi),
                 w.metres_per_click,
+                w.gains.kp,
+                w.gains.ki,
+                w.gains.kff,
+                w.gains.velocity_full_scale,
+                w.gains.rate_full_scale,
             )
         for j, c in enumerate(spec.casters):
             load = loads[n + j]

@@ -38,6 +38,8 @@ class Simulation:
         Observations carry the ground-truth blocks.
     compiled_io:
         See :class:`~hermies_env.fleet.SpaceIO` (``None``: compiled when available).
+    action_mode:
+        ``"torque"`` or ``"motor_driver"`` (:func:`hermies_env.core.command`).
 
     Attributes
     ----------
@@ -74,6 +76,7 @@ class Simulation:
         substeps: int,
         ground_truth: bool = False,
         compiled_io: bool | None = None,
+        action_mode: str = "torque",
     ) -> None:
         if isinstance(dt, bool) or not isinstance(dt, float | int) or not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be > 0 s, got {dt!r}")
@@ -86,6 +89,11 @@ class Simulation:
         self.substeps = int(substeps)
         self.physics_dt = self.dt / self.substeps
         self.ground_truth = bool(ground_truth)
+        if action_mode not in core.ACTION_MODES:
+            raise ValueError(f"action_mode must be one of {list(core.ACTION_MODES)}, got {action_mode!r}")
+        self.action_mode = action_mode
+        self._mode = core.ACTION_MODES.index(action_mode)
+        self.action_size = n if self._mode == core.TORQUE else 2 * n
         self.layout = ObservationLayout(n, self.ground_truth)
         self.episode = np.zeros(m, core.EPISODE)
         self.episode["n_steps"] = 1
@@ -162,9 +170,9 @@ class Simulation:
     def step(self, action: np.ndarray, active: np.ndarray | None = None) -> None:
         """One control step of the ``active`` vehicles (default all).
 
-        ``action`` (M, N) float64: finite torque fractions; they are clipped to
-        ``[-1, 1]`` (the motor saturates) and scaled by each wheel's torque
-        limit. The caller makes sure that no active vehicle's plan has ended.
+        ``action`` (M, A) float64, finite: torque fractions (A = N) or Motor Driver
+        commands (A = 2N), as :func:`hermies_env.core.command` reads them; clipped to
+        ``[-1, 1]``. The caller makes sure that no active vehicle's plan has ended.
         The results are in the active rows of :attr:`obs`, :attr:`episode`,
         :attr:`readings`, :attr:`torque` and the fleet's arrays.
         """
@@ -173,7 +181,7 @@ class Simulation:
         io = f.io
         if io.compiled:
             ok = core.control_step(
-                action, active, io.handles, io.get_count, io.set_count, io.state, io.out, f.record,
+                self._mode, action, active, io.handles, io.get_count, io.set_count, io.state, io.out, f.record,
                 f.wheel, f.caster, f.wheel_state, f.vehicle, f.scratch, f.body,
                 self.episode, self.readings, self.torque, self.target, self.plan, self.history, self.obs,
                 self.info_rows, self.dt, self.substeps, self.ground_truth,
@@ -183,7 +191,10 @@ class Simulation:
                     "a Pymunk batch buffer was reallocated: the space holds more bodies than expected"
                 )
             return
-        core.command(action, f.wheel, self.episode, self.plan, self.readings, self.torque, self.target)
+        core.command(
+            self._mode, action, active, f.wheel, self.episode, self.plan, self.readings, self.torque, self.target,
+            self.dt,
+        )  # fmt: skip
         f.run(self.torque, self.target, self.physics_dt, self.substeps, active)
         core.finish_steps(
             active, f.wheel_state, f.wheel, f.vehicle, f.body, self.episode, self.readings, self.torque,

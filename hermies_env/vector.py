@@ -227,7 +227,7 @@ class HermiesVectorEnv(VectorEnv):
             raise ValueError(
                 f"actions must be an array of shape {self.action_space.shape}, got {actions!r}"
             ) from e
-        shape = (self.num_envs, self.n_wheels)
+        shape = self.action_space.shape
         if a.shape != shape:
             raise ValueError(f"actions must have shape {shape}, got {a.shape}")
         bad = ~np.isfinite(a).all(axis=1)

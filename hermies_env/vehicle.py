@@ -66,16 +66,29 @@ class MotorDriverGains:
         Integral gain, N*m per metre of accumulated encoder distance error. Must be >= 0.
     kff:
         Acceleration feed-forward, N*m per (m/s^2) of planned acceleration. Must be >= 0.
+    velocity_full_scale:
+        The largest velocity setpoint the Wheel Driver can send, m/s (> 0): an
+        action of +-1 in the envs' ``action_mode="motor_driver"``.
+    rate_full_scale:
+        The largest setpoint rate (``sp_dot``), m/s^2 (> 0): how fast the Motor
+        Driver may move its setpoint toward the target.
     """
 
     kp: float = 2000.0  # assumption (HERMIES_III: calibrated, see CALIBRATION_RANGES)
     ki: float = 0.0  # assumption: the report's loop is a velocity loop
     kff: float = 30.0  # assumption: about (M/N_wheels) * radius
+    # assumption: the integer driver's 16-bit setpoint range (2**15 counts of 2**-8 click per
+    # 10 ms tick is 0.80 m/s for HERMIES-III's 62.8 um clicks); the report drives at 0.45 m/s
+    velocity_full_scale: float = 0.8
+    # assumption: 20x the report's 0.2097 m/s^2 ramps, room for the force controller's corrections
+    rate_full_scale: float = 4.0
 
     def __post_init__(self) -> None:
         _check_nonnegative("gains.kp", self.kp)
         _check_nonnegative("gains.ki", self.ki)
         _check_nonnegative("gains.kff", self.kff)
+        _check_positive("gains.velocity_full_scale", self.velocity_full_scale)
+        _check_positive("gains.rate_full_scale", self.rate_full_scale)
 
 
 @dataclass(frozen=True)
