@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from hermies_env import ENV_IDS
+from hermies_env import ACTION_MODES, ENV_IDS
 
 __all__ = [
     "BUDGET_NOTE",
@@ -50,6 +50,7 @@ __all__ = [
 ]
 
 Variant = Literal["pure", "residual-independent", "residual-force"]
+ActionMode = Literal["torque", "motor_driver"]
 VecKind = Literal["native", "dummy", "subproc"]
 
 VARIANTS: tuple[str, ...] = ("pure", "residual-independent", "residual-force")
@@ -149,6 +150,41 @@ PPO_HYPERPARAMS: dict[str, dict[str, dict[str, Any]]] = {
     "residual-force": {env_id: _residual("force", 200_000) for env_id in ENV_IDS},
 }
 
+#: The pure policy through the Motor Driver (``action_mode="motor_driver"``): it outputs each
+#: wheel's velocity setpoint and setpoint rate, as the report's Wheel Driver; exploration noise
+#: of std exp(-1.5) = 0.22 of the 0.8 m/s full scale, smoothed by the Motor Driver's rate limit.
+_PURE_MOTOR_DRIVER: dict[str, Any] = {
+    **_COMMON,
+    "n_timesteps": 1_000_000,
+    "policy_kwargs": {
+        "log_std_init": -1.5,
+        "ortho_init": True,
+        "activation_fn": "tanh",
+        "net_arch": {"pi": [64, 64], "vf": [64, 64]},
+    },
+}
+
+
+def _residual_motor_driver(base: str, n_timesteps: int) -> dict[str, Any]:
+    hp = _residual(base, n_timesteps)
+    # a correction of at most 0.05 of the full scales: 0.04 m/s of setpoint, 0.1 m/s^2 of rate
+    hp["env_wrapper"] = [{"agents.residual.ResidualWrapper": {"base": base, "scale": 0.05}}]
+    return hp
+
+
+#: ``MOTOR_DRIVER_HYPERPARAMS[variant][env_id]``: the tables for ``action_mode="motor_driver"``.
+MOTOR_DRIVER_HYPERPARAMS: dict[str, dict[str, dict[str, Any]]] = {
+    "pure": {env_id: _PURE_MOTOR_DRIVER for env_id in ENV_IDS},
+    "residual-independent": {env_id: _residual_motor_driver("independent", 500_000) for env_id in ENV_IDS},
+    "residual-force": {env_id: _residual_motor_driver("force", 500_000) for env_id in ENV_IDS},
+}
+
+#: The tables of each action mode.
+HYPERPARAMS_BY_ACTION_MODE: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
+    "torque": PPO_HYPERPARAMS,
+    "motor_driver": MOTOR_DRIVER_HYPERPARAMS,
+}
+
 #: The comparison's budget, for the Budget section of ``comparison.md`` (``experiments.compare``).
 #: The measurements behind it: docs/ppo_hyperparameter_sweeps.md.
 BUDGET_NOTE = (
@@ -170,14 +206,22 @@ def _parse_value(raw: str) -> Any:
         return raw
 
 
-def hyperparams_for(variant: str, env_id: str, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    """A copy of the hyperparameters of ``variant`` on ``env_id`` (``hermies_env:`` prefix allowed),
-    with ``overrides`` applied (zoo style: ``policy_kwargs`` entries merge into the dict).
+def hyperparams_for(
+    variant: str, env_id: str, overrides: dict[str, Any] | None = None, action_mode: str = "torque"
+) -> dict[str, Any]:
+    """A copy of the hyperparameters of ``variant`` on ``env_id`` (``hermies_env:`` prefix allowed)
+    for ``action_mode``, with ``overrides`` applied (zoo style: ``policy_kwargs`` entries merge
+    into the dict).
     """
-    if variant not in PPO_HYPERPARAMS:
+    if action_mode not in HYPERPARAMS_BY_ACTION_MODE:
+        raise ValueError(
+            f"action_mode must be one of {list(HYPERPARAMS_BY_ACTION_MODE)}, got {action_mode!r}"
+        )
+    tables = HYPERPARAMS_BY_ACTION_MODE[action_mode]
+    if variant not in tables:
         raise ValueError(f"variant must be one of {list(VARIANTS)}, got {variant!r}")
     env_id = env_id.split(":")[-1]
-    table = PPO_HYPERPARAMS[variant]
+    table = tables[variant]
     if env_id not in table:
         raise ValueError(f"no hyperparameters for env {env_id!r}; known: {sorted(table)}")
     hp = _deep_copy(table[env_id])
@@ -240,6 +284,9 @@ class TrainConfig:
     a bounded correction to that classical controller."""
     env: str = "HermiesRandom-v0"
     """A registered env id (``hermies_env`` ids need no prefix)."""
+    action_mode: ActionMode = "torque"
+    """What the policy commands: ``torque`` (the wheel torques) or ``motor_driver`` (per wheel the
+    velocity setpoint and its rate, for the robot's Motor Driver, as the report's Wheel Driver)."""
     timesteps: int | None = None
     """Environment steps to train for; default: the variant's ``n_timesteps``."""
     seed: int = 0
@@ -276,6 +323,8 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
             raise ValueError(f"variant must be one of {list(VARIANTS)}, got {self.variant!r}")
+        if self.action_mode not in ACTION_MODES:
+            raise ValueError(f"action_mode must be one of {list(ACTION_MODES)}, got {self.action_mode!r}")
         if self.timesteps is not None and self.timesteps < 1:
             raise ValueError(f"timesteps must be >= 1, got {self.timesteps}")
         if not 0 <= self.seed <= MAX_TRAIN_SEED:
@@ -298,6 +347,11 @@ class TrainConfig:
                 raise ValueError(f"env_kwarg must look like KEY=VALUE, got {item!r}")
             self.env_kwargs.setdefault(key, _parse_value(raw))
         self.env_kwarg = ()
+        mode = self.env_kwargs.get("action_mode", self.action_mode)
+        if mode != self.action_mode:
+            raise ValueError(f"env_kwarg action_mode={mode!r} contradicts action_mode={self.action_mode!r}")
+        if self.action_mode != "torque":  # the envs' default stays implicit
+            self.env_kwargs["action_mode"] = self.action_mode
 
     @property
     def env_id(self) -> str:
@@ -307,4 +361,5 @@ class TrainConfig:
     def model_dir(self) -> Path:
         if self.out is not None:
             return Path(self.out)
-        return Path("results") / "train" / self.variant / self.env_id / f"seed{self.seed}"
+        variant = self.variant if self.action_mode == "torque" else f"{self.variant}-{self.action_mode}"
+        return Path("results") / "train" / variant / self.env_id / f"seed{self.seed}"

@@ -254,7 +254,7 @@ def load_policy(path: str | Path, env: gym.Env) -> TrainedPolicy:
     spec = cfg.get("residual")
     if spec is not None:
         base = env.unwrapped
-        residual = ResidualAction.from_spec(spec, base.base_vehicle, base.dt)
+        residual = ResidualAction.from_spec(spec, base.base_vehicle, base.dt, base.action_mode)
     return TrainedPolicy(model, normalizer, residual, obs_dim)
 
 
@@ -455,7 +455,9 @@ def train(config: TrainConfig, verbose: int = 0) -> TrainResult:
     directory raises ``ValueError`` instead of being overwritten.
     """
     out = config.model_dir()
-    hp = hyperparams_for(config.variant, config.env_id, parse_overrides(config.hyperparams))
+    hp = hyperparams_for(
+        config.variant, config.env_id, parse_overrides(config.hyperparams), config.action_mode
+    )
     timesteps = int(config.timesteps if config.timesteps is not None else hp["n_timesteps"])
     if is_finished(out, timesteps) and config.resume:
         return _result_from_config(out, skipped=True)
@@ -611,7 +613,7 @@ def _env_obs_dim(venv: VecEnv, residual: dict[str, Any] | None) -> int:
     """Size of the env's own observation: the learner's minus the base action it may observe."""
     n = int(venv.observation_space.shape[0])
     if residual is not None and residual.get("observe_base_action", True):
-        n -= int(venv.get_attr("n_wheels", indices=[0])[0])
+        n -= int(venv.get_attr("action_size", indices=[0])[0])
     return n
 
 
@@ -652,9 +654,10 @@ def _eval_callback(
         **config.env_kwargs,
     )
     vehicle, dt = eval_env.unwrapped.get_attr("base_vehicle")[0], eval_env.unwrapped.get_attr("dt")[0]
+    mode = eval_env.unwrapped.get_attr("action_mode")[0]
 
     def current_policy() -> TrainedPolicy:
-        res = None if run.residual is None else ResidualAction.from_spec(run.residual, vehicle, dt)
+        res = None if run.residual is None else ResidualAction.from_spec(run.residual, vehicle, dt, mode)
         return TrainedPolicy(model, model.get_vec_normalize_env(), res, obs_dim)
 
     callback = HeldOutEvalCallback(
@@ -675,6 +678,7 @@ def _run_record(run: _Run, obs_dim: int, n_wheels: int) -> dict[str, Any]:
     config = run.config
     return {
         "variant": config.variant,
+        "action_mode": config.action_mode,
         "env_id": config.env_id,
         "env_kwargs": _env_kwargs_json(config.env_kwargs),
         "seed": config.seed,

@@ -10,6 +10,22 @@ import gymnasium as gym
 from controllers import CONTROLLERS
 
 
+def policy_env_kwargs(spec: str | Path) -> dict[str, Any]:
+    """The env kwargs a policy needs: a trained model's ``action_mode`` (from its ``config.json``);
+    nothing for a classical controller, which commands whatever the env takes."""
+    name = str(spec)
+    if name in CONTROLLERS:
+        return {}
+    path = Path(name)
+    config = (path.parent if path.name == "model.zip" else path) / "config.json"
+    if config.is_file():
+        import json
+
+        cfg = json.loads(config.read_text())
+        return {"action_mode": cfg.get("action_mode", cfg.get("env_kwargs", {}).get("action_mode", "torque"))}
+    return {}
+
+
 def make_policy(spec: str | Path, env: gym.Env, **kwargs: Any):
     """``"independent"``, ``"force"`` (for ``env``'s nominal vehicle), or a path to a trained model.
 

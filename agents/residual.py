@@ -45,10 +45,13 @@ def _check_base(base: str) -> None:
         raise ValueError(f"base must be one of {sorted(CONTROLLERS)}, got {base!r}")
 
 
-def make_base_controller(base: str, vehicle: VehicleSpec, dt: float) -> WheelPolicy:
-    """The base controller ``base`` (a name of :data:`controllers.CONTROLLERS`) for a nominal vehicle."""
+def make_base_controller(
+    base: str, vehicle: VehicleSpec, dt: float, action_mode: str = "torque"
+) -> WheelPolicy:
+    """The base controller ``base`` (a name of :data:`controllers.CONTROLLERS`) for a nominal vehicle,
+    commanding as the env's ``action_mode`` says."""
     _check_base(base)
-    return make_controller(base, vehicle, dt)
+    return make_controller(base, vehicle, dt, action_mode=action_mode)
 
 
 class ResidualAction:
@@ -73,13 +76,16 @@ class ResidualAction:
         self.scale = float(scale)
         self.observe_base_action = bool(observe_base_action)
         self.n_wheels = controller.n_wheels
+        self.action_size = int(controller.action_space.shape[0])
 
     @classmethod
-    def from_spec(cls, spec: dict[str, Any], vehicle: VehicleSpec, dt: float) -> ResidualAction:
+    def from_spec(
+        cls, spec: dict[str, Any], vehicle: VehicleSpec, dt: float, action_mode: str = "torque"
+    ) -> ResidualAction:
         """The arithmetic of a residual variant's wrapper kwargs (``base``, ``scale``,
         ``observe_base_action``; :func:`agents.config.residual_spec`) for a nominal vehicle."""
         return cls(
-            make_base_controller(spec["base"], vehicle, dt),
+            make_base_controller(spec["base"], vehicle, dt, action_mode),
             spec.get("scale", DEFAULT_SCALE),
             spec.get("observe_base_action", True),
         )
@@ -99,7 +105,7 @@ class ResidualAction:
         """The learner's observation space for an env observation space ``space``."""
         if not self.observe_base_action:
             return space
-        n = self.n_wheels
+        n = self.action_size
         low = np.concatenate([space.low, -np.ones(n, np.float32)])
         high = np.concatenate([space.high, np.ones(n, np.float32)])
         return spaces.Box(low, high, dtype=np.float32)
@@ -153,7 +159,7 @@ class ResidualWrapper(gym.Wrapper):
         self.base = base
         self.residual = ResidualAction(controller, scale, observe_base_action)
         self.observation_space = self.residual.observation_space(env.observation_space)
-        self.action_space = _correction_space(controller.n_wheels)
+        self.action_space = _correction_space(self.residual.action_size)
         self._base_action: np.ndarray | None = None
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -188,13 +194,14 @@ class VecResidual(VecEnvWrapper):
     ):
         vehicle = venv.get_attr("base_vehicle", indices=[0])[0]
         dt = venv.get_attr("dt", indices=[0])[0]
-        controller = make_base_controller(base, vehicle, dt)
+        mode = venv.get_attr("action_mode", indices=[0])[0]
+        controller = make_base_controller(base, vehicle, dt, mode)
         self.base = base
         self.residual = ResidualAction(controller, scale, observe_base_action)
         super().__init__(
             venv,
             observation_space=self.residual.observation_space(venv.observation_space),
-            action_space=_correction_space(controller.n_wheels),
+            action_space=_correction_space(self.residual.action_size),
         )
         self._base_action: np.ndarray | None = None
 

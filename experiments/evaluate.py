@@ -21,7 +21,7 @@ import gymnasium as gym
 
 from agents.evaluation import run_episode, summarize
 from agents.io import write_json_atomic
-from agents.registry import make_policy
+from agents.registry import make_policy, policy_env_kwargs
 from hermies_env import full_env_id
 
 
@@ -50,7 +50,8 @@ def evaluate(
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     env_id = full_env_id(env_id)
-    env = gym.make(env_id, **(env_kwargs or {}))
+    env_kwargs = {**policy_env_kwargs(policy_spec), **(env_kwargs or {})}
+    env = gym.make(env_id, **env_kwargs)
     kwargs = {"integer": True} if integer else {}
     policy = make_policy(policy_spec, env, **kwargs)
     seeds = range(seed, seed + episodes)
@@ -67,7 +68,7 @@ def evaluate(
     return {
         "policy": str(policy_spec),
         "env": env_id,
-        "env_kwargs": {k: repr(v) for k, v in (env_kwargs or {}).items()},
+        "env_kwargs": {k: repr(v) for k, v in env_kwargs.items()},
         "episodes": episodes,
         "seed": seed,
         "summary": summarize(eps),
