@@ -115,7 +115,10 @@ def markdown(study: dict) -> str:
     """The deviation tables of a study as Markdown."""
     ref = study["reference_hz"]
     lines = []
-    for group, title in (("table3", "Table 3's eight cases"), ("random", "randomised tasks, both controllers")):
+    for group, title in (
+        ("table3", "Table 3's eight cases"),
+        ("random", "randomised tasks, both controllers"),
+    ):
         if group not in study["deviation"]:
             continue
         n = sum(1 for name in study["runs"] if name.startswith("case" if group == "table3" else "random"))
