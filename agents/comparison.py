@@ -18,14 +18,16 @@ errors enter the statistics as absolute values, so lower is better for all five.
 
 Results: :func:`comparison_rows` (the IQM and CI of every policy, set and metric, and of
 the training runs), :func:`episode_rows`, :func:`winners` (a :func:`verdict` per set and
-metric: the lowest IQM and whether its CI separates it from the next) and
-:func:`markdown_report` (``comparison.md``).
+metric: the lowest IQM and whether its CI separates it from the next),
+:func:`markdown_report` (``comparison.md``) and :func:`error_profile` (rliable's performance
+profile of an error, :data:`PROFILE_METRICS`: the fraction of runs x conditions with an
+absolute error at most ``tau``, on the thresholds of :func:`profile_thresholds`).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -35,7 +37,14 @@ import numpy as np
 from agents.config import HELD_OUT_SEED_BASE, STRESS_SEED_BASE, VALIDATION_SEED_BASE
 from agents.evaluation import Episode
 from agents.rollouts import evaluate_batch, make_eval_vec_env
-from agents.stats import IntervalEstimate, finite_columns, nan_estimate, stratified_bootstrap_ci
+from agents.stats import (
+    IntervalEstimate,
+    PerformanceProfile,
+    finite_columns,
+    nan_estimate,
+    performance_profile,
+    stratified_bootstrap_ci,
+)
 from controllers import CONTROLLERS
 from hermies_env import full_env_id
 from hermies_env.randomization import Randomization
@@ -45,6 +54,7 @@ __all__ = [
     "EFFORT_METRICS",
     "EFFORT_TASK_LIMIT_PCT",
     "METRICS",
+    "PROFILE_METRICS",
     "EvalSet",
     "Group",
     "Metric",
@@ -53,10 +63,12 @@ __all__ = [
     "classical_validation_rewards",
     "comparison_rows",
     "episode_rows",
+    "error_profile",
     "evaluate_on_set",
     "evaluation_sets",
     "format_cell",
     "markdown_report",
+    "profile_thresholds",
     "verdict",
     "winners",
 ]
@@ -230,6 +242,38 @@ def aggregate(scores: Scores, metric: str, reps: int = 10_000, seed: int = 0) ->
     if s.size == 0:
         return nan_estimate()
     return stratified_bootstrap_ci(s, reps=reps, task_bootstrap=True, seed=seed)
+
+
+#: The errors drawn as performance profiles. The effort metrics are left out: a policy that does
+#: not drive the plan uses the least friction and torque (see :data:`EFFORT_METRICS`).
+PROFILE_METRICS = ("ratio_error_pct", "rotation_error_pct", "final_position_error_m")
+
+
+def profile_thresholds(scores: Iterable[Scores], metric: str, n: int = 200) -> np.ndarray:
+    """``n`` thresholds, evenly spaced on a log scale from the smallest positive to the largest
+    finite absolute value of ``metric`` over ``scores`` (one axis for every policy and set);
+    ``[0, 1]`` divided evenly when no value is positive."""
+    if n < 2:
+        raise ValueError(f"n must be >= 2, got {n}")
+    v = np.abs(np.concatenate([s.values[metric].ravel() for s in scores if s.supported] or [np.empty(0)]))
+    v = v[np.isfinite(v) & (v > 0)]
+    if v.size == 0:
+        return np.linspace(0.0, 1.0, n)
+    return np.geomspace(v.min(), v.max(), n)
+
+
+def error_profile(
+    scores: Scores, metric: str, tau: np.ndarray, reps: int = 2_000, seed: int = 0
+) -> PerformanceProfile | None:
+    """Fraction of runs x conditions whose absolute ``metric`` is at most each ``tau``, with its 95 %
+    stratified-bootstrap band (conditions resampled too, as in :func:`aggregate`; conditions with
+    a missing run dropped); None for an unsupported policy or no finite score."""
+    if not scores.supported:
+        return None
+    s = finite_columns(np.abs(scores.values[metric]))
+    if s.size == 0:
+        return None
+    return performance_profile(s, tau, lower_is_better=True, reps=reps, task_bootstrap=True, seed=seed)
 
 
 def classical_validation_rewards(env_id: str, n_episodes: int) -> dict[str, float]:

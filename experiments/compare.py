@@ -11,14 +11,16 @@
    ``policy``, ``set``, ``metric``, ``iqm``, ``ci_low``, ``ci_high``, ``n``), ``comparison.csv``,
    ``comparison.md`` (tables and who wins where, README-ready), ``episodes.csv``
    (every episode's metrics), ``training.json``, and the figures ``iqm.png`` (IQM bars with
-   95 % CIs per metric), ``learning_curves.png`` (validation reward across seeds, with the
-   classical controllers' on the same seeds) and ``trajectories.png`` (one example path per
-   policy).
+   95 % CIs per metric), ``performance_profiles.png`` (per error and set, the fraction of
+   runs x conditions with an absolute error at most tau, with 95 % bands),
+   ``learning_curves.png`` (validation reward across seeds, with the classical controllers'
+   on the same seeds) and ``trajectories.png`` (one example path per policy).
 
 Statistics: the interquartile mean over seeds x conditions with a 95 % stratified-bootstrap
-interval (``agents.stats``: rliable's method, conditions also resampled). Signed errors
-enter as absolute values. ``--quick`` (2 seeds, a few thousand steps, small sets) finishes
-within 10 minutes and writes every file; its numbers only show that the pipeline works.
+interval (``agents.stats``: rliable's, conditions also resampled), and rliable's performance
+profiles of the errors. Signed errors enter as absolute values. ``--quick`` (2 seeds, a few
+thousand steps, small sets) finishes within 10 minutes and writes every file; its numbers
+only show that the pipeline works.
 """
 
 from __future__ import annotations
@@ -38,14 +40,17 @@ import tyro
 
 from agents.comparison import (
     METRICS,
+    PROFILE_METRICS,
     EvalSet,
     Scores,
     classical_validation_rewards,
     comparison_rows,
     episode_rows,
+    error_profile,
     evaluate_on_set,
     evaluation_sets,
     markdown_report,
+    profile_thresholds,
 )
 from agents.config import BUDGET_NOTE, VARIANTS, TrainConfig, hyperparams_for
 from agents.evaluation import run_episode
@@ -278,6 +283,57 @@ def figure_iqm(cfg: CompareConfig, rows, sets, path: Path) -> None:
     plt.close(fig)
 
 
+#: Bootstrap replicates of a performance profile: rliable's default for profiles, at most
+#: ``--bootstrap-reps`` (the bands are drawn, not tabulated).
+PROFILE_REPS = 2_000
+
+
+def figure_performance_profiles(
+    cfg: CompareConfig, scores: dict[tuple[str, str], Scores], sets, path: Path
+) -> None:
+    """rliable's performance profiles of the errors (:data:`PROFILE_METRICS`), a row per error and a
+    column per set: the fraction of runs x conditions with an absolute error at most tau (higher
+    is better), with 95 % stratified-bootstrap bands; tau on one log axis per error."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+    from rliable import plot_utils
+
+    policies = _policy_names(cfg)
+    colors = {p: f"C{k}" for k, p in enumerate(policies)}  # the colours of iqm.png
+    styles = {p: "-" if p in CLASSICAL_NAMES else "--" for p in policies}
+    reps = min(cfg.bootstrap_reps, PROFILE_REPS)
+    errors = [m for m in METRICS if m.key in PROFILE_METRICS]
+    fig, axes = plt.subplots(len(errors), len(sets), figsize=(3.2 * len(sets), 2.8 * len(errors) + 0.8),
+                             squeeze=False, sharey=True, constrained_layout=True)  # fmt: skip
+    for row, m in zip(axes, errors, strict=True):
+        tau = profile_thresholds(scores.values(), m.key)
+        for k, (ax, s) in enumerate(zip(row, sets, strict=True)):
+            drawn = {}
+            for p in policies:
+                prof = error_profile(scores[(p, s.name)], m.key, tau, reps=reps)
+                if prof is not None:
+                    drawn[p] = prof
+            plot_utils.plot_performance_profiles(
+                {p: d.fraction for p, d in drawn.items()}, tau,
+                performance_profile_cis={p: (d.low, d.high) for p, d in drawn.items()},
+                ax=ax, colors=colors, linestyles=styles, alpha=0.15,
+                xlabel=f"tau: {m.label} ({m.unit})", ylabel="fraction with |error| <= tau" if k == 0 else "",
+                labelsize="small", ticklabelsize="small", wrect=2, hrect=2,
+            )  # fmt: skip
+            ax.set_xscale("log")
+            ax.set_title(s.name, fontsize="medium")
+    handles = [Line2D([], [], color=colors[p], ls=styles[p], lw=2, label=p) for p in policies]
+    fig.legend(handles=handles, loc="outside lower center", ncol=len(policies), fontsize="small")
+    fig.suptitle("Performance profiles of the errors: fraction of runs x conditions with |error| <= tau "
+                 "(higher is better)\n95 % stratified-bootstrap bands, conditions resampled too; "
+                 "missing curve: unsupported policy", fontsize="medium")  # fmt: skip
+    save_figure_atomic(fig, path, dpi=120)
+    plt.close(fig)
+
+
 def figure_learning_curves(
     cfg: CompareConfig, runs, references: dict[str, float], path: Path
 ) -> dict[str, Any]:
@@ -376,6 +432,7 @@ def run(cfg: CompareConfig) -> dict[str, Any]:
     n_val = 2 if cfg.quick else 5
     references = classical_validation_rewards(TRAIN_ENV, n_val)
     figure_iqm(cfg, rows, sets, out / "iqm.png")
+    figure_performance_profiles(cfg, scores, sets, out / "performance_profiles.png")
     curves = figure_learning_curves(cfg, runs, references, out / "learning_curves.png")
     figure_trajectories(cfg, runs, out / "trajectories.png")
     wall = time.perf_counter() - t0
@@ -398,8 +455,8 @@ def run(cfg: CompareConfig) -> dict[str, Any]:
     write_text_atomic(out / "comparison.md", md)
     print(md)
     print(f"wrote {out}/comparison.{{json,csv,md}}, episodes.csv, training.json, iqm.png, "
-          f"learning_curves.png, trajectories.png in {wall:.0f} s (training {train_wall:.0f} s, "
-          f"evaluation {eval_wall:.0f} s)")  # fmt: skip
+          f"performance_profiles.png, learning_curves.png, trajectories.png in {wall:.0f} s "
+          f"(training {train_wall:.0f} s, evaluation {eval_wall:.0f} s)")  # fmt: skip
     return training
 
 

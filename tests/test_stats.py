@@ -12,7 +12,15 @@ from rliable import library as rly
 from rliable import metrics as rly_metrics
 from scipy import stats as sps
 
-from agents.comparison import METRICS, EvalSet, Scores, aggregate, comparison_rows
+from agents.comparison import (
+    METRICS,
+    EvalSet,
+    Scores,
+    aggregate,
+    comparison_rows,
+    error_profile,
+    profile_thresholds,
+)
 from agents.stats import finite_columns, iqm, performance_profile, stratified_bootstrap_ci
 
 
@@ -220,3 +228,30 @@ def test_profile_argument_checks():
         performance_profile(np.ones((2, 2)), [])
     with pytest.raises(ValueError, match="tau"):
         performance_profile(np.ones((2, 2)), [1.0, math.inf])
+
+
+def test_error_profile_of_a_policy_drops_missing_conditions_and_counts_absolute_errors():
+    """FIXED without its NaN column, as absolute errors (signs flipped on one run: same profile)."""
+    signed = FIXED * np.array([[1.0], [-1.0], [1.0]])
+    sc = Scores("p", "s", runs=[0, 1, 2], values={"ratio_error_pct": signed})
+    tau = np.array([0.3, 1.0, 9.5])
+    prof = error_profile(sc, "ratio_error_pct", tau, reps=500, seed=2)
+    # the 12 finite scores: 0.1 and 0.3 are <= 0.3; 0.1 0.3 0.4 0.5 0.8 are <= 1; all are <= 9.5
+    np.testing.assert_array_equal(prof.fraction, [2 / 12, 5 / 12, 1.0])
+    assert prof.n == 12
+    same = error_profile(
+        Scores("p", "s", [0, 1, 2], {"ratio_error_pct": FIXED}), "ratio_error_pct", tau, 500, 2
+    )
+    np.testing.assert_array_equal(np.stack([prof.low, prof.high]), np.stack([same.low, same.high]))
+    assert error_profile(Scores("p", "s"), "ratio_error_pct", tau) is None  # unsupported
+    all_nan = Scores("p", "s", [0], {"ratio_error_pct": np.full((1, 3), math.nan)})
+    assert error_profile(all_nan, "ratio_error_pct", tau) is None
+
+
+def test_profile_thresholds_span_the_positive_absolute_errors_on_a_log_scale():
+    a = Scores("a", "s", [0], {"m": np.array([[0.0, -0.01, 2.0]])})
+    b = Scores("b", "s", [0, 1], {"m": np.array([[math.nan, 10.0], [0.5, 1.0]])})
+    tau = profile_thresholds([a, b, Scores("c", "s")], "m", n=4)
+    np.testing.assert_allclose(tau, [0.01, 0.1, 1.0, 10.0])
+    zeros = Scores("z", "s", [0], {"m": np.zeros((1, 2))})
+    np.testing.assert_array_equal(profile_thresholds([zeros], "m", n=3), [0.0, 0.5, 1.0])
