@@ -25,7 +25,7 @@ import math
 import pickle
 import re
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -447,12 +447,17 @@ def _result_from_config(d: Path, skipped: bool) -> TrainResult:
     )  # fmt: skip
 
 
-def train(config: TrainConfig, verbose: int = 0) -> TrainResult:
+def train(config: TrainConfig, verbose: int = 0, callbacks: Sequence[BaseCallback] = ()) -> TrainResult:
     """Train (or, with ``config.resume``, continue) one PPO run; see the module docstring.
 
     A run that is already finished in its directory is returned as it is
     (``skipped=True``) when ``resume`` is set; without ``resume`` an existing run
     directory raises ``ValueError`` instead of being overwritten.
+
+    ``callbacks``: more SB3 callbacks, called after the evaluation and checkpoint callbacks, so
+    at a rollout start (or the training end) they find that moment's evaluation already in
+    ``evaluations.npz``. An exception raised in one stops the training and propagates (the
+    training env is closed; the run directory keeps its last checkpoint).
     """
     out = config.model_dir()
     hp = hyperparams_for(
@@ -480,7 +485,8 @@ def train(config: TrainConfig, verbose: int = 0) -> TrainResult:
     write_json_atomic(out / "config.json", {**record, "num_timesteps": done_steps, **run.prior_state()})
 
     try:
-        _learn(model, run, [cb for cb in (eval_cb, ckpt_cb) if cb is not None], timesteps - done_steps)
+        own = [cb for cb in (eval_cb, ckpt_cb) if cb is not None]
+        _learn(model, run, [*own, *callbacks], timesteps - done_steps)
     except KeyboardInterrupt:
         ckpt_cb.save()  # resume loses nothing but the partial rollout
         raise
