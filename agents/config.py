@@ -23,6 +23,12 @@ Variants
     zeroed at the start (mean correction 0) and ``log_std_init=-2.5`` gives
     exploration noise of std 0.08 (1.6 % of the torque limit after the 0.2 scale).
 
+Tuned hyperparameters
+---------------------
+``agents/tuned_hyperparams.json`` (written by ``python -m experiments.tune --write-best``)
+holds the best overrides of the Optuna studies, one entry per variant and action mode; they
+are merged into these tables at import (:func:`merge_tuned_hyperparams`).
+
 Budget of the comparison (``python -m experiments.compare``, 2 h on 2 cores)
 ---------------------------------------------------------------------------
 ``n_timesteps`` of each variant's ``HermiesRandom-v0`` entry (:data:`BUDGET_NOTE`, also
@@ -32,6 +38,7 @@ budgets are recorded in ``docs/ppo_hyperparameter_sweeps.md``.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -42,9 +49,12 @@ __all__ = [
     "BUDGET_NOTE",
     "ENV_IDS",
     "PPO_HYPERPARAMS",
+    "TUNED_HYPERPARAMS",
     "VARIANTS",
     "TrainConfig",
     "hyperparams_for",
+    "load_tuned_hyperparams",
+    "merge_tuned_hyperparams",
     "residual_spec",
     "train_env_seed",
 ]
@@ -224,8 +234,13 @@ def hyperparams_for(
     table = tables[variant]
     if env_id not in table:
         raise ValueError(f"no hyperparameters for env {env_id!r}; known: {sorted(table)}")
-    hp = _deep_copy(table[env_id])
-    for key, value in (overrides or {}).items():
+    return _with_overrides(table[env_id], overrides or {})
+
+
+def _with_overrides(hp: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+    """A copy of ``hp`` with zoo-style ``overrides`` (``policy_kwargs`` entries merge into the dict)."""
+    hp = _deep_copy(hp)
+    for key, value in overrides.items():
         if key not in hp and key not in _ALLOWED_NEW_KEYS:
             raise ValueError(f"unknown hyperparameter {key!r}; known: {sorted(set(hp) | _ALLOWED_NEW_KEYS)}")
         if key == "policy_kwargs" and isinstance(value, dict):
@@ -272,6 +287,60 @@ def _deep_copy(d: Any) -> Any:
     if isinstance(d, list):
         return [_deep_copy(v) for v in d]
     return d
+
+
+# ------------------------------------------------------------ tuned hyperparameters
+#: The best hyperparameters of the Optuna studies (``python -m experiments.tune --write-best``),
+#: merged into the tables above at import, so that :func:`hyperparams_for` returns them.
+TUNED_HYPERPARAMS_PATH = Path(__file__).with_name("tuned_hyperparams.json")
+
+
+def load_tuned_hyperparams(path: str | Path = TUNED_HYPERPARAMS_PATH) -> dict[str, dict[str, dict[str, Any]]]:
+    """The entries of a tuned-hyperparameters file, ``{variant: {action_mode: entry}}``; ``{}`` if
+    the file does not exist.
+
+    An entry holds ``env_id`` (the table entry it replaces), ``overrides`` (zoo-style, applied
+    as :func:`hyperparams_for` applies ``--hyperparams``) and the study's record (``study``,
+    ``storage``, ``trial``, ``value``, ``date``, ``timesteps_per_trial``, ``note``).
+    Raises ``ValueError`` for an unknown variant or action mode or an entry without
+    ``env_id`` or ``overrides``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        return {}
+    tuned = json.loads(path.read_text())
+    for variant, modes in tuned.items():
+        if variant not in VARIANTS:
+            raise ValueError(f"{path}: variant must be one of {list(VARIANTS)}, got {variant!r}")
+        for mode, entry in modes.items():
+            if mode not in HYPERPARAMS_BY_ACTION_MODE:
+                raise ValueError(
+                    f"{path}: action mode must be one of {list(HYPERPARAMS_BY_ACTION_MODE)}, got {mode!r}"
+                )
+            missing = {"env_id", "overrides"} - set(entry)
+            if missing:
+                raise ValueError(f"{path}: the entry of {variant}/{mode} lacks {sorted(missing)}")
+    return tuned
+
+
+def merge_tuned_hyperparams(
+    tuned: dict[str, dict[str, dict[str, Any]]],
+    tables: dict[str, dict[str, dict[str, dict[str, Any]]]] = HYPERPARAMS_BY_ACTION_MODE,
+) -> None:
+    """Replace the table entries that ``tuned`` names (:func:`load_tuned_hyperparams`) by the
+    entries with the tuned overrides applied, in place; the other env ids keep their entries."""
+    for variant, modes in tuned.items():
+        for mode, entry in modes.items():
+            table = tables[mode][variant]
+            env_id = entry["env_id"].split(":")[-1]
+            if env_id not in table:
+                raise ValueError(f"no hyperparameters for env {env_id!r}; known: {sorted(table)}")
+            table[env_id] = _with_overrides(table[env_id], entry["overrides"])
+
+
+#: The entries of :data:`TUNED_HYPERPARAMS_PATH`, already merged into the tables.
+TUNED_HYPERPARAMS = load_tuned_hyperparams()
+merge_tuned_hyperparams(TUNED_HYPERPARAMS)
 
 
 # ------------------------------------------------------------------- the training run
