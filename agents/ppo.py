@@ -254,7 +254,7 @@ def load_policy(path: str | Path, env: gym.Env) -> TrainedPolicy:
     spec = cfg.get("residual")
     if spec is not None:
         base = env.unwrapped
-        residual = ResidualAction.from_spec(spec, base.base_vehicle, base.dt, base.action_mode)
+        residual = ResidualAction.from_spec(spec, base.base_vehicle, base.step_dt, base.action_mode)
     return TrainedPolicy(model, normalizer, residual, obs_dim)
 
 
@@ -659,7 +659,7 @@ def _eval_callback(
         native=(run.vec == "native"),
         **config.env_kwargs,
     )
-    vehicle, dt = eval_env.unwrapped.get_attr("base_vehicle")[0], eval_env.unwrapped.get_attr("dt")[0]
+    vehicle, dt = eval_env.unwrapped.get_attr("base_vehicle")[0], eval_env.unwrapped.get_attr("step_dt")[0]
     mode = eval_env.unwrapped.get_attr("action_mode")[0]
 
     def current_policy() -> TrainedPolicy:

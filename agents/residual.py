@@ -193,7 +193,7 @@ class VecResidual(VecEnvWrapper):
         self, venv, base: str = "force", scale: float = DEFAULT_SCALE, observe_base_action: bool = True
     ):
         vehicle = venv.get_attr("base_vehicle", indices=[0])[0]
-        dt = venv.get_attr("dt", indices=[0])[0]
+        dt = venv.get_attr("step_dt", indices=[0])[0]
         mode = venv.get_attr("action_mode", indices=[0])[0]
         controller = make_base_controller(base, vehicle, dt, mode)
         self.base = base

@@ -87,10 +87,12 @@ __all__ = [
     "ConstraintSet",
     "Decomposition",
     "DecompositionRate",
+    "TwoWheelDecompositions",
     "constraint_matrix",
     "decompose",
     "decomposition_rate",
     "pair_constraint_rows",
+    "two_wheel_decompositions",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -638,4 +640,161 @@ def decomposition_rate(
         E_dot=_readonly((hi.E - lo.E) / step),
         constraints=cs,
         decomposition=base,
+    )
+
+
+# ----------------------------------------------------------------------------
+# many two-wheel vehicles at once
+# ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TwoWheelDecompositions:
+    """:func:`decomposition_rate` of M two-wheel vehicles, arrays over a leading axis.
+
+    Vehicle ``m`` has ``rank[m] = 1`` constraint and one pseudovelocity, or
+    ``rank[m] = 0`` and two free wheels (both perpendicular to their joining line:
+    a differential drive). The arrays have room for the larger count of each
+    kind; the entries beyond vehicle ``m``'s ``rank[m]`` constraint rows and
+    ``2 - rank[m]`` pseudovelocities are zero. ``E`` (``= A^T`` for a unit row)
+    is not computed.
+
+    Attributes
+    ----------
+    rank : ndarray, shape (M,), int
+        ``K'`` of each vehicle, 0 or 1.
+    A : ndarray, shape (M, 1, 2)
+        ``[beta1, -beta2]`` (Eq. 31; zero when ``rank = 0``).
+    B : ndarray, shape (M, 2, 2)
+        Row 0 is ``F^T / rho`` (Eq. 44), row 1 zero; the identity when ``rank = 0``.
+    F : ndarray, shape (M, 2, 2)
+        Column 0 is the cofactor column ``[beta2, beta1]`` (Eq. 34), column 1 zero;
+        the identity when ``rank = 0``.
+    F_dot, B_dot : ndarray, shape (M, 2, 2)
+        Their time derivatives along the steering rate, zero where ``F``, ``B``
+        are zero.
+    """
+
+    rank: NDArray[np.int64]
+    A: FloatArray
+    B: FloatArray
+    F: FloatArray
+    F_dot: FloatArray
+    B_dot: FloatArray
+
+
+def _as_angle_rows(name: str, value: ArrayLike, n: int) -> FloatArray:
+    arr = _real_array(name, value)
+    if arr.ndim != 2 or arr.shape[0] < 1 or arr.shape[1] != n:
+        raise ValueError(f"{name} must have shape (M, {n}) with M >= 1, got shape {arr.shape}")
+    _check_finite(name, arr)
+    return arr
+
+
+def two_wheel_decompositions(
+    positions: ArrayLike,
+    steering: ArrayLike,
+    steering_rate: ArrayLike,
+    *,
+    h: float = 1e-6,
+    tol: float = DEFAULT_TOL,
+) -> TwoWheelDecompositions:
+    """``A``, ``B``, ``F`` and their rates for M two-wheel vehicles in one vectorised call.
+
+    The closed forms of Section 3 for ``N = 2``: with ``u`` the unit vector from
+    wheel 1 to wheel 2 and ``a_i = d_i.u`` (``sin theta_i`` for HERMIES-III), the
+    pair row ``[a_1, -a_2]`` (Eq. 15) normalised is ``A = [beta1, -beta2]``
+    (Eq. 31); it is empty (``rank = 0``) when its norm is below ``tol``. The
+    cofactors are ``D = (beta2, beta1)``, so ``F = D^T``, ``rho = |D|^2 = 1`` and
+    ``B = F^T / rho`` (Eqs. 24-26, 34). ``F_dot`` and ``B_dot`` are
+    :func:`decomposition_rate`'s central difference over ``h`` (with its sign
+    matching of the shifted rows and its one-sided and zero fallbacks), on the
+    closed forms; vehicle ``m`` agrees with
+    ``decomposition_rate(positions, steering[m], steering_rate[m], h=h, tol=tol)``
+    to round-off (and the difference with the analytic derivative of ``beta``
+    is ``O((h theta_dot)^2)`` plus a round-off of about ``1e-16 / h``).
+
+    Parameters
+    ----------
+    positions : array_like, shape (2, 2)
+        The two wheel positions (m), as in :func:`pair_constraint_rows`.
+    steering, steering_rate : array_like, shape (M, 2)
+        Steering angles (rad) and their rates (rad/s) of each vehicle, finite.
+    h : float, optional
+        Time step of the difference (s); must be > 0.
+    tol : float, optional
+        As in :func:`constraint_matrix`.
+
+    Returns
+    -------
+    TwoWheelDecompositions
+
+    Raises
+    ------
+    ValueError
+        On a layout with other than two wheels, wrong shapes, NaN/inf or bad ``h``, ``tol``.
+    """
+    pos = _as_positions(positions)
+    if pos.shape[0] != 2:
+        raise ValueError(f"positions must hold two wheels, got {pos.shape[0]}")
+    theta = _as_angle_rows("steering", steering, 2)
+    rate = _as_angle_rows("steering_rate", steering_rate, 2)
+    if rate.shape != theta.shape:
+        raise ValueError(f"steering_rate must have the shape of steering {theta.shape}, got {rate.shape}")
+    h = _check_scalar("h", h, 0.0, np.inf)
+    tol = _check_scalar("tol", tol, 0.0, float(np.sqrt(2.0)))
+    u = pos[[1]] - pos[[0]]
+    u /= np.linalg.norm(u, axis=1, keepdims=True)  # as _raw_rows: unit, wheel 1 -> wheel 2
+    ux, uy = u[0]
+
+    def unit_row(th: FloatArray) -> tuple[FloatArray, NDArray[np.bool_]]:
+        """(M, 2) normalised pair rows at ``th`` and whether each is non-empty (Eqs. 15, 31)."""
+        raw = np.stack(
+            (np.cos(th[:, 0]) * ux + np.sin(th[:, 0]) * uy, -(np.cos(th[:, 1]) * ux + np.sin(th[:, 1]) * uy)),
+            axis=1,
+        )
+        norm = np.linalg.norm(raw, axis=1)
+        ok = norm >= tol
+        return raw / np.where(ok, norm, 1.0)[:, None], ok
+
+    def cofactor_f_b(a: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """(F, B) rows of the cofactor choice: D = (-a_2, a_1), F = D, B = D / rho (Eqs. 24-26).
+
+        Computed with :func:`_cofactors`' own operations (1 x 1 determinants, a dot
+        product), so that each vehicle's values are :func:`decompose`'s to the bit."""
+        minors = np.stack((a[:, 1:], a[:, :1]), axis=1)[..., None]  # (M, 2, 1, 1): A without column i
+        d = np.array([-1.0, 1.0]) * np.linalg.det(minors)
+        rho = (d[:, None, :] @ d[:, :, None])[:, 0, 0]
+        return d, d / rho[:, None]
+
+    a, ok = unit_row(theta)
+    f, b = cofactor_f_b(np.where(ok[:, None], a, 1.0))
+    moving = ok & np.any(rate != 0.0, axis=1)
+    sides = []
+    for shifted in (theta + h * rate, theta - h * rate):
+        a_s, ok_s = unit_row(shifted)
+        # the base row's sign (a normalised row flips when both its entries pass through zero)
+        a_s = a_s * np.where(np.einsum("ij,ij->i", a_s, a) < 0.0, -1.0, 1.0)[:, None]
+        f_s, b_s = cofactor_f_b(np.where(ok_s[:, None], a_s, 1.0))
+        sides.append((f_s, b_s, ok_s & moving))
+    (f_hi, b_hi, ok_hi), (f_lo, b_lo, ok_lo) = sides
+    step = np.where(ok_hi & ok_lo, 2.0 * h, np.where(ok_hi | ok_lo, h, 1.0))[:, None]
+    f_dot = (np.where(ok_hi[:, None], f_hi, f) - np.where(ok_lo[:, None], f_lo, f)) / step
+    b_dot = (np.where(ok_hi[:, None], b_hi, b) - np.where(ok_lo[:, None], b_lo, b)) / step
+
+    m = theta.shape[0]
+    free = np.broadcast_to(np.eye(2), (m, 2, 2))
+    col = ok[:, None, None]
+    F = np.where(col, np.stack((f, np.zeros_like(f)), axis=2), free)
+    B = np.where(col, np.stack((b, np.zeros_like(b)), axis=1), free)
+    zero = np.zeros((m, 2))
+    F_dot = np.where(col, np.stack((f_dot, zero), axis=2), 0.0)
+    B_dot = np.where(col, np.stack((b_dot, zero), axis=1), 0.0)
+    return TwoWheelDecompositions(
+        rank=ok.astype(np.int64),
+        A=np.where(ok[:, None], a, 0.0)[:, None, :],
+        B=B,
+        F=F,
+        F_dot=F_dot,
+        B_dot=B_dot,
     )

@@ -51,10 +51,11 @@ from controllers.constraints import (
     decompose,
     decomposition_rate,
     pair_constraint_rows,
+    two_wheel_decompositions,
 )
 from controllers.motor_driver import TORQUE_FULL_SCALE, IntegerMotorDriver, MotorDriver
 from hermies_env import ACTION_MODES
-from hermies_env.observation import Observation, ObservationLayout
+from hermies_env.observation import PER_WHEEL_BLOCKS, Observation, ObservationLayout
 from hermies_env.vehicle import VehicleSpec
 
 __all__ = [
@@ -66,6 +67,22 @@ __all__ = [
 ]
 
 _EMPTY = np.zeros(0)
+
+
+def _split_batch(layout: ObservationLayout, batch: np.ndarray) -> Observation:
+    """A validated float64 batch ``(n_envs, layout.size)`` as one :class:`Observation` of
+    ``(n_envs, N)`` blocks (``phase``: ``(n_envs,)``; views into ``batch``)."""
+    s = layout.slices
+    truth = {}
+    if layout.ground_truth:
+        truth = {"true_pose": batch[:, s["true_pose"]], "true_ground_speed": batch[:, s["true_ground_speed"]]}
+    blocks = {name: batch[:, s[name]] for name in PER_WHEEL_BLOCKS}
+    return Observation(**blocks, phase=batch[:, s["phase"].start], **truth)
+
+
+def _env(obs: Observation, k: int) -> Observation:
+    """Env ``k`` of a batch from :func:`_split_batch`, as ``ObservationLayout.split`` gives it."""
+    return Observation(*(None if x is None else x[k] for x in obs))._replace(phase=float(obs.phase[k]))
 
 
 class Signals(NamedTuple):
@@ -250,7 +267,8 @@ class WheelPolicy:
 
     @classmethod
     def from_env(cls, env: Any, **kwargs: Any):
-        """A controller for ``env``: its nominal ``base_vehicle`` and control period ``dt``.
+        """A controller for ``env``: its nominal ``base_vehicle`` and the period of its steps,
+        ``step_dt`` (the control period, or the Wheel Driver's with ``wheel_driver_hz``).
 
         ``env`` is a (wrapped) :class:`~hermies_env.env.HermiesEnv` or a Gymnasium
         vector env of them (``SyncVectorEnv``, ``gym.make_vec``): then predict on
@@ -261,11 +279,11 @@ class WheelPolicy:
         """
         base = env.unwrapped
         if hasattr(base, "base_vehicle"):
-            vehicle, dt, mode = base.base_vehicle, base.dt, getattr(base, "action_mode", "torque")
+            vehicle, dt, mode = base.base_vehicle, base.step_dt, base.action_mode
         elif hasattr(env, "get_attr"):  # a vector env: the sub-envs share one nominal vehicle
-            vehicles, dts = env.get_attr("base_vehicle"), env.get_attr("dt")
+            vehicles, dts = env.get_attr("base_vehicle"), env.get_attr("step_dt")
             if any(v != vehicles[0] for v in vehicles) or any(d != dts[0] for d in dts):
-                raise ValueError("the sub-envs of env must share one base_vehicle and dt")
+                raise ValueError("the sub-envs of env must share one base_vehicle and step_dt")
             vehicle, dt, mode = vehicles[0], dts[0], env.get_attr("action_mode")[0]
         else:
             raise ValueError(f"env must be a HermiesEnv or a vector env of them, got {env!r}")
@@ -314,7 +332,10 @@ class WheelPolicy:
                 f"observation must have {sizes[0]} values ({sizes[1]} with ground truth) for "
                 f"{self.n_wheels} wheels, got {batch.shape[1]}"
             )
-        parts = [layout.split(row) for row in batch]  # raises ValueError on NaN/inf
+        batch = np.array(batch, dtype=np.float64)  # a copy: nothing the caller owns is kept
+        finite = np.isfinite(batch).all(axis=1)
+        if not finite.all():
+            layout.split(batch[np.flatnonzero(~finite)[0]])  # raises the ValueError naming the indices
         starts = np.zeros(n_envs, dtype=bool)
         if episode_start is not None:
             es = np.asarray(episode_start, dtype=bool).reshape(-1)
@@ -323,21 +344,32 @@ class WheelPolicy:
                     f"episode_start must hold {n_envs} values, got shape {np.shape(episode_start)}"
                 )
             starts = es
-        if len(self._states) != n_envs:
-            self._states = [self._new_state() for _ in range(n_envs)]
-        actions = np.empty((n_envs, *self.action_space.shape), dtype=np.float32)
-        sigs = []
-        for k in range(n_envs):
-            if starts[k]:
-                self._states[k] = self._new_state()
-            actions[k], sig = self._step(self._states[k], parts[k])
-            sigs.append(sig)
+        actions, sigs = self._act(_split_batch(layout, batch), starts)
         self.signals = sigs[0] if single else tuple(sigs)
         if self.record:
             self.history.append(self.signals)
         return (actions[0] if single else actions), None
 
     # ---------------------------------------------------------------- hooks
+    def _act(self, obs: Observation, starts: np.ndarray) -> tuple[np.ndarray, list[Signals]]:
+        """Actions ``(n_envs, action_dim)`` and Signals of one step of a batch, env by env.
+
+        ``obs`` holds the batch's blocks (``(n_envs, N)``, see :func:`_split_batch`);
+        ``starts`` (bool, ``(n_envs,)``) marks the envs whose integrators restart.
+        Subclasses that compute the whole batch at once override this.
+        """
+        n_envs = starts.size
+        if not isinstance(self._states, list) or len(self._states) != n_envs:
+            self._states = [self._new_state() for _ in range(n_envs)]
+        actions = np.empty((n_envs, *self.action_space.shape), dtype=np.float32)
+        sigs = []
+        for k in range(n_envs):
+            if starts[k]:
+                self._states[k] = self._new_state()
+            actions[k], sig = self._step(self._states[k], _env(obs, k))
+            sigs.append(sig)
+        return actions, sigs
+
     def _new_state(self) -> Any:
         raise NotImplementedError
 
@@ -357,7 +389,10 @@ class WheelPolicy:
         a margin of 1e-5 of it plus 1e-6 m/s^2 keeps the float32 action from cutting it short)."""
         if self.action_mode == "torque":
             return np.clip(torque / self.torque_limit, -1.0, 1.0).astype(np.float32)
-        return self.motor_driver.setpoint_action(v_sp, np.abs(a_sp) * (1.0 + 1e-5) + 1e-6)
+        rate = np.abs(a_sp) * (1.0 + 1e-5) + 1e-6
+        if v_sp.ndim == 1:
+            return self.motor_driver.setpoint_action(v_sp, rate)
+        return np.stack([self.motor_driver.setpoint_action(v, r) for v, r in zip(v_sp, rate, strict=True)])
 
     @staticmethod
     def _integer_torque(
@@ -444,6 +479,50 @@ class _Geometry:
     pairs: tuple[tuple[int, int], ...]  # the selected pairs
 
 
+@dataclass(frozen=True)
+class _BatchGeometry:
+    """:class:`_Geometry` of every env of a batch, over a leading axis of E envs.
+
+    Padded to the largest counts: ``K' <= N - 1`` selected rows and ``M = N - K' <= N``
+    pseudovelocities; the rows of ``A``, ``B``, ``B_dot`` and the columns of ``F``,
+    ``F_dot`` beyond an env's ``K'`` or ``M`` are zero, so every product of the
+    control law gives zeros there.
+    """
+
+    A: np.ndarray  # (E, N - 1, N)
+    B: np.ndarray  # (E, N, N)
+    F: np.ndarray  # (E, N, N)
+    F_dot: np.ndarray  # (E, N, N)
+    B_dot: np.ndarray  # (E, N, N)
+    rows: np.ndarray  # (E, P, N) unit rows of every pair, zero where empty
+    nonempty: np.ndarray  # (E, P) bool
+    selected: np.ndarray  # (E, N - 1) indices into the pairs, 0 beyond K'
+    active: np.ndarray  # (E, N - 1) bool: the row is one of the env's K'
+    rank: np.ndarray  # (E,) K'
+    pairs: tuple[tuple[tuple[int, int], ...], ...]  # each env's selected pairs
+
+
+def _padded(geo: _Geometry, n: int) -> tuple:
+    """One env's :class:`_Geometry` as the fields of a :class:`_BatchGeometry` row (all but pairs)."""
+    k, m = geo.A.shape[0], geo.B.shape[0]
+    a, b, b_dot = np.zeros((n - 1, n)), np.zeros((n, n)), np.zeros((n, n))
+    f, f_dot = np.zeros((n, n)), np.zeros((n, n))
+    a[:k], b[:m], b_dot[:m], f[:, :m], f_dot[:, :m] = geo.A, geo.B, geo.B_dot, geo.F, geo.F_dot
+    selected = np.zeros(n - 1, dtype=np.int64)
+    selected[:k] = geo.selected
+    return a, b, f, f_dot, b_dot, geo.rows, geo.nonempty, selected, np.arange(n - 1) < k, k
+
+
+def _mv(mat: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``mat @ x`` for every env: ``(E, a, b) @ (E, b) -> (E, a)`` (each env's product as numpy's ``@``)."""
+    return (mat @ x[:, :, None])[:, :, 0]
+
+
+def _vm(x: np.ndarray, mat: np.ndarray) -> np.ndarray:
+    """``x @ mat`` for every env: ``(E, a) @ (E, a, b) -> (E, b)``."""
+    return (x[:, None, :] @ mat)[:, 0, :]
+
+
 @dataclass
 class _ForceState:
     n_pairs: int
@@ -455,6 +534,54 @@ class _ForceState:
     d_sp: np.ndarray = field(default_factory=lambda: _EMPTY)  # (N,) m
     saturated: np.ndarray = field(default_factory=lambda: _EMPTY)  # (N,) previous step
     driver: IntegerMotorDriver | None = None
+
+
+@dataclass
+class _ForceBatch:
+    """The integrators of every env of a batch, one row each (padded as :class:`_BatchGeometry`).
+
+    State arrays are replaced, never written in place, so that the Signals of past
+    steps keep their values.
+    """
+
+    k: np.ndarray  # (E,) steps since the episode start
+    e_pairs: np.ndarray  # (E, P) m
+    eps: np.ndarray  # (E, N), zero beyond the env's M
+    F_prev: np.ndarray  # (E, N, N) of the previous step; zero before the first (nothing to carry)
+    n_free: np.ndarray  # (E,) M of the previous step, 0 before the first
+    v_sp: np.ndarray  # (E, N) m/s
+    d_sp: np.ndarray  # (E, N) m
+    saturated: np.ndarray  # (E, N) previous step
+    geometry: _BatchGeometry | None = None  # the last step's, reused while the steering stays
+    steering: tuple[np.ndarray, np.ndarray] | None = None  # the (angles, rates) it was built from
+    slots: list[tuple[bytes, tuple]] | None = None  # N > 2: each env's padded geometry and its key
+
+    @classmethod
+    def at_rest(cls, n_envs: int, n_wheels: int, n_pairs: int) -> _ForceBatch:
+        n = n_wheels
+        return cls(
+            k=np.zeros(n_envs, dtype=np.int64), e_pairs=np.zeros((n_envs, n_pairs)), eps=np.zeros((n_envs, n)),
+            F_prev=np.zeros((n_envs, n, n)), n_free=np.zeros(n_envs, dtype=np.int64), v_sp=np.zeros((n_envs, n)),
+            d_sp=np.zeros((n_envs, n)), saturated=np.zeros((n_envs, n), dtype=np.int64),
+        )  # fmt: skip
+
+    def restart(self, envs: np.ndarray) -> None:
+        """Put the envs where ``envs`` (bool, (E,)) is True back at rest."""
+        for name in ("k", "e_pairs", "eps", "F_prev", "n_free", "v_sp", "d_sp", "saturated"):
+            x = getattr(self, name)
+            setattr(self, name, np.where(envs.reshape(-1, *([1] * (x.ndim - 1))), 0, x).astype(x.dtype))
+
+    def __len__(self) -> int:
+        return self.k.size
+
+    def __getitem__(self, env: int) -> _ForceState:
+        """Env ``env``'s integrators in the per-env form (a copy)."""
+        m = int(self.n_free[env])
+        return _ForceState(
+            n_pairs=self.e_pairs.shape[1], k=int(self.k[env]), e_pairs=self.e_pairs[env].copy(),
+            eps=self.eps[env, :m].copy() if m else _EMPTY, F_prev=self.F_prev[env, :, :m].copy() if m else None,
+            v_sp=self.v_sp[env].copy(), d_sp=self.d_sp[env].copy(), saturated=self.saturated[env].copy(),
+        )  # fmt: skip
 
 
 class ForcePositionController(WheelPolicy):
@@ -581,6 +708,9 @@ class ForcePositionController(WheelPolicy):
         self._pair_index = {p: k for k, p in enumerate(self.all_pairs)}
         self._cache_key: bytes | None = None
         self._cache: _Geometry | None = None
+        #: compute a batch at once (:meth:`_step_batch`); False: env by env (:meth:`_step`), which
+        #: the integer Motor Driver always does. Changing it restarts every env's integrators.
+        self._vectorised = not self.integer
 
     def _new_state(self) -> _ForceState:
         n, p = self.n_wheels, len(self.all_pairs)
@@ -704,3 +834,133 @@ class ForcePositionController(WheelPolicy):
             d_sp=d_sp_sig, saturated=sat, pairs=geo.pairs, stopping=stopping, e_pairs=st.e_pairs.copy(),
         )  # fmt: skip
         return action, sig
+
+    # ----------------------------------------------------- the whole batch
+    def _act(self, obs: Observation, starts: np.ndarray) -> tuple[np.ndarray, list[Signals]]:
+        if not self._vectorised:
+            return super()._act(obs, starts)
+        st = self._states
+        if not isinstance(st, _ForceBatch) or len(st) != starts.size:
+            st = self._states = _ForceBatch.at_rest(starts.size, self.n_wheels, len(self.all_pairs))
+        elif starts.any():
+            st.restart(starts)
+        return self._step_batch(st, obs)
+
+    def _batch_geometry(
+        self, st: _ForceBatch, steering: np.ndarray, steering_rate: np.ndarray
+    ) -> _BatchGeometry:
+        """:meth:`geometry` of every env: closed forms for two wheels, env by env for more.
+
+        Two wheels: :func:`~controllers.constraints.two_wheel_decompositions`, one
+        vectorised call (the same numbers as :meth:`geometry`, bit for bit). More
+        wheels: the pivoted-QR row selection is not vectorised; each env's
+        :meth:`geometry` is padded and kept until its steering changes. Either way
+        the batch is reused while no env's steering changes.
+        """
+        if st.steering is not None and all(map(np.array_equal, st.steering, (steering, steering_rate))):
+            return st.geometry
+        n, e = self.n_wheels, steering.shape[0]
+        if n == 2:
+            d = two_wheel_decompositions(self.positions, steering, steering_rate)
+            constrained = d.rank == 1
+            geo = _BatchGeometry(
+                A=d.A, B=d.B, F=d.F, F_dot=d.F_dot, B_dot=d.B_dot, rows=d.A, nonempty=constrained[:, None],
+                selected=np.zeros((e, 1), dtype=np.int64), active=constrained[:, None], rank=d.rank,
+                pairs=tuple(self.all_pairs if c else () for c in constrained.tolist()),
+            )  # fmt: skip
+        else:
+            if st.slots is None or len(st.slots) != e:
+                st.slots = [(b"", ())] * e
+            for m in range(e):
+                key = steering[m].tobytes() + steering_rate[m].tobytes()
+                if st.slots[m][0] != key:
+                    g = self.geometry(steering[m], steering_rate[m])
+                    st.slots[m] = (key, (*_padded(g, n), g.pairs))
+            cols = list(zip(*(slot for _, slot in st.slots), strict=True))
+            geo = _BatchGeometry(*(np.stack(c) for c in cols[:-1]), pairs=tuple(cols[-1]))
+        st.geometry, st.steering = geo, (steering.copy(), steering_rate.copy())
+        return geo
+
+    def _step_batch(self, st: _ForceBatch, o: Observation) -> tuple[np.ndarray, list[Signals]]:
+        """:meth:`_step` for every env of the batch at once (``o``: ``(E, N)`` blocks).
+
+        The same law and the same arithmetic, over padded arrays (see
+        :class:`_BatchGeometry`); each env's actions and Signals are :meth:`_step`'s.
+        """
+        g = self.gains
+        dt, n = self.dt, self.n_wheels
+        t = (st.k * dt).tolist()
+        st.k = st.k + 1
+        theta = o.plan_steering if self.steering == "target" else o.steering_measured
+        geo = self._batch_geometry(st, theta, o.plan_steering_rate)
+        A, B, F, sel, active = geo.A, geo.B, geo.F, geo.selected, geo.active
+        s = st.saturated if self.anti_windup else np.zeros_like(st.saturated)  # last step's
+
+        q_dot_goal = o.plan_velocity
+        v_goal = _mv(B, q_dot_goal)  # Eq. 52
+        stopping = np.max(np.abs(_mv(F, v_goal)), axis=1) < g.stop_speed
+
+        # constraint errors of every pair (Eqs. 48, 53)
+        q_dot = o.encoder_velocity
+        e_prev = np.where(geo.nonempty, st.e_pairs, 0.0)
+        e_dot_pairs = _mv(geo.rows, q_dot)
+        e_dot_pairs = np.where(stopping[:, None], e_dot_pairs - g.alpha * e_prev, e_dot_pairs)
+        de = e_dot_pairs * dt
+        push = active & (_vm(s, -g.k2 * A.transpose(0, 2, 1)) * np.take_along_axis(de, sel, axis=1) > 0.0)
+        if push.any():
+            env, row = np.nonzero(push)
+            de[env, sel[env, row]] = 0.0
+        e_pairs = e_prev + de
+        e_dot_pairs = de / dt
+        e = np.where(active, np.take_along_axis(e_pairs, sel, axis=1), 0.0)
+        e_dot = np.where(active, np.take_along_axis(e_dot_pairs, sel, axis=1), 0.0)
+
+        # pseudovelocity and its cumulative error (Eqs. 20, 50), carried through basis changes
+        v = _mv(B, q_dot)
+        deps = (v_goal - v) * dt
+        deps = np.where(_vm(s, g.keps * F) * deps > 0.0, 0.0, deps)
+        eps = _mv(B, _mv(st.F_prev, st.eps)) + deps
+
+        # forces, motion, decoupling (Eqs. 49, 51, 43)
+        u1 = -(g.k1 * e_dot + g.k2 * e)
+        v_goal_dot = _mv(B, o.plan_acceleration) + _mv(geo.B_dot, q_dot_goal)  # d(B q_dot_G)/dt
+        u2 = v_goal_dot + g.kv * (v_goal - v) + g.keps * eps
+        tau_fdot = _mv(geo.F_dot, v)
+        tau = _mv(A.transpose(0, 2, 1), u1) + _mv(F, u2) + tau_fdot
+
+        # the Motor Driver's setpoints, integrated from rest (anti-windup: hold while pushing)
+        v_sp_prev = st.v_sp
+        v_sp = np.where(s * tau > 0.0, v_sp_prev, v_sp_prev + tau * dt)
+        d_sp = st.d_sp + 0.5 * (v_sp_prev + v_sp) * dt
+        d_sp = np.where(s * (v_sp - q_dot) > 0.0, st.d_sp + q_dot * dt, d_sp)
+        cmd, torque, sat = self._float_torque(v_sp, d_sp, tau, o)
+        actions = self._action(torque, v_sp, (v_sp - v_sp_prev) / dt)
+        st.e_pairs, st.eps, st.F_prev, st.n_free = e_pairs, eps, F, n - geo.rank
+        st.v_sp, st.d_sp, st.saturated = v_sp, d_sp, sat
+
+        # each env's Signals, on copies of the state (its arrays are the next step's inputs)
+        e_pairs, eps, v_sp, d_sp, sat = e_pairs.copy(), eps.copy(), v_sp.copy(), d_sp.copy(), sat.copy()
+        sigs = [
+            Signals(
+                t=t[m],
+                u1=u1[m, :k],
+                u2=u2[m, : n - k],
+                e=e[m, :k],
+                e_dot=e_dot[m, :k],
+                eps=eps[m, : n - k],
+                v=v[m, : n - k],
+                v_goal=v_goal[m, : n - k],
+                tau=tau[m],
+                tau_fdot=tau_fdot[m],
+                torque=torque[m],
+                torque_command=cmd[m],
+                v_sp=v_sp[m],
+                d_sp=d_sp[m],
+                saturated=sat[m],
+                pairs=geo.pairs[m],
+                stopping=stop,
+                e_pairs=e_pairs[m],
+            )
+            for m, (k, stop) in enumerate(zip(geo.rank.tolist(), stopping.tolist(), strict=True))
+        ]
+        return actions, sigs

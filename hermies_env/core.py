@@ -39,7 +39,8 @@ RATIO_DISTANCE_FLOOR = 0.1
 #: Per vehicle: its episode so far.
 EPISODE = np.dtype(
     [
-        ("k", np.int64),  # control steps since the reset
+        ("k", np.int64),  # Motor Driver ticks (plan samples) since the reset
+        ("steps", np.int64),  # env steps since the reset (k / hold)
         ("n_steps", np.int64),  # the plan's length T
         ("goal_ratio", np.float64),  # the plan's rotation-ratio goal (NaN: undefined)
         ("rotation", np.bool_),  # progress measured as rotation (else as distance)
@@ -56,7 +57,8 @@ WHEEL_READINGS = np.dtype(
     [
         ("action", np.float64),  # the commanded torque as a fraction of the limit, in [-1, 1]
         ("encoder", np.float64),  # encoder distance, m
-        ("encoder_velocity", np.float64),  # from the last two encoder readings, m/s
+        ("encoder_velocity", np.float64),  # from the last two encoder readings, m/s (the Motor Driver's)
+        ("encoder_at_step", np.float64),  # encoder distance at the start of the env step, m
         # the Motor Driver's state (action_mode="motor_driver")
         ("v_set", np.float64),  # setpoint velocity, m/s
         ("d_set", np.float64),  # setpoint distance, m
@@ -178,22 +180,34 @@ def read_encoders(wheel_state, wheel, out):
 
 # --------------------------------------------------------------------- observation
 @njit(cache=True)
-def observe(readings, wheel_state, steering_step, plan, k, n_steps, pose, ground_truth, out):
-    """The observation of one vehicle at step ``k`` (layout of :mod:`hermies_env.observation`).
+def observe(readings, wheel_state, steering_step, plan, k, n_steps, hold, dt, pose, ground_truth, out):
+    """The observation of one vehicle at tick ``k`` (layout of :mod:`hermies_env.observation`),
+    for env steps of ``hold`` Motor Driver ticks of ``dt`` seconds.
 
-    ``readings`` (N,) :data:`WHEEL_READINGS`, ``plan`` (R, N) :data:`PLAN_SAMPLE`.
+    ``readings`` (N,) :data:`WHEEL_READINGS`, ``plan`` (R, N) :data:`PLAN_SAMPLE`. The encoder
+    velocity is the click difference over the last env step; the plan's targets are those
+    for the end of the next step, its rates the mean rates over it (for ``hold = 1``: the
+    plan's own rates over the next tick).
     """
     n = readings.shape[0]
-    nxt = min(k + 1, n_steps)
+    nxt = min(k + hold, n_steps)
     for i in range(n):
         out[i] = readings[i].encoder
-        out[n + i] = readings[i].encoder_velocity
+        out[n + i] = (
+            readings[i].encoder_velocity
+            if hold == 1
+            else (readings[i].encoder - readings[i].encoder_at_step) / (hold * dt)
+        )
         out[2 * n + i] = quantize(wheel_state[i].servo, steering_step)
         out[3 * n + i] = plan[nxt, i].velocity
         out[4 * n + i] = plan[nxt, i].distance
         out[5 * n + i] = plan[nxt, i].steering
-        out[6 * n + i] = plan[k, i].acceleration
-        out[7 * n + i] = plan[k, i].steering_rate
+        if hold == 1:
+            out[6 * n + i] = plan[k, i].acceleration
+            out[7 * n + i] = plan[k, i].steering_rate
+        else:
+            out[6 * n + i] = (plan[nxt, i].velocity - plan[k, i].velocity) / (hold * dt)
+            out[7 * n + i] = (plan[nxt, i].steering - plan[k, i].steering) / (hold * dt)
     out[8 * n] = k / n_steps
     if ground_truth:
         base = 8 * n + 1
@@ -335,11 +349,10 @@ def command(mode, action, active, wheel, episode, plan, readings, torque, target
 
 
 @njit(cache=True)
-def finish_step(
-    wheel_state, wheel, veh, body, ep, readings, torque, plan, history, dt, ground_truth, obs, info
-):
-    """After the physics of a control step: one vehicle's readings, episode state, reward terms,
-    metric, observation and info row (``torque``: its commanded torques)."""
+def finish_tick(wheel_state, wheel, body, ep, readings, torque, plan, history, dt, info, first):
+    """After the physics of one Motor Driver tick: one vehicle's encoder readings, episode sums,
+    pose history and reward terms (summed into its info row over the env step; ``first``: the
+    step's first tick) and its contact summary (``torque``: its commanded torques)."""
     n = readings.shape[0]
     ep.k += 1
     k = ep.k
@@ -367,11 +380,25 @@ def finish_step(
         history[k, j] = pose[j]
         info[I_POSE + j] = pose[j]
     r0, r1, r2, r3 = reward_terms(readings, slip, plan[k], ep.weights)
-    info[I_TERMS] = r0
-    info[I_TERMS + 1] = r1
-    info[I_TERMS + 2] = r2
-    info[I_TERMS + 3] = r3
-    info[I_REWARD] = r0 + r1 + r2 + r3
+    if first:
+        info[I_TERMS] = r0
+        info[I_TERMS + 1] = r1
+        info[I_TERMS + 2] = r2
+        info[I_TERMS + 3] = r3
+    else:
+        info[I_TERMS] += r0
+        info[I_TERMS + 1] += r1
+        info[I_TERMS + 2] += r2
+        info[I_TERMS + 3] += r3
+
+
+@njit(cache=True)
+def finish_step(wheel_state, veh, body, ep, readings, plan, hold, dt, ground_truth, obs, info):
+    """At the end of an env step: one vehicle's reward, metric, end flag and observation."""
+    n = readings.shape[0]
+    k = ep.k
+    ep.steps += 1
+    info[I_REWARD] = info[I_TERMS] + info[I_TERMS + 1] + info[I_TERMS + 2] + info[I_TERMS + 3]
     info[I_TIME] = k * dt
     info[I_RATIO], info[I_RATIO_ERROR] = rotation_ratio(
         readings[0].encoder, readings[1].encoder, ep.min_metres_per_click, ep.goal_ratio
@@ -379,69 +406,67 @@ def finish_step(
     if n > 2:
         wheel_ratio_errors(readings, plan[k], ep.min_metres_per_click, info[I_WHEELS + W_RATIO_ERROR * n :])
     info[I_TERMINATED] = 1.0 if k >= ep.n_steps else 0.0
-    observe(readings, wheel_state, veh.steering_step, plan, k, ep.n_steps, pose, ground_truth, obs)
+    observe(
+        readings, wheel_state, veh.steering_step, plan, k, ep.n_steps, hold, dt, body.pose, ground_truth, obs
+    )
+    for i in range(n):
+        readings[i].encoder_at_step = readings[i].encoder
 
 
 @njit(cache=True)
-def finish_steps(
-    active,
-    wheel_state,
-    wheel,
-    veh,
-    body,
-    episode,
-    readings,
-    torque,
-    plan,
-    history,
-    dt,
-    ground_truth,
-    obs,
-    info,
-):
+def finish_ticks(active, wheel_state, wheel, body, episode, readings, torque, plan, history, dt, info, first):
+    """:func:`finish_tick` of every active vehicle."""
+    for m in range(active.shape[0]):
+        if active[m]:
+            finish_tick(
+                wheel_state[m], wheel[m], body[m], episode[m], readings[m], torque[m], plan[m], history[m],
+                dt, info[m], first,
+            )  # fmt: skip
+
+
+@njit(cache=True)
+def finish_steps(active, wheel_state, veh, body, episode, readings, plan, hold, dt, ground_truth, obs, info):
     """:func:`finish_step` of every active vehicle."""
     for m in range(active.shape[0]):
         if active[m]:
             finish_step(
-                wheel_state[m], wheel[m], veh[m], body[m], episode[m], readings[m], torque[m], plan[m],
-                history[m], dt, ground_truth, obs[m], info[m],
+                wheel_state[m], veh[m], body[m], episode[m], readings[m], plan[m], hold, dt, ground_truth,
+                obs[m], info[m],
             )  # fmt: skip
 
 
 @njit(cache=True)
 def control_step(
-    mode, action, active, handles, get_count, set_count, state, out, record,
+    mode, action, held, active, handles, get_count, set_count, state, out, record,
     wheel, caster, wheel_state, veh, scratch, body,
-    episode, readings, torque, target, plan, history, obs, info, dt, substeps, ground_truth,
+    episode, readings, torque, target, plan, history, obs, info, dt, substeps, hold, latency, ground_truth,
 ):  # fmt: skip
-    """One control step of every active vehicle, in one call: :func:`command`, ``substeps``
-    physics steps (:func:`~hermies_env._kernels.physics_period`), :func:`finish_steps`.
+    """One env step of every active vehicle, in one call: ``hold`` Motor Driver ticks, each
+    :func:`command`, ``substeps`` physics steps (:func:`~hermies_env._kernels.physics_period`)
+    and :func:`finish_tick`; then :func:`finish_step`.
 
-    ``mode`` and ``action``: see :func:`command` (finite values; clipped there).
-    The caller makes sure no active vehicle's plan has ended.
-    Returns False if the physics' buffers went wrong (see ``physics_period``).
+    ``mode`` and ``action``: see :func:`command` (finite values; clipped there). The first
+    ``latency`` ticks of the step still apply the previous step's action, ``held``, which
+    then becomes ``action`` (a command takes ``latency`` ticks to arrive). The caller makes
+    sure no active vehicle's plan ends within the step. Returns False if the physics'
+    buffers went wrong (see ``physics_period``).
     """
-    command(mode, action, active, wheel, episode, plan, readings, torque, target, dt)
-    ok = physics_period(
-        handles, get_count, set_count, state, out, record, active, torque, target,
-        wheel, caster, wheel_state, veh, scratch, body, dt / substeps, substeps,
-    )  # fmt: skip
-    finish_steps(
-        active,
-        wheel_state,
-        wheel,
-        veh,
-        body,
-        episode,
-        readings,
-        torque,
-        plan,
-        history,
-        dt,
-        ground_truth,
-        obs,
-        info,
-    )
+    ok = True
+    for t in range(hold):
+        command(
+            mode, held if t < latency else action, active, wheel, episode, plan, readings, torque, target, dt
+        )
+        ok &= physics_period(
+            handles, get_count, set_count, state, out, record, active, torque, target,
+            wheel, caster, wheel_state, veh, scratch, body, dt / substeps, substeps,
+        )  # fmt: skip
+        finish_ticks(
+            active, wheel_state, wheel, body, episode, readings, torque, plan, history, dt, info, t == 0
+        )
+    finish_steps(active, wheel_state, veh, body, episode, readings, plan, hold, dt, ground_truth, obs, info)
+    for m in range(active.shape[0]):
+        if active[m]:
+            held[m, :] = action[m, :]
     return ok
 
 

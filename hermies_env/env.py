@@ -162,6 +162,8 @@ class HermiesEnv(gym.Env):
     | ``observe_ground_truth`` | ``False`` | append pose and wheel ground speeds |
     | ``render_mode`` | ``None`` | ``"rgb_array"`` or ``"human"`` |
     | ``action_mode`` | ``"torque"`` | or ``"motor_driver"`` (see Action Space) |
+    | ``wheel_driver_hz`` | ``control_hz`` | the rate of ``step``: each action holds for ``control_hz / wheel_driver_hz`` Motor Driver ticks (the report's Wheel Driver: 20 Hz) |
+    | ``wheel_driver_latency`` | 0 | s, whole control periods up to one step: until then the previous action holds |
 
     ## Version History
 
@@ -184,6 +186,8 @@ class HermiesEnv(gym.Env):
         observe_ground_truth: bool = False,
         render_mode: str | None = None,
         action_mode: str = "torque",
+        wheel_driver_hz: float | None = None,
+        wheel_driver_latency: float = 0.0,
     ) -> None:
         self.base_vehicle = resolve_vehicle(vehicle)
         if action_mode not in ACTION_MODES:
@@ -202,6 +206,30 @@ class HermiesEnv(gym.Env):
         self.dt = 1.0 / self.control_hz
         self.substeps = int(round(ratio))
         self.physics_dt = self.dt / self.substeps
+        if wheel_driver_hz is None:
+            wheel_driver_hz = control_hz
+        check_rate("wheel_driver_hz", wheel_driver_hz)
+        hold = control_hz / wheel_driver_hz
+        if abs(hold - round(hold)) > 1e-9 or round(hold) < 1:
+            raise ValueError(
+                f"wheel_driver_hz must divide control_hz, got wheel_driver_hz={wheel_driver_hz} and "
+                f"control_hz={control_hz}"
+            )
+        self.wheel_driver_hz = float(wheel_driver_hz)
+        self.hold = int(round(hold))
+        self.step_dt = self.hold * self.dt
+        latency = _check_number("wheel_driver_latency", wheel_driver_latency)
+        self.latency_ticks = int(round(latency / self.dt))
+        if (
+            latency < 0
+            or self.latency_ticks > self.hold
+            or abs(self.latency_ticks * self.dt - latency) > 1e-9
+        ):
+            raise ValueError(
+                f"wheel_driver_latency must be a whole number of {self.dt} s control periods in [0, "
+                f"{self.step_dt}] s (one Wheel Driver period), got {wheel_driver_latency!r}"
+            )
+        self.wheel_driver_latency = float(latency)
         if task is None:
             task = tasks.rotation(self.base_vehicle, dt=self.dt)
         if isinstance(task, Plan):
@@ -235,7 +263,7 @@ class HermiesEnv(gym.Env):
         self.vehicle = self.base_vehicle
         self.plan: Plan = (
             task if isinstance(task, Plan) else task(self.vehicle, np.random.default_rng(0), self.dt)
-        )
+        ).padded(self.hold)
         self._renderer = None
         self._shared = False
         self._action = np.zeros((1, self.action_size))
@@ -253,6 +281,8 @@ class HermiesEnv(gym.Env):
             self.substeps,
             self.observe_ground_truth,
             action_mode=self.action_mode,
+            hold=self.hold,
+            latency=self.latency_ticks,
         )
 
     def attach(self, simulation: Simulation, slot: int) -> None:
@@ -290,7 +320,7 @@ class HermiesEnv(gym.Env):
 
     @property
     def k(self) -> int:
-        """Control steps since the reset."""
+        """Control periods (Motor Driver ticks, plan samples) since the reset: ``hold`` per step."""
         return int(self._sim.episode[self._slot]["k"])
 
     @property
@@ -317,7 +347,9 @@ class HermiesEnv(gym.Env):
         vehicle = self.vehicle
         if self.randomization is not None:
             vehicle = self.randomization.sample_vehicle(self.base_vehicle, rng)
-        plan = self.plan if isinstance(self.task, Plan) else self.task(vehicle, rng, self.dt)
+        plan = (
+            self.plan if isinstance(self.task, Plan) else self.task(vehicle, rng, self.dt).padded(self.hold)
+        )
         return vehicle, plan
 
     # -------------------------------------------------------------------- API

@@ -7,15 +7,18 @@ per drive wheel unless stated otherwise:
 block name                 unit        meaning
 ====  ===================  ==========  ======================================
 0     encoder_distance     m           cumulative rolled distance (encoder)
-1     encoder_velocity     m/s         from the last two encoder readings
+1     encoder_velocity     m/s         click difference over the last step
 2     steering_measured    rad         steering encoder reading (quantised)
-3     plan_velocity        m/s         velocity target for the end of this tick
-4     plan_distance        m           distance target for the end of this tick
-5     plan_steering        rad         steering target for the end of this tick
-6     plan_acceleration    m/s^2       planned acceleration over this tick
-7     plan_steering_rate   rad/s       planned steering rate over this tick
+3     plan_velocity        m/s         velocity target for the end of the next step
+4     plan_distance        m           distance target for the end of the next step
+5     plan_steering        rad         steering target for the end of the next step
+6     plan_acceleration    m/s^2       planned acceleration over the next step
+7     plan_steering_rate   rad/s       planned steering rate over the next step
 8     phase                1 value     elapsed fraction of the plan, 0 to 1
 ====  ===================  ==========  ======================================
+
+A step is one control period (0.01 s at 100 Hz), or ``control_hz /
+wheel_driver_hz`` of them with a slower Wheel Driver (``HermiesEnv(wheel_driver_hz=...)``).
 
 With ``observe_ground_truth=True`` two blocks follow, which the real robot could
 not measure: ``true_pose`` (x, y, yaw of the reference point; 3 values) and

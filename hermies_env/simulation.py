@@ -40,6 +40,10 @@ class Simulation:
         See :class:`~hermies_env.fleet.SpaceIO` (``None``: compiled when available).
     action_mode:
         ``"torque"`` or ``"motor_driver"`` (:func:`hermies_env.core.command`).
+    hold:
+        Motor Driver ticks per step (>= 1): each action holds for ``hold`` control periods.
+    latency:
+        Ticks (0 .. ``hold``) before an action takes effect; until then the previous one holds.
 
     Attributes
     ----------
@@ -77,6 +81,8 @@ class Simulation:
         ground_truth: bool = False,
         compiled_io: bool | None = None,
         action_mode: str = "torque",
+        hold: int = 1,
+        latency: int = 0,
     ) -> None:
         if isinstance(dt, bool) or not isinstance(dt, float | int) or not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be > 0 s, got {dt!r}")
@@ -87,6 +93,12 @@ class Simulation:
         self.num_vehicles, self.n_wheels = m, n
         self.dt = float(dt)
         self.substeps = int(substeps)
+        if isinstance(hold, bool) or not isinstance(hold, int | np.integer) or hold < 1:
+            raise ValueError(f"hold must be an integer >= 1, got {hold!r}")
+        if isinstance(latency, bool) or not isinstance(latency, int | np.integer) or not 0 <= latency <= hold:
+            raise ValueError(f"latency must be an integer in [0, hold={hold}], got {latency!r}")
+        self.hold = int(hold)
+        self.latency = int(latency)
         self.physics_dt = self.dt / self.substeps
         self.ground_truth = bool(ground_truth)
         if action_mode not in core.ACTION_MODES:
@@ -94,6 +106,7 @@ class Simulation:
         self.action_mode = action_mode
         self._mode = core.ACTION_MODES.index(action_mode)
         self.action_size = n if self._mode == core.TORQUE else 2 * n
+        self.held = np.zeros((m, self.action_size))
         self.layout = ObservationLayout(n, self.ground_truth)
         self.episode = np.zeros(m, core.EPISODE)
         self.episode["n_steps"] = 1
@@ -122,6 +135,10 @@ class Simulation:
         """
         if not isinstance(plan, Plan):
             raise ValueError(f"plan must be a Plan, got {type(plan).__name__}")
+        if plan.n_steps % self.hold:
+            raise ValueError(
+                f"plan has {plan.n_steps} steps, not a multiple of the hold {self.hold}: use plan.padded({self.hold})"
+            )
         if plan.n_wheels != self.n_wheels:
             raise ValueError(f"plan has {plan.n_wheels} wheels, the vehicles {self.n_wheels}")
         if abs(plan.dt - self.dt) > 1e-12:
@@ -142,13 +159,14 @@ class Simulation:
         ep["start_yaw"] = pose[2]
         ep["weights"] = weights
         self.readings[m] = 0
+        self.held[m] = 0.0
         self.info_rows[m] = math.nan
         self.info_rows[m, core.I_TERMINATED] = 0.0
         self.torque[m] = 0.0
         self.history[m, 0] = pose
         core.observe(
             self.readings[m], self.fleet.wheel_state[m], self.fleet.vehicle[m]["steering_step"], self.plan[m],
-            0, plan.n_steps, pose, self.ground_truth, self.obs[m],
+            0, plan.n_steps, self.hold, self.dt, pose, self.ground_truth, self.obs[m],
         )  # fmt: skip
 
     def _grow(self, rows: int) -> None:
@@ -181,25 +199,31 @@ class Simulation:
         io = f.io
         if io.compiled:
             ok = core.control_step(
-                self._mode, action, active, io.handles, io.get_count, io.set_count, io.state, io.out, f.record,
+                self._mode, action, self.held, active, io.handles, io.get_count, io.set_count, io.state, io.out, f.record,
                 f.wheel, f.caster, f.wheel_state, f.vehicle, f.scratch, f.body,
                 self.episode, self.readings, self.torque, self.target, self.plan, self.history, self.obs,
-                self.info_rows, self.dt, self.substeps, self.ground_truth,
+                self.info_rows, self.dt, self.substeps, self.hold, self.latency, self.ground_truth,
             )  # fmt: skip
             if not ok:
                 raise RuntimeError(
                     "a Pymunk batch buffer was reallocated: the space holds more bodies than expected"
                 )
             return
-        core.command(
-            self._mode, action, active, f.wheel, self.episode, self.plan, self.readings, self.torque, self.target,
-            self.dt,
-        )  # fmt: skip
-        f.run(self.torque, self.target, self.physics_dt, self.substeps, active)
+        for t in range(self.hold):
+            core.command(
+                self._mode, self.held if t < self.latency else action, active, f.wheel, self.episode, self.plan,
+                self.readings, self.torque, self.target, self.dt,
+            )  # fmt: skip
+            f.run(self.torque, self.target, self.physics_dt, self.substeps, active)
+            core.finish_ticks(
+                active, f.wheel_state, f.wheel, f.body, self.episode, self.readings, self.torque, self.plan,
+                self.history, self.dt, self.info_rows, t == 0,
+            )  # fmt: skip
         core.finish_steps(
-            active, f.wheel_state, f.wheel, f.vehicle, f.body, self.episode, self.readings, self.torque,
-            self.plan, self.history, self.dt, self.ground_truth, self.obs, self.info_rows,
+            active, f.wheel_state, f.vehicle, f.body, self.episode, self.readings, self.plan, self.hold, self.dt,
+            self.ground_truth, self.obs, self.info_rows,
         )  # fmt: skip
+        self.held[active] = action[active]
 
     # ---------------------------------------------------------------- reporting
     def reward(self, m: int) -> float:

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -123,6 +123,32 @@ class Plan:
     def planned_distance(self) -> float:
         steps = np.diff(self.pose[:, :2], axis=0)
         return float(np.hypot(steps[:, 0], steps[:, 1]).sum())
+
+    def padded(self, multiple: int) -> Plan:
+        """This plan held at its last sample until its length ``T`` is a multiple of ``multiple``
+        (itself if it already is). Every builder's plan ends at rest, so the extra samples
+        only lengthen the final settling."""
+        if isinstance(multiple, bool) or not isinstance(multiple, int) or multiple < 1:
+            raise ValueError(f"multiple must be an integer >= 1, got {multiple!r}")
+        extra = -self.n_steps % multiple
+        if extra == 0:
+            return self
+
+        def hold(a: np.ndarray, zero: bool = False) -> np.ndarray:
+            tail = np.zeros((extra, *a.shape[1:])) if zero else np.repeat(a[-1:], extra, axis=0)
+            out = np.concatenate([a, tail])
+            out.setflags(write=False)
+            return out
+
+        return replace(
+            self,
+            velocity=hold(self.velocity),
+            distance=hold(self.distance),
+            acceleration=hold(self.acceleration, zero=True),
+            steering=hold(self.steering),
+            steering_rate=hold(self.steering_rate, zero=True),
+            pose=hold(self.pose),
+        )
 
     @property
     def progress_kind(self) -> str:

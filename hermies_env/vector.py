@@ -262,7 +262,7 @@ class HermiesVectorEnv(VectorEnv):
         if self.max_episode_steps is None:
             truncated = np.zeros(index.size, dtype=bool)
         else:
-            truncated = sim.episode["k"][index] >= self.max_episode_steps  # TimeLimit: steps since reset == k
+            truncated = sim.episode["steps"][index] >= self.max_episode_steps  # as TimeLimit counts
         metrics = {int(index[i]): sim.episode_metrics(int(index[i])) for i in np.flatnonzero(terminated)}
         return BatchStep(
             index, sim.obs[index], rows[:, I_REWARD], terminated, truncated, rows, sim.info_slices, metrics
