@@ -1,6 +1,7 @@
 """The learning comparison: PPO policies (pure and residual) against the report's controllers.
 
-    python -m experiments.compare [--quick] [--out DIR] [--seeds N] [--jobs J] [--variants V ...]
+    python -m experiments.compare [--quick] [--out DIR] [--seeds N] [--jobs J] [--ray-address ADDR]
+        [--variants V ...]
 
 1. Trains (or loads, or resumes) every PPO variant for ``--seeds`` training seeds on
    ``HermiesRandom-v0`` (``agents.config.PPO_HYPERPARAMS``: budget per variant), into
@@ -29,9 +30,7 @@ import json
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any, Literal
 
@@ -55,6 +54,7 @@ from agents.comparison import (
 from agents.config import BUDGET_NOTE, VARIANTS, TrainConfig, hyperparams_for
 from agents.evaluation import run_episode
 from agents.io import save_figure_atomic, write_csv_atomic, write_json_atomic, write_text_atomic
+from agents.parallel import run_trials
 from controllers import CONTROLLERS
 
 TRAIN_ENV = "HermiesRandom-v0"
@@ -80,7 +80,11 @@ class CompareConfig:
     stress: int | None = None
     """Conditions per stress set; default 15 (3 with --quick)."""
     jobs: int | None = None
-    """Training runs and evaluations in parallel processes; default min(2, CPU count)."""
+    """Training runs and evaluations at a time, as Ray tasks (``agents.parallel``; 1: one after
+    another in this process, without Ray); default min(2, CPU count). Same results either way."""
+    ray_address: str | None = None
+    """Run the tasks on the Ray cluster at this address (``auto``: the one ``ray start`` runs
+    here); default a local Ray on this machine's cores."""
     vec: Literal["native", "dummy", "subproc"] | None = None
     """Training vector env; default native when hermies_env.vector is available."""
     eval_envs: int = 8
@@ -103,6 +107,7 @@ class CompareConfig:
             held_out=self.held_out or (6 if q else 50),
             stress=self.stress or (3 if q else 15),
             jobs=self.jobs or min(2, os.cpu_count() or 1),
+            ray_address=self.ray_address,
             vec=self.vec,
             eval_envs=self.eval_envs,
             bootstrap_reps=self.bootstrap_reps or (2_000 if q else 10_000),
@@ -176,15 +181,11 @@ def _train_one(tc: TrainConfig) -> dict[str, Any]:
     }  # fmt: skip
 
 
-def _pool(jobs: int) -> ProcessPoolExecutor:
-    return ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"))
-
-
 def train_all(cfg: CompareConfig) -> list[dict[str, Any]]:
     configs = train_configs(cfg)
     for tc in configs:
         _check_existing(tc)
-    if cfg.jobs <= 1:
+    if cfg.jobs <= 1 and cfg.ray_address is None:
         results = []
         for tc in configs:
             print(
@@ -192,11 +193,11 @@ def train_all(cfg: CompareConfig) -> list[dict[str, Any]]:
             )
             results.append(_train_one(tc))
         return results
-    # longest first (the force controller costs most per step), so the pool ends together
+    # longest first (the force controller costs most per step), so the last runs end together
     cost = {"residual-force": 0, "pure": 1, "residual-independent": 2}
     order = sorted(range(len(configs)), key=lambda i: (cost.get(configs[i].variant, 3), i))
-    with _pool(cfg.jobs) as pool:
-        done = dict(zip(order, pool.map(_train_one, [configs[i] for i in order]), strict=True))
+    ordered = run_trials(_train_one, [configs[i] for i in order], jobs=cfg.jobs, ray_address=cfg.ray_address)
+    done = dict(zip(order, ordered, strict=True))
     return [done[i] for i in range(len(configs))]
 
 
@@ -235,15 +236,14 @@ def evaluate_all(
             tasks.append((name, 0, None, s, cfg.eval_envs, native))
         for r in runs:
             tasks.append((r["variant"], r["seed"], r["model_dir"], s, cfg.eval_envs, native))
-    if cfg.jobs <= 1:
+    if cfg.jobs <= 1 and cfg.ray_address is None:
         results = []
         for t in tasks:
             t0 = time.perf_counter()
             results.append(_evaluate_one(t))
             print(f"[eval] {t[0]} run {t[1]} on {t[3].name}: {time.perf_counter() - t0:.1f} s", flush=True)
     else:
-        with _pool(cfg.jobs) as pool:
-            results = list(pool.map(_evaluate_one, tasks))
+        results = run_trials(_evaluate_one, tasks, jobs=cfg.jobs, ray_address=cfg.ray_address)
     grouped: dict[tuple[str, str], list] = {}
     for name, run, set_name, episodes in results:
         grouped.setdefault((name, set_name), []).append((run, episodes))
