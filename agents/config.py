@@ -161,13 +161,21 @@ PPO_HYPERPARAMS: dict[str, dict[str, dict[str, Any]]] = {
 }
 
 #: The pure policy through the Motor Driver (``action_mode="motor_driver"``): it outputs each
-#: wheel's velocity setpoint and setpoint rate, as the report's Wheel Driver; exploration noise
-#: of std exp(-1.5) = 0.22 of the 0.8 m/s full scale, smoothed by the Motor Driver's rate limit.
+#: wheel's velocity setpoint and setpoint rate, as the report's Wheel Driver, at the report's
+#: Wheel Driver rate of 20 Hz (``wheel_driver_hz``: each action holds for five Motor Driver
+#: ticks). At 100 Hz, white exploration noise on the setpoints is mostly filtered away by the
+#: Motor Driver's rate limit and the policy learned about 3x slower per environment step.
 _PURE_MOTOR_DRIVER: dict[str, Any] = {
     **_COMMON,
     "n_timesteps": 1_000_000,
+    "n_envs": 16,
+    "n_steps": 256,
+    "gamma": 0.98,
+    "gae_lambda": 0.95,
+    "normalize": {"norm_obs": True, "norm_reward": True, "clip_obs": 10.0, "gamma": 0.98},
+    "env_kwargs": {"wheel_driver_hz": 20.0},
     "policy_kwargs": {
-        "log_std_init": -1.5,
+        "log_std_init": -1.0,
         "ortho_init": True,
         "activation_fn": "tanh",
         "net_arch": {"pi": [64, 64], "vf": [64, 64]},
@@ -177,6 +185,7 @@ _PURE_MOTOR_DRIVER: dict[str, Any] = {
 
 def _residual_motor_driver(base: str, n_timesteps: int) -> dict[str, Any]:
     hp = _residual(base, n_timesteps)
+    hp["env_kwargs"] = {"wheel_driver_hz": 20.0}
     # a correction of at most 0.05 of the full scales: 0.04 m/s of setpoint, 0.1 m/s^2 of rate
     hp["env_wrapper"] = [{"agents.residual.ResidualWrapper": {"base": base, "scale": 0.05}}]
     return hp
@@ -257,6 +266,7 @@ _ALLOWED_NEW_KEYS = {
     "normalize_advantage",
     "clip_range_vf",
     "policy_kwargs",
+    "env_kwargs",
 }
 
 

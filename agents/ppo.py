@@ -466,6 +466,8 @@ def train(config: TrainConfig, verbose: int = 0, callbacks: Sequence[BaseCallbac
     timesteps = int(config.timesteps if config.timesteps is not None else hp["n_timesteps"])
     if is_finished(out, timesteps) and config.resume:
         return _result_from_config(out, skipped=True)
+    for key, value in hp.get("env_kwargs", {}).items():  # the zoo's env_kwargs; the config's win
+        config.env_kwargs.setdefault(key, value)
     run = _resolve_run(config, out, hp, timesteps)
     torch.set_num_threads(config.torch_threads)
     set_random_seed(run.run_seed)

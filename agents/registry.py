@@ -9,10 +9,19 @@ import gymnasium as gym
 
 from controllers import CONTROLLERS
 
+#: The env kwargs that make a trained model's interface: what it observes and commands, and how often.
+INTERFACE_KWARGS = (
+    "action_mode",
+    "wheel_driver_hz",
+    "wheel_driver_latency",
+    "control_hz",
+    "observe_ground_truth",
+)
+
 
 def policy_env_kwargs(spec: str | Path) -> dict[str, Any]:
-    """The env kwargs a policy needs: a trained model's ``action_mode`` (from its ``config.json``);
-    nothing for a classical controller, which commands whatever the env takes."""
+    """The env kwargs a policy needs: a trained model's interface (:data:`INTERFACE_KWARGS`, from
+    its ``config.json``); nothing for a classical controller, which acts through any env."""
     name = str(spec)
     if name in CONTROLLERS:
         return {}
@@ -22,7 +31,9 @@ def policy_env_kwargs(spec: str | Path) -> dict[str, Any]:
         import json
 
         cfg = json.loads(config.read_text())
-        return {"action_mode": cfg.get("action_mode", cfg.get("env_kwargs", {}).get("action_mode", "torque"))}
+        kwargs = {k: v for k, v in cfg.get("env_kwargs", {}).items() if k in INTERFACE_KWARGS}
+        kwargs.setdefault("action_mode", cfg.get("action_mode", "torque"))
+        return kwargs
     return {}
 
 
