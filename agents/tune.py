@@ -1,0 +1,772 @@
+"""Hyperparameter search for the PPO variants: an Optuna study (TPE sampler, median pruner, SQLite
+storage) whose trials are training runs, one after another or as Ray tasks.
+
+    python -m experiments.tune --variant pure --trials 50 [--action-mode motor_driver]
+
+Search space (:func:`search_space`)
+-----------------------------------
+| parameter | distribution | zoo key it sets |
+|---|---|---|
+| ``learning_rate`` | log-uniform [1e-5, 1e-3] | ``learning_rate: lin_X`` (the tables' linear decay) |
+| ``n_steps`` | {128, 256, 512, 1024} | ``n_steps`` (per sub-env) |
+| ``batch_size`` | {64, 128, 256, 512} | ``batch_size`` (at most ``n_steps * n_envs``) |
+| ``gamma`` | {0.99, 0.995, 0.999, 0.9995} | ``gamma`` and ``normalize.gamma`` |
+| ``gae_lambda`` | {0.9, 0.95, 0.98, 0.99} | ``gae_lambda`` |
+| ``n_epochs`` | {3, 5, 10, 20} | ``n_epochs`` |
+| ``ent_coef`` | {0, 1e-5, 1e-4, 1e-3} | ``ent_coef`` |
+| ``clip_range`` | {0.1, 0.2, 0.3} | ``clip_range`` |
+| ``log_std_init`` | uniform, per variant and action mode (:data:`LOG_STD_RANGES`) | ``policy_kwargs.log_std_init`` |
+| ``net_width`` | {32, 64, 128, 256} | ``policy_kwargs.net_arch``: two layers of that width, policy and value |
+
+Every other hyperparameter (``n_envs``, the normalisation, the residual wrapper, ...) is the
+table's (:func:`agents.config.hyperparams_for`). The first trial of a new study is the table's
+own values (enqueued), so the study always ranks the hand-set configuration too.
+
+Objective and pruning
+---------------------
+A trial trains ``timesteps`` steps (training seed ``seed``, the same for every trial) and is
+evaluated ``evaluations`` times on the validation seeds (1,000,000 + k; never the comparison's
+held-out or stress seeds), plus once untrained. Its value is the **final** evaluation's mean
+validation reward (the model a trial leaves is its final one, as in the comparison); its final
+episode metrics are kept as user attributes. Each evaluation is reported to Optuna at step
+``timesteps_so_far // eval_freq`` (so that trials with other rollout sizes report at the same
+steps) by :class:`PruningCallback`, an SB3 callback inside the training, and Optuna's
+``MedianPruner`` (after :data:`PRUNER_STARTUP_TRIALS` complete trials and the first 30 % of the
+evaluations) stops a trial whose value is below the median of the complete trials' at that step.
+
+Batches, Ray and determinism
+----------------------------
+The study runs in batches of ``jobs`` trials: the driver asks the sampler for a batch (TPE's
+constant liar keeps a batch's trials apart), runs them with :func:`agents.parallel.run_trials`,
+serially or as Ray tasks, and tells the study each result. The sampler is re-seeded for every
+trial from ``(seed, trial number)``, and a trial's pruning compares it with the trials completed
+before its batch (a copy of them travels with the trial, :func:`run_trial`), so the study is a
+function of the seed, the settings and the batch size alone: Ray and serial runs, on any
+machine or cluster, give the same trials, and a study stopped after whole batches and resumed
+is the one run at once.
+
+Why the ask/tell loop and not Ray Tune's ``OptunaSearch``: ``OptunaSearch`` (Ray 2.61) can keep
+its study in SQLite, but it suggests a trial whenever one finishes, so the suggestions depend on
+which trial finished first; Ray Tune prunes through its own schedulers (ASHA), whose decisions
+depend on timing too, and it records a trial its scheduler stopped as COMPLETE with its
+intermediate value; and it keeps its own experiment state besides the study. Here the SQLite
+study is the one record, pruned trials are PRUNED, and a parallel run equals a serial one.
+
+Resume
+------
+The study lives in ``sqlite:///results/tune/{variant}-{action_mode}.db`` (``--storage``; inspect
+it with ``optuna-dashboard`` or ``optuna.load_study``). ``--trials N`` is the number of finished
+trials (complete, pruned or failed) the study should hold: a second call with the same ``N``
+runs nothing, a larger ``N`` runs the difference. A call with other settings (budget,
+evaluations, env, seed, search space) than the study's raises ``ValueError``. A trial left
+running by an interrupted call is marked failed and its parameters run again as a new trial.
+A trial that raises (e.g. a diverging learning rate) is recorded as failed with its error.
+
+Outputs
+-------
+``results/tune/{study}/trial{NNNN}/`` (each trial's training run), the summary
+``docs/tuning/{study}.md`` (:func:`summary_markdown`), and with ``--write-best`` the best
+trial's overrides in ``agents/tuned_hyperparams.json`` (:func:`write_best`), which
+:mod:`agents.config` merges into its tables.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from functools import partial
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import optuna
+from optuna.distributions import BaseDistribution, CategoricalDistribution, FloatDistribution
+from optuna.trial import FrozenTrial, TrialState
+from stable_baselines3.common.callbacks import BaseCallback
+
+from agents.config import (
+    TUNED_HYPERPARAMS_PATH,
+    VARIANTS,
+    TrainConfig,
+    hyperparams_for,
+    load_tuned_hyperparams,
+)
+from agents.io import write_json_atomic
+from agents.parallel import run_trials
+from agents.ppo import METRICS, train
+
+__all__ = [
+    "LOG_STD_RANGES",
+    "PruningCallback",
+    "TrialOutcome",
+    "TrialSpec",
+    "TuneConfig",
+    "optimize",
+    "overrides_from_params",
+    "params_from_hyperparams",
+    "run_trial",
+    "search_space",
+    "summary_markdown",
+    "trial_spec",
+    "write_best",
+]
+
+#: Range of ``log_std_init`` (the policy's initial exploration noise, log of its std) per action
+#: mode and kind of variant. Torque, pure: std 0.011..0.22 of the torque limit around the table's
+#: 0.05; torque or Motor Driver, residual: 0.018..0.37 of the correction's bound (the tables:
+#: 0.08); Motor Driver, pure: 0.05..1 of the setpoint's full scale (the table: 0.22).
+LOG_STD_RANGES: dict[tuple[str, str], tuple[float, float]] = {
+    ("torque", "pure"): (-4.5, -1.5),
+    ("torque", "residual"): (-4.0, -1.0),
+    ("motor_driver", "pure"): (-3.0, 0.0),
+    ("motor_driver", "residual"): (-4.0, -1.0),
+}
+#: Complete trials before the median pruner prunes at all.
+PRUNER_STARTUP_TRIALS = 5
+#: Random trials before TPE models the results (TPE's default).
+SAMPLER_STARTUP_TRIALS = 10
+
+
+def search_space(variant: str, action_mode: str) -> dict[str, BaseDistribution]:
+    """The distributions of the search (the module docstring's table), by parameter name."""
+    if variant not in VARIANTS:
+        raise ValueError(f"variant must be one of {list(VARIANTS)}, got {variant!r}")
+    kind = "pure" if variant == "pure" else "residual"
+    if (action_mode, kind) not in LOG_STD_RANGES:
+        raise ValueError(f"action_mode must be torque or motor_driver, got {action_mode!r}")
+    low, high = LOG_STD_RANGES[(action_mode, kind)]
+    return {
+        "learning_rate": FloatDistribution(1e-5, 1e-3, log=True),
+        "n_steps": CategoricalDistribution([128, 256, 512, 1024]),
+        "batch_size": CategoricalDistribution([64, 128, 256, 512]),
+        "gamma": CategoricalDistribution([0.99, 0.995, 0.999, 0.9995]),
+        "gae_lambda": CategoricalDistribution([0.9, 0.95, 0.98, 0.99]),
+        "n_epochs": CategoricalDistribution([3, 5, 10, 20]),
+        "ent_coef": CategoricalDistribution([0.0, 1e-5, 1e-4, 1e-3]),
+        "clip_range": CategoricalDistribution([0.1, 0.2, 0.3]),
+        "log_std_init": FloatDistribution(low, high),
+        "net_width": CategoricalDistribution([32, 64, 128, 256]),
+    }
+
+
+def overrides_from_params(params: dict[str, Any], base: dict[str, Any], n_envs: int) -> dict[str, Any]:
+    """The zoo-style overrides (``hyperparams_for``'s ``overrides``) of a trial's ``params`` on the
+    table entry ``base``, for a run of ``n_envs`` sub-envs (the batch is at most one rollout)."""
+    width = int(params["net_width"])
+    out: dict[str, Any] = {
+        "learning_rate": f"lin_{float(params['learning_rate'])!r}",
+        "n_steps": int(params["n_steps"]),
+        "batch_size": min(int(params["batch_size"]), int(params["n_steps"]) * n_envs),
+        "gamma": float(params["gamma"]),
+        "gae_lambda": float(params["gae_lambda"]),
+        "n_epochs": int(params["n_epochs"]),
+        "ent_coef": float(params["ent_coef"]),
+        "clip_range": float(params["clip_range"]),
+        "policy_kwargs": {
+            "log_std_init": float(params["log_std_init"]),
+            "net_arch": {"pi": [width, width], "vf": [width, width]},
+        },
+    }
+    if isinstance(base.get("normalize"), dict):
+        out["normalize"] = {**base["normalize"], "gamma": out["gamma"]}  # the return's discount
+    return out
+
+
+def params_from_hyperparams(hp: dict[str, Any], space: dict[str, BaseDistribution]) -> dict[str, Any]:
+    """The search parameters that a table entry ``hp`` has, where they lie in ``space`` (the
+    baseline trial; parameters outside the space are left to the sampler)."""
+    lr = hp.get("learning_rate")
+    net = (hp.get("policy_kwargs") or {}).get("net_arch")
+    raw = {
+        "learning_rate": float(lr[4:]) if isinstance(lr, str) and lr.startswith("lin_") else None,
+        "log_std_init": (hp.get("policy_kwargs") or {}).get("log_std_init"),
+        "net_width": (
+            net["pi"][0]
+            if isinstance(net, dict) and net.get("pi") == net.get("vf") and len(set(net["pi"])) == 1
+            else None
+        ),
+        **{k: hp.get(k) for k in space if k not in ("learning_rate", "log_std_init", "net_width")},
+    }
+    out = {}
+    for name, dist in space.items():
+        value = raw.get(name)
+        if value is None:
+            continue
+        if isinstance(dist, CategoricalDistribution) and value in dist.choices:
+            out[name] = dist.choices[dist.choices.index(value)]
+        elif isinstance(dist, FloatDistribution) and dist.low <= float(value) <= dist.high:
+            out[name] = float(value)
+    return out
+
+
+def as_cli_overrides(overrides: dict[str, Any]) -> tuple[str, ...]:
+    """``overrides`` as ``--hyperparams KEY:VALUE`` items (:func:`agents.config.parse_overrides`)."""
+    return tuple(f"{k}:{v}" if isinstance(v, str) else f"{k}:{v!r}" for k, v in overrides.items())
+
+
+# ----------------------------------------------------------------------- settings
+@dataclass
+class TuneConfig:
+    """Settings of ``python -m experiments.tune`` (defaults: a real study; on 2 cores about 35 min
+    for pure, 1.5 h for residual-force, less with pruning)."""
+
+    variant: Literal["pure", "residual-independent", "residual-force"] = "pure"
+    """The PPO variant to tune."""
+    action_mode: Literal["torque", "motor_driver"] = "torque"
+    """What the policy commands (``agents.config.TrainConfig.action_mode``)."""
+    trials: int = 50
+    """Finished trials (complete, pruned or failed) the study should hold; the missing ones run."""
+    timesteps: int = 100_000
+    """Environment steps per trial (a quarter of the pure comparison budget)."""
+    evaluations: int = 10
+    """Evaluations on the validation seeds during each trial (and one untrained), every
+    ``timesteps / evaluations`` steps: the values the pruner sees."""
+    n_eval_episodes: int = 5
+    """Validation episodes per evaluation."""
+    env: str = "HermiesRandom-v0"
+    """The env the trials train and validate on (the comparison's)."""
+    env_kwarg: tuple[str, ...] = ()
+    """Env kwargs as KEY=VALUE Python literals, as for ``experiments.train``."""
+    n_envs: int | None = None
+    """Sub-envs per training run; default the table's ``n_envs``."""
+    seed: int = 0
+    """The sampler's seed and every trial's training seed (0..999)."""
+    jobs: int | None = None
+    """Trials per batch and at a time (Ray tasks of one CPU each); default min(2, CPU count)."""
+    serial: bool = False
+    """Run each batch's trials one after another in this process, without Ray (same results)."""
+    ray_address: str | None = None
+    """Join the Ray cluster at this address (``auto``: the one ``ray start`` runs here); default
+    a local Ray on this machine's cores."""
+    storage: str | None = None
+    """Optuna storage URL; default ``sqlite:///results/tune/{variant}-{action_mode}.db``."""
+    out: Path | None = None
+    """Directory of the trials' training runs; default ``results/tune/{variant}-{action_mode}``."""
+    docs: Path = Path("docs/tuning")
+    """Directory of the study's summary, ``{variant}-{action_mode}.md``."""
+    write_best: bool = False
+    """Write the best trial's overrides into ``agents/tuned_hyperparams.json`` (``--best-path``),
+    which ``agents.config`` merges into its tables: later training runs use them."""
+    best_path: Path = TUNED_HYPERPARAMS_PATH
+    """The tuned-hyperparameters file ``--write-best`` updates."""
+    note: str = ""
+    """A sentence on the study for its summary and its tuned entry (e.g. why it is small)."""
+    vec: Literal["native", "dummy", "subproc"] | None = None
+    """Training vector env; default native when hermies_env.vector is available."""
+
+    def __post_init__(self) -> None:
+        if self.trials < 0:
+            raise ValueError(f"trials must be >= 0, got {self.trials}")
+        if self.timesteps < 1:
+            raise ValueError(f"timesteps must be >= 1, got {self.timesteps}")
+        if self.evaluations < 1:
+            raise ValueError(f"evaluations must be >= 1, got {self.evaluations}")
+        if self.n_eval_episodes < 1:
+            raise ValueError(
+                f"n_eval_episodes must be >= 1 (the objective is a validation score), got {self.n_eval_episodes}"
+            )
+        if self.jobs is not None and self.jobs < 1:
+            raise ValueError(f"jobs must be >= 1, got {self.jobs}")
+        if self.serial and self.ray_address is not None:
+            raise ValueError("serial runs without Ray: do not pass ray_address with it")
+        search_space(self.variant, self.action_mode)  # validates both
+
+    @property
+    def study_name(self) -> str:
+        return f"{self.variant}-{self.action_mode}"
+
+    @property
+    def storage_url(self) -> str:
+        return self.storage or f"sqlite:///results/tune/{self.study_name}.db"
+
+    @property
+    def out_dir(self) -> Path:
+        return Path(self.out) if self.out is not None else Path("results") / "tune" / self.study_name
+
+    @property
+    def batch_size(self) -> int:
+        return self.jobs or min(2, os.cpu_count() or 1)
+
+    @property
+    def eval_freq(self) -> int:
+        return max(self.timesteps // self.evaluations, 1)
+
+    def base_hyperparams(self) -> dict[str, Any]:
+        """The table entry the trials override."""
+        return hyperparams_for(self.variant, self.env, None, self.action_mode)
+
+    def resolved_n_envs(self) -> int:
+        return int(self.n_envs if self.n_envs is not None else self.base_hyperparams()["n_envs"])
+
+    def settings(self) -> dict[str, Any]:
+        """What makes two calls the same study (stored in it, checked on resume)."""
+        return {
+            "variant": self.variant,
+            "action_mode": self.action_mode,
+            "env": self.env.split(":")[-1],
+            "env_kwarg": list(self.env_kwarg),
+            "timesteps": self.timesteps,
+            "evaluations": self.evaluations,
+            "n_eval_episodes": self.n_eval_episodes,
+            "n_envs": self.resolved_n_envs(),
+            "seed": self.seed,
+            "search_space": {
+                k: optuna.distributions.distribution_to_json(d)
+                for k, d in search_space(self.variant, self.action_mode).items()
+            },
+        }
+
+    @property
+    def warmup_steps(self) -> int:
+        """Evaluations (30 %) before the pruner prunes."""
+        return (3 * self.evaluations) // 10
+
+    def pruner(self) -> optuna.pruners.BasePruner:
+        """Optuna's median pruner on the evaluation steps (see the module docstring)."""
+        return optuna.pruners.MedianPruner(
+            n_startup_trials=PRUNER_STARTUP_TRIALS, n_warmup_steps=self.warmup_steps
+        )
+
+
+def _sampler(seed: int, number: int) -> optuna.samplers.TPESampler:
+    """TPE seeded for trial ``number``: its suggestion depends on the seed and the trials before it,
+    not on how many asks the sampler has served in this process."""
+    trial_seed = int(np.random.SeedSequence([seed, number]).generate_state(1)[0])
+    return optuna.samplers.TPESampler(
+        seed=trial_seed, n_startup_trials=SAMPLER_STARTUP_TRIALS, multivariate=True, constant_liar=True
+    )
+
+
+# ------------------------------------------------------------------------- trials
+class PruningCallback(BaseCallback):
+    """Report every evaluation of a training run to an Optuna trial; prune when the pruner says so.
+
+    Reads the run's ``evaluations.npz`` (written by :class:`agents.ppo.HeldOutEvalCallback`, which
+    runs before this callback at each rollout start) and reports each new evaluation's mean
+    validation reward at step ``timesteps // eval_freq`` (one report per step: a later
+    evaluation at the same step is skipped). After a report during training it raises
+    ``optuna.TrialPruned`` if ``trial.should_prune()``; the final evaluation (training end) is
+    reported but never pruned.
+    """
+
+    def __init__(self, trial: optuna.Trial, path: Path, eval_freq: int) -> None:
+        super().__init__()
+        self.trial = trial
+        self.path = Path(path)
+        self.eval_freq = int(eval_freq)
+        self.reported: dict[int, float] = {}
+        """The values reported, by step."""
+        self.timesteps: dict[int, int] = {}
+        """The env steps of each reported evaluation, by step."""
+        self._seen = 0
+
+    def _report_new(self) -> bool:
+        if not self.path.is_file():
+            return False
+        with np.load(self.path) as data:
+            steps, results = data["timesteps"], data["results"]
+        new = False
+        for t, rewards in zip(steps[self._seen :], results[self._seen :], strict=True):
+            self._seen += 1
+            step = int(t) // self.eval_freq
+            if self.reported and step <= max(self.reported):
+                continue
+            value = float(np.mean(rewards))
+            self.trial.report(value, step)
+            self.reported[step], self.timesteps[step] = value, int(t)
+            new = True
+        return new
+
+    def _on_rollout_start(self) -> None:
+        if self._report_new() and self.trial.should_prune():
+            step = max(self.reported)
+            raise optuna.TrialPruned(f"pruned at step {step} ({self.timesteps[step]} env steps)")
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_training_end(self) -> None:
+        self._report_new()
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """One trial for :func:`run_trial`: its training run and what its pruner compares it with."""
+
+    number: int
+    params: dict[str, Any]
+    config: TrainConfig
+    eval_freq: int
+    pruner: optuna.pruners.BasePruner
+    completed: tuple[FrozenTrial, ...] = ()
+    """The study's complete trials when the trial's batch started (the pruner's reference)."""
+
+
+@dataclass(frozen=True)
+class TrialOutcome:
+    """What :func:`run_trial` returns: the trial's state, value and reports, for ``study.tell``."""
+
+    number: int
+    state: Literal["complete", "pruned", "fail"]
+    value: float | None
+    intermediate: dict[int, float]
+    user_attrs: dict[str, Any] = field(default_factory=dict)
+
+
+def run_trial(spec: TrialSpec) -> TrialOutcome:
+    """Train one trial and return its outcome (a function of ``spec`` alone: serial or a Ray task).
+
+    The pruner sees the trial in an in-memory copy of the study that holds ``spec.completed``.
+    The trial's run directory is started afresh (a leftover of an earlier attempt is removed).
+    """
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    mirror = optuna.create_study(direction="maximize", pruner=spec.pruner)
+    mirror.add_trials(spec.completed)
+    trial = mirror.ask()
+    out = spec.config.model_dir()
+    if out.exists():
+        shutil.rmtree(out)
+    callback = PruningCallback(trial, out / "evaluations.npz", spec.eval_freq)
+    attrs: dict[str, Any] = {"model_dir": str(out), "overrides": _overrides_of(spec.config)}
+    t0 = time.perf_counter()
+    state: Literal["complete", "pruned", "fail"] = "complete"
+    value = None
+    try:
+        result = train(spec.config, callbacks=[callback])
+        attrs["timesteps"] = result.timesteps
+        value, attrs["final_metrics"] = _final_evaluation(out / "evaluations.npz")
+    except optuna.TrialPruned as e:
+        state, attrs["pruned"] = "pruned", str(e)
+    except Exception as e:  # a diverging run (NaN actions) fails its trial, not the study
+        state, attrs["error"] = "fail", f"{type(e).__name__}: {e}"
+    attrs["wall_clock_s"] = time.perf_counter() - t0
+    if callback.timesteps:
+        attrs["timesteps_trained"] = max(callback.timesteps.values())
+    return TrialOutcome(spec.number, state, value, dict(callback.reported), attrs)
+
+
+def _overrides_of(config: TrainConfig) -> dict[str, Any]:
+    from agents.config import parse_overrides
+
+    return parse_overrides(config.hyperparams)
+
+
+def _final_evaluation(path: Path) -> tuple[float, dict[str, float]]:
+    """Mean validation reward of the last evaluation, and its mean absolute episode metrics."""
+    with np.load(path) as data:
+        value = float(np.mean(data["results"][-1]))
+        metrics = {}
+        for m in METRICS:
+            vals = np.abs(np.asarray(data[f"metric_{m}"][-1], dtype=float))
+            metrics[m] = float(np.nanmean(vals)) if np.isfinite(vals).any() else math.nan
+    return value, metrics
+
+
+# -------------------------------------------------------------------------- study
+def open_study(cfg: TuneConfig) -> optuna.Study:
+    """The study of ``cfg`` in its storage, created or loaded; raises ``ValueError`` if the stored
+    study was run with other settings (:meth:`TuneConfig.settings`)."""
+    url = cfg.storage_url
+    if url.startswith("sqlite:///"):
+        Path(url.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
+    study = optuna.create_study(
+        storage=url,
+        study_name=cfg.study_name,
+        direction="maximize",
+        sampler=_sampler(cfg.seed, 0),
+        pruner=cfg.pruner(),
+        load_if_exists=True,
+    )
+    settings = cfg.settings()
+    saved = study.user_attrs.get("settings")
+    if saved is None:
+        study.set_user_attr("settings", settings)
+    elif saved != settings:
+        diff = {k: (saved.get(k), v) for k, v in settings.items() if saved.get(k) != v}
+        raise ValueError(
+            f"the study {cfg.study_name!r} in {url} was run with other settings "
+            f"(setting: (stored, requested)): {diff}; pass the stored ones, or another --storage"
+        )
+    return study
+
+
+def finished_trials(study: optuna.Study) -> list[FrozenTrial]:
+    """The trials that count towards ``--trials``: complete, pruned, or failed with a result
+    (not the ones an interrupted call left behind)."""
+    return [
+        t
+        for t in study.get_trials(deepcopy=False)
+        if t.state in (TrialState.COMPLETE, TrialState.PRUNED)
+        or (t.state == TrialState.FAIL and t.user_attrs.get("reported"))
+    ]
+
+
+def _requeue_interrupted(study: optuna.Study, log: Callable[[str], None]) -> None:
+    for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        study.tell(t.number, state=TrialState.FAIL)
+        study.enqueue_trial(t.params, user_attrs={"requeued_from": t.number})
+        log(
+            f"[tune] trial {t.number} was left running by an interrupted call: failed, its parameters queued again"
+        )
+
+
+def trial_spec(cfg: TuneConfig, trial: optuna.Trial, completed: tuple[FrozenTrial, ...] = ()) -> TrialSpec:
+    """The :class:`TrialSpec` of an asked ``trial``: its training run (in ``cfg.out_dir / trialNNNN``)
+    with the trial's overrides, and ``cfg``'s pruner over the ``completed`` trials."""
+    overrides = overrides_from_params(trial.params, cfg.base_hyperparams(), cfg.resolved_n_envs())
+    config = TrainConfig(
+        variant=cfg.variant,
+        env=cfg.env,
+        action_mode=cfg.action_mode,
+        timesteps=cfg.timesteps,
+        seed=cfg.seed,
+        out=cfg.out_dir / f"trial{trial.number:04d}",
+        vec=cfg.vec,
+        n_envs=cfg.n_envs,
+        env_kwarg=cfg.env_kwarg,
+        hyperparams=as_cli_overrides(overrides),
+        eval_freq=cfg.eval_freq,
+        n_eval_episodes=cfg.n_eval_episodes,
+        checkpoint_freq=cfg.timesteps,
+        progress_bar=False,
+    )
+    return TrialSpec(trial.number, dict(trial.params), config, cfg.eval_freq, cfg.pruner(), completed)
+
+
+def _tell(study: optuna.Study, trial: optuna.Trial, outcome: TrialOutcome) -> None:
+    for step, value in sorted(outcome.intermediate.items()):
+        trial.report(value, step)
+    for key, value in outcome.user_attrs.items():
+        trial.set_user_attr(key, value)
+    trial.set_user_attr("reported", True)
+    if outcome.state == "complete" and outcome.value is not None and math.isfinite(outcome.value):
+        study.tell(trial, outcome.value)
+    elif outcome.state == "pruned":
+        study.tell(trial, state=TrialState.PRUNED)
+    else:
+        study.tell(trial, state=TrialState.FAIL)
+
+
+def _tell_and_log(
+    study: optuna.Study, batch: list[optuna.Trial], log: Callable[[str], None], i: int, outcome: TrialOutcome
+) -> None:
+    _tell(study, batch[i], outcome)
+    log(f"[tune] trial {outcome.number}: {_describe(outcome)}")
+
+
+def _describe(o: TrialOutcome) -> str:
+    wall = o.user_attrs.get("wall_clock_s", math.nan)
+    if o.state == "complete":
+        return f"value {o.value:.4g} ({wall:.0f} s)"
+    if o.state == "pruned":
+        return f"{o.user_attrs.get('pruned')} ({wall:.0f} s)"
+    return f"failed: {o.user_attrs.get('error')}"
+
+
+def optimize(cfg: TuneConfig, log: Callable[[str], None] = print) -> optuna.Study:
+    """Run the study of ``cfg`` until it holds ``cfg.trials`` finished trials (see the module
+    docstring) and return it. Raises ``RuntimeError`` if the first batch of a study fails
+    entirely (an error in the setup, not in the hyperparameters)."""
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = open_study(cfg)
+    _requeue_interrupted(study, log)
+    space = search_space(cfg.variant, cfg.action_mode)
+    if not study.get_trials(deepcopy=False):
+        study.enqueue_trial(
+            params_from_hyperparams(cfg.base_hyperparams(), space), user_attrs={"baseline": True}
+        )
+    while (n_done := len(finished_trials(study))) < cfg.trials:
+        completed = tuple(study.get_trials(states=(TrialState.COMPLETE,)))
+        trials = []
+        for _ in range(min(cfg.batch_size, cfg.trials - n_done)):
+            study.sampler = _sampler(cfg.seed, len(study.get_trials(deepcopy=False)))
+            trial = study.ask(space)
+            trial.set_user_attr("reported", False)
+            trials.append(trial)
+        specs = [trial_spec(cfg, t, completed) for t in trials]
+        log(
+            f"[tune] {cfg.study_name}: trials {trials[0].number}..{trials[-1].number} ({n_done} of {cfg.trials} finished)"
+        )
+        outcomes = run_trials(
+            run_trial,
+            specs,
+            jobs=cfg.batch_size,
+            serial=cfg.serial,
+            ray_address=cfg.ray_address,
+            on_result=partial(_tell_and_log, study, trials, log),  # a finished trial is stored at once
+        )
+        if n_done == 0 and all(o.state == "fail" for o in outcomes):
+            raise RuntimeError(
+                "every trial of the study's first batch failed: "
+                + "; ".join(f"trial {o.number}: {o.user_attrs.get('error')}" for o in outcomes)
+            )
+    return study
+
+
+# ------------------------------------------------------------------------ results
+def best_entry(study: optuna.Study, cfg: TuneConfig) -> dict[str, Any]:
+    """The tuned-hyperparameters entry of the study's best trial (:func:`write_best`).
+    Raises ``ValueError`` if the study has no complete trial."""
+    complete = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+    if not complete:
+        raise ValueError(f"the study {study.study_name!r} has no complete trial yet")
+    best = study.best_trial
+    return {
+        "env_id": cfg.env.split(":")[-1],
+        "study": study.study_name,
+        "storage": cfg.storage_url,
+        "trial": best.number,
+        "value": best.value,
+        "objective": "final mean validation reward",
+        "date": datetime.now(UTC).strftime("%Y-%m-%d"),
+        "timesteps_per_trial": cfg.timesteps,
+        "n_trials": len(finished_trials(study)),
+        "note": cfg.note,
+        "overrides": best.user_attrs["overrides"],
+    }
+
+
+def write_best(study: optuna.Study, cfg: TuneConfig, path: Path | None = None) -> dict[str, Any]:
+    """Put the best trial's entry (:func:`best_entry`) into the tuned-hyperparameters file
+    (default ``cfg.best_path``), keeping the other variants' and action modes' entries; atomic."""
+    path = Path(path or cfg.best_path)
+    entry = best_entry(study, cfg)
+    tuned = load_tuned_hyperparams(path)
+    tuned.setdefault(cfg.variant, {})[cfg.action_mode] = entry
+    write_json_atomic(path, {v: dict(sorted(m.items())) for v, m in sorted(tuned.items())})
+    return entry
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, float):
+        if value == 0.0:
+            return "0"
+        return f"{value:.3g}" if abs(value) < 1e-2 or abs(value) >= 1e4 else f"{value:.4g}"
+    return str(value)
+
+
+def summary_markdown(
+    study: optuna.Study,
+    cfg: TuneConfig,
+    written: Path | None = None,
+    command: str | None = None,
+    top: int = 15,
+) -> str:
+    """The study's summary for ``docs/``: settings, best trial, the top trials and parameter
+    importances (fANOVA, from 4 complete trials on). ``command``: the command line that wrote it;
+    ``written``: the tuned-hyperparameters file the best trial went into, if any."""
+    command = command or f"python -m experiments.tune --variant {cfg.variant} --action-mode {cfg.action_mode}"
+    trials = study.get_trials(deepcopy=False)
+    finished = finished_trials(study)
+    complete = [t for t in finished if t.state == TrialState.COMPLETE]
+    pruned = [t for t in finished if t.state == TrialState.PRUNED]
+    failed = [t for t in finished if t.state == TrialState.FAIL]
+    comparison_budget = int(cfg.base_hyperparams()["n_timesteps"])
+    wall = sum(t.user_attrs.get("wall_clock_s", 0.0) for t in finished)
+    lines = [
+        f"# Hyperparameter study `{study.study_name}`",
+        "",
+        f"Written by `{command}` on {datetime.now(UTC):%Y-%m-%d} from the "
+        f'Optuna study in `{cfg.storage_url}` (`optuna.load_study(study_name="{study.study_name}", '
+        f"storage=...)`). The search space, objective and pruning: `agents/tune.py`.",
+        "",
+    ]
+    if cfg.note:
+        lines += [f"**Note:** {cfg.note}", ""]
+    lines += [
+        "| setting | value |",
+        "|---|---|",
+        f"| env | `{cfg.env}` {' '.join(cfg.env_kwarg)} |",
+        f"| budget per trial | {cfg.timesteps:,} env steps ({100 * cfg.timesteps / comparison_budget:.1f} % "
+        f"of the comparison's {comparison_budget:,}), {cfg.resolved_n_envs()} sub-envs, training seed {cfg.seed} |",
+        f"| objective | mean validation reward of the final evaluation ({cfg.n_eval_episodes} episodes, "
+        f"seeds 1,000,000+), maximised |",
+        f"| evaluations per trial | {cfg.evaluations} (every {cfg.eval_freq:,} steps) and one untrained |",
+        f"| sampler | TPE (multivariate, constant liar), {SAMPLER_STARTUP_TRIALS} random trials first, seed {cfg.seed} |",
+        f"| pruner | median, after {PRUNER_STARTUP_TRIALS} complete trials and "
+        f"{cfg.warmup_steps} evaluations |",
+        f"| trials | {len(finished)} finished: {len(complete)} complete, {len(pruned)} pruned, "
+        f"{len(failed)} failed ({len(trials)} in the storage) |",
+        f"| training time | {wall:,.0f} s summed over the trials |",
+        "",
+    ]
+    if complete:
+        best = study.best_trial
+        overrides = best.user_attrs.get("overrides", {})
+        baseline = next((t for t in complete if t.user_attrs.get("baseline")), None)
+        lines += [
+            "## Best trial",
+            "",
+            f"Trial {best.number}: final mean validation reward **{best.value:.4g}**"
+            + (
+                f" (the table's own hyperparameters, trial {baseline.number}: {baseline.value:.4g})"
+                if baseline
+                else ""
+            )
+            + ". Its final episode metrics (mean absolute): "
+            + ", ".join(f"{k} {_fmt(v)}" for k, v in best.user_attrs.get("final_metrics", {}).items())
+            + ".",
+            "",
+            "Train with it: `python -m experiments.train --variant "
+            f"{cfg.variant} --action-mode {cfg.action_mode} --hyperparams "
+            + " ".join(f'"{item}"' for item in as_cli_overrides(overrides))
+            + "`",
+            "",
+            (
+                f"Written into `{written}` (merged into `agents/config.py`'s tables at import)."
+                if written
+                else "Not written into `agents/tuned_hyperparams.json` (run with `--write-best` to do so)."
+            ),
+            "",
+        ]
+    names = list(search_space(cfg.variant, cfg.action_mode))
+    order = {TrialState.COMPLETE: 0, TrialState.PRUNED: 1, TrialState.FAIL: 2}
+    ranked = sorted(
+        finished, key=lambda t: (order[t.state], -(t.value if t.value is not None else -math.inf))
+    )
+    lines += [
+        f"## Trials (the best {min(top, len(ranked))} of {len(ranked)})",
+        "",
+        "Value: the final evaluation's mean validation reward (pruned: the last reported one).",
+        "",
+        "| trial | state | value | steps | wall s | " + " | ".join(names) + " |",
+        "|" + "---|" * (5 + len(names)),
+    ]
+    for t in ranked[:top]:
+        state = t.state.name.lower() + (" (table)" if t.user_attrs.get("baseline") else "")
+        steps = t.user_attrs.get("timesteps", t.user_attrs.get("timesteps_trained", ""))
+        cells = [
+            str(t.number), state, _fmt(t.value) if t.value is not None else "-",
+            f"{steps:,}" if isinstance(steps, int) else "-", f"{t.user_attrs.get('wall_clock_s', math.nan):.0f}",
+            *(_fmt(t.params.get(n, "-")) for n in names),
+        ]  # fmt: skip
+        lines.append("| " + " | ".join(cells) + " |")
+    lines.append("")
+    if failed:
+        lines += [
+            "Failed trials: " + "; ".join(f"{t.number}: {t.user_attrs.get('error')}" for t in failed),
+            "",
+        ]
+    lines += ["## Parameter importances", ""]
+    if len(complete) >= 4:
+        try:
+            evaluator = optuna.importance.FanovaImportanceEvaluator(seed=cfg.seed)
+            imp = optuna.importance.get_param_importances(study, evaluator=evaluator)
+            lines += [
+                "fANOVA on the complete trials (share of the value's variance):",
+                "",
+                "| parameter | importance |",
+                "|---|---|",
+                *(f"| {k} | {v:.3f} |" for k, v in imp.items()),
+                "",
+            ]
+        except (ValueError, RuntimeError) as e:
+            lines += [f"Not computed: {e}", ""]
+    else:
+        lines += [f"Not computed: {len(complete)} complete trials, fANOVA needs 4.", ""]
+    return "\n".join(lines)

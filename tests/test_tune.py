@@ -1,0 +1,211 @@
+"""The hyperparameter study (agents.tune), its tuned-hyperparameters file and the trial runner
+(agents.parallel): search space round trips, pruning inside a training run, resume, and Ray
+runs equal to serial ones."""
+
+from __future__ import annotations
+
+import copy
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+optuna = pytest.importorskip("optuna")
+
+from agents.config import (  # noqa: E402
+    HYPERPARAMS_BY_ACTION_MODE,
+    VARIANTS,
+    hyperparams_for,
+    load_tuned_hyperparams,
+    merge_tuned_hyperparams,
+)
+from agents.parallel import run_trials  # noqa: E402
+from agents.tune import (  # noqa: E402
+    TuneConfig,
+    finished_trials,
+    optimize,
+    overrides_from_params,
+    params_from_hyperparams,
+    run_trial,
+    search_space,
+    trial_spec,
+    write_best,
+)
+
+#: Tiny trials: a 10-degree rotation, 2 sub-envs, 256 steps (one rollout), 1 validation episode.
+TINY = dict(
+    timesteps=256,
+    evaluations=2,
+    n_eval_episodes=1,
+    env="HermiesRotate-v0",
+    env_kwarg=("angle_deg=10.0",),
+    n_envs=2,
+)
+
+
+def _tiny(tmp_path, name, **kw) -> TuneConfig:
+    return TuneConfig(
+        **{
+            **TINY,
+            "storage": f"sqlite:///{tmp_path / name}.db",
+            "out": tmp_path / name,
+            "docs": tmp_path / "docs",
+            **kw,
+        }
+    )
+
+
+def _trials(study):
+    return [(t.number, t.state, t.params, t.value, t.intermediate_values) for t in finished_trials(study)]
+
+
+# ------------------------------------------------------------------- search space
+@pytest.mark.parametrize("mode", ["torque", "motor_driver"])
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_table_values_round_trip_through_the_search_space(variant, mode):
+    """The baseline trial trains the table's own hyperparameters: every searched value the table
+    has inside the space maps back, through the overrides, onto the same table entry."""
+    space = search_space(variant, mode)
+    hp = hyperparams_for(variant, "HermiesRandom-v0", None, mode)
+    params = params_from_hyperparams(hp, space)
+    full = {**{k: d.choices[0] if hasattr(d, "choices") else d.low for k, d in space.items()}, **params}
+    rebuilt = hyperparams_for(
+        variant, "HermiesRandom-v0", overrides_from_params(full, hp, hp["n_envs"]), mode
+    )
+    keys = {
+        "learning_rate": ("learning_rate",),
+        "log_std_init": ("policy_kwargs", "log_std_init"),
+        "net_width": ("policy_kwargs", "net_arch"),
+    }
+    for name in params:
+        a, b = hp, rebuilt
+        for k in keys.get(name, (name,)):
+            a, b = a[k], b[k]
+        if name == "learning_rate":  # lin_3e-4 and lin_0.0003
+            a, b = float(a.removeprefix("lin_")), float(b.removeprefix("lin_"))
+        assert a == b, name
+    if "gamma" in params:
+        assert rebuilt["normalize"] == hp["normalize"]
+
+
+def test_overrides_keep_the_batch_within_a_rollout_and_the_discounts_equal():
+    space = search_space("residual-force", "torque")
+    params = {k: d.choices[-1] if hasattr(d, "choices") else d.high for k, d in space.items()}
+    params["n_steps"] = 128
+    hp = hyperparams_for("residual-force", "HermiesRandom-v0")
+    over = overrides_from_params(params, hp, n_envs=2)
+    assert over["batch_size"] == 256  # 512 asked, 128 steps x 2 envs per rollout
+    assert over["normalize"]["gamma"] == over["gamma"] == 0.9995
+    assert over["learning_rate"] == "lin_0.001"
+    assert over["policy_kwargs"]["net_arch"] == {"pi": [256, 256], "vf": [256, 256]}
+
+
+# --------------------------------------------------------- tuned hyperparameters
+def test_a_tuned_entry_replaces_only_its_table_entry(tmp_path):
+    path = tmp_path / "tuned.json"
+    overrides = {"n_steps": 128, "policy_kwargs": {"log_std_init": -2.0}}
+    path.write_text(
+        json.dumps({"pure": {"motor_driver": {"env_id": "HermiesRandom-v0", "overrides": overrides}}})
+    )
+    tables = copy.deepcopy(HYPERPARAMS_BY_ACTION_MODE)
+    merge_tuned_hyperparams(load_tuned_hyperparams(path), tables)
+    want = hyperparams_for("pure", "HermiesRandom-v0", overrides, "motor_driver")
+    assert tables["motor_driver"]["pure"]["HermiesRandom-v0"] == want
+    assert want["policy_kwargs"]["net_arch"] == {"pi": [64, 64], "vf": [64, 64]}  # merged, not replaced
+    for mode, variant, env_id in [
+        ("torque", "pure", "HermiesRandom-v0"),
+        ("motor_driver", "pure", "HermiesRotate-v0"),
+    ]:
+        assert tables[mode][variant][env_id] == HYPERPARAMS_BY_ACTION_MODE[mode][variant][env_id]
+    assert load_tuned_hyperparams(tmp_path / "missing.json") == {}
+    path.write_text(json.dumps({"pure": {"speed": {"env_id": "HermiesRandom-v0", "overrides": {}}}}))
+    with pytest.raises(ValueError, match="action mode"):
+        load_tuned_hyperparams(path)
+
+
+# ------------------------------------------------------------------------ runner
+def test_run_trials_serially_returns_results_in_input_order():
+    seen = []
+    assert run_trials(abs, [-3, 1, -2], serial=True, on_result=lambda i, r: seen.append((i, r))) == [3, 1, 2]
+    assert seen == [(0, 3), (1, 1), (2, 2)]
+    with pytest.raises(ValueError, match="jobs must be >= 1"):
+        run_trials(abs, [1], jobs=0)
+
+
+# ------------------------------------------------------------------------ trials
+def test_a_pruned_trial_stops_training_at_its_first_report(tmp_path):
+    """A pruner that prunes every value stops the run after the untrained evaluation: nothing
+    trained, one evaluation on disk, the run not finished."""
+    cfg = _tiny(tmp_path, "pruned")
+    study = optuna.create_study(direction="maximize")
+    trial = study.ask(search_space("pure", "torque"))
+    spec = replace(trial_spec(cfg, trial), pruner=optuna.pruners.ThresholdPruner(lower=1e9))
+    outcome = run_trial(spec)
+    assert outcome.state == "pruned" and outcome.value is None
+    assert list(outcome.intermediate) == [0]
+    d = spec.config.model_dir()
+    with np.load(d / "evaluations.npz") as data:
+        assert data["timesteps"].tolist() == [0]
+        assert outcome.intermediate[0] == float(np.mean(data["results"][0]))
+    assert not json.loads((d / "config.json").read_text())["finished"]
+
+
+def test_the_study_resumes_where_it_stopped(tmp_path):
+    """Two calls (1 trial, then up to 2) give the study one call of 2 trials gives; a third call
+    with the same target runs nothing; a trial an interrupted call left running is failed and its
+    parameters run again."""
+    split = _tiny(tmp_path, "split", trials=1, jobs=1, serial=True)
+    optimize(split, log=lambda s: None)
+    split.trials = 2
+    study = optimize(split, log=lambda s: None)
+    whole = optimize(_tiny(tmp_path, "whole", trials=2, jobs=1, serial=True), log=lambda s: None)
+    assert _trials(study) == _trials(whole)
+    assert [t.state.name for t in finished_trials(study)] == ["COMPLETE", "COMPLETE"]
+    assert finished_trials(study)[0].user_attrs["baseline"]
+    assert len(optimize(split, log=lambda s: None).trials) == 2
+
+    left = study.ask(search_space("pure", "torque"))  # as a call killed during a trial leaves it
+    split.trials = 3
+    study = optimize(split, log=lambda s: None)
+    states = [t.state.name for t in study.trials]
+    assert states == ["COMPLETE", "COMPLETE", "FAIL", "COMPLETE"]
+    assert study.trials[3].params == left.params
+    assert study.trials[3].user_attrs["requeued_from"] == 2
+    assert len(finished_trials(study)) == 3
+
+    entry = write_best(study, split, tmp_path / "tuned.json")
+    best = max(finished_trials(study), key=lambda t: t.value)
+    assert (entry["trial"], entry["value"]) == (best.number, best.value)
+    tuned = load_tuned_hyperparams(tmp_path / "tuned.json")
+    assert tuned["pure"]["torque"]["overrides"] == best.user_attrs["overrides"]
+
+    with pytest.raises(ValueError, match="other settings"):
+        optimize(_tiny(tmp_path, "split", trials=3, timesteps=512), log=lambda s: None)
+
+
+# -------------------------------------------------------------------------- Ray
+@pytest.fixture(scope="module")
+def ray():
+    ray = pytest.importorskip("ray")
+    yield ray
+    ray.shutdown()
+
+
+def test_a_study_through_ray_equals_the_serial_study(tmp_path, ray):
+    """A batch of 2 trials as Ray tasks: the same parameters, intermediate values and values as
+    run one after another, and the same training runs (evaluations and model weights) on disk."""
+    serial = optimize(_tiny(tmp_path, "serial", trials=2, jobs=2, serial=True), log=lambda s: None)
+    remote = optimize(_tiny(tmp_path, "ray", trials=2, jobs=2), log=lambda s: None)
+    assert _trials(remote) == _trials(serial)
+    from stable_baselines3 import PPO
+
+    for number in (0, 1):
+        a, b = tmp_path / "serial" / f"trial{number:04d}", tmp_path / "ray" / f"trial{number:04d}"
+        with np.load(a / "evaluations.npz") as ea, np.load(b / "evaluations.npz") as eb:
+            for key in ("timesteps", "results", "ep_lengths", "metric_ratio_error_pct"):
+                np.testing.assert_array_equal(ea[key], eb[key])
+        pa = PPO.load(a / "model.zip", device="cpu").policy.state_dict()
+        pb = PPO.load(b / "model.zip", device="cpu").policy.state_dict()
+        for key in pa:
+            assert (pa[key] == pb[key]).all(), key
