@@ -642,6 +642,14 @@ def write_best(study: optuna.Study, cfg: TuneConfig, path: Path | None = None) -
     return entry
 
 
+def _relative(path: Path) -> Path:
+    """``path`` relative to the working directory (the repository's root) when inside it."""
+    try:
+        return Path(path).resolve().relative_to(Path.cwd().resolve())
+    except ValueError:
+        return Path(path)
+
+
 def _fmt(value: Any) -> str:
     if isinstance(value, float):
         if value == 0.0:
@@ -718,7 +726,7 @@ def summary_markdown(
             + "`",
             "",
             (
-                f"Written into `{written}` (merged into `agents/config.py`'s tables at import)."
+                f"Written into `{_relative(written)}` (merged into `agents/config.py`'s tables at import)."
                 if written
                 else "Not written into `agents/tuned_hyperparams.json` (run with `--write-best` to do so)."
             ),
