@@ -666,7 +666,7 @@ def summary_markdown(
     top: int = 15,
 ) -> str:
     """The study's summary for ``docs/``: settings, best trial, the top trials and parameter
-    importances (fANOVA, from 4 complete trials on). ``command``: the command line that wrote it;
+    importances (PED-ANOVA, from 4 complete trials on). ``command``: the command line that wrote it;
     ``written``: the tuned-hyperparameters file the best trial went into, if any."""
     command = command or f"python -m experiments.tune --variant {cfg.variant} --action-mode {cfg.action_mode}"
     trials = study.get_trials(deepcopy=False)
@@ -762,19 +762,16 @@ def summary_markdown(
         ]
     lines += ["## Parameter importances", ""]
     if len(complete) >= 4:
-        try:
-            evaluator = optuna.importance.FanovaImportanceEvaluator(seed=cfg.seed)
-            imp = optuna.importance.get_param_importances(study, evaluator=evaluator)
-            lines += [
-                "fANOVA on the complete trials (share of the value's variance):",
-                "",
-                "| parameter | importance |",
-                "|---|---|",
-                *(f"| {k} | {v:.3f} |" for k, v in imp.items()),
-                "",
-            ]
-        except (ValueError, RuntimeError) as e:
-            lines += [f"Not computed: {e}", ""]
+        imp = optuna.importance.get_param_importances(study)  # PED-ANOVA: deterministic, no sklearn
+        lines += [
+            "PED-ANOVA (Optuna's default evaluator) on the complete trials: how much each parameter's",
+            "distribution among the best 10 % differs from its distribution over all (normalised to 1):",
+            "",
+            "| parameter | importance |",
+            "|---|---|",
+            *(f"| {k} | {v:.3f} |" for k, v in imp.items()),
+            "",
+        ]
     else:
-        lines += [f"Not computed: {len(complete)} complete trials, fANOVA needs 4.", ""]
+        lines += [f"Not computed: {len(complete)} complete trials (4 needed).", ""]
     return "\n".join(lines)
