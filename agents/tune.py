@@ -696,10 +696,11 @@ def summary_markdown(
         f"seeds 1,000,000+), maximised |",
         f"| evaluations per trial | {cfg.evaluations} (every {cfg.eval_freq:,} steps) and one untrained |",
         f"| sampler | TPE (multivariate, constant liar), {SAMPLER_STARTUP_TRIALS} random trials first, seed {cfg.seed} |",
-        f"| pruner | median, after {PRUNER_STARTUP_TRIALS} complete trials and "
-        f"{cfg.warmup_steps} evaluations |",
+        f"| pruner | median, from {PRUNER_STARTUP_TRIALS} complete trials on and not before "
+        f"evaluation {cfg.warmup_steps} |",
         f"| trials | {len(finished)} finished: {len(complete)} complete, {len(pruned)} pruned, "
-        f"{len(failed)} failed ({len(trials)} in the storage) |",
+        f"{len(failed)} failed; {len(trials) - len(finished)} more in the storage "
+        f"(interrupted and run again, or running) |",
         f"| training time | {wall:,.0f} s summed over the trials |",
         "",
     ]

@@ -36,7 +36,8 @@ def main(argv: list[str] | None = None) -> None:
         written = cfg.best_path
         print(f"[tune] best trial {entry['trial']} (value {entry['value']:.4g}) written into {written}")
     summary = cfg.docs / f"{cfg.study_name}.md"
-    command = "python -m experiments.tune " + shlex.join(args)
+    shown = [a for a, prev in zip(args, ["", *args]) if a != "--note" and prev != "--note"]  # the note: below
+    command = "python -m experiments.tune " + shlex.join(shown)
     write_text_atomic(summary, summary_markdown(study, cfg, written, command))
     print(
         f"[tune] {cfg.study_name}: {len(finished_trials(study))} finished trials in {cfg.storage_url}; "
