@@ -699,8 +699,13 @@ def summary_markdown(
         f"| pruner | median, from {PRUNER_STARTUP_TRIALS} complete trials on and not before "
         f"evaluation {cfg.warmup_steps} |",
         f"| trials | {len(finished)} finished: {len(complete)} complete, {len(pruned)} pruned, "
-        f"{len(failed)} failed; {len(trials) - len(finished)} more in the storage "
-        f"(interrupted and run again, or running) |",
+        f"{len(failed)} failed"
+        + (
+            f"; {len(trials) - len(finished)} more in the storage (interrupted and run again, or running)"
+            if len(trials) > len(finished)
+            else ""
+        )
+        + " |",
         f"| training time | {wall:,.0f} s summed over the trials |",
         "",
     ]
