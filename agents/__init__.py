@@ -10,6 +10,8 @@
 * :mod:`agents.comparison`: the comparison's evaluation sets and aggregates.
 * :mod:`agents.registry`: a policy by name (a classical controller) or by model directory.
 * :mod:`agents.io`: atomic writes of result files (text, JSON, CSV, figures).
+* :mod:`agents.parallel`: independent trials serially or as Ray tasks, results in input order.
+* :mod:`agents.tune`: the Optuna hyperparameter study (TPE, median pruning, SQLite).
 
 The names below are imported lazily (stable-baselines3 and torch load only when used).
 """
