@@ -747,54 +747,34 @@ def two_wheel_decompositions(
     u /= np.linalg.norm(u, axis=1, keepdims=True)  # as _raw_rows: unit, wheel 1 -> wheel 2
     ux, uy = u[0]
 
-    def unit_row(th: FloatArray) -> tuple[FloatArray, NDArray[np.bool_]]:
-        """(M, 2) normalised pair rows at ``th`` and whether each is non-empty (Eqs. 15, 31)."""
-        raw = np.stack(
-            (np.cos(th[:, 0]) * ux + np.sin(th[:, 0]) * uy, -(np.cos(th[:, 1]) * ux + np.sin(th[:, 1]) * uy)),
-            axis=1,
-        )
-        norm = np.linalg.norm(raw, axis=1)
-        ok = norm >= tol
-        return raw / np.where(ok, norm, 1.0)[:, None], ok
+    # the pair row (Eqs. 15, 31) at the base angles and at both sides of the difference: (3, M, 2)
+    th = np.array((theta, theta + h * rate, theta - h * rate))
+    raw = np.cos(th) * ux + np.sin(th) * uy  # d_i.u
+    raw[..., 1] *= -1.0
+    norm = np.sqrt(np.add.reduce(raw * raw, axis=-1))  # np.linalg.norm's arithmetic
+    ok = norm >= tol  # non-empty
+    a = raw / np.where(ok, norm, 1.0)[..., None]
+    # the shifted rows take the base row's sign (a row flips when both its entries pass through zero)
+    a[1:] *= np.where((a[1:] * a[0]).sum(axis=-1) < 0.0, -1.0, 1.0)[..., None]
 
-    def cofactor_f_b(a: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """(F, B) rows of the cofactor choice: D = (-a_2, a_1), F = D, B = D / rho (Eqs. 24-26).
+    # cofactors D = (-a_2, a_1), F = D, rho = |D|^2, B = D / rho (Eqs. 24-26), with _cofactors' own
+    # operations (1 x 1 determinants, a dot product): each vehicle's values are decompose()'s to the bit
+    unit = np.where(ok[..., None], a, 1.0)  # (1, 1) where empty: finite and unused
+    d = np.array([-1.0, 1.0]) * np.linalg.det(unit[..., ::-1, None, None])  # minors: A without column i
+    rho = (d[..., None, :] @ d[..., :, None])[..., 0]
+    f, b = d, d / rho
 
-        Computed with :func:`_cofactors`' own operations (1 x 1 determinants, a dot
-        product), so that each vehicle's values are :func:`decompose`'s to the bit."""
-        minors = np.stack((a[:, 1:], a[:, :1]), axis=1)[..., None]  # (M, 2, 1, 1): A without column i
-        d = np.array([-1.0, 1.0]) * np.linalg.det(minors)
-        rho = (d[:, None, :] @ d[:, :, None])[:, 0, 0]
-        return d, d / rho[:, None]
-
-    a, ok = unit_row(theta)
-    f, b = cofactor_f_b(np.where(ok[:, None], a, 1.0))
-    moving = ok & np.any(rate != 0.0, axis=1)
-    sides = []
-    for shifted in (theta + h * rate, theta - h * rate):
-        a_s, ok_s = unit_row(shifted)
-        # the base row's sign (a normalised row flips when both its entries pass through zero)
-        a_s = a_s * np.where(np.einsum("ij,ij->i", a_s, a) < 0.0, -1.0, 1.0)[:, None]
-        f_s, b_s = cofactor_f_b(np.where(ok_s[:, None], a_s, 1.0))
-        sides.append((f_s, b_s, ok_s & moving))
-    (f_hi, b_hi, ok_hi), (f_lo, b_lo, ok_lo) = sides
-    step = np.where(ok_hi & ok_lo, 2.0 * h, np.where(ok_hi | ok_lo, h, 1.0))[:, None]
-    f_dot = (np.where(ok_hi[:, None], f_hi, f) - np.where(ok_lo[:, None], f_lo, f)) / step
-    b_dot = (np.where(ok_hi[:, None], b_hi, b) - np.where(ok_lo[:, None], b_lo, b)) / step
+    # central difference along the steering rate, one-sided where a side's row is empty
+    moving = ok[0] & (rate != 0.0).any(axis=1)
+    hi, lo = ok[1] & moving, ok[2] & moving
+    step = np.where(hi & lo, 2.0 * h, np.where(hi | lo, h, 1.0))[:, None]
+    f_dot = (np.where(hi[:, None], f[1], f[0]) - np.where(lo[:, None], f[2], f[0])) / step
+    b_dot = (np.where(hi[:, None], b[1], b[0]) - np.where(lo[:, None], b[2], b[0])) / step
 
     m = theta.shape[0]
-    free = np.broadcast_to(np.eye(2), (m, 2, 2))
-    col = ok[:, None, None]
-    F = np.where(col, np.stack((f, np.zeros_like(f)), axis=2), free)
-    B = np.where(col, np.stack((b, np.zeros_like(b)), axis=1), free)
-    zero = np.zeros((m, 2))
-    F_dot = np.where(col, np.stack((f_dot, zero), axis=2), 0.0)
-    B_dot = np.where(col, np.stack((b_dot, zero), axis=1), 0.0)
-    return TwoWheelDecompositions(
-        rank=ok.astype(np.int64),
-        A=np.where(ok[:, None], a, 0.0)[:, None, :],
-        B=B,
-        F=F,
-        F_dot=F_dot,
-        B_dot=B_dot,
-    )
+    F, B, F_dot, B_dot = np.zeros((4, m, 2, 2))
+    F[:, :, 0], B[:, 0, :], F_dot[:, :, 0], B_dot[:, 0, :] = f[0], b[0], f_dot, b_dot
+    free = ~ok[0]
+    F[free] = B[free] = np.eye(2)
+    A = np.where(ok[0, :, None], a[0], 0.0)[:, None, :]
+    return TwoWheelDecompositions(rank=ok[0].astype(np.int64), A=A, B=B, F=F, F_dot=F_dot, B_dot=B_dot)

@@ -17,7 +17,9 @@ exactly like a trained PPO model::
   is ignored and ``None`` is returned (as SB3 does for non-recurrent policies).
   ``episode_start`` (bool, one per env) resets the integrators of the envs where
   it is True before acting; a change of the batch size resets all of them.
-  A wrong shape or a NaN/inf raises ``ValueError``.
+  A wrong shape or a NaN/inf raises ``ValueError``. The force/position
+  controller computes a whole batch in one vectorised pass (see
+  :class:`ForcePositionController`).
 * The action is ``torque / torque_limit`` of each wheel of the *nominal* spec,
   saturated: the Motor Driver's torque is clipped to ``+-torque_limit`` before it
   is divided (the integer driver clips to ``+-32767`` counts, its full scale).
@@ -665,6 +667,19 @@ class ForcePositionController(WheelPolicy):
     torque; the Wheel Driver (this class: geometry, ``u1``, ``u2``, ``tau``,
     ``v_sp``) stays in floating point and sends ``sp = v_sp`` in counts each tick.
 
+    Batches. The floating-point controller computes a batch of E envs in one
+    vectorised pass (:meth:`_step_batch`): every quantity above gets a leading
+    axis, ``A``, ``B``, ``F`` are padded to ``K' <= N - 1`` rows and ``M <= N``
+    pseudovelocities with zeros beyond each env's own counts, and each env's
+    actions and Signals are those of the env-by-env :meth:`_step` to round-off
+    (measured: the actions bit for bit, the Signals within 1e-12). The geometry
+    of two-wheel vehicles comes from the closed forms in one call
+    (:func:`~controllers.constraints.two_wheel_decompositions`, degenerate
+    configurations included); for N > 2 wheels the pivoted-QR row selection stays
+    per env (:meth:`geometry`, kept while an env's steering does not change), and
+    the rest of the law is vectorised. ``integer=True`` runs env by env (one
+    :class:`~controllers.motor_driver.IntegerMotorDriver` each).
+
     Parameters
     ----------
     vehicle, dt, integer, record:
@@ -852,7 +867,7 @@ class ForcePositionController(WheelPolicy):
         """:meth:`geometry` of every env: closed forms for two wheels, env by env for more.
 
         Two wheels: :func:`~controllers.constraints.two_wheel_decompositions`, one
-        vectorised call (the same numbers as :meth:`geometry`, bit for bit). More
+        vectorised call (:meth:`geometry`'s arithmetic, so its numbers). More
         wheels: the pivoted-QR row selection is not vectorised; each env's
         :meth:`geometry` is padded and kept until its steering changes. Either way
         the batch is reused while no env's steering changes.
@@ -906,14 +921,15 @@ class ForcePositionController(WheelPolicy):
         e_dot_pairs = _mv(geo.rows, q_dot)
         e_dot_pairs = np.where(stopping[:, None], e_dot_pairs - g.alpha * e_prev, e_dot_pairs)
         de = e_dot_pairs * dt
-        push = active & (_vm(s, -g.k2 * A.transpose(0, 2, 1)) * np.take_along_axis(de, sel, axis=1) > 0.0)
+        envs = np.arange(sel.shape[0])[:, None]
+        push = active & (_vm(s, -g.k2 * A.transpose(0, 2, 1)) * de[envs, sel] > 0.0)
         if push.any():
             env, row = np.nonzero(push)
             de[env, sel[env, row]] = 0.0
         e_pairs = e_prev + de
         e_dot_pairs = de / dt
-        e = np.where(active, np.take_along_axis(e_pairs, sel, axis=1), 0.0)
-        e_dot = np.where(active, np.take_along_axis(e_dot_pairs, sel, axis=1), 0.0)
+        e = np.where(active, e_pairs[envs, sel], 0.0)
+        e_dot = np.where(active, e_dot_pairs[envs, sel], 0.0)
 
         # pseudovelocity and its cumulative error (Eqs. 20, 50), carried through basis changes
         v = _mv(B, q_dot)

@@ -20,6 +20,7 @@ from controllers.constraints import (
     decompose,
     decomposition_rate,
     pair_constraint_rows,
+    two_wheel_decompositions,
 )
 
 HERMIES = np.array([[0.0, -0.3816], [0.0, 0.3816]])  # wheel 1 right, wheel 2 left
@@ -608,3 +609,89 @@ def test_bad_a_raises(a, match: str) -> None:
 def test_bad_rate_raises(rate, h: float, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         decomposition_rate(HERMIES, [0.1, 0.2], rate, h=h)
+
+
+# ----------------------------------------------------------------------------
+# many two-wheel vehicles at once
+# ----------------------------------------------------------------------------
+
+
+def _check_against_decomposition_rate(pos: np.ndarray, theta: np.ndarray, rate: np.ndarray) -> None:
+    got = two_wheel_decompositions(pos, theta, rate)
+    for m in range(len(theta)):
+        want = decomposition_rate(pos, theta[m], rate[m])
+        k = want.constraints.rank
+        assert got.rank[m] == k
+        free = 2 - k
+        np.testing.assert_allclose(got.A[m, :k], want.constraints.A, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(got.F[m][:, :free], want.decomposition.F, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(got.B[m][:free], want.decomposition.B, rtol=0, atol=1e-15)
+        # a difference over h = 1e-6 turns an ulp of F into 1e-10 of F_dot
+        np.testing.assert_allclose(got.F_dot[m][:, :free], want.F_dot, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(got.B_dot[m][:free], want.B_dot, rtol=0, atol=1e-9)
+        # padding: nothing beyond the vehicle's own counts
+        assert not got.A[m, k:].any() and not got.B[m][free:].any() and not got.F[m][:, free:].any()
+        assert not got.B_dot[m][free:].any() and not got.F_dot[m][:, free:].any()
+
+
+@given(
+    th=st.lists(
+        st.tuples(st.one_of(angles, special_angles), st.one_of(angles, special_angles)),
+        min_size=1,
+        max_size=8,
+    ),
+    rates=st.lists(st.tuples(st.floats(-2, 2), st.floats(-2, 2)), min_size=8, max_size=8),
+    pos=layouts(n=2),
+)
+@FAST
+def test_two_wheel_decompositions_are_decomposition_rate_per_vehicle(th, rates, pos) -> None:
+    theta = np.array(th)
+    rate = np.array(rates[: len(th)])
+    rate[::3] = 0.0  # constant steering: zero rates
+    for layout in (HERMIES, pos):
+        _check_against_decomposition_rate(layout, theta, rate)
+
+
+def test_two_wheel_decompositions_degenerate_and_one_sided() -> None:
+    theta = np.array(
+        [
+            [0.0, 0.0],  # both forward: unconstrained, F = B = I
+            [np.pi, 0.0],  # one backwards: still unconstrained
+            [2e-6, 1e-6],  # the row flips sign within +-h (see test_rate_row_sign_flip_is_not_a_jump)
+            [5e-7, 0.0],  # the base row is empty (norm 5e-7 < tol)
+            [1.2e-6, 3e-7],  # non-empty; with the rate, the lower side is empty: one-sided difference
+            [-0.6985, -0.8905],  # the report's rotation about (2, 2)
+        ]
+    )
+    rate = np.array([[1.0, -0.5], [0.3, 0.3], [1.0, 0.5], [1.0, 0.0], [1.0, 0.0], [0.2, -0.1]])
+    _check_against_decomposition_rate(HERMIES, theta, rate)
+    got = two_wheel_decompositions(HERMIES, theta, rate)
+    np.testing.assert_array_equal(got.rank, [0, 0, 1, 0, 1, 1])
+    np.testing.assert_array_equal(got.F[0], np.eye(2))
+    np.testing.assert_array_equal(got.B[1], np.eye(2))
+    assert not got.F_dot[:2].any() and not got.B_dot[:2].any()
+    s1, s2 = np.sin(theta[5])
+    beta = np.array([s1, s2]) / np.hypot(s1, s2)
+    np.testing.assert_allclose(got.A[5, 0], [beta[0], -beta[1]], atol=1e-15)  # Eq. 31
+    np.testing.assert_allclose(got.F[5][:, 0], beta[::-1], atol=1e-15)  # Eq. 34
+    lower = pair_constraint_rows(HERMIES, theta[4] - 1e-6 * rate[4])[0]
+    assert (
+        np.linalg.norm(lower) < DEFAULT_TOL and np.abs(got.F_dot[4]).max() > 1e4
+    )  # the one-sided difference
+
+
+@pytest.mark.parametrize(
+    "positions, steering, rate, match",
+    [
+        (FOUR, np.zeros((1, 4)), np.zeros((1, 4)), "two wheels"),
+        (HERMIES, np.zeros(2), np.zeros(2), r"shape \(M, 2\)"),
+        (HERMIES, np.zeros((0, 2)), np.zeros((0, 2)), r"shape \(M, 2\)"),
+        (HERMIES, np.zeros((3, 2)), np.zeros((2, 2)), "steering_rate must have the shape"),
+        (HERMIES, np.array([[0.0, np.nan]]), np.zeros((1, 2)), "finite"),
+        (HERMIES, np.zeros((1, 2)), np.array([[np.inf, 0.0]]), "finite"),
+        (np.zeros((2, 2)), np.zeros((1, 2)), np.zeros((1, 2)), "apart"),
+    ],
+)
+def test_two_wheel_decompositions_bad_inputs_raise(positions, steering, rate, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        two_wheel_decompositions(positions, steering, rate)

@@ -1,0 +1,148 @@
+"""The force/position controller on a batch at once equals the same controller env by env.
+
+Both controllers see the same observations: a native vector env is driven by the
+per-env reference (``_vectorised = False``), and at every step both predict on the
+batch it returns. Actions must agree to one float32 ulp and every Signals field to
+1e-9 (measured: the actions are bit for bit equal and the Signals within 1e-12,
+the round-off of products summed in another order).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from controllers import ForcePositionController
+from hermies_env import Randomization, tasks
+from hermies_env.observation import ObservationLayout
+from hermies_env.vector import HermiesVectorEnv
+from hermies_env.vehicle import HERMIES_III
+
+#: HERMIES-III with the right wheel's true steering 0.02 rad below its reading, the left's above.
+MISALIGNED = HERMIES_III.with_wheel(0, steering_offset=-0.02).with_wheel(1, steering_offset=0.02)
+
+#: Moving-ICR paths only (HermiesRandom-v0 draws them with probability 0.25), short ones.
+PATHS = Randomization(task_weights=(0.0, 0.0, 1.0), path_length=(2.0, 3.0))
+
+
+def _rank_change_plan():
+    """Both wheels forward (K' = 0, a differential drive) while moving, steered to 30 deg
+    (K' = 1) and back, then a stop."""
+    segs = (
+        tasks.Segment(0.5, (0.0, 0.0), (0.0, 0.0)),
+        tasks.Segment(1.0, (0.3, 0.3), (0.0, 0.0)),
+        tasks.Segment(1.0, (0.3, 0.3), (0.5236, 0.5236)),
+        tasks.Segment(1.0, (0.3, 0.3), (0.0, 0.0)),
+        tasks.Segment(1.0, (0.0, 0.0), (0.0, 0.0)),
+    )
+    return tasks.from_segments(MISALIGNED, segs, dt=0.01, kind="translation")
+
+
+def _assert_same_signals(got, want):
+    for name in want._fields:
+        x, y = getattr(got, name), getattr(want, name)
+        if isinstance(y, np.ndarray):
+            assert x.shape == y.shape and x.dtype == y.dtype, name
+            np.testing.assert_allclose(x, y, rtol=0, atol=1e-9, err_msg=name)
+        else:
+            assert x == y, name
+
+
+def _compare(venv, steps: int, restarts: int = 0, **kwargs) -> dict[str, float]:
+    """Drive ``venv`` with the per-env controller for ``steps``, the batched one predicting on the
+    same observations; env ``m`` is also restarted (``episode_start``) every ``restarts`` steps
+    from step ``37 m``. Returns what the run covered."""
+    batched = ForcePositionController.from_env(venv, **kwargs)
+    reference = ForcePositionController.from_env(venv, **kwargs)
+    reference._vectorised = False
+    assert batched._vectorised
+    n = venv.num_envs
+    rate = ObservationLayout(venv.n_wheels).slices["plan_steering_rate"]
+    obs, _ = venv.reset(seed=5)
+    start = np.ones(n, dtype=bool)
+    seen = {"moving": 0.0, "ranks": set(), "saturated": 0.0, "stopping": 0.0, "starts": 0}
+    for k in range(steps):
+        if restarts:
+            start = start | ((k - 37 * np.arange(n)) % restarts == 0) & (k > 0)
+        a, _ = batched.predict(obs, episode_start=start)
+        b, _ = reference.predict(obs, episode_start=start)
+        assert a.dtype == b.dtype == np.float32 and a.shape == b.shape
+        np.testing.assert_array_max_ulp(a, b, maxulp=1)
+        for got, want in zip(batched.signals, reference.signals, strict=True):
+            _assert_same_signals(got, want)
+            seen["ranks"].add(len(want.e))
+            seen["saturated"] += bool(want.saturated.any()) / (steps * n)
+            seen["stopping"] += want.stopping / (steps * n)
+        seen["moving"] += np.mean(np.any(obs[:, rate] != 0.0, axis=1)) / steps
+        seen["starts"] += int(start.sum())
+        obs, _, terminated, truncated, _ = venv.step(b)
+        start = terminated | truncated
+    for m in range(n):  # the per-env view of the batch's integrators
+        got, want = batched._states[m], reference._states[m]
+        for name in ("k", "n_pairs", "e_pairs", "eps", "F_prev", "v_sp", "d_sp", "saturated"):
+            x, y = getattr(got, name), getattr(want, name)
+            if y is None or isinstance(y, int):
+                assert x == y, name
+            else:
+                np.testing.assert_allclose(x, y, rtol=0, atol=1e-9, err_msg=name)
+    return seen
+
+
+def _vec(env_id: str, num_envs: int, **kwargs):
+    return gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", **kwargs)
+
+
+def test_moving_icr_paths():
+    """HermiesRandom-v0's moving-ICR paths: F_dot and B_dot from the planned steering rate."""
+    seen = _compare(_vec("hermies_env:HermiesRandom-v0", 6, randomization=PATHS), 650, restarts=300)
+    assert seen["moving"] > 0.25 and seen["ranks"] == {1}
+    assert seen["starts"] > 6
+
+
+def test_random_tasks_in_motor_driver_mode_with_measured_steering():
+    """The default task mix, commanding the env's Motor Driver, geometry from the measured angles."""
+    venv = _vec("hermies_env:HermiesRandom-v0", 5, action_mode="motor_driver")
+    seen = _compare(venv, 450, restarts=200, steering="measured")
+    assert seen["moving"] > 0.0
+
+
+def test_rank_changes_and_the_stop():
+    """K' = 0 <-> 1 mid-motion (per-pair errors across the change of basis), then Eq. 53's decay."""
+    venv = HermiesVectorEnv(2, task=_rank_change_plan(), vehicle=MISALIGNED)
+    seen = _compare(venv, 450, restarts=170)
+    assert seen["ranks"] == {0, 1} and seen["stopping"] > 0.1
+
+
+@pytest.mark.parametrize("anti_windup", [True, False])
+def test_saturating_torques(anti_windup):
+    """A torque limit the motion cannot do with: the anti-windup holds (or, off, does not)."""
+    weak = MISALIGNED.with_wheels(torque_limit=5.0)
+    venv = _vec("hermies_env:HermiesRotate-v0", 2, vehicle=weak, angle_deg=30, direction=-1)
+    seen = _compare(venv, 400, anti_windup=anti_windup)
+    assert seen["saturated"] > 0.3
+
+
+def test_four_wheels():
+    """N = 4, K' = 3: the per-env geometry (pivoted-QR selection) in the batched law."""
+    venv = _vec("hermies_env:HermiesRotate-v0", 3, vehicle="four_wheel", center=(0.0, 3.0))
+    seen = _compare(venv, 400, restarts=150)
+    assert seen["ranks"] == {3}
+
+
+def test_four_wheel_moving_icr_paths():
+    venv = _vec("hermies_env:HermiesRandom-v0", 2, vehicle="four_wheel", randomization=PATHS)
+    seen = _compare(venv, 600)
+    assert seen["moving"] > 0.1
+
+
+def test_switching_paths_restarts_the_integrators():
+    """Changing ``_vectorised`` between calls starts every env afresh, like a new batch size."""
+    venv = _vec("hermies_env:HermiesRotate-v0", 2)
+    obs, _ = venv.reset(seed=0)
+    policy = ForcePositionController.from_env(venv)
+    fresh = ForcePositionController.from_env(venv)
+    for _ in range(300):
+        obs = venv.step(policy.predict(obs)[0])[0]
+    policy._vectorised = False
+    np.testing.assert_array_equal(policy.predict(obs)[0], fresh.predict(obs)[0])
