@@ -254,6 +254,9 @@ class WheelPolicy:
                 "it cannot be combined with integer=True"
             )
         self.action_mode = action_mode
+        #: compute a batch at once (the subclasses' ``_act``); False: env by env (:meth:`_step`),
+        #: which the integer Motor Driver always does. Changing it restarts every env's integrators.
+        self._vectorised = not self.integer
         self.motor_driver = MotorDriver.from_vehicle(vehicle)
         self.torque_limit = self.motor_driver.torque_limit
         layout = ObservationLayout(self.n_wheels)
@@ -424,6 +427,19 @@ class _IndependentState:
     driver: IntegerMotorDriver | None = None
 
 
+@dataclass
+class _IndependentBatch:
+    """Every env's step count (the float independent controller has no other state)."""
+
+    k: np.ndarray  # (E,)
+
+    def __len__(self) -> int:
+        return self.k.size
+
+    def __getitem__(self, env: int) -> _IndependentState:
+        return _IndependentState(k=int(self.k[env]))
+
+
 class IndependentWheelController(WheelPolicy):
     """Each wheel tracks its own plan through its Motor Driver: the report's "force control off".
 
@@ -431,10 +447,35 @@ class IndependentWheelController(WheelPolicy):
     + kff plan_acceleration_i`` (the float :class:`MotorDriver`), or the same loop
     in integers (``integer=True``: ``sp = plan_velocity`` in counts, ``sine = 0``:
     unconstrained). The controller has no integrators of its own: its setpoints
-    are the plan's, so there is nothing to wind up.
+    are the plan's, so there is nothing to wind up. The float loop computes a
+    batch at once (the same numbers as env by env); ``integer=True`` runs env by
+    env.
 
     Parameters: see :class:`WheelPolicy`.
     """
+
+    def _act(self, obs: Observation, starts: np.ndarray) -> tuple[np.ndarray, list[Signals]]:
+        if not self._vectorised:
+            return super()._act(obs, starts)
+        st = self._states
+        if not isinstance(st, _IndependentBatch) or len(st) != starts.size:
+            st = self._states = _IndependentBatch(k=np.zeros(starts.size, dtype=np.int64))
+        k = np.where(starts, 0, st.k)
+        st.k = k + 1
+        # the plan is the setpoint (views of predict's own copy of the batch)
+        v_sp, d_sp, tau = obs.plan_velocity, obs.plan_distance, obs.plan_acceleration
+        cmd, torque, sat = self._float_torque(v_sp, d_sp, tau, obs)
+        actions = self._action(torque, v_sp, tau)
+        zeros = np.zeros_like(torque)
+        sigs = [
+            Signals(
+                t=t, u1=_EMPTY, u2=_EMPTY, e=_EMPTY, e_dot=_EMPTY, eps=_EMPTY, v=_EMPTY, v_goal=_EMPTY,
+                tau=tau[m], tau_fdot=zeros[m], torque=torque[m], torque_command=cmd[m], v_sp=v_sp[m],
+                d_sp=d_sp[m], saturated=sat[m], pairs=(), stopping=False, e_pairs=_EMPTY,
+            )
+            for m, t in enumerate((k * self.dt).tolist())
+        ]  # fmt: skip
+        return actions, sigs
 
     def _new_state(self) -> _IndependentState:
         return _IndependentState(driver=IntegerMotorDriver(self.vehicle, self.dt) if self.integer else None)
@@ -723,9 +764,6 @@ class ForcePositionController(WheelPolicy):
         self._pair_index = {p: k for k, p in enumerate(self.all_pairs)}
         self._cache_key: bytes | None = None
         self._cache: _Geometry | None = None
-        #: compute a batch at once (:meth:`_step_batch`); False: env by env (:meth:`_step`), which
-        #: the integer Motor Driver always does. Changing it restarts every env's integrators.
-        self._vectorised = not self.integer
 
     def _new_state(self) -> _ForceState:
         n, p = self.n_wheels, len(self.all_pairs)

@@ -1,4 +1,4 @@
-"""The force/position controller on a batch at once equals the same controller env by env.
+"""The classical controllers on a batch at once equal the same controllers env by env.
 
 Both controllers see the same observations: a native vector env is driven by the
 per-env reference (``_vectorised = False``), and at every step both predict on the
@@ -9,11 +9,13 @@ the round-off of products summed in another order).
 
 from __future__ import annotations
 
+import dataclasses
+
 import gymnasium as gym
 import numpy as np
 import pytest
 
-from controllers import ForcePositionController
+from controllers import ForcePositionController, IndependentWheelController
 from hermies_env import Randomization, tasks
 from hermies_env.observation import ObservationLayout
 from hermies_env.vector import HermiesVectorEnv
@@ -49,12 +51,12 @@ def _assert_same_signals(got, want):
             assert x == y, name
 
 
-def _compare(venv, steps: int, restarts: int = 0, **kwargs) -> dict[str, float]:
-    """Drive ``venv`` with the per-env controller for ``steps``, the batched one predicting on the
-    same observations; env ``m`` is also restarted (``episode_start``) every ``restarts`` steps
-    from step ``37 m``. Returns what the run covered."""
-    batched = ForcePositionController.from_env(venv, **kwargs)
-    reference = ForcePositionController.from_env(venv, **kwargs)
+def _compare(venv, steps: int, restarts: int = 0, cls=ForcePositionController, **kwargs) -> dict[str, float]:
+    """Drive ``venv`` with the per-env controller ``cls`` for ``steps``, the batched one predicting
+    on the same observations; env ``m`` is also restarted (``episode_start``) every ``restarts``
+    steps from step ``37 m``. Returns what the run covered."""
+    batched = cls.from_env(venv, **kwargs)
+    reference = cls.from_env(venv, **kwargs)
     reference._vectorised = False
     assert batched._vectorised
     n = venv.num_envs
@@ -80,7 +82,7 @@ def _compare(venv, steps: int, restarts: int = 0, **kwargs) -> dict[str, float]:
         start = terminated | truncated
     for m in range(n):  # the per-env view of the batch's integrators
         got, want = batched._states[m], reference._states[m]
-        for name in ("k", "n_pairs", "e_pairs", "eps", "F_prev", "v_sp", "d_sp", "saturated"):
+        for name in (f.name for f in dataclasses.fields(want)):
             x, y = getattr(got, name), getattr(want, name)
             if y is None or isinstance(y, int):
                 assert x == y, name
@@ -134,6 +136,13 @@ def test_four_wheel_moving_icr_paths():
     venv = _vec("hermies_env:HermiesRandom-v0", 2, vehicle="four_wheel", randomization=PATHS)
     seen = _compare(venv, 600)
     assert seen["moving"] > 0.1
+
+
+@pytest.mark.parametrize("action_mode", ["torque", "motor_driver"])
+def test_independent_controller(action_mode):
+    venv = _vec("hermies_env:HermiesRandom-v0", 4, randomization=PATHS, action_mode=action_mode)
+    seen = _compare(venv, 500, restarts=200, cls=IndependentWheelController)
+    assert seen["moving"] > 0.05 and seen["ranks"] == {0}
 
 
 def test_switching_paths_restarts_the_integrators():
