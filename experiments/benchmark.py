@@ -114,15 +114,15 @@ def step_costs(env_id: str, seconds: float, seed: int = 0) -> dict[str, float]:
         return sim.terminated(0)
 
     io = sim.fleet.io
-    h, gc, sc = io.handles, io.get_count, io.set_count
+    h, ptr, counts = io.handles, io.pointers, io.counts
     dt, steps = sim.physics_dt, sim.substeps
 
     def chipmunk(a) -> bool:
-        _kernels.space_calls(h, gc, sc, steps, dt)
+        _kernels.space_calls(h, ptr, counts, 0, steps, dt)
         return False
 
     def passing(a) -> bool:
-        _kernels.space_calls(h, gc, sc, 0, dt)  # a compiled call that does nearly nothing
+        _kernels.space_calls(h, ptr, counts, 0, 0, dt)  # a compiled call that does nearly nothing
         return False
 
     def reset() -> None:
@@ -131,7 +131,7 @@ def step_costs(env_id: str, seconds: float, seed: int = 0) -> dict[str, float]:
     total = timed(env_step, reset)
     compiled_call = timed(sim_step, reset)
     chip = timed(chipmunk, reset) - timed(passing, reset)
-    # the argument passing of the simulation's call: its 26 arguments against space_calls' 5
+    # the argument passing of the simulation's call: its 30 arguments against space_calls' 6
     compiled = compiled_call - _call_overhead(sim)
     return {
         "total": total,
@@ -152,10 +152,10 @@ def _call_overhead(sim) -> float:
 
     f, io = sim.fleet, sim.fleet.io
     args = (
-        sim.readings["action"], f.record.astype(bool), io.handles, io.get_count, io.set_count, io.state, io.out,
-        f.record, f.wheel, f.caster, f.wheel_state, f.vehicle, f.scratch, f.body, sim.episode, sim.readings,
-        sim.torque, sim.target, sim.plan, sim.history, sim.obs, sim.info_rows, sim.dt, sim.substeps,
-        sim.ground_truth,
+        0, sim.held, sim.held, np.ones(1, bool), io.handles, io.pointers, io.counts, io.state, io.out, f.records,
+        f.wheel, f.caster, f.wheel_state, f.vehicle, f.scratch, f.body, f.caster_state, sim.episode,
+        sim.readings, sim.torque, sim.target, sim.plan, sim.history, sim.obs, sim.info_rows, sim.dt,
+        sim.substeps, sim.hold, sim.latency, sim.ground_truth,
     )  # fmt: skip
     nop(*args)
     n, t0 = 20000, time.perf_counter()

@@ -59,13 +59,23 @@ WHEEL_STATE = np.dtype(
     ],
     align=True,
 )
-#: Per caster, constant over an episode.
+#: Per caster, constant over an episode (the caster's fork is a Pymunk body of its own).
 CASTER_PARAMS = np.dtype(
     [
-        ("offset_x", np.float64),  # from the centre of mass, vehicle frame, m
+        ("offset_x", np.float64),  # swivel axis from the centre of mass, vehicle frame, m
         ("offset_y", np.float64),
         ("drag", np.float64),  # rolling-resistance force c_rr N, N
         ("normal_load", np.float64),  # static normal load, N
+        ("trail", np.float64),  # contact behind the swivel axis, m
+    ],
+    align=True,
+)
+#: Per caster, evolving (reported; Chipmunk holds the fork's state).
+CASTER_STATE = np.dtype(
+    [
+        ("angle", np.float64),  # the fork's heading, world frame, rad
+        ("swivel", np.float64),  # the fork's heading relative to the chassis, in (-pi, pi], rad
+        ("rolling_speed", np.float64),  # the wheel's speed along the fork's heading, m/s
     ],
     align=True,
 )
@@ -90,6 +100,9 @@ VEHICLE_STATE = np.dtype(
         ("pose", np.float64, (3,)),  # world (x, y, yaw), m and rad
         ("twist", np.float64, (3,)),  # world (vx, vy, w), m/s and rad/s
         ("time", np.float64),  # simulated time since the reset, s
+        # the coupling with Chipmunk's joints (the casters), centre of mass, world frame:
+        ("predicted", np.float64, (3,)),  # the chassis (vx, vy, w) the contact solve predicted
+        ("joint_force", np.float64, (3,)),  # the joints' force and torque on the chassis, estimated
     ],
     align=True,
 )
@@ -98,8 +111,12 @@ VEHICLE_STATE = np.dtype(
     H_EACH_BODY, H_SPACE_STEP, H_SPACE, H_GET_FUNC, H_SET_FUNC, H_GET_DATA, H_SET_DATA,
     H_STATE_STRIDE, H_ANGLE, H_POSITION, H_VELOCITY, H_ANGULAR_VELOCITY,
     H_FORCE_STRIDE, H_FORCE, H_TORQUE, H_GET_MAX, H_SET_MAX,
-) = range(17)  # fmt: skip
-N_HANDLES = 17
+    H_OUT_ANGLE, H_OUT_POSITION, H_OUT_VELOCITY, H_OUT_ANGULAR_VELOCITY,
+) = range(21)  # fmt: skip
+N_HANDLES = 21
+#: ``SpaceIO.pointers[m]``: vehicle ``m``'s space and its buffers' descriptors (``pmBatchedData *``).
+P_SPACE, P_GET_DATA, P_SET_DATA = range(3)
+N_POINTERS = 3
 #: Per drive wheel, the Newton solve's working values (rewritten every physics step).
 WHEEL_SCRATCH = np.dtype(
     [
@@ -174,14 +191,6 @@ def _slip_jacobians(yaw, wheel, scratch):
 
 
 @njit(cache=True)
-def _caster_velocity(caster, cy, sy, vx, vy, w):
-    """World offset (rx, ry) of a caster from the centre of mass and its velocity (cvx, cvy)."""
-    rx = cy * caster.offset_x - sy * caster.offset_y
-    ry = sy * caster.offset_x + cy * caster.offset_y
-    return rx, ry, vx - w * ry, vy + w * rx
-
-
-@njit(cache=True)
 def _slips(sc, radius, spin, vx, vy, w):
     """(rolling, lateral) slip velocity of one wheel, m/s."""
     return (
@@ -191,7 +200,7 @@ def _slips(sc, radius, spin, vx, vy, w):
 
 
 @njit(cache=True)
-def _potential(vx, vy, w, step, wheel, caster, ws, veh, scratch, cy, sy, vx0, vy0, w0, dt):
+def _potential(vx, vy, w, step, wheel, ws, veh, scratch, cy, sy, vx0, vy0, w0, dt):
     """The incremental potential of the implicit step at chassis twist (vx, vy, w) and spins
     ``spin_new + step * spin_step`` (the spin part of the Newton direction)."""
     e = 0.5 * veh.mass * ((vx - vx0) ** 2 + (vy - vy0) ** 2) + 0.5 * veh.inertia * (w - w0) ** 2
@@ -205,16 +214,11 @@ def _potential(vx, vy, w, step, wheel, caster, ws, veh, scratch, cy, sy, vx0, vy
         e += dt * wp.mu_n * math.sqrt(veh.slip_ref2 + sx * sx + sl * sl)
         ug = wp.radius * om
         e += dt * (wp.rolling_torque / wp.radius) * math.sqrt(ug * ug + veh.eps2)
-    for j in range(caster.shape[0]):
-        if caster[j].drag == 0.0:
-            continue
-        _, _, cvx, cvy = _caster_velocity(caster[j], cy, sy, vx, vy, w)
-        e += dt * caster[j].drag * math.sqrt(cvx * cvx + cvy * cvy + veh.eps2)
     return e
 
 
 @njit(cache=True)
-def _newton_system(ux, uy, uw, vx, vy, w, wheel, caster, ws, veh, scratch, cy, sy, dt):
+def _newton_system(ux, uy, uw, vx, vy, w, wheel, ws, veh, scratch, cy, sy, dt):
     """The Newton system of the potential at (ux, uy, uw) and the spin iterates, spins eliminated.
 
     Returns the 3x3 Schur-reduced Hessian ``a`` (row-major, 9 values), its
@@ -298,38 +302,6 @@ def _newton_system(ux, uy, uw, vx, vy, w, wheel, caster, ws, veh, scratch, cy, s
         r0 += gx - hw0 * sc.free_step
         r1 += gy - hw1 * sc.free_step
         r2 += gw - hw2 * sc.free_step
-    for j in range(caster.shape[0]):
-        drag = caster[j].drag
-        if drag == 0.0:
-            continue
-        rx, ry, cvx, cvy = _caster_velocity(caster[j], cy, sy, ux, uy, uw)
-        rho2 = cvx * cvx + cvy * cvy + veh.eps2
-        rho = math.sqrt(rho2)
-        k = drag / rho
-        k3 = drag / (rho2 * rho)
-        kxx = -k + k3 * cvx * cvx
-        kxy = k3 * cvx * cvy
-        kyy = -k + k3 * cvy * cvy
-        # the caster's velocity is J (vx, vy, w), J = [[1, 0, -ry], [0, 1, rx]]; H_cc -= dt J^T K J
-        hk0 = -ry * kxx + rx * kxy
-        hk1 = -ry * kxy + rx * kyy
-        a00 -= dt * kxx
-        a01 -= dt * kxy
-        a02 -= dt * hk0
-        a10 -= dt * kxy
-        a11 -= dt * kyy
-        a12 -= dt * hk1
-        a20 -= dt * hk0
-        a21 -= dt * hk1
-        a22 -= dt * (-ry * hk0 + rx * hk1)
-        fx = -k * cvx
-        fy = -k * cvy
-        q0 += dt * fx
-        q1 += dt * fy
-        q2 += dt * (rx * fy - ry * fx)
-        r0 += dt * fx
-        r1 += dt * fy
-        r2 += dt * (rx * fy - ry * fx)
     return a00, a01, a02, a10, a11, a12, a20, a21, a22, r0, r1, r2, q0, q1, q2
 
 
@@ -347,9 +319,7 @@ def _solve3(a00, a01, a02, a10, a11, a12, a20, a21, a22, r0, r1, r2):
 
 
 @njit(cache=True)
-def _line_search(
-    ux, uy, uw, d0, d1, d2, q0, q1, q2, e0, wheel, caster, ws, veh, scratch, cy, sy, vx, vy, w, dt
-):
+def _line_search(ux, uy, uw, d0, d1, d2, q0, q1, q2, e0, wheel, ws, veh, scratch, cy, sy, vx, vy, w, dt):
     """Backtracking (Armijo) step length along the Newton direction on the convex potential, and
     the potential there. ``e0``: the potential at the current iterate (NaN: not known yet).
 
@@ -359,12 +329,12 @@ def _line_search(
     for i in range(wheel.shape[0]):
         slope += scratch[i].grad_spin * scratch[i].spin_step
     if math.isnan(e0):
-        e0 = _potential(ux, uy, uw, 0.0, wheel, caster, ws, veh, scratch, cy, sy, vx, vy, w, dt)
+        e0 = _potential(ux, uy, uw, 0.0, wheel, ws, veh, scratch, cy, sy, vx, vy, w, dt)
     t = 1.0
     e1 = e0
     for _ in range(MAX_HALVINGS):
         e1 = _potential(
-            ux + t * d0, uy + t * d1, uw + t * d2, t, wheel, caster, ws, veh, scratch, cy, sy, vx, vy, w, dt
+            ux + t * d0, uy + t * d1, uw + t * d2, t, wheel, ws, veh, scratch, cy, sy, vx, vy, w, dt
         )
         if e1 <= e0 + ARMIJO * t * slope:
             break
@@ -395,7 +365,7 @@ def _quasi_static_spins(vx, vy, w, wheel, ws, veh, scratch):
 
 
 @njit(cache=True)
-def _apply_end_forces(ux, uy, uw, wheel, caster, ws, veh, scratch, cy, sy, dt):
+def _apply_end_forces(ux, uy, uw, wheel, ws, veh, scratch, cy, sy, dt):
     """Forces on the exact curves at the converged end-of-step state; updates the wheel states and
     returns the world force and torque on the chassis about its centre of mass."""
     fwx = 0.0
@@ -425,26 +395,15 @@ def _apply_end_forces(ux, uy, uw, wheel, caster, ws, veh, scratch, cy, sy, dt):
         st.force_x = fx
         st.force_y = fy
         st.ground_speed = sx + radius * om
-    for j in range(caster.shape[0]):
-        drag = caster[j].drag
-        if drag == 0.0:
-            continue
-        rx, ry, cvx, cvy = _caster_velocity(caster[j], cy, sy, ux, uy, uw)
-        k = drag / math.sqrt(cvx * cvx + cvy * cvy + veh.eps2)
-        fx = -k * cvx
-        fy = -k * cvy
-        fwx += fx
-        fwy += fy
-        tq += rx * fy - ry * fx
     return fwx, fwy, tq
 
 
 @njit(cache=True)
-def contact_step(yaw, vx, vy, w, wheel, caster, ws, veh, scratch, dt):
+def contact_step(yaw, vx, vy, w, wheel, ws, veh, scratch, dt):
     """Contact solve of one physics step of one vehicle.
 
-    Backward Euler on the chassis twist and the wheel spins with the tyre,
-    caster and rolling-resistance forces at the END of the step. Every one of
+    Backward Euler on the chassis twist and the wheel spins with the tyre and
+    rolling-resistance forces at the END of the step. Every one of
     those forces is minus the gradient of a convex potential (the tyre's is
     ``mu N sqrt(s_ref^2 + |s|^2)`` of its slip), so the implicit step is the
     unique minimiser of a strictly convex incremental potential; Newton's method
@@ -456,7 +415,7 @@ def contact_step(yaw, vx, vy, w, wheel, caster, ws, veh, scratch, dt):
     ``scratch.steer``; updates spins, spin angles, slips, forces (wheel frame, on
     the exact curve, so inside the friction circle), ground speeds and peak
     utilisations in ``ws``; returns the world force and torque on the chassis
-    (about its centre of mass) for Pymunk to integrate.
+    (about its centre of mass) for Pymunk to integrate, and the end-of-step twist.
     """
     cy = math.cos(yaw)
     sy = math.sin(yaw)
@@ -468,7 +427,7 @@ def contact_step(yaw, vx, vy, w, wheel, caster, ws, veh, scratch, dt):
     e = math.nan  # the potential at the current iterate, once a line search has computed it
     for _ in range(MAX_NEWTON):
         a00, a01, a02, a10, a11, a12, a20, a21, a22, r0, r1, r2, q0, q1, q2 = _newton_system(
-            ux, uy, uw, vx, vy, w, wheel, caster, ws, veh, scratch, cy, sy, dt
+            ux, uy, uw, vx, vy, w, wheel, ws, veh, scratch, cy, sy, dt
         )
         d0, d1, d2 = _solve3(a00, a01, a02, a10, a11, a12, a20, a21, a22, r0, r1, r2)
         big = abs(d0) + abs(d1) + abs(d2)
@@ -479,7 +438,7 @@ def contact_step(yaw, vx, vy, w, wheel, caster, ws, veh, scratch, dt):
         t = 1.0
         if big > LINE_SEARCH_ABOVE:
             t, e = _line_search(
-                ux, uy, uw, d0, d1, d2, q0, q1, q2, e, wheel, caster, ws, veh, scratch, cy, sy, vx, vy, w, dt
+                ux, uy, uw, d0, d1, d2, q0, q1, q2, e, wheel, ws, veh, scratch, cy, sy, vx, vy, w, dt
             )
         else:
             e = math.nan
@@ -490,7 +449,8 @@ def contact_step(yaw, vx, vy, w, wheel, caster, ws, veh, scratch, dt):
             scratch[i].spin_new += t * scratch[i].spin_step
         if big * t < NEWTON_TOL or (t == 1.0 and big < QUADRATIC_BELOW):
             break
-    return _apply_end_forces(ux, uy, uw, wheel, caster, ws, veh, scratch, cy, sy, dt)
+    fx, fy, tq = _apply_end_forces(ux, uy, uw, wheel, ws, veh, scratch, cy, sy, dt)
+    return fx, fy, tq, ux, uy, uw
 
 
 @njit(cache=True)
@@ -513,44 +473,118 @@ def servos_and_motors(torque, target, wheel, ws, veh, scratch, dt):
 
 
 @njit(cache=True)
-def physics_step(yaw, vx, vy, w, torque, target, wheel, caster, ws, veh, scratch, dt):
+def physics_step(yaw, vx, vy, w, torque, target, wheel, ws, veh, scratch, dt):
     """Servos, motors and contact solve of one physics step of one vehicle; returns the chassis'
-    world force and torque."""
+    world force and torque and its end-of-step twist."""
     servos_and_motors(torque, target, wheel, ws, veh, scratch, dt)
-    return contact_step(yaw, vx, vy, w, wheel, caster, ws, veh, scratch, dt)
+    return contact_step(yaw, vx, vy, w, wheel, ws, veh, scratch, dt)
 
 
-# --- many vehicles per call -------------------------------------------------------------
+# --- casters: forks on swivel joints, their contacts kept by Chipmunk --------------------
 @njit(cache=True)
-def substep_batch(
-    state, s_stride, o_angle, o_vel, o_w, record, active,
-    torque, target, wheel, caster, ws, veh, scratch, dt,
-    out, f_stride, o_force, o_torque,
-):  # fmt: skip
-    """:func:`physics_step` for every vehicle of a batch, reading and writing Pymunk records.
+def _copy_record(state, h, r_in, out, r_out):
+    """Write a body's current angle, position, velocity and angular velocity back into its
+    output record (the batched setter writes every listed field of every body)."""
+    s = r_in * h[H_STATE_STRIDE]
+    o = r_out * h[H_FORCE_STRIDE]
+    out[o + h[H_OUT_ANGLE]] = state[s + h[H_ANGLE]]
+    out[o + h[H_OUT_POSITION]] = state[s + h[H_POSITION]]
+    out[o + h[H_OUT_POSITION] + 1] = state[s + h[H_POSITION] + 1]
+    out[o + h[H_OUT_VELOCITY]] = state[s + h[H_VELOCITY]]
+    out[o + h[H_OUT_VELOCITY] + 1] = state[s + h[H_VELOCITY] + 1]
+    out[o + h[H_OUT_ANGULAR_VELOCITY]] = state[s + h[H_ANGULAR_VELOCITY]]
 
-    Vehicle ``m`` reads its chassis angle, velocity and angular velocity from
-    record ``record[m]`` of ``state`` (a flat float buffer of ``s_stride`` values
-    a record, laid out as ``pymunk.batch.get_body_layout`` says: the ``o_*``
-    offsets) and writes its force and torque into record ``record[m]`` of
-    ``out``. The per-vehicle arrays carry a leading ``M`` axis. An inactive
-    vehicle (``active[m]`` false) is left alone and gets zero force and torque.
+
+@njit(cache=True)
+def caster_contacts(state, h, caster, records, veh, out):
+    """Each caster's rolling resistance, and its contact's anchor for Chipmunk.
+
+    The fork (a body whose origin is the swivel axis) carries its wheel's contact
+    ``trail`` behind the axis along its heading. Rolling resistance, a smooth
+    Coulomb force ``-c_rr N v_roll / sqrt(v_roll^2 + eps^2)`` along the heading at the
+    contact, is applied to the fork as a force (it is weak and smooth: explicit is
+    stable). The sideways grip is Chipmunk's: a groove joint with a friction-limited
+    ``max_force`` keeps the contact on the line through itself along the heading,
+    against a kinematic anchor body placed here at the contact (at rest), so the
+    wheel rolls freely and slides sideways only beyond its friction limit.
     """
-    for m in range(wheel.shape[0]):
-        o = record[m] * f_stride
-        if not active[m]:
-            out[o + o_force] = 0.0
-            out[o + o_force + 1] = 0.0
-            out[o + o_torque] = 0.0
-            continue
-        s = record[m] * s_stride
-        fx, fy, tq = physics_step(
-            state[s + o_angle], state[s + o_vel], state[s + o_vel + 1], state[s + o_w],
-            torque[m], target[m], wheel[m], caster[m], ws[m], veh[m], scratch[m], dt,
-        )  # fmt: skip
-        out[o + o_force] = fx
-        out[o + o_force + 1] = fy
-        out[o + o_torque] = tq
+    nc = caster.shape[0]
+    for j in range(nc):
+        rf = records[1 + j]
+        ra = records[1 + nc + j]
+        s = rf * h[H_STATE_STRIDE]
+        phi = state[s + h[H_ANGLE]]
+        c = math.cos(phi)
+        sn = math.sin(phi)
+        rx = -caster[j].trail * c  # the contact from the swivel axis, world frame
+        ry = -caster[j].trail * sn
+        w = state[s + h[H_ANGULAR_VELOCITY]]
+        vx = state[s + h[H_VELOCITY]] - w * ry
+        vy = state[s + h[H_VELOCITY] + 1] + w * rx
+        roll = vx * c + vy * sn
+        f = -caster[j].drag * roll / math.sqrt(roll * roll + veh.eps2)
+        _copy_record(state, h, rf, out, rf)
+        o = rf * h[H_FORCE_STRIDE]
+        out[o + h[H_FORCE]] = f * c
+        out[o + h[H_FORCE] + 1] = f * sn
+        out[o + h[H_TORQUE]] = rx * f * sn - ry * f * c
+        # the anchor: at the contact, at rest
+        o = ra * h[H_FORCE_STRIDE]
+        out[o + h[H_OUT_ANGLE]] = 0.0
+        out[o + h[H_OUT_POSITION]] = state[s + h[H_POSITION]] + rx
+        out[o + h[H_OUT_POSITION] + 1] = state[s + h[H_POSITION] + 1] + ry
+        out[o + h[H_OUT_VELOCITY]] = 0.0
+        out[o + h[H_OUT_VELOCITY] + 1] = 0.0
+        out[o + h[H_OUT_ANGULAR_VELOCITY]] = 0.0
+        out[o + h[H_FORCE]] = 0.0
+        out[o + h[H_FORCE] + 1] = 0.0
+        out[o + h[H_TORQUE]] = 0.0
+
+
+# --- one vehicle's physics step, on its space's records --------------------------------
+@njit(cache=True)
+def substep_one(m, state, h, records, torque, target, wheel, caster, ws, veh, scratch, body, dt, out):
+    """:func:`physics_step` and :func:`caster_contacts` of vehicle ``m``, reading and writing its
+    space's Pymunk records.
+
+    ``state`` and ``out``: flat float buffers of records laid out as
+    ``pymunk.batch.get_body_layout`` says (the offsets in ``h``, the ``H_*`` slots);
+    ``records``: the record of the chassis, then of each fork, then of each anchor. The
+    output records take every body's force and torque and its state written back (or,
+    for an anchor, set). The per-vehicle arrays carry the fleet's leading ``M`` axis.
+
+    The drive wheels' implicit solve and Chipmunk's joints (the casters) are coupled by a
+    lagged estimate of the joints' force on the chassis: the chassis velocity Chipmunk
+    produced minus the one the last solve predicted is the joints' impulse beyond the
+    estimate, so the estimate accumulates it; the solve then takes the estimate as an
+    external force (a shift of the momentum it starts from) and the tyres react to the
+    casters within the step instead of one step late. Without it the splitting error
+    is of first order in ``dt`` with a large constant (the casters' friction-limited
+    contacts are stiff): rotation errors several points off at 100 Hz physics.
+    """
+    r = records[0]
+    _copy_record(state, h, r, out, r)
+    s = r * h[H_STATE_STRIDE]
+    v = veh[m]
+    b = body[m]
+    vx, vy, w = state[s + h[H_VELOCITY]], state[s + h[H_VELOCITY] + 1], state[s + h[H_ANGULAR_VELOCITY]]
+    # the joints' force: what moved the chassis off the last prediction, accumulated
+    jf = b.joint_force
+    jf[0] += v.mass * (vx - b.predicted[0]) / dt
+    jf[1] += v.mass * (vy - b.predicted[1]) / dt
+    jf[2] += v.inertia * (w - b.predicted[2]) / dt
+    fx, fy, tq, ux, uy, uw = physics_step(
+        state[s + h[H_ANGLE]], vx + dt * jf[0] / v.mass, vy + dt * jf[1] / v.mass, w + dt * jf[2] / v.inertia,
+        torque[m], target[m], wheel[m], ws[m], v, scratch[m], dt,
+    )  # fmt: skip
+    b.predicted[0] = ux
+    b.predicted[1] = uy
+    b.predicted[2] = uw
+    o = r * h[H_FORCE_STRIDE]
+    out[o + h[H_FORCE]] = fx
+    out[o + h[H_FORCE] + 1] = fy
+    out[o + h[H_TORQUE]] = tq
+    caster_contacts(state, h, caster[m], records, veh[m], out)
 
 
 # --- calls into Chipmunk from compiled code -------------------------------------------
@@ -586,107 +620,91 @@ def _call_space_step(typingctx, func, space, dt):
 
 
 @njit(cache=True)
-def body_states(state, h, record, veh, out):
-    """Reference-point pose and world twist of each vehicle (into ``out``, ``VEHICLE_STATE``) from
-    its body's record in ``state`` (the body's origin is the centre of mass)."""
-    stride = h[H_STATE_STRIDE]
-    for m in range(veh.shape[0]):
-        s = record[m] * stride
-        yaw = state[s + h[H_ANGLE]]
-        c = math.cos(yaw)
-        sn = math.sin(yaw)
-        rx = c * veh[m].com_x - sn * veh[m].com_y  # centre of mass from the reference point, world frame
-        ry = sn * veh[m].com_x + c * veh[m].com_y
-        w = state[s + h[H_ANGULAR_VELOCITY]]
-        pose = out[m].pose
-        twist = out[m].twist
-        pose[0] = state[s + h[H_POSITION]] - rx
-        pose[1] = state[s + h[H_POSITION] + 1] - ry
-        pose[2] = yaw
-        twist[0] = state[s + h[H_VELOCITY]] + w * ry
-        twist[1] = state[s + h[H_VELOCITY] + 1] - w * rx
-        twist[2] = w
+def body_state(m, state, h, records, veh, caster, out, caster_out):
+    """Vehicle ``m``'s reference-point pose and world twist (into ``out[m]``, ``VEHICLE_STATE``)
+    from its chassis record in ``state`` (the body's origin is the centre of mass), and its
+    casters' headings and rolling speeds (into ``caster_out[m]``, ``CASTER_STATE``)."""
+    s = records[0] * h[H_STATE_STRIDE]
+    yaw = state[s + h[H_ANGLE]]
+    c = math.cos(yaw)
+    sn = math.sin(yaw)
+    rx = c * veh[m].com_x - sn * veh[m].com_y  # centre of mass from the reference point, world frame
+    ry = sn * veh[m].com_x + c * veh[m].com_y
+    w = state[s + h[H_ANGULAR_VELOCITY]]
+    pose = out[m].pose
+    twist = out[m].twist
+    pose[0] = state[s + h[H_POSITION]] - rx
+    pose[1] = state[s + h[H_POSITION] + 1] - ry
+    pose[2] = yaw
+    twist[0] = state[s + h[H_VELOCITY]] + w * ry
+    twist[1] = state[s + h[H_VELOCITY] + 1] - w * rx
+    twist[2] = w
+    for j in range(caster.shape[1]):
+        f = records[1 + j] * h[H_STATE_STRIDE]
+        phi = state[f + h[H_ANGLE]]
+        rel = phi - yaw
+        cs = caster_out[m, j]
+        cs.angle = phi
+        cs.swivel = rel - 2.0 * math.pi * math.floor((rel + math.pi) / (2.0 * math.pi))
+        wf = state[f + h[H_ANGULAR_VELOCITY]]
+        tr = caster[m, j].trail
+        vx = state[f + h[H_VELOCITY]] + wf * tr * math.sin(phi)
+        vy = state[f + h[H_VELOCITY] + 1] - wf * tr * math.cos(phi)
+        cs.rolling_speed = vx * math.cos(phi) + vy * math.sin(phi)
 
 
 @njit(cache=True)
 def physics_period(
-    h,
-    get_count,
-    set_count,
-    state,
-    out,
-    record,
-    active,
-    torque,
-    target,
-    wheel,
-    caster,
-    ws,
-    veh,
-    scratch,
-    body,
-    dt,
-    steps,
-):
-    """``steps`` physics steps of every vehicle of a space, then their chassis states, in one call.
+    h, pointers, counts, state, out, records, active,
+    torque, target, wheel, caster, ws, veh, scratch, body, caster_state, dt, steps,
+):  # fmt: skip
+    """``steps`` physics steps of every active vehicle, then its chassis and caster states, in one
+    call; the other vehicles' spaces are not stepped.
 
-    Each step: every body's state in one pass (``cpSpaceEachBody`` with
-    Pymunk's batched getter, into ``state``), :func:`substep_batch`, every
-    body's force and torque in one pass (the batched setter, from ``out``), one
-    ``cpSpaceStep``. ``h``: the entry points, pointers
-    and layouts (``H_*``, :class:`hermies_env.fleet.SpaceIO`); ``get_count`` and
-    ``set_count``: views of each buffer's (element count, capacity), the count
-    reset before each pass (the getter appends, the setter reads from the
-    start). Returns False if Pymunk changed a buffer's capacity (it reallocated
-    it, and no longer writes into ``state``): the caller must raise.
+    Each step of vehicle ``m``: its bodies' states in one pass (``cpSpaceEachBody`` with
+    Pymunk's batched getter, into ``state[m]``), :func:`substep_one`, its bodies' forces,
+    torques and states in one pass (the batched setter, from ``out[m]``), one
+    ``cpSpaceStep`` of its space (which also solves its casters' joints). ``h``: entry
+    points and layouts (``H_*``); ``pointers[m]``: its space and buffer descriptors
+    (``P_*``); ``counts[m]``: int32 views of its two buffers' (element count, capacity),
+    the count reset before each pass (the getter appends, the setter reads from the
+    start), :class:`hermies_env.fleet.SpaceIO`. Returns False if Pymunk changed a
+    buffer's capacity (it reallocated it, and no longer writes into ``state``): the
+    caller must raise.
     """
-    ss, fs = h[H_STATE_STRIDE], h[H_FORCE_STRIDE]
-    oa, ov, ow, of, ot = h[H_ANGLE], h[H_VELOCITY], h[H_ANGULAR_VELOCITY], h[H_FORCE], h[H_TORQUE]
-    for _ in range(steps):
-        get_count[0] = 0
-        _call_each_body(h[H_EACH_BODY], h[H_SPACE], h[H_GET_FUNC], h[H_GET_DATA])
-        substep_batch(
-            state,
-            ss,
-            oa,
-            ov,
-            ow,
-            record,
-            active,
-            torque,
-            target,
-            wheel,
-            caster,
-            ws,
-            veh,
-            scratch,
-            dt,
-            out,
-            fs,
-            of,
-            ot,
-        )
-        set_count[0] = 0
-        _call_each_body(h[H_EACH_BODY], h[H_SPACE], h[H_SET_FUNC], h[H_SET_DATA])
-        _call_space_step(h[H_SPACE_STEP], h[H_SPACE], dt)
-    get_count[0] = 0
-    _call_each_body(h[H_EACH_BODY], h[H_SPACE], h[H_GET_FUNC], h[H_GET_DATA])
-    body_states(state, h, record, veh, body)
+    ok = True
     for m in range(active.shape[0]):
-        if active[m]:
-            body[m].time += steps * dt
-    return get_count[1] == h[H_GET_MAX] and set_count[1] == h[H_SET_MAX]
+        if not active[m]:
+            continue
+        p = pointers[m]
+        for _ in range(steps):
+            counts[m, 0, 0] = 0
+            _call_each_body(h[H_EACH_BODY], p[P_SPACE], h[H_GET_FUNC], p[P_GET_DATA])
+            substep_one(
+                m, state[m], h, records[m], torque, target, wheel, caster, ws, veh, scratch, body, dt, out[m]
+            )
+            counts[m, 1, 0] = 0
+            _call_each_body(h[H_EACH_BODY], p[P_SPACE], h[H_SET_FUNC], p[P_SET_DATA])
+            _call_space_step(h[H_SPACE_STEP], p[P_SPACE], dt)
+        counts[m, 0, 0] = 0
+        _call_each_body(h[H_EACH_BODY], p[P_SPACE], h[H_GET_FUNC], p[P_GET_DATA])
+        body_state(m, state[m], h, records[m], veh, caster, body, caster_state)
+        body[m].time += steps * dt
+        ok = ok and counts[m, 0, 1] == h[H_GET_MAX] and counts[m, 1, 1] == h[H_SET_MAX]
+    return ok
 
 
 @njit(cache=True)
-def space_calls(h, get_count, set_count, steps, dt):
-    """The Chipmunk calls of :func:`physics_period` alone (read, write, step, ``steps`` times, then a
-    read), with whatever forces the bodies hold: for timing them apart from the contact solve."""
+def space_calls(h, pointers, counts, m, steps, dt):
+    """The Chipmunk calls of :func:`physics_period` for vehicle ``m`` alone (read, write, step,
+    ``steps`` times, then a read), with whatever its output records hold: for timing them apart
+    from the contact solve."""
+    p = pointers[m]
     for _ in range(steps):
-        get_count[0] = 0
-        _call_each_body(h[H_EACH_BODY], h[H_SPACE], h[H_GET_FUNC], h[H_GET_DATA])
-        set_count[0] = 0
-        _call_each_body(h[H_EACH_BODY], h[H_SPACE], h[H_SET_FUNC], h[H_SET_DATA])
-        _call_space_step(h[H_SPACE_STEP], h[H_SPACE], dt)
-    get_count[0] = 0
-    _call_each_body(h[H_EACH_BODY], h[H_SPACE], h[H_GET_FUNC], h[H_GET_DATA])
+        counts[m, 0, 0] = 0
+        _call_each_body(h[H_EACH_BODY], p[P_SPACE], h[H_GET_FUNC], p[P_GET_DATA])
+        counts[m, 1, 0] = 0
+        _call_each_body(h[H_EACH_BODY], p[P_SPACE], h[H_SET_FUNC], p[P_SET_DATA])
+        _call_space_step(h[H_SPACE_STEP], p[P_SPACE], dt)
+    counts[m, 0, 0] = 0
+    _call_each_body(h[H_EACH_BODY], p[P_SPACE], h[H_GET_FUNC], p[P_GET_DATA])

@@ -437,8 +437,8 @@ def finish_steps(active, wheel_state, veh, body, episode, readings, plan, hold, 
 
 @njit(cache=True)
 def control_step(
-    mode, action, held, active, handles, get_count, set_count, state, out, record,
-    wheel, caster, wheel_state, veh, scratch, body,
+    mode, action, held, active, handles, pointers, counts, state, out, records,
+    wheel, caster, wheel_state, veh, scratch, body, caster_state,
     episode, readings, torque, target, plan, history, obs, info, dt, substeps, hold, latency, ground_truth,
 ):  # fmt: skip
     """One env step of every active vehicle, in one call: ``hold`` Motor Driver ticks, each
@@ -457,8 +457,8 @@ def control_step(
             mode, held if t < latency else action, active, wheel, episode, plan, readings, torque, target, dt
         )
         ok &= physics_period(
-            handles, get_count, set_count, state, out, record, active, torque, target,
-            wheel, caster, wheel_state, veh, scratch, body, dt / substeps, substeps,
+            handles, pointers, counts, state, out, records, active, torque, target,
+            wheel, caster, wheel_state, veh, scratch, body, caster_state, dt / substeps, substeps,
         )  # fmt: skip
         finish_ticks(
             active, wheel_state, wheel, body, episode, readings, torque, plan, history, dt, info, t == 0

@@ -316,7 +316,7 @@ class HermiesEnv(gym.Env):
     @property
     def space(self):
         """The Pymunk space the vehicle lives in."""
-        return self._sim.fleet.space
+        return self._sim.fleet.spaces[self._slot]
 
     @property
     def k(self) -> int:

@@ -29,7 +29,13 @@ ROLLING_RESISTANCE_SPEED = 0.01
 
 _BF = pb.BodyFields
 _STATE_FIELDS = _BF.ANGLE | _BF.POSITION | _BF.VELOCITY | _BF.ANGULAR_VELOCITY
-_FORCE_FIELDS = _BF.FORCE | _BF.TORQUE
+# written for every body: forces, and the state (written back, or set for the casters' anchors)
+_FORCE_FIELDS = _BF.FORCE | _BF.TORQUE | _BF.ANGLE | _BF.POSITION | _BF.VELOCITY | _BF.ANGULAR_VELOCITY
+#: Sequential-impulse iterations of Chipmunk's solver per step (the casters' joints).
+SOLVER_ITERATIONS = 10
+#: Half length of each caster's groove along its heading, m: far more than a contact moves in a step.
+GROOVE_HALF_LENGTH = 1.0
+
 _ENTRY_POINTS = (
     "cpSpaceEachBody",
     "cpSpaceStep",
@@ -47,38 +53,42 @@ def make_space() -> pymunk.Space:
 
 
 class SpaceIO:
-    """Every body's state out of, and every body's force into, one Pymunk space, from compiled code.
+    """Every body's state out of, and every body's force into, the vehicles' Pymunk spaces, from
+    compiled code.
 
-    Pymunk's batched accessors (``pymunk.batch``) walk the space's bodies in C
-    and copy the requested fields into a float buffer, or back. This class keeps
-    the two buffers as numpy arrays of fixed size (:attr:`state`, :attr:`out`)
-    and gives the compiled loop (:func:`~hermies_env._kernels.physics_period`)
-    the addresses it calls: ``cpSpaceEachBody`` with Pymunk's batched iterator
-    functions and their data, ``cpSpaceStep``, the space; with the buffers'
-    layouts, all in :attr:`handles` (slots ``hermies_env._kernels.H_*``). Field
-    offsets come from ``pymunk.batch.get_body_layout``, never hard-coded.
+    Each vehicle lives in a space of its own (its chassis, caster forks, anchors and
+    joints), so vehicles never interact and Chipmunk solves each one's joints in the
+    same order whatever the other vehicles do. Pymunk's batched accessors
+    (``pymunk.batch``) walk a space's bodies in C and copy the requested fields into a
+    float buffer, or back; here vehicle ``m``'s buffers are row ``m`` of :attr:`state`
+    and :attr:`out` (numpy arrays of fixed size), and the compiled loop
+    (:func:`~hermies_env._kernels.physics_period`) calls ``cpSpaceEachBody`` with
+    Pymunk's batched iterator functions and ``cpSpaceStep`` itself, through the
+    addresses in :attr:`handles` (shared: entry points and layouts, slots
+    ``hermies_env._kernels.H_*``) and :attr:`pointers` (per vehicle: space and the two
+    buffers' descriptors). Field offsets come from ``pymunk.batch.get_body_layout``,
+    never hard-coded.
 
-    Each buffer keeps spare room beyond the records: Pymunk's buffer grows
-    (reallocates) when an append reaches its last two slots, which must never
-    happen to an array it does not own; the compiled loop reports it if it did.
+    Each buffer keeps spare room beyond its records: Pymunk's buffer grows (reallocates)
+    when an append reaches its last two slots, which must never happen to an array it
+    does not own; the compiled loop reports it if it did.
 
-    ``compiled=False`` (or a Pymunk build without these entry points) does the
-    same work through ``pymunk.batch``'s Python functions and ``Space.step``
-    (:meth:`read`, :meth:`write_and_step`).
+    ``compiled=False`` (or a Pymunk build without these entry points) does the same work
+    through ``pymunk.batch``'s Python functions and ``Space.step`` (:meth:`read`,
+    :meth:`write_and_step`).
     """
 
-    def __init__(self, space: pymunk.Space, n_bodies: int, compiled: bool | None = None) -> None:
-        self.space = space
-        self.n_bodies = int(n_bodies)
+    def __init__(
+        self, spaces: list[pymunk.Space], bodies_per_space: int, compiled: bool | None = None
+    ) -> None:
+        self.spaces = list(spaces)
+        self.n_bodies = int(bodies_per_space)
+        m = len(self.spaces)
         state = pb.get_body_layout(_STATE_FIELDS)
         force = pb.get_body_layout(_FORCE_FIELDS)
         spare = max(state.float_stride, force.float_stride, 4)
-        self.state = np.zeros(self.n_bodies * state.float_stride + spare)
-        self.out = np.zeros(self.n_bodies * force.float_stride + spare)
-        self._get = pb.Buffer()
-        self._get.set_float_buf(self.state)
-        self._set = pb.Buffer()
-        self._set.set_float_buf(self.out)
+        self.state = np.zeros((m, self.n_bodies * state.float_stride + spare))
+        self.out = np.zeros((m, self.n_bodies * force.float_stride + spare))
         h = np.zeros(K.N_HANDLES, dtype=np.int64)
         h[K.H_STATE_STRIDE] = state.float_stride
         h[K.H_ANGLE] = state[_BF.ANGLE][0]
@@ -88,14 +98,24 @@ class SpaceIO:
         h[K.H_FORCE_STRIDE] = force.float_stride
         h[K.H_FORCE] = force[_BF.FORCE][0]
         h[K.H_TORQUE] = force[_BF.TORQUE][0]
-        h[K.H_GET_MAX] = self.state.size
-        h[K.H_SET_MAX] = self.out.size
+        h[K.H_OUT_ANGLE] = force[_BF.ANGLE][0]
+        h[K.H_OUT_POSITION] = force[_BF.POSITION][0]
+        h[K.H_OUT_VELOCITY] = force[_BF.VELOCITY][0]
+        h[K.H_OUT_ANGULAR_VELOCITY] = force[_BF.ANGULAR_VELOCITY][0]
+        h[K.H_GET_MAX] = self.state.shape[1]
+        h[K.H_SET_MAX] = self.out.shape[1]
         self.handles = h
-        self.get_count = np.zeros(2, dtype=np.int32)
-        self.set_count = np.zeros(2, dtype=np.int32)
+        self.pointers = np.zeros((m, K.N_POINTERS), dtype=np.int64)
+        self.counts = np.zeros((m, 2, 4), dtype=np.int32)
+        self._buffers: list[tuple[pb.Buffer, pb.Buffer]] = []
         self.compiled = self._link() if compiled is None or compiled else False
         if compiled and not self.compiled:
             raise RuntimeError("this Pymunk build does not expose the entry points of the compiled loop")
+        if not self.compiled:
+            for row in range(m):
+                get, put = pb.Buffer(), pb.Buffer()
+                put.set_float_buf(self.out[row])
+                self._buffers.append((get, put))
 
     def _link(self) -> bool:
         """Fill in the C addresses; False when this Pymunk build does not have them."""
@@ -107,59 +127,67 @@ class SpaceIO:
         def address(cdata) -> int:
             return int(ffi.cast("uintptr_t", cdata))
 
+        m = len(self.spaces)
         try:
-            if ffi.offsetof("pmFloatArray", "num") != 0 or ffi.offsetof("pmFloatArray", "max") != 4:
+            if ffi.sizeof("pmFloatArray") != 16 or ffi.offsetof("pmFloatArray", "num") != 0:
+                return False
+            if ffi.offsetof("pmFloatArray", "max") != 4:
                 return False
             entry = {name: address(ffi.addressof(lib, name)) for name in _ENTRY_POINTS}
-            self._data = [
-                self._batched_data(ffi, buf, f)
-                for buf, f in ((self._get, _STATE_FIELDS), (self._set, _FORCE_FIELDS))
-            ]
+            # per vehicle: [2 m] reads into state[m], [2 m + 1] writes from out[m]
+            arrays = ffi.new("pmFloatArray[]", 2 * m)
+            ints = ffi.new("pmIntArray[]", 2 * m)
+            data = ffi.new("pmBatchedData[]", 2 * m)
         except (AttributeError, TypeError, ffi.error):
             return False
+        for row in range(m):
+            for k, (buf, fields) in enumerate(
+                ((self.state[row], _STATE_FIELDS), (self.out[row], _FORCE_FIELDS))
+            ):
+                a = arrays[2 * row + k]
+                a.arr = ffi.cast("cpFloat *", buf.ctypes.data)
+                a.max = buf.size
+                a.num = 0
+                d = data[2 * row + k]
+                d.fields = fields.value
+                d.floatArray = ffi.addressof(arrays, 2 * row + k)
+                d.intArray = ffi.addressof(ints, 2 * row + k)
+            self.pointers[row, K.P_SPACE] = address(self.spaces[row]._space)
+            self.pointers[row, K.P_GET_DATA] = address(ffi.addressof(data, 2 * row))
+            self.pointers[row, K.P_SET_DATA] = address(ffi.addressof(data, 2 * row + 1))
+        self._cdata = (arrays, ints, data)  # keep them alive
+        # (num, max, arr) of every pmFloatArray, as int32 views: [row, read/write, field]
+        self.counts = np.frombuffer(ffi.buffer(arrays), dtype=np.int32).reshape(m, 2, 4)
         h = self.handles
         h[K.H_EACH_BODY] = entry["cpSpaceEachBody"]
         h[K.H_SPACE_STEP] = entry["cpSpaceStep"]
         h[K.H_GET_FUNC] = entry["pmSpaceBodyGetIteratorFuncBatched"]
         h[K.H_SET_FUNC] = entry["pmSpaceBodySetIteratorFuncBatched"]
-        h[K.H_GET_DATA] = address(self._data[0])
-        h[K.H_SET_DATA] = address(self._data[1])
-        h[K.H_SPACE] = address(self.space._space)
-        # (num, max) of each buffer's pmFloatArray, as int32 views
-        self.get_count = np.frombuffer(ffi.buffer(self._get._float_arr, 8), dtype=np.int32)
-        self.set_count = np.frombuffer(ffi.buffer(self._set._float_arr, 8), dtype=np.int32)
         return True
 
-    @staticmethod
-    def _batched_data(ffi, buffer: pb.Buffer, fields: pb.BodyFields):
-        data = ffi.new("pmBatchedData *")
-        data.fields = fields.value
-        data.floatArray = buffer._float_arr
-        data.intArray = buffer._int_arr
-        return data
-
-    def records(self, bodies: list[pymunk.Body]) -> np.ndarray:
-        """The record index of each body in the space's iteration order."""
+    def records(self, row: int, bodies: list[pymunk.Body]) -> np.ndarray:
+        """The record index of each body in space ``row``'s iteration order."""
         ids = pb.Buffer()
-        pb.get_space_bodies(self.space, _BF.BODY_ID, ids)
+        pb.get_space_bodies(self.spaces[row], _BF.BODY_ID, ids)
         order = np.frombuffer(ids.int_buf(), dtype=np.uintp)
         if order.size != self.n_bodies:
-            raise RuntimeError(f"the space holds {order.size} bodies, expected {self.n_bodies}")
+            raise RuntimeError(f"space {row} holds {order.size} bodies, expected {self.n_bodies}")
         where = {int(body_id): r for r, body_id in enumerate(order)}
         return np.array([where[b.id] for b in bodies], dtype=np.int64)
 
     # the same work as the compiled loop, from Python (compiled=False)
-    def read(self) -> None:
-        """Every body's state into :attr:`state`."""
-        self._get.clear()
-        pb.get_space_bodies(self.space, _STATE_FIELDS, self._get)
+    def read(self, row: int) -> None:
+        """Every body's state of space ``row`` into ``state[row]``."""
+        get = self._buffers[row][0]
+        get.clear()
+        pb.get_space_bodies(self.spaces[row], _STATE_FIELDS, get)
         n = self.n_bodies * int(self.handles[K.H_STATE_STRIDE])
-        self.state[:n] = np.frombuffer(self._get.float_buf(), dtype=np.float64)[:n]
+        self.state[row, :n] = np.frombuffer(get.float_buf(), dtype=np.float64)[:n]
 
-    def write_and_step(self, dt: float) -> None:
-        """Every body's force and torque from :attr:`out`; step the space."""
-        pb.set_space_bodies(self.space, _FORCE_FIELDS, self._set)
-        self.space.step(dt)
+    def write_and_step(self, row: int, dt: float) -> None:
+        """Every body's force, torque and state of space ``row`` from ``out[row]``; step the space."""
+        pb.set_space_bodies(self.spaces[row], _FORCE_FIELDS, self._buffers[row][1])
+        self.spaces[row].step(dt)
 
 
 class Fleet:
@@ -175,11 +203,20 @@ class Fleet:
     ``caster``        (M, C)  ``CASTER_PARAMS``
     ``vehicle``       (M,)    ``VEHICLE_PARAMS``: mass, inertia, tyre, steering, centre of mass
     ``body``          (M,)    ``VEHICLE_STATE``: reference-point ``pose``, ``twist``, ``time``
+    ``caster_state``  (M, C)  ``CASTER_STATE``: each caster's heading, swivel angle, rolling speed
     ================  ======  ==========================================================
 
-    ``body`` is current after every :meth:`run` and :meth:`reset`. Vehicle ``m``
-    is loaded with :meth:`load` (a spec) and put at rest with :meth:`reset`;
-    :meth:`run` advances all (or the ``active``) vehicles.
+    Pymunk: per vehicle a space (``spaces[m]``) with a chassis body (``bodies[m]``),
+    per caster a fork body on a pivot joint at its swivel axis with a friction motor
+    for the swivel bearing (``forks[m][j]``) and a kinematic anchor at its wheel's
+    contact, held by a friction-limited groove joint along the fork's heading
+    (``anchors[m][j]``): three constraints per caster, solved by Chipmunk at every
+    physics step. A vehicle that is not advanced (:meth:`run`'s ``active``) is not
+    stepped at all.
+
+    ``body`` and ``caster_state`` are current after every :meth:`run` and :meth:`reset`.
+    Vehicle ``m`` is loaded with :meth:`load` (a spec) and put at rest with
+    :meth:`reset`; :meth:`run` advances all (or the ``active``) vehicles.
     """
 
     def __init__(
@@ -200,22 +237,39 @@ class Fleet:
         self.caster = np.zeros((m, c), K.CASTER_PARAMS)
         self.vehicle = np.zeros(m, K.VEHICLE_PARAMS)
         self.body = np.zeros(m, K.VEHICLE_STATE)
+        self.caster_state = np.zeros((m, c), K.CASTER_STATE)
         self.specs: list[VehicleSpec | None] = [None] * m
         self._all = np.ones(m, dtype=bool)
         self._compiled_io = compiled_io
-        self.space = make_space()
+        self.spaces = [make_space() for _ in range(m)]
         self.bodies = [pymunk.Body(1.0, 1.0) for _ in range(m)]
-        self.space.add(*self.bodies)
+        self.forks = [[pymunk.Body(1.0, 1.0) for _ in range(c)] for _ in range(m)]
+        self.anchors = [[pymunk.Body(body_type=pymunk.Body.KINEMATIC) for _ in range(c)] for _ in range(m)]
+        self.joints: list[list[tuple[pymunk.Constraint, ...]]] = [[] for _ in range(m)]
+        for v in range(m):
+            self.spaces[v].iterations = SOLVER_ITERATIONS
+            self.spaces[v].add(self.bodies[v], *self.forks[v], *self.anchors[v])
         self._connect()
 
     def _connect(self) -> None:
-        self.io = SpaceIO(self.space, self.num_vehicles, self._compiled_io)
-        self.record = self.io.records(self.bodies)
+        self.io = SpaceIO(self.spaces, 1 + 2 * self.n_casters, self._compiled_io)
+        #: (M, 1 + 2C): the record of each vehicle's chassis, forks and anchors in its space's buffers
+        self.records = np.stack(
+            [
+                self.io.records(v, [self.bodies[v], *self.forks[v], *self.anchors[v]])
+                for v in range(self.num_vehicles)
+            ]
+        )
 
-    # pickling: the C addresses are found anew for the unpickled space
+    @property
+    def space(self) -> pymunk.Space:
+        """Vehicle 0's space (the only one of a fleet of one)."""
+        return self.spaces[0]
+
+    # pickling: the C addresses are found anew for the unpickled spaces
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
-        del state["io"], state["record"]
+        del state["io"], state["records"]
         return state
 
     def __setstate__(self, state: dict) -> None:
@@ -267,7 +321,16 @@ class Fleet:
             )
         for j, c in enumerate(spec.casters):
             load = loads[n + j]
-            self.caster[m, j] = (c.position[0] - gx, c.position[1] - gy, c.rolling_resistance * load, load)
+            self.caster[m, j] = (
+                c.position[0] - gx,
+                c.position[1] - gy,
+                c.rolling_resistance * load,
+                load,
+                c.trail,
+            )
+            fork = self.forks[m][j]
+            fork.mass = c.mass
+            fork.moment = c.swivel_inertia
         self.vehicle[m] = (
             spec.mass,
             spec.yaw_inertia,
@@ -298,10 +361,54 @@ class Fleet:
         body.angular_velocity = 0.0
         body.force = (0.0, 0.0)
         body.torque = 0.0
+        for j in range(self.n_casters):  # forks trailing straight behind, at rest
+            sx, sy = float(self.caster[m, j]["offset_x"]) + gx, float(self.caster[m, j]["offset_y"]) + gy
+            wx, wy = x + c * sx - s * sy, y + s * sx + c * sy
+            fork = self.forks[m][j]
+            fork.position = (wx, wy)
+            fork.angle = yaw
+            fork.velocity = (0.0, 0.0)
+            fork.angular_velocity = 0.0
+            fork.force = (0.0, 0.0)
+            fork.torque = 0.0
+            trail = float(self.caster[m, j]["trail"])
+            self.anchors[m][j].position = (wx - trail * c, wy - trail * s)
+            self.caster_state[m, j] = (yaw, 0.0, 0.0)
+        self._make_joints(m)
         self.wheel_state[m] = 0
         if steering is not None:
             self.wheel_state[m]["servo"] = steering
-        self.body[m] = ((x, y, yaw), (0.0, 0.0, 0.0), 0.0)
+        self.body[m] = ((x, y, yaw), (0.0, 0.0, 0.0), 0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+
+    def _make_joints(self, m: int) -> None:
+        """Vehicle ``m``'s caster joints, new: a pivot at the swivel axis, the swivel bearing's
+        friction (a motor at rate 0 with the friction torque as its largest), the friction-limited
+        groove at the wheel's contact. New joints forget the impulses Chipmunk carries from step to
+        step (warm starting), so a reset vehicle starts as a new one does."""
+        space = self.spaces[m]
+        space.remove(*(joint for joints in self.joints[m] for joint in joints))
+        self.joints[m] = []
+        spec = self.specs[m]
+        if spec is None:
+            return
+        chassis = self.bodies[m]
+        for j, c in enumerate(spec.casters):
+            fork, anchor = self.forks[m][j], self.anchors[m][j]
+            offset = (float(self.caster[m, j]["offset_x"]), float(self.caster[m, j]["offset_y"]))
+            pivot = pymunk.PivotJoint(chassis, fork, offset, (0.0, 0.0))
+            swivel = pymunk.SimpleMotor(chassis, fork, 0.0)
+            swivel.max_force = c.swivel_friction
+            groove = pymunk.GrooveJoint(
+                fork,
+                anchor,
+                (-c.trail - GROOVE_HALF_LENGTH, 0.0),
+                (-c.trail + GROOVE_HALF_LENGTH, 0.0),
+                (0.0, 0.0),
+            )
+            groove.max_force = c.mu * float(self.caster[m, j]["normal_load"])
+            groove.max_bias = 0.0  # the anchor is put back on the contact at every step
+            space.add(pivot, swivel, groove)
+            self.joints[m].append((pivot, swivel, groove))
 
     # --------------------------------------------------------------------- step
     def run(
@@ -312,31 +419,32 @@ class Fleet:
         ``torque`` (M, N) float64: commanded motor torques, N m (saturated at each
         wheel's limit, times its motor gain); ``target`` (M, N) float64: the
         steering servos' targets, rad. ``active`` (M,) bool: vehicles to advance
-        (default all); the others get no force (they are at rest: freshly
-        reset). Updates :attr:`body`.
+        (default all); the others' spaces are not stepped. Updates :attr:`body` and
+        :attr:`caster_state`.
         """
         active = self._all if active is None else active
         io = self.io
-        arrays = (self.wheel, self.caster, self.wheel_state, self.vehicle, self.scratch, self.body)
+        arrays = (self.wheel, self.caster, self.wheel_state, self.vehicle, self.scratch)
         if io.compiled:
             ok = K.physics_period(
-                io.handles, io.get_count, io.set_count, io.state, io.out, self.record, active,
-                torque, target, *arrays, dt, steps,
+                io.handles, io.pointers, io.counts, io.state, io.out, self.records, active,
+                torque, target, *arrays, self.body, self.caster_state, dt, steps,
             )  # fmt: skip
             if not ok:
                 raise RuntimeError(
-                    "a Pymunk batch buffer was reallocated: the space holds more bodies than expected"
+                    "a Pymunk batch buffer was reallocated: a space holds more bodies than expected"
                 )
             return
         h = io.handles
-        for _ in range(steps):
-            io.read()
-            K.substep_batch(
-                io.state, h[K.H_STATE_STRIDE], h[K.H_ANGLE], h[K.H_VELOCITY], h[K.H_ANGULAR_VELOCITY],
-                self.record, active, torque, target, *arrays[:5], dt,
-                io.out, h[K.H_FORCE_STRIDE], h[K.H_FORCE], h[K.H_TORQUE],
-            )  # fmt: skip
-            io.write_and_step(dt)
-        io.read()
-        K.body_states(io.state, h, self.record, self.vehicle, self.body)
+        for m in np.flatnonzero(active).tolist():
+            for _ in range(steps):
+                io.read(m)
+                K.substep_one(
+                    m, io.state[m], h, self.records[m], torque, target, *arrays, self.body, dt, io.out[m]
+                )
+                io.write_and_step(m, dt)
+            io.read(m)
+            K.body_state(
+                m, io.state[m], h, self.records[m], self.vehicle, self.caster, self.body, self.caster_state
+            )
         self.body["time"] += np.where(active, steps * dt, 0.0)

@@ -87,7 +87,7 @@ class VehiclePlant:
 
     @property
     def space(self) -> pymunk.Space:
-        return self.fleet.space
+        return self.fleet.spaces[self.index]
 
     @property
     def body(self) -> pymunk.Body:
@@ -170,6 +170,16 @@ class VehiclePlant:
     def twist(self) -> np.ndarray:
         """True (vx, vy, omega) of the reference point in world coordinates."""
         return self.fleet.twist[self.index].copy()
+
+    @property
+    def caster_angle(self) -> np.ndarray:
+        """(C,) each caster fork's heading in the world frame, rad."""
+        return self.fleet.caster_state[self.index]["angle"].copy()
+
+    @property
+    def caster_swivel(self) -> np.ndarray:
+        """(C,) each caster fork's heading relative to the chassis, in (-pi, pi], rad."""
+        return self.fleet.caster_state[self.index]["swivel"].copy()
 
     @property
     def wheel_loads(self) -> np.ndarray:

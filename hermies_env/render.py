@@ -20,8 +20,12 @@ def _rot(yaw: float) -> np.ndarray:
     return np.array([[c, -s], [s, c]])
 
 
-def draw_vehicle(ax, spec, pose, steering, utilization, plan=None, history=None) -> None:
-    """Draw one vehicle state on a matplotlib axis (world coordinates, metres)."""
+def draw_vehicle(ax, spec, pose, steering, utilization, plan=None, history=None, caster_angles=None) -> None:
+    """Draw one vehicle state on a matplotlib axis (world coordinates, metres).
+
+    ``caster_angles``: each caster fork's world heading (rad); ``None`` draws the casters
+    as their swivel axes only.
+    """
     from matplotlib import colormaps
     from matplotlib.patches import Polygon
 
@@ -52,9 +56,17 @@ def draw_vehicle(ax, spec, pose, steering, utilization, plan=None, history=None)
         u = float(np.clip(utilization[i], 0.0, 1.0))
         ax.add_patch(Polygon(poly, closed=True, fc=cmap(u), ec="k", lw=1.0, zorder=4))
         ax.text(*(p + 0.12 * n + 0.05), str(i + 1), fontsize=8, zorder=5)
-    for c in spec.casters:
+    for j, c in enumerate(spec.casters):
         p = np.asarray(c.position) @ R.T + origin
-        ax.plot(*p, "o", ms=5, mfc="white", mec="#3b4252", zorder=4)
+        ax.plot(*p, "o", ms=4, mfc="white", mec="#3b4252", zorder=4)
+        if caster_angles is not None:
+            phi = float(caster_angles[j])
+            d = np.array([math.cos(phi), math.sin(phi)])
+            contact = p - c.trail * d
+            ax.plot(*np.stack([p, contact]).T, "-", color="#3b4252", lw=1.0, zorder=4)
+            ax.plot(
+                *np.stack([contact - 0.04 * d, contact + 0.04 * d]).T, "-", color="#4c566a", lw=3.0, zorder=4
+            )
     if plan is not None:
         ax.plot(plan.pose[:, 0], plan.pose[:, 1], "--", color="#5e81ac", lw=1.2, label="planned", zorder=1)
         if plan.icr is not None:
@@ -86,7 +98,9 @@ class Renderer:
         ax.clear()
         plant = env.plant
         util = plant.friction_utilization()
-        draw_vehicle(ax, env.vehicle, plant.pose, plant.steering_angle, util, env.plan, env.history)
+        draw_vehicle(
+            ax, env.vehicle, plant.pose, plant.steering_angle, util, env.plan, env.history, plant.caster_angle
+        )
         pts = [env.plan.pose[:, :2], np.asarray(env.history)[:, :2]]
         if env.plan.icr is not None:
             pts.append(np.asarray([env.plan.icr]))

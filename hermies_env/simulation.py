@@ -199,8 +199,9 @@ class Simulation:
         io = f.io
         if io.compiled:
             ok = core.control_step(
-                self._mode, action, self.held, active, io.handles, io.get_count, io.set_count, io.state, io.out, f.record,
-                f.wheel, f.caster, f.wheel_state, f.vehicle, f.scratch, f.body,
+                self._mode, action, self.held, active, io.handles, io.pointers, io.counts, io.state, io.out,
+                f.records,
+                f.wheel, f.caster, f.wheel_state, f.vehicle, f.scratch, f.body, f.caster_state,
                 self.episode, self.readings, self.torque, self.target, self.plan, self.history, self.obs,
                 self.info_rows, self.dt, self.substeps, self.hold, self.latency, self.ground_truth,
             )  # fmt: skip

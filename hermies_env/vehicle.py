@@ -211,29 +211,53 @@ class Steering:
 
 @dataclass(frozen=True)
 class Caster:
-    """A passive caster: carries load, opposes its own motion with rolling resistance.
+    """A passive swivel caster: a wheel on a fork that turns about a vertical swivel axis.
 
-    The swivel is assumed to align instantly with the caster's motion.
+    The fork is a Pymunk body pinned to the chassis at the swivel axis; its wheel
+    touches the floor ``trail`` behind the axis, rolls freely along the fork's
+    heading against rolling resistance, and resists sliding sideways up to
+    ``mu`` times its load. A sideways slip therefore turns the fork until the
+    wheel trails the motion; turning it costs ``swivel_friction``.
 
     Attributes
     ----------
     position:
-        (x, y) in vehicle coordinates, m.
+        Swivel axis (x, y) in vehicle coordinates, m.
     rolling_resistance:
         Rolling-resistance coefficient (drag / normal load). >= 0.
     support_stiffness:
         Vertical stiffness relative to a drive wheel's, for the static load
         distribution (casters on springs carry less). > 0.
+    trail:
+        Distance of the wheel's contact behind the swivel axis, m. > 0.
+    mu:
+        Sideways friction coefficient of the caster wheel. > 0.
+    mass:
+        Mass of fork and wheel, kg. > 0.
+    swivel_inertia:
+        Their inertia about the swivel axis, kg*m^2. > 0.
+    swivel_friction:
+        Friction torque of the swivel bearing, N*m. >= 0.
     """
 
     position: tuple[float, float]
     rolling_resistance: float = 0.03  # assumption: 0.01-0.06 for hard casters
     support_stiffness: float = 0.25  # assumption: sprung casters
+    trail: float = 0.05  # assumption: 0.03-0.08 m for industrial casters of this size
+    mu: float = 0.6  # assumption: polyurethane on concrete, 0.4-0.8
+    mass: float = 4.0  # assumption: a 125 mm caster with its fork, 2-6 kg
+    swivel_inertia: float = 0.01  # assumption: kg m^2, the wheel at the trail plus the fork
+    swivel_friction: float = 0.5  # assumption: N m, a ball swivel bearing under about 500 N
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "position", _check_point("caster.position", self.position))
         _check_nonnegative("caster.rolling_resistance", self.rolling_resistance)
         _check_positive("caster.support_stiffness", self.support_stiffness)
+        _check_positive("caster.trail", self.trail)
+        _check_positive("caster.mu", self.mu)
+        _check_positive("caster.mass", self.mass)
+        _check_positive("caster.swivel_inertia", self.swivel_inertia)
+        _check_nonnegative("caster.swivel_friction", self.swivel_friction)
 
 
 @dataclass(frozen=True)

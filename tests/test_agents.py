@@ -237,12 +237,24 @@ def test_hyperparameters_are_zoo_entries():
         train_env_seed(VALIDATION_SEED_BASE, 8)
 
 
+def _return_of_constant(env, action, seed):
+    env.reset(seed=seed)
+    total = 0.0
+    while True:
+        _, reward, terminated, truncated, _ = env.step(action)
+        total += reward
+        if terminated or truncated:
+            return total
+
+
 def test_short_training_beats_the_untrained_policy(tmp_path):
     """3072 steps of pure PPO on the 10 deg rotation: the mean validation reward rises above the
     untrained policy's, on the same seeds (row 0 of evaluations.npz is the untrained policy).
 
     What so short a run learns is to cancel the untrained network's small, misdirected
-    torques (-236 -> -231; zero torque scores -229): driving the plan takes far longer.
+    torques: driving the plan takes far longer. The casters' grip absorbs much of what those
+    torques cost (untrained -230.8, zero torque -229.1), so the test asks for half of the
+    room between the untrained policy and zero torque.
     """
     cfg = _config(
         tmp_path, "learn", "pure", timesteps=3072, n_envs=4, n_eval_episodes=2, eval_freq=3072,
@@ -254,9 +266,12 @@ def test_short_training_beats_the_untrained_policy(tmp_path):
     with np.load(result.model_dir / "evaluations.npz") as ev:
         assert list(ev["timesteps"]) == [0, 3072]
         untrained, trained = ev["results"][0].mean(), ev["results"][-1].mean()
-    assert trained > untrained + 2.0, (untrained, trained)
-    # the saved model, evaluated like a classical controller, scores what the callback saw
     env = _short_env()
+    zero = np.zeros(env.action_space.shape, np.float32)
+    still = np.mean([_return_of_constant(env, zero, VALIDATION_SEED_BASE + k) for k in range(2)])
+    assert still > untrained + 1.0, (untrained, still)  # there is room to learn
+    assert trained > untrained + 0.5 * (still - untrained), (untrained, trained, still)
+    # the saved model, evaluated like a classical controller, scores what the callback saw
     policy = load_policy(result.model_dir, env)
     final = np.mean([run_episode(policy, env, seed=VALIDATION_SEED_BASE + k).total_reward for k in range(2)])
     assert final == pytest.approx(trained, rel=1e-4)

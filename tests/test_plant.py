@@ -199,3 +199,29 @@ def test_fast_run_equals_stepping():
     np.testing.assert_array_equal(a.ws, b.ws)
     np.testing.assert_array_equal(a.pose, b.pose)
     np.testing.assert_array_equal(a.twist, b.twist)
+
+
+def test_casters_are_pymunk_bodies_that_turn_to_trail():
+    """Each caster is a fork body jointed to the chassis (pivot, swivel friction, friction-limited
+    groove at its wheel): driving forward, the forks trail straight behind their swivel axes;
+    after the direction of travel reverses they swing round by half a turn to trail again."""
+    spec = ideal(HERMIES_III)
+    plant = VehiclePlant(spec)
+    space = plant.space
+    assert len(space.constraints) == 3 * len(spec.casters) >= 4
+    fleet = plant.fleet
+    swivel = lambda: fleet.caster_state[0]["swivel"].copy()  # noqa: E731
+    zero = np.zeros(2)
+    # a little sideways first (the wheels at 20 deg), so that the forks must turn
+    for _ in range(150):
+        plant.step(np.full(2, 60.0), np.full(2, 0.35), 0.01)
+    assert np.all(np.abs(swivel() - 0.35) < 0.1), swivel()  # trailing the motion (about 20 deg)
+    for _ in range(400):  # straight ahead
+        plant.step(np.full(2, 40.0), zero, 0.01)
+    assert np.all(np.abs(swivel()) < 0.05), swivel()
+    assert np.all(fleet.caster_state[0]["rolling_speed"] > 0.1)
+    for _ in range(600):  # reverse
+        plant.step(np.full(2, -40.0), zero, 0.01)
+    assert plant.twist[0] < -0.1
+    assert np.all(np.abs(np.abs(swivel()) - np.pi) < 0.05), swivel()  # turned round to trail
+    assert np.all(fleet.caster_state[0]["rolling_speed"] > 0.1)  # rolling forward along the new heading

@@ -187,9 +187,14 @@ def test_autoreset_matches_sync_vector_env(mode):
             assert np.all(reward[r] == 0.0) and not term[r].any() and not trunc[r].any()
             assert not info.get("_pose", np.zeros(m, bool))[r].any()
     assert seen["terminated"] >= 3 and seen["truncated"] >= 2, seen
-    # plants rebuilt at every reset: the shared space holds exactly the current bodies
-    space = venv.envs[0].plant.space
-    assert set(space.bodies) == {env.plant.body for env in venv.envs} and len(space.bodies) == m
+    # vehicles rebuilt at every reset: each vehicle's space holds exactly its current bodies
+    # (chassis, caster forks, anchors) and its casters' three joints each, nothing left over
+    fleet = venv.unwrapped.simulation.fleet
+    for k, env in enumerate(venv.envs):
+        space = env.plant.space
+        assert space is fleet.spaces[k] and env.plant.body in space.bodies
+        assert set(space.bodies) == {fleet.bodies[k], *fleet.forks[k], *fleet.anchors[k]}
+        assert len(space.constraints) == 3 * len(env.vehicle.casters)
     done = seen["terminated"] + seen["truncated"]
     if mode == AutoresetMode.SAME_STEP:
         assert seen["reset"] == seen["final_obs"] == done
