@@ -1,18 +1,28 @@
-"""Top-down drawing of a vehicle: chassis, wheels at their steering angles (coloured
-by friction utilisation), casters, the centre of rotation, planned and actual paths.
+"""Top-down drawing of a vehicle: chassis, wheels at their steering angles and their
+tyre forces (both coloured by friction utilisation), casters, the centre of rotation,
+planned and actual paths.
 
-Uses matplotlib (the ``plot`` extra). Rendering state lives here, not in the dynamics.
+Uses matplotlib (the ``plot`` extra). Rendering state lives here, not in the dynamics:
+:class:`VehicleState` is a copy of what is drawn of one instant of a plant.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 if TYPE_CHECKING:
     from hermies_env.env import HermiesEnv
+    from hermies_env.plant import VehiclePlant
+
+#: Colour map of friction use |F| / (mu N): green at 0, red at 1 (the tyre slides).
+FRICTION_CMAP = "RdYlGn_r"
+
+#: Drawn length of a tyre force arrow per newton, m/N (1 m per kN).
+FORCE_SCALE = 1e-3
 
 
 def _rot(yaw: float) -> np.ndarray:
@@ -20,11 +30,56 @@ def _rot(yaw: float) -> np.ndarray:
     return np.array([[c, -s], [s, c]])
 
 
-def draw_vehicle(ax, spec, pose, steering, utilization, plan=None, history=None, caster_angles=None) -> None:
+def wheel_to_world(vectors: np.ndarray, heading: np.ndarray) -> np.ndarray:
+    """(N, 2) vectors in the wheel frames (rolling, lateral) turned into world coordinates;
+    ``heading`` (N,) is each wheel's world heading, yaw plus steering angle (rad)."""
+    v = np.asarray(vectors, dtype=float)
+    c, s = np.cos(heading), np.sin(heading)
+    return np.stack([c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1]], axis=1)
+
+
+@dataclass(frozen=True)
+class VehicleState:
+    """One instant of a plant's ground truth as :func:`draw_vehicle` draws it (copies)."""
+
+    pose: np.ndarray
+    """(3,) x, y, yaw of the reference point, m, m, rad."""
+    steering: np.ndarray
+    """(N,) true steering angles, rad."""
+    utilization: np.ndarray
+    """(N,) friction use |F| / (mu N) of the last physics step."""
+    tyre_force: np.ndarray
+    """(N, 2) tyre force on the chassis at each wheel, world coordinates, N."""
+    caster_angles: np.ndarray
+    """(C,) each caster fork's world heading, rad."""
+
+    @classmethod
+    def of(cls, plant: VehiclePlant) -> VehicleState:
+        pose = plant.pose
+        steering = np.array(plant.steering_angle, dtype=float)
+        force = wheel_to_world(plant.contact.force, pose[2] + steering)
+        return cls(pose, steering, np.array(plant.friction_utilization()), force, plant.caster_angle)
+
+
+def draw_vehicle(
+    ax,
+    spec,
+    pose,
+    steering,
+    utilization,
+    plan=None,
+    history=None,
+    caster_angles=None,
+    *,
+    tyre_force=None,
+    force_scale: float = FORCE_SCALE,
+) -> None:
     """Draw one vehicle state on a matplotlib axis (world coordinates, metres).
 
     ``caster_angles``: each caster fork's world heading (rad); ``None`` draws the casters
-    as their swivel axes only.
+    as their swivel axes only. ``tyre_force``: (N, 2) tyre forces on the chassis in
+    world coordinates (N), drawn as arrows from the wheels, ``force_scale`` m per N
+    long and coloured like the wheels by friction use; ``None`` draws none.
     """
     from matplotlib import colormaps
     from matplotlib.patches import Polygon
@@ -40,7 +95,7 @@ def draw_vehicle(ax, spec, pose, steering, utilization, plan=None, history=None,
     # heading arrow
     nose = np.array([cx + hl * 0.8, cy]) @ R.T + origin
     ax.annotate("", xy=nose, xytext=origin, arrowprops={"arrowstyle": "->", "color": "#3b4252"}, zorder=3)
-    cmap = colormaps["RdYlGn_r"]
+    cmap = colormaps[FRICTION_CMAP]
     for i, w in enumerate(spec.wheels):
         p = np.asarray(w.position) @ R.T + origin
         th = yaw + float(steering[i])
@@ -56,6 +111,24 @@ def draw_vehicle(ax, spec, pose, steering, utilization, plan=None, history=None,
         u = float(np.clip(utilization[i], 0.0, 1.0))
         ax.add_patch(Polygon(poly, closed=True, fc=cmap(u), ec="k", lw=1.0, zorder=4))
         ax.text(*(p + 0.12 * n + 0.05), str(i + 1), fontsize=8, zorder=5)
+    if tyre_force is not None:
+        at = np.asarray([w.position for w in spec.wheels], dtype=float) @ R.T + origin
+        f = np.asarray(tyre_force, dtype=float) * force_scale
+        colours = [cmap(float(np.clip(u, 0.0, 1.0))) for u in utilization]
+        ax.quiver(
+            at[:, 0],
+            at[:, 1],
+            f[:, 0],
+            f[:, 1],
+            color=colours,
+            angles="xy",
+            scale_units="xy",
+            scale=1.0,
+            width=0.008,
+            edgecolor="k",
+            linewidth=0.6,
+            zorder=6,
+        )
     for j, c in enumerate(spec.casters):
         p = np.asarray(c.position) @ R.T + origin
         ax.plot(*p, "o", ms=4, mfc="white", mec="#3b4252", zorder=4)
@@ -96,10 +169,18 @@ class Renderer:
     def draw(self, env: HermiesEnv):
         ax = self.ax
         ax.clear()
-        plant = env.plant
-        util = plant.friction_utilization()
+        state = VehicleState.of(env.plant)
+        util = state.utilization
         draw_vehicle(
-            ax, env.vehicle, plant.pose, plant.steering_angle, util, env.plan, env.history, plant.caster_angle
+            ax,
+            env.vehicle,
+            state.pose,
+            state.steering,
+            util,
+            env.plan,
+            env.history,
+            state.caster_angles,
+            tyre_force=state.tyre_force,
         )
         pts = [env.plan.pose[:, :2], np.asarray(env.history)[:, :2]]
         if env.plan.icr is not None:
