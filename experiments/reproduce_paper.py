@@ -1,13 +1,14 @@
 """The main job: reproduce the report's Table 3 and Figures 2-5 in simulation.
 
-    python -m experiments.reproduce_paper [--out results/paper]
+    python -m experiments.reproduce_paper [--out results/paper] [--video]
 
 Runs the eight cases (experiment 1: 120 deg about (2 m, 2 m); experiment 2:
 10 ft at 30 deg; each positive and negative, without and with force control)
 on the calibrated ``HERMIES_III`` preset, prints the simulated table beside the
 report's, with what the robot could not measure (true rotation or distance
 against the plan, final position error), and writes ``table3.json``,
-``table3.csv`` and the figures (PNG) into ``--out``.
+``table3.csv`` and the figures (PNG) into ``--out``; ``--video`` also writes
+``video_cases_1_3.gif``, cases 1 and 3 animated side by side.
 """
 
 from __future__ import annotations
@@ -15,12 +16,21 @@ from __future__ import annotations
 import argparse
 import math
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from agents.io import save_figure_atomic, write_csv_atomic, write_json_atomic
-from experiments.paper import TABLE3, CaseResult, pulling_fraction, run_case
+from agents.evaluation import run_episode
+from agents.io import atomic_path, save_figure_atomic, write_csv_atomic, write_json_atomic
+from controllers import CONTROLLERS
+from experiments.paper import TABLE3, Case, CaseResult, make_case_env, pulling_fraction, run_case
+from hermies_env.render import FORCE_SCALE, FRICTION_CMAP, VehicleState, draw_vehicle
+
+if TYPE_CHECKING:
+    from hermies_env.tasks import Plan
+    from hermies_env.vehicle import VehicleSpec
 
 
 def _fmt(v, spec: str) -> str:
@@ -209,6 +219,178 @@ def make_figures(results: list[CaseResult], out: Path) -> list[Path]:
     ]
 
 
+#: The animation's file name in the output directory.
+VIDEO_NAME = "video_cases_1_3.gif"
+
+#: The animation's controller names, by :attr:`Case.controller`.
+_CONTROLLER_TITLES = {
+    "independent": "independent-wheel controller (no force control)",
+    "force": "force/position controller",
+}
+
+
+@dataclass(frozen=True)
+class _Frame:
+    """One drawn instant of a case's episode."""
+
+    k: int
+    """Control steps since the reset."""
+    state: VehicleState
+    """The plant's state."""
+    ratio_error_pct: float
+    """Encoder rotation-ratio error so far, % (NaN until the wheels move)."""
+
+
+def _case_frames(
+    case: Case, frame_every: int, integer: bool, **env_kwargs: Any
+) -> tuple[list[_Frame], VehicleSpec, Plan, np.ndarray, float]:
+    """Step ``case``'s env with its controller (as :func:`run_case`, seed 0) and keep the
+    plant's state every ``frame_every`` control steps from the first, and at the end.
+
+    Returns the frames, the episode's vehicle and plan, the driven poses ((k + 1, 3), row 0
+    at the reset) and the control period (s)."""
+    env = make_case_env(case, **env_kwargs)
+    policy = CONTROLLERS[case.controller].from_env(env, record=False, integer=integer)
+    sim = env.unwrapped
+    frames: list[_Frame] = []
+
+    def keep(info: dict[str, Any]) -> None:
+        if (sim.k - 1) % frame_every == 0:
+            frames.append(_Frame(sim.k, VehicleState.of(sim.plant), float(info["ratio_error_pct"])))
+
+    episode = run_episode(policy, env, seed=0, on_step=keep)
+    if frames[-1].k != sim.k:
+        frames.append(_Frame(sim.k, VehicleState.of(sim.plant), episode.metrics["ratio_error_pct"]))
+    history = np.array(sim.history)
+    vehicle, plan, dt = sim.vehicle, sim.plan, sim.dt
+    env.close()
+    return frames, vehicle, plan, history, dt
+
+
+def write_video(
+    path: Path,
+    cases: tuple[int, int] = (1, 3),
+    frame_every: int = 25,
+    fps: float = 10.0,
+    hold_s: float = 2.0,
+    integer: bool = False,
+    **env_kwargs: Any,
+) -> Path:
+    """An animated GIF of two experiment-1 cases of Table 3 side by side, top-down.
+
+    Each panel shows the vehicle (wheels at their true steering angles, casters at
+    their headings), its planned (dashed) and driven (solid) path so far, and the tyre
+    forces on the chassis as arrows at the wheels; wheels and arrows are coloured by
+    friction use |F| / (mu N) on a shared colour bar. The titles give the case, its
+    controller, the time, the encoder ratio error so far and the true rotation so far
+    against the plan's.
+
+    A frame every ``frame_every`` control steps (must be >= 1), played at ``fps``
+    frames per second (the default, 25 steps of 10 ms at 10 fps, is 2.5x real time);
+    the last frame is held ``hold_s`` s. ``env_kwargs`` (e.g. ``angle_deg`` for a
+    shortened run) pass to the cases' envs. Written atomically; returns ``path``.
+    """
+    import imageio.v3 as iio
+    from matplotlib import colormaps
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import Normalize
+
+    if frame_every < 1:
+        raise ValueError(f"frame_every must be >= 1, got {frame_every!r}")
+    if not fps > 0:
+        raise ValueError(f"fps must be > 0, got {fps!r}")
+    by = {c.number: c for c in TABLE3 if c.experiment == 1}
+    if len(cases) != 2 or any(n not in by for n in cases):
+        raise ValueError(f"cases must be two experiment-1 cases of {sorted(by)}, got {cases!r}")
+    runs = [_case_frames(by[n], frame_every, integer, **env_kwargs) for n in cases]
+
+    # one view for every frame and both panels: all planned and driven poses, the centres of
+    # rotation, and room for the chassis and the force arrows around them
+    pts = [p for _, _, plan, history, _ in runs for p in (plan.pose[:, :2], history[:, :2])]
+    pts += [np.asarray([plan.icr]) for _, _, plan, _, _ in runs if plan.icr is not None]
+    allp = np.vstack(pts)
+    lo, hi = allp.min(axis=0) - 1.3, allp.max(axis=0) + 1.3
+    span = hi - lo
+
+    # layout in inches: two panels of the view's aspect, titles above, a colour bar at the right
+    w = 4.2
+    h = float(np.clip(w * span[1] / span[0], 2.5, 5.0))
+    left, gap, bar_gap, bar_w, right, top, bottom = 0.6, 0.4, 0.2, 0.15, 0.75, 0.7, 0.8
+    fig_w, fig_h = left + 2 * w + gap + bar_gap + bar_w + right, bottom + h + top
+    plt = _pyplot()
+    fig = plt.figure(figsize=(fig_w, fig_h), dpi=96)
+    axes = [
+        fig.add_axes(((left + j * (w + gap)) / fig_w, bottom / fig_h, w / fig_w, h / fig_h)) for j in range(2)
+    ]
+    cax = fig.add_axes(((left + 2 * w + gap + bar_gap) / fig_w, bottom / fig_h, bar_w / fig_w, h / fig_h))
+    fig.colorbar(ScalarMappable(Normalize(0.0, 1.0), colormaps[FRICTION_CMAP]), cax=cax).set_label(
+        "friction use |F| / (mu N)"
+    )
+    fig.text(
+        0.5,
+        0.12 / fig_h,
+        f"planned path dashed, driven path solid; arrows: tyre forces on the chassis "
+        f"({1 / FORCE_SCALE / 1000:g} kN per m), coloured like the wheels",
+        ha="center",
+        fontsize=9,
+    )
+    # what stays: the plan, the axes and the legend; the driven path's line changes its data
+    driven, static = [], []
+    for ax, (_, _, plan, _, _) in zip(axes, runs, strict=True):
+        ax.plot(plan.pose[:, 0], plan.pose[:, 1], "--", color="#5e81ac", lw=1.2, label="planned", zorder=1)
+        # over the chassis (zorder 2), under the wheels: the path ends at the reference point
+        driven.append(ax.plot([], [], "-", color="#d08770", lw=1.8, label="driven", zorder=3)[0])
+        if plan.icr is not None:
+            ax.plot(*plan.icr, "x", color="#bf616a", ms=8, mew=2, label="centre (plan)")
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        ax.set_aspect("equal")
+        ax.grid(True, lw=0.3)
+        ax.set_xlabel("x (m)")
+        ax.legend(loc="upper left", fontsize=8)
+        static.append(set(ax.get_children()))
+    axes[0].set_ylabel("y (m)")
+    n_frames = max(len(frames) for frames, *_ in runs)
+    images = []
+    for i in range(n_frames):
+        for j, (ax, case_no, (frames, spec, plan, history, dt)) in enumerate(
+            zip(axes, cases, runs, strict=True)
+        ):
+            for artist in ax.get_children():
+                if artist not in static[j]:
+                    artist.remove()
+            f = frames[min(i, len(frames) - 1)]
+            case = by[case_no]
+            st = f.state
+            draw_vehicle(
+                ax,
+                spec,
+                st.pose,
+                st.steering,
+                st.utilization,
+                caster_angles=st.caster_angles,
+                tyre_force=st.tyre_force,
+            )
+            driven[j].set_data(history[: f.k + 1, 0], history[: f.k + 1, 1])
+            turned = math.degrees(st.pose[2] - history[0, 2])
+            planned = math.degrees(plan.pose[min(f.k, plan.n_steps), 2] - plan.pose[0, 2])
+            err = f"{f.ratio_error_pct:+.2f} %" if math.isfinite(f.ratio_error_pct) else "-"
+            ax.set_title(
+                f"case {case.number}: {_CONTROLLER_TITLES.get(case.controller, case.controller)}\n"
+                f"t = {f.k * dt:4.1f} s   encoder ratio error {err}\n"
+                f"rotated {turned:5.1f} deg of the plan's {planned:5.1f} deg",
+                fontsize=9,
+            )
+        fig.canvas.draw()
+        images.append(np.asarray(fig.canvas.buffer_rgba())[:, :, :3].copy())
+    plt.close(fig)
+    frame_ms = 1000.0 / fps
+    durations = [frame_ms] * (len(images) - 1) + [max(frame_ms, 1000.0 * hold_s)]
+    with atomic_path(path) as tmp:
+        iio.imwrite(tmp, np.stack(images), extension=".gif", duration=durations, loop=0)
+    return path
+
+
 def main(argv: list[str] | None = None) -> list[CaseResult]:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -217,6 +399,11 @@ def main(argv: list[str] | None = None) -> list[CaseResult]:
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     parser.add_argument(
         "--integer", action="store_true", help="run the Motor Driver as the robot's int32 loop"
+    )
+    parser.add_argument(
+        "--video",
+        action="store_true",
+        help=f"also write {VIDEO_NAME}: cases 1 and 3 animated side by side (about 45 s more)",
     )
     args = parser.parse_args(argv)
     try:
@@ -240,6 +427,8 @@ def main(argv: list[str] | None = None) -> list[CaseResult]:
     written = [args.out / "table3.json", args.out / "table3.csv"]
     if not args.no_figures:
         written += make_figures(results, args.out)
+    if args.video:
+        written.append(write_video(args.out / VIDEO_NAME, integer=args.integer))
     print()
     print(f"wrote {', '.join(str(p) for p in written)} in {time.perf_counter() - t0:.1f} s")
     return results
