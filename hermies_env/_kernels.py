@@ -40,6 +40,14 @@ WHEEL_PARAMS = np.dtype(
         ("kff", np.float64),  # N m per m/s^2 of setpoint acceleration
         ("velocity_full_scale", np.float64),  # m/s
         ("rate_full_scale", np.float64),  # m/s^2
+        # alternatives to a steering zero error (hermies_env.vehicle.DriveWheel)
+        ("steering_scale", np.float64),  # true over read steering angle (1 + encoder scale error)
+        ("contact_offset", np.float64),  # contact patch left of the steering axis, m
+        ("steering_compliance", np.float64),  # rad per N m of aligning moment
+        ("pneumatic_trail", np.float64),  # m: the aligning moment is -trail * lateral force
+        ("no_load_speed", np.float64),  # rad/s: motoring torque falls to 0 there (inf: none)
+        ("lateral_scale", np.float64),  # 1 / rho: lateral slip scale of an anisotropic tyre
+        ("grip", np.float64),  # c: the friction-ellipse factor of an anisotropic tyre (1: circle)
     ],
     align=True,
 )
@@ -56,6 +64,7 @@ WHEEL_STATE = np.dtype(
         ("ground_speed", np.float64),  # contact velocity along the rolling direction, m/s
         ("peak_utilization", np.float64),  # running max of |F| / (mu N)
         ("torque", np.float64),  # delivered motor torque, N m
+        ("compliance", np.float64),  # steering deflection under the aligning moment, rad
     ],
     align=True,
 )
@@ -128,6 +137,7 @@ WHEEL_SCRATCH = np.dtype(
         ("lat_y", np.float64),
         ("lat_w", np.float64),
         ("steer", np.float64),  # true steering angle of this step, rad
+        ("roll_bias", np.float64),  # rolling slip from the contact's swing as the wheel steers, m/s
         ("spin_new", np.float64),  # the Newton iterate of the end-of-step spin, rad/s
         ("grad_spin", np.float64),  # gradient of the potential along the spin
         ("free_step", np.float64),  # spin step at a fixed chassis twist, -grad / hess
@@ -150,6 +160,9 @@ QUADRATIC_BELOW = 1e-7
 #: Armijo constant and the most halvings of the backtracking line search.
 ARMIJO = 1e-4
 MAX_HALVINGS = 30
+#: Relaxation of the steering's compliant deflection toward its aligning-moment target, per
+#: physics step (the deflection lags the lateral force by about one step).
+COMPLIANCE_RELAXATION = 0.5
 #: The quasi-static first guess of a wheel's spin is used while its torque asks for less than this
 #: share of its friction limit.
 QUASI_STATIC_BELOW = 0.9
@@ -177,24 +190,29 @@ def _slip_jacobians(yaw, wheel, scratch):
     sy = math.sin(yaw)
     for i in range(wheel.shape[0]):
         sc = scratch[i]
-        rx = cy * wheel[i].offset_x - sy * wheel[i].offset_y
-        ry = sy * wheel[i].offset_x + cy * wheel[i].offset_y
+        wp = wheel[i]
         phi = yaw + sc.steer
         ce = math.cos(phi)
         se = math.sin(phi)
+        # the contact: the steering axis, plus the contact offset along the wheel's left
+        rx = cy * wp.offset_x - sy * wp.offset_y - wp.contact_offset * se
+        ry = sy * wp.offset_x + cy * wp.offset_y + wp.contact_offset * ce
         sc.roll_x = ce
         sc.roll_y = se
         sc.roll_w = se * rx - ce * ry
-        sc.lat_x = -se
-        sc.lat_y = ce
-        sc.lat_w = ce * rx + se * ry
+        # lateral slip in the tyre's scaled coordinate (an anisotropic tyre; 1 for a round one)
+        k = wp.lateral_scale
+        sc.lat_x = -se * k
+        sc.lat_y = ce * k
+        sc.lat_w = (ce * rx + se * ry) * k
 
 
 @njit(cache=True)
 def _slips(sc, radius, spin, vx, vy, w):
-    """(rolling, lateral) slip velocity of one wheel, m/s."""
+    """(rolling, lateral) slip velocity of one wheel, m/s (the lateral one in the tyre's scaled
+    coordinate)."""
     return (
-        sc.roll_x * vx + sc.roll_y * vy + sc.roll_w * w - radius * spin,
+        sc.roll_x * vx + sc.roll_y * vy + sc.roll_w * w - radius * spin + sc.roll_bias,
         sc.lat_x * vx + sc.lat_y * vy + sc.lat_w * w,
     )
 
@@ -211,7 +229,7 @@ def _potential(vx, vy, w, step, wheel, ws, veh, scratch, cy, sy, vx0, vy0, w0, d
         sx, sl = _slips(sc, wp.radius, om, vx, vy, w)
         d = om - ws[i].spin
         e += 0.5 * wp.spin_inertia * d * d - dt * ws[i].torque * om
-        e += dt * wp.mu_n * math.sqrt(veh.slip_ref2 + sx * sx + sl * sl)
+        e += dt * wp.grip * wp.mu_n * math.sqrt(veh.slip_ref2 + sx * sx + sl * sl)
         ug = wp.radius * om
         e += dt * (wp.rolling_torque / wp.radius) * math.sqrt(ug * ug + veh.eps2)
     return e
@@ -251,10 +269,11 @@ def _newton_system(ux, uy, uw, vx, vy, w, wheel, ws, veh, scratch, cy, sy, dt):
         # the tyre: F = -mu N s / rho, K = dF/ds = -mu N (I / rho - s s^T / rho^3)
         rho2 = veh.slip_ref2 + sx * sx + sl * sl
         rho = math.sqrt(rho2)
-        k = wp.mu_n / rho
+        limit = wp.grip * wp.mu_n
+        k = limit / rho
         fx = -k * sx
         fy = -k * sl
-        k3 = wp.mu_n / (rho2 * rho)
+        k3 = limit / (rho2 * rho)
         kxx = -k + k3 * sx * sx
         kxy = k3 * sx * sl
         kyy = -k + k3 * sl * sl
@@ -355,9 +374,9 @@ def _quasi_static_spins(vx, vy, w, wheel, ws, veh, scratch):
         sc = scratch[i]
         wp = wheel[i]
         spin = ws[i].spin
-        u = -ws[i].torque / (wp.radius * wp.mu_n)  # the rolling slip's share of the friction circle
+        u = -ws[i].torque / (wp.radius * wp.grip * wp.mu_n)  # the rolling slip's share of the grip
         if abs(u) < QUASI_STATIC_BELOW:
-            roll = sc.roll_x * vx + sc.roll_y * vy + sc.roll_w * w
+            roll = sc.roll_x * vx + sc.roll_y * vy + sc.roll_w * w + sc.roll_bias
             lat = sc.lat_x * vx + sc.lat_y * vy + sc.lat_w * w
             c = math.sqrt(veh.slip_ref2 + lat * lat)
             spin = (roll - u * c / math.sqrt(1.0 - u * u)) / wp.radius
@@ -376,25 +395,31 @@ def _apply_end_forces(ux, uy, uw, wheel, ws, veh, scratch, cy, sy, dt):
         st = ws[i]
         radius = wheel[i].radius
         om = sc.spin_new
+        wp = wheel[i]
         sx, sl = _slips(sc, radius, om, ux, uy, uw)
-        s_p = math.sqrt(sx * sx + sl * sl)
-        rho = math.sqrt(veh.slip_ref2 + s_p * s_p)
-        k = wheel[i].mu_n / rho
+        rho = math.sqrt(veh.slip_ref2 + sx * sx + sl * sl)
+        k = wp.grip * wp.mu_n / rho
         fx = -k * sx
-        fy = -k * sl
-        util = s_p / rho
+        fy = -k * sl  # conjugate to the scaled lateral slip
+        fwx += sc.roll_x * fx + sc.lat_x * fy
+        fwy += sc.roll_y * fx + sc.lat_y * fy
+        tq += sc.roll_w * fx + sc.lat_w * fy
+        # the physical lateral slip and force
+        sl /= wp.lateral_scale
+        fy *= wp.lateral_scale
+        util = math.sqrt(fx * fx + fy * fy) / wp.mu_n
         if util > st.peak_utilization:
             st.peak_utilization = util
         st.spin = om
         st.angle += om * dt
-        fwx += sc.roll_x * fx + sc.lat_x * fy
-        fwy += sc.roll_y * fx + sc.lat_y * fy
-        tq += sc.roll_w * fx + sc.lat_w * fy
         st.slip_x = sx
         st.slip_y = sl
         st.force_x = fx
         st.force_y = fy
         st.ground_speed = sx + radius * om
+        # the steering's deflection under the aligning moment -trail * F_y (relaxed toward it)
+        target = -wp.steering_compliance * wp.pneumatic_trail * fy
+        st.compliance += COMPLIANCE_RELAXATION * (target - st.compliance)
     return fwx, fwy, tq
 
 
@@ -460,16 +485,23 @@ def servos_and_motors(torque, target, wheel, ws, veh, scratch, dt):
     max_turn = veh.steering_rate * dt
     for i in range(wheel.shape[0]):
         st = ws[i]
+        wp = wheel[i]
         d = quantize(target[i], veh.steering_step) - st.servo
         if d > max_turn:
             d = max_turn
         elif d < -max_turn:
             d = -max_turn
         st.servo += d
-        scratch[i].steer = st.servo + wheel[i].steering_offset
+        steer = st.servo * wp.steering_scale + wp.steering_offset + st.compliance
+        sc = scratch[i]
+        # an offset contact swings along the rolling direction as the wheel steers
+        sc.roll_bias = -wp.contact_offset * (steer - sc.steer) / dt if dt > 0.0 else 0.0
+        sc.steer = steer
         t = torque[i]
-        lim = wheel[i].torque_limit
-        st.torque = wheel[i].motor_gain * (lim if t > lim else (-lim if t < -lim else t))
+        lim = wp.torque_limit
+        if t * st.spin > 0.0:  # motoring: the torque falls with speed
+            lim *= max(0.0, 1.0 - abs(st.spin) / wp.no_load_speed)
+        st.torque = wp.motor_gain * (lim if t > lim else (-lim if t < -lim else t))
 
 
 @njit(cache=True)

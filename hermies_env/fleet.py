@@ -318,6 +318,13 @@ class Fleet:
                 w.gains.kff,
                 w.gains.velocity_full_scale,
                 w.gains.rate_full_scale,
+                1.0 + w.steering_scale_error,
+                w.contact_offset,
+                w.steering_compliance,
+                w.pneumatic_trail,
+                w.no_load_speed,
+                math.sqrt(spec.tyre.lateral_stiffness_ratio),
+                min(1.0, 1.0 / math.sqrt(spec.tyre.lateral_stiffness_ratio)),
             )
         for j, c in enumerate(spec.casters):
             load = loads[n + j]
@@ -378,6 +385,9 @@ class Fleet:
         self.wheel_state[m] = 0
         if steering is not None:
             self.wheel_state[m]["servo"] = steering
+        w = self.wheel[m]
+        self.scratch[m] = 0
+        self.scratch[m]["steer"] = self.wheel_state[m]["servo"] * w["steering_scale"] + w["steering_offset"]
         self.body[m] = ((x, y, yaw), (0.0, 0.0, 0.0), 0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
 
     def _make_joints(self, m: int) -> None:

@@ -146,8 +146,10 @@ class VehiclePlant:
 
     @property
     def steering_angle(self) -> np.ndarray:
-        """True steering angles, rad (servo angle plus misalignment)."""
-        return self.servo_angle + self.fleet.wheel[self.index]["steering_offset"]
+        """True steering angles, rad: the servo angle (times the encoder's scale error) plus the
+        misalignment and the compliant deflection."""
+        w = self.fleet.wheel[self.index]
+        return self.servo_angle * w["steering_scale"] + w["steering_offset"] + self.ws["compliance"]
 
     @property
     def steering_reading(self) -> np.ndarray:

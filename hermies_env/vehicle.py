@@ -118,6 +118,24 @@ class DriveWheel:
         Encoder clicks per wheel revolution. Integer > 0.
     gains:
         The Motor Driver velocity-loop gains.
+    steering_scale_error:
+        True over read steering angle, minus one (a steering encoder's scale error). Must
+        lie in (-0.1, 0.1).
+    contact_offset:
+        Lateral offset of the tyre's contact patch from the steering axis, m, positive to
+        the wheel's left (a scrub radius): the patch swings as the wheel steers, and its
+        velocity is not the axis's. Must lie in (-0.15, 0.15).
+    steering_compliance:
+        Torsional compliance between the steering servo and the wheel, rad per N*m (the
+        inverse of the stiffness; 0: rigid). The wheel deflects under the tyre's aligning
+        moment ``-pneumatic_trail * F_lateral``. Must lie in [0, 5e-4] (stiffer than 2000
+        N*m/rad: the deflection then follows the force stably within a physics step).
+    pneumatic_trail:
+        Distance behind the contact centre at which the lateral force acts, m. >= 0.
+    no_load_speed:
+        Wheel spin rate at which the motor's torque in the direction of rotation falls to
+        zero (a linear torque-speed line from the limit at stall), rad/s; ``inf``: no such
+        limit. > 0.
     """
 
     position: tuple[float, float]
@@ -129,6 +147,11 @@ class DriveWheel:
     torque_limit: float = 250.0  # assumption: 1250 N at the contact with r = 0.2 m
     encoder_clicks_per_rev: int = 20_000  # assumption
     gains: MotorDriverGains = field(default_factory=MotorDriverGains)
+    steering_scale_error: float = 0.0
+    contact_offset: float = 0.0
+    steering_compliance: float = 0.0
+    pneumatic_trail: float = 0.02  # assumption: 0.01-0.04 m for a solid tyre of this size
+    no_load_speed: float = math.inf
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "position", _check_point("wheel.position", self.position))
@@ -155,6 +178,28 @@ class DriveWheel:
             )
         if not isinstance(self.gains, MotorDriverGains):
             raise ValueError(f"wheel.gains must be a MotorDriverGains, got {type(self.gains).__name__}")
+        for name, lo, hi in (
+            ("steering_scale_error", -0.1, 0.1),
+            ("contact_offset", -0.15, 0.15),
+        ):
+            v = getattr(self, name)
+            _check_finite(f"wheel.{name}", v)
+            if not lo < v < hi:
+                raise ValueError(f"wheel.{name} must lie in ({lo}, {hi}), got {v!r}")
+        _check_nonnegative("wheel.steering_compliance", self.steering_compliance)
+        if self.steering_compliance > 5e-4:
+            raise ValueError(
+                f"wheel.steering_compliance must lie in [0, 5e-4] rad/(N*m), got {self.steering_compliance!r}"
+            )
+        _check_nonnegative("wheel.pneumatic_trail", self.pneumatic_trail)
+        if (
+            isinstance(self.no_load_speed, bool)
+            or not isinstance(self.no_load_speed, int | float)
+            or not self.no_load_speed > 0
+        ):
+            raise ValueError(
+                f"wheel.no_load_speed must be > 0 rad/s (inf: no limit), got {self.no_load_speed!r}"
+            )
 
     @property
     def rolling_radius(self) -> float:
@@ -278,16 +323,27 @@ class Tyre:
         tyre's compliance). > 0.
     rolling_resistance:
         Drive-wheel rolling-resistance coefficient. >= 0.
+    lateral_stiffness_ratio:
+        Lateral over longitudinal slip stiffness, ``kappa`` (1: an isotropic tyre). The
+        potential becomes ``c mu N sqrt(s_ref^2 + s_x^2 + kappa s_y^2)`` with ``c =
+        min(1, 1 / sqrt(kappa))``, so the limits are ``c mu N`` along and ``c sqrt(kappa)
+        mu N`` across: a friction ellipse inside the circle. Must lie in [0.1, 10].
     """
 
     mu: float = 0.8  # assumption: rubber on a concrete lab floor, 0.5-1.0
     slip_velocity_ref: float = 0.01  # assumption (HERMIES_III: calibrated)
     rolling_resistance: float = 0.015  # assumption: 0.005-0.03
+    lateral_stiffness_ratio: float = 1.0  # assumption: 0.5-2 for solid industrial tyres
 
     def __post_init__(self) -> None:
         _check_positive("tyre.mu", self.mu)
         _check_positive("tyre.slip_velocity_ref", self.slip_velocity_ref)
         _check_nonnegative("tyre.rolling_resistance", self.rolling_resistance)
+        _check_finite("tyre.lateral_stiffness_ratio", self.lateral_stiffness_ratio)
+        if not 0.1 <= self.lateral_stiffness_ratio <= 10.0:
+            raise ValueError(
+                f"tyre.lateral_stiffness_ratio must lie in [0.1, 10], got {self.lateral_stiffness_ratio!r}"
+            )
 
 
 @dataclass(frozen=True)

@@ -225,3 +225,70 @@ def test_casters_are_pymunk_bodies_that_turn_to_trail():
     assert plant.twist[0] < -0.1
     assert np.all(np.abs(np.abs(swivel()) - np.pi) < 0.05), swivel()  # turned round to trail
     assert np.all(fleet.caster_state[0]["rolling_speed"] > 0.1)  # rolling forward along the new heading
+
+
+# ------------------------------------------------------------------ alternatives to a steering zero error
+@settings(max_examples=20, deadline=None)
+@given(
+    kappa=st.floats(0.1, 10.0),
+    offset=st.floats(-0.1, 0.1),
+    compliance=st.floats(0.0, 5e-4),
+    torque=st.floats(-1.0, 1.0),
+    steer=st.floats(-1.2, 1.2),
+)
+def test_friction_limit_holds_for_every_alternative(kappa, offset, compliance, torque, steer):
+    """Anisotropic tyres (a friction ellipse inside the circle), offset contacts and compliant
+    steering never push a tyre's force past mu N."""
+    spec = dataclasses.replace(
+        HERMIES_III, tyre=dataclasses.replace(HERMIES_III.tyre, lateral_stiffness_ratio=kappa)
+    ).with_wheels(contact_offset=offset, steering_compliance=compliance)
+    plant = VehiclePlant(spec)
+    tau = np.array([torque, -torque]) * spec.wheels[0].torque_limit
+    for k in range(300):
+        plant.step(tau if k < 150 else -tau, np.array([steer, -steer]), 0.01)
+        f = np.hypot(*plant.contact.force.T)
+        assert np.all(f <= plant.friction_limit * (1 + 1e-9))
+
+
+def test_lateral_stiffness_ratio_scales_the_cornering_stiffness():
+    """A small lateral slip: the force per unit slip across is kappa times the one along."""
+    out = {}
+    for kappa in (1.0, 2.0):
+        spec = ideal(
+            dataclasses.replace(
+                HERMIES_III, tyre=dataclasses.replace(HERMIES_III.tyre, lateral_stiffness_ratio=kappa)
+            )
+        )
+        plant = VehiclePlant(spec)
+        plant.reset(steering=np.array([0.3, 0.3]))
+        plant.body.velocity = (0.0005, 0.0)  # moving forward while the wheels point 0.3 rad off
+        plant.step(np.zeros(2), np.array([0.3, 0.3]), 1e-4)
+        c = plant.contact
+        out[kappa] = -c.force[0, 1] / c.slip[0, 1]
+    assert out[2.0] / out[1.0] == pytest.approx(2.0 / np.sqrt(2.0), rel=0.05)  # kappa times c = 1/sqrt(kappa)
+
+
+def test_steering_scale_error_and_compliance_move_the_true_angle():
+    spec = ideal(HERMIES_III).with_wheels(steering_scale_error=0.02)
+    plant = VehiclePlant(spec)
+    for _ in range(200):
+        plant.step(np.zeros(2), np.array([0.5, 0.5]), 0.01)
+    np.testing.assert_allclose(plant.steering_reading, 0.5, atol=spec.steering.resolution)
+    np.testing.assert_allclose(plant.steering_angle, 1.02 * plant.servo_angle)
+    # the aligning moment turns a compliant wheel toward its slip (against the lateral force)
+    soft = VehiclePlant(ideal(HERMIES_III).with_wheels(steering_compliance=2e-4))
+    soft.reset(steering=np.array([0.3, 0.3]))
+    soft.body.velocity = (0.2, 0.0)
+    soft.step(np.zeros(2), np.array([0.3, 0.3]), 0.01)
+    deflection = soft.ws["compliance"]
+    lateral = soft.contact.force[:, 1]
+    assert np.all(np.sign(deflection) == -np.sign(lateral)) and np.all(np.abs(deflection) > 1e-5)
+
+
+def test_motor_torque_falls_to_zero_at_the_no_load_speed():
+    spec = ideal(HERMIES_III).with_wheels(no_load_speed=4.0)
+    plant = VehiclePlant(spec)
+    for _ in range(1500):
+        plant.step(np.full(2, 250.0), np.zeros(2), 0.01)
+    assert np.all(plant.spin < 4.0) and np.all(plant.spin > 3.0)
+    assert np.all(plant.motor_torque < 0.25 * 250.0)
