@@ -1,152 +1,245 @@
-"""Fit the HERMIES-III plant's unknowns to the report's force-OFF cases only.
+"""Calibration as model comparison: fit every hypothesis to the report's force-OFF cases only.
 
-    python -m experiments.calibrate [--out results/calibration] [--max-evals 60]
+    python -m experiments.calibrate [--out results/calibration] [--jobs 2] [--max-evals 45]
+        [--hypotheses toe compliance ...] [--no-write-presets]
 
-The report gives no motor-loop gain, tyre stiffness or alignment data. This
-script searches the parameters of :data:`hermies_env.vehicle.CALIBRATION_RANGES`
-(inside those physically plausible ranges) so that the independent-wheel
-controller reproduces Table 3's cases 1, 2, 5 and 6:
+The report gives no motor-loop gain, tyre stiffness or alignment data. For each
+hypothesis of :data:`hermies_env.vehicle.HYPOTHESES` this fits its parameters,
+inside their plausible ranges (:data:`hermies_env.vehicle.CALIBRATION_RANGES`), so
+that the independent-wheel controller reproduces Table 3's cases 1 and 2 (-5.49 and
+-5.61 %) and cases 5 and 6 (more than 8 % in size); then it fits again with the
+Motor Driver's gain held at each of ``experiments.hypotheses.PROFILE_KP`` (the
+direction the force-off cases cannot fix), and runs every fit's predictions with the
+report's two loops (a 20 Hz Wheel Driver through the 100 Hz Motor Driver): the
+force-on cases, the true rotation, the straight move's heading change, torques and
+friction use. The force-on cases are never fitted: they test the fits.
 
-* experiment 1 (cases 1, 2): ratio errors -5.49 % and -5.61 %;
-* experiment 2 (cases 5, 6): |ratio error| above 8 % (the report: "more than 8 %").
-
-The loss is the squared error on cases 1 and 2, a hinge below 8.5 % on cases
-5 and 6, and a weak pull toward the nominal values (a perfectly aligned vehicle
-with a mid-range loop and tyre), which picks the most plausible of the many
-parameter sets that fit. The force-on cases (3, 4, 7, 8) are never run here: the
-reproduction predicts them. Every evaluation is cached in ``evals.json``, so an
-interrupted run resumes; the result goes to ``calibration.json``, and the values
-to paste into ``HERMIES_III_CALIBRATION`` are printed last.
+Writes into ``--out``: ``calibration.json`` (every fit, its predictions, the bands
+across the equally good fits, the chosen default) and ``calibration.md`` (the table of
+the README); updates ``hermies_env/calibrations.json`` (the fitted presets,
+``"hermies_iii_{hypothesis}"``, and the default ``"hermies_iii"``) unless
+``--no-write-presets``. Every fit and prediction is cached in ``--out/tasks/``, so an
+interrupted run resumes where it stopped.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
-import math
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from multiprocessing import get_context
 from pathlib import Path
 
-import numpy as np
-from scipy.optimize import minimize
+import tyro
 
-from agents.io import write_json_atomic
-from experiments.paper import TABLE3, run_case
-from hermies_env.vehicle import CALIBRATION_RANGES, HERMIES_III_CALIBRATION, build_hermies_iii
-
-NAMES = tuple(CALIBRATION_RANGES)
-#: Where the search starts and what the prior pulls toward.
-NOMINAL = {"kp": 2000.0, "slip_velocity_ref": 0.01, "steering_offset_1": 0.0, "steering_offset_2": 0.0}
-FORCE_OFF = tuple(c for c in TABLE3 if not c.force_control)
-TARGETS = {1: -5.49, 2: -5.61}
-EXP2_MIN_ABS = 8.5  # % : "more than 8 %", with a margin
-PRIOR_WEIGHT = 0.5
+from agents.io import write_json_atomic, write_text_atomic
+from experiments import hypotheses as H
+from experiments.hypotheses import NOMINAL, loss, to_params, to_unit  # noqa: F401  (the coordinates)
+from hermies_env.vehicle import CALIBRATION_RANGES, CALIBRATIONS_FILE, HYPOTHESES
 
 
-def to_params(z: np.ndarray) -> dict[str, float]:
-    """Unit-cube coordinates (clipped) to parameter values; kp and the tyre on a log scale."""
-    out = {}
-    for zi, name in zip(np.clip(z, 0.0, 1.0), NAMES):
-        lo, hi = CALIBRATION_RANGES[name]
-        out[name] = float(lo * (hi / lo) ** zi) if lo > 0 else float(lo + (hi - lo) * zi)
-    return out
+@dataclass
+class Args:
+    out: Path = Path("results/calibration")
+    """Output directory (and the cache of finished fits)."""
+    jobs: int = 2
+    """Fits run at once (processes)."""
+    max_evals: int = 45
+    """Simulations per fit (four force-off episodes each)."""
+    hypotheses: tuple[str, ...] = tuple(HYPOTHESES)
+    """The hypotheses to fit."""
+    write_presets: bool = True
+    """Write the fits into hermies_env/calibrations.json (the presets)."""
 
 
-def to_unit(params: dict[str, float]) -> np.ndarray:
-    z = []
-    for name in NAMES:
-        lo, hi = CALIBRATION_RANGES[name]
-        v = params[name]
-        z.append(math.log(v / lo) / math.log(hi / lo) if lo > 0 else (v - lo) / (hi - lo))
-    return np.array(z)
+@dataclass(frozen=True)
+class Task:
+    hypothesis: str
+    kp: float | None  # None: the free fit
+
+    @property
+    def name(self) -> str:
+        return self.hypothesis if self.kp is None else f"{self.hypothesis}-kp{self.kp:g}"
 
 
-def force_off_errors(params: dict[str, float]) -> dict[int, float]:
-    """Ratio error (%) of each force-off case on HERMIES-III with these values."""
-    spec = build_hermies_iii(**params)
-    return {c.number: run_case(c, spec, record=False).episode.metrics["ratio_error_pct"] for c in FORCE_OFF}
+def run_task(task: Task, out: str, max_evals: int) -> dict:
+    """Fit and predict one task (cached in ``out/tasks/{name}.json``)."""
+    path = Path(out) / "tasks" / f"{task.name}.json"
+    if path.is_file():
+        return json.loads(path.read_text())
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    fixed = None if task.kp is None else {"kp": task.kp}
+    f = H.fit(task.hypothesis, fixed=fixed, max_evals=max_evals)
+    record = {
+        "task": task.name,
+        "hypothesis": task.hypothesis,
+        "fixed": f.fixed,
+        "params": f.params,
+        "force_off_errors_pct": {str(k): v for k, v in f.errors.items()},
+        "loss": f.loss,
+        "fit_loss": f.fit_loss,
+        "targets_met": f.targets_met,
+        "at_edges": f.at_edges(),
+        "evaluations": f.evaluations,
+        "predictions": H.predict(f.params),
+    }
+    write_json_atomic(path, record)
+    return record
 
 
-def loss(errors: dict[int, float], params: dict[str, float]) -> float:
-    fit = sum((errors[c] - t) ** 2 for c, t in TARGETS.items())
-    fit += sum(max(0.0, EXP2_MIN_ABS - abs(errors[c])) ** 2 for c in (5, 6))
-    prior = float(np.sum((to_unit(params) - to_unit(NOMINAL)) ** 2))
-    return fit + PRIOR_WEIGHT * prior
+@dataclass
+class Summary:
+    fits: dict[str, dict]
+    bands: dict[str, dict[str, list[float]]] = field(default_factory=dict)
+    default: str = "toe"
+    reason: str = ""
+
+
+PREDICTIONS = (
+    ("case3_ratio_error_pct", "force-on ratio error, case 3 (%)"),
+    ("case4_ratio_error_pct", "case 4 (%)"),
+    ("case7_ratio_error_pct", "case 7 (%)"),
+    ("rotation_error_pct_off", "true rotation error, force off (%)"),
+    ("rotation_error_pct_on", "true rotation error, force on (%)"),
+    ("heading_change_deg_off", "heading change of the straight move, force off (deg)"),
+    ("heading_change_deg_on", "force on (deg)"),
+    ("peak_torque_on", "peak torque, force on (N m)"),
+    ("peak_friction_on", "peak friction use, force on"),
+)
+
+
+def summarize(records: list[dict]) -> Summary:
+    """Per hypothesis: its free fit, and the band of each prediction across its equally good fits
+    (the free one and the profile's); the default: the free fit that meets the targets with no
+    parameter at a range's edge and the lowest loss (the prior prefers plausible values)."""
+    free = {r["hypothesis"]: r for r in records if not r["fixed"]}
+    best = min(r["fit_loss"] for r in records)
+    bands: dict[str, dict[str, list[float]]] = {}
+    for hyp in free:
+        good = [r for r in records if r["hypothesis"] == hyp and r["fit_loss"] <= best + H.EQUALLY_GOOD]
+        bands[hyp] = (
+            {k: list(H.band([r["predictions"][k] for r in good])) for k, _ in PREDICTIONS} if good else {}
+        )
+        bands[hyp]["fits"] = [len(good)]
+    good_all = [r for r in records if r["fit_loss"] <= best + H.EQUALLY_GOOD]
+    bands["all"] = {k: list(H.band([r["predictions"][k] for r in good_all])) for k, _ in PREDICTIONS}
+    bands["all"]["fits"] = [len(good_all)]
+    candidates = [r for r in free.values() if r["targets_met"] and not r["at_edges"]] or [
+        r for r in free.values() if r["targets_met"]
+    ]
+    chosen = min(candidates or free.values(), key=lambda r: r["loss"])
+    reason = (
+        f"{chosen['hypothesis']}: meets the force-off targets"
+        + (" with no parameter at the edge of its range" if not chosen["at_edges"] else "")
+        + f", and has the lowest loss with the prior toward nominal values ({chosen['loss']:.3f}) among those"
+    )
+    return Summary(free, bands, chosen["hypothesis"], reason)
+
+
+def markdown(summary: Summary) -> str:
+    """The model-comparison table (one column per hypothesis) and the bands."""
+    hyps = list(summary.fits)
+    lines = ["| | " + " | ".join(f"`{h}`" for h in hyps) + " |", "|---|" + "---|" * len(hyps)]
+
+    def row(label: str, cells: list[str]) -> None:
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+
+    row("fit residual (loss without prior)", [f"{summary.fits[h]['fit_loss']:.3f}" for h in hyps])
+    for c in ("1", "2", "5", "6"):
+        row(f"case {c} ratio error (%)", [f"{summary.fits[h]['force_off_errors_pct'][c]:+.2f}" for h in hyps])
+    row("targets met", ["yes" if summary.fits[h]["targets_met"] else "no" for h in hyps])
+    row(
+        "parameters",
+        ["<br>".join(f"{k} = {v:.4g}" for k, v in summary.fits[h]["params"].items()) for h in hyps],
+    )
+    row("at a range's edge", [", ".join(summary.fits[h]["at_edges"]) or "-" for h in hyps])
+    for key, label in PREDICTIONS:
+        cells = []
+        for h in hyps:
+            v = summary.fits[h]["predictions"][key]
+            b = summary.bands.get(h, {}).get(key)
+            cells.append(f"{v:+.2f} [{b[0]:+.2f}, {b[1]:+.2f}]" if b else f"{v:+.2f}")
+        row(label, cells)
+    row("equally good fits (of 4)", [str(summary.bands.get(h, {}).get("fits", [0])[0]) for h in hyps])
+    lo, hi = summary.bands["all"]["case3_ratio_error_pct"]
+    inside = lo <= H.REPORT_CASE3 <= hi
+    lines += [
+        "",
+        "Values: the free fit; in brackets, the band across the equally good fits of the same "
+        "hypothesis (the free fit and the fits with the Motor Driver's gain held at "
+        + ", ".join(f"{k:g}" for k in H.PROFILE_KP)
+        + f" N m/(m/s); equally good: a residual within {H.EQUALLY_GOOD} of the best).",
+        "",
+        f"Across all {summary.bands['all']['fits'][0]} equally good fits of every hypothesis, the force-on "
+        f"ratio error of case 3 lies in [{lo:+.2f}, {hi:+.2f}] %: the report's {H.REPORT_CASE3:+.2f} % is "
+        + ("inside" if inside else "outside")
+        + " it. The true rotation error with force control lies in "
+        + "[{:+.1f}, {:+.1f}] %.".format(*summary.bands["all"]["rotation_error_pct_on"]),
+        "",
+        f"Default preset (`hermies_iii`): **{summary.default}**, {summary.reason}.",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def write_presets(summary: Summary) -> None:
+    data = {
+        "default": summary.default,
+        "note": "The fits of python -m experiments.calibrate (the free fit of each hypothesis); "
+        f"default chosen: {summary.reason}.",
+        "fits": {
+            h: {
+                "params": r["params"],
+                "force_off_errors_pct": r["force_off_errors_pct"],
+                "fit_loss": r["fit_loss"],
+            }
+            for h, r in summary.fits.items()
+        },
+        "bands": summary.bands,
+    }
+    write_json_atomic(CALIBRATIONS_FILE, data)
 
 
 def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    parser.add_argument("--out", type=Path, default=Path("results/calibration"))
-    parser.add_argument("--max-evals", type=int, default=60, help="simulation budget (4 episodes each)")
-    args = parser.parse_args(argv)
-    cache_path = args.out / "evals.json"
-    cache: list[dict] = json.loads(cache_path.read_text()) if cache_path.exists() else []
-    if cache:
-        print(f"resuming: {len(cache)} cached evaluations in {cache_path}")
-
-    def objective(z: np.ndarray) -> float:
-        params = to_params(z)
-        for rec in cache:
-            if all(math.isclose(rec["params"][k], params[k], rel_tol=1e-12, abs_tol=1e-15) for k in NAMES):
-                return rec["loss"]
-        errors = force_off_errors(params)
-        value = loss(errors, params)
-        cache.append({"params": params, "errors": {str(k): v for k, v in errors.items()}, "loss": value})
-        write_json_atomic(cache_path, cache)
-        err_txt = "  ".join(f"case {k}: {v:+6.2f} %" for k, v in errors.items())
-        print(
-            f"[{len(cache):3d}] loss {value:8.4f}  {err_txt}  "
-            + "  ".join(f"{k}={v:.4g}" for k, v in params.items())
-        )
-        return value
-
-    start = to_unit({**NOMINAL, "steering_offset_1": -0.02, "steering_offset_2": 0.02})
-    simplex = [start] + [start + 0.15 * np.eye(len(NAMES))[i] for i in range(len(NAMES))]
-    res = minimize(
-        objective,
-        start,
-        method="Nelder-Mead",
-        options={
-            "maxfev": args.max_evals,
-            "initial_simplex": np.array(simplex),
-            "xatol": 1e-3,
-            "fatol": 1e-3,
-        },
-    )
-    best = min(cache, key=lambda r: r["loss"])
-    params = best["params"]
-    errors = {int(k): v for k, v in best["errors"].items()}
-    ok1 = all(abs(errors[c] - (-5.5)) <= 1.0 for c in (1, 2))
-    ok2 = all(abs(errors[c]) > 8.0 for c in (5, 6))
+    args = tyro.cli(Args, args=argv, description=__doc__)
+    unknown = set(args.hypotheses) - set(HYPOTHESES)
+    if unknown:
+        raise SystemExit(f"--hypotheses must be among {sorted(HYPOTHESES)}, got {sorted(unknown)}")
+    if args.jobs < 1 or args.max_evals < 2:
+        raise SystemExit("--jobs must be >= 1 and --max-evals >= 2")
+    tasks = [Task(h, kp) for h in args.hypotheses for kp in (None, *H.PROFILE_KP)]
+    done = sum((args.out / "tasks" / f"{t.name}.json").is_file() for t in tasks)
+    print(f"{len(tasks)} fits ({done} cached in {args.out / 'tasks'}), {args.jobs} at a time", flush=True)
+    records = []
+    if args.jobs == 1:
+        for t in tasks:
+            records.append(run_task(t, str(args.out), args.max_evals))
+            _report(records[-1], len(records), len(tasks))
+    else:
+        with ProcessPoolExecutor(args.jobs, mp_context=get_context("spawn")) as pool:
+            futures = [pool.submit(run_task, t, str(args.out), args.max_evals) for t in tasks]
+            for i, fut in enumerate(futures):
+                records.append(fut.result())
+                _report(records[-1], i + 1, len(tasks))
+    summary = summarize(records)
+    text = markdown(summary)
+    print(text)
     result = {
-        "params": params,
+        **asdict(summary),
         "ranges": {k: list(v) for k, v in CALIBRATION_RANGES.items()},
-        "force_off_errors_pct": {str(k): v for k, v in errors.items()},
-        "targets": {"cases 1, 2": "within +-1 point of -5.5 %", "cases 5, 6": "|error| > 8 %"},
-        "targets_met": {"experiment 1": ok1, "experiment 2": ok2},
-        "evaluations": len(cache),
-        "optimizer_message": str(res.message),
-        "preset": HERMIES_III_CALIBRATION,
+        "tasks": records,
     }
     write_json_atomic(args.out / "calibration.json", result)
-    print()
-    print(
-        f"best of {len(cache)} evaluations: " + ", ".join(f"case {k}: {v:+.2f} %" for k, v in errors.items())
-    )
-    print(f"targets met: experiment 1 {ok1}, experiment 2 {ok2}")
-    print(
-        "in range: "
-        + ", ".join(
-            f"{k} {CALIBRATION_RANGES[k][0]} <= {v:.4g} <= {CALIBRATION_RANGES[k][1]}"
-            for k, v in params.items()
-        )
-    )
-    print("HERMIES_III_CALIBRATION = {")
-    for k, v in params.items():
-        print(f'    "{k}": {v:.6g},')
-    print("}")
+    write_text_atomic(args.out / "calibration.md", text)
+    if args.write_presets:
+        write_presets(summary)
+        print(f"wrote the presets into {CALIBRATIONS_FILE}")
     return result
+
+
+def _report(r: dict, i: int, n: int) -> None:
+    errs = "  ".join(f"case {k}: {v:+6.2f} %" for k, v in r["force_off_errors_pct"].items())
+    print(f"[{i}/{n}] {r['task']:24s} residual {r['fit_loss']:.3f}  {errs}", flush=True)
 
 
 if __name__ == "__main__":

@@ -13,8 +13,10 @@ The ranges of the values that ``experiments.calibrate`` fits are in
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -541,24 +543,55 @@ HALF_TRACK = 0.3816  # m: half the 0.7632 m between HERMIES-III's drive wheels
 #: The plant parameters of ``HERMIES_III`` that the report does not give and
 #: ``python -m experiments.calibrate`` fits to the report's force-off cases
 #: (Table 3, cases 1, 2, 5, 6), with the physically plausible range each may take.
+#: A name ending in ``_1`` or ``_2`` is the right or left wheel's.
 CALIBRATION_RANGES: dict[str, tuple[float, float]] = {
     "kp": (200.0, 6000.0),  # N*m/(m/s): Motor Driver velocity-loop gain, soft to stiff
     "slip_velocity_ref": (0.004, 0.04),  # m/s: tyre compliance, stiff to soft rubber
     "steering_offset_1": (-0.035, 0.035),  # rad: +-2 deg steering zero (alignment) error
     "steering_offset_2": (-0.035, 0.035),
+    "steering_scale_error_1": (-0.05, 0.05),  # steering encoder scale error, +-5 %
+    "steering_scale_error_2": (-0.05, 0.05),
+    "contact_offset_1": (-0.1, 0.1),  # m: contact patch left of the steering axis (scrub radius)
+    "contact_offset_2": (-0.1, 0.1),
+    "steering_compliance": (0.0, 5e-4),  # rad/(N*m): rigid to 2000 N*m/rad, both wheels
+    "lateral_stiffness_ratio": (0.5, 2.0),  # the tyre's lateral over longitudinal stiffness
 }
 
-#: The calibrated values (the output of ``python -m experiments.calibrate``).
-HERMIES_III_CALIBRATION: dict[str, float] = {
-    "kp": 1810.49,
-    "slip_velocity_ref": 0.0121634,
-    "steering_offset_1": -0.033866,  # -1.94 deg
-    "steering_offset_2": 0.0287601,  # +1.65 deg
+#: The hypotheses ``experiments.calibrate`` compares: each explains the force-off errors with
+#: the Motor Driver's gain, the tyre's compliance and one physical cause (or a mix).
+HYPOTHESES: dict[str, tuple[str, ...]] = {
+    "toe": ("kp", "slip_velocity_ref", "steering_offset_1", "steering_offset_2"),
+    "compliance": ("kp", "slip_velocity_ref", "steering_compliance", "lateral_stiffness_ratio"),
+    "offset": ("kp", "slip_velocity_ref", "contact_offset_1", "contact_offset_2"),
+    "encoder_scale": ("kp", "slip_velocity_ref", "steering_scale_error_1", "steering_scale_error_2"),
+    "mixed": (
+        "kp",
+        "slip_velocity_ref",
+        "steering_offset_1",
+        "steering_offset_2",
+        "steering_compliance",
+        "lateral_stiffness_ratio",
+    ),  # fmt: skip
 }
+
+#: The fitted values of every hypothesis and the one chosen as the default preset, as
+#: ``python -m experiments.calibrate`` last wrote them (package data).
+CALIBRATIONS_FILE = Path(__file__).with_name("calibrations.json")
+
+
+def _load_calibrations() -> tuple[str, dict[str, dict[str, float]]]:
+    data = json.loads(CALIBRATIONS_FILE.read_text())
+    return data["default"], {name: dict(fit["params"]) for name, fit in data["fits"].items()}
+
+
+DEFAULT_HYPOTHESIS, FITTED_CALIBRATIONS = _load_calibrations()
+#: The default preset's values (``HERMIES_III``).
+HERMIES_III_CALIBRATION: dict[str, float] = FITTED_CALIBRATIONS[DEFAULT_HYPOTHESIS]
 
 
 def build_hermies_iii(**calibration: float) -> VehicleSpec:
-    """HERMIES-III with the given calibrated values (defaults: :data:`HERMIES_III_CALIBRATION`).
+    """HERMIES-III with the given calibrated values (defaults: :data:`HERMIES_III_CALIBRATION`;
+    a parameter neither names takes its nominal value: aligned, rigid, isotropic).
 
     Raises ``ValueError`` for an unknown name or a value outside :data:`CALIBRATION_RANGES`.
     """
@@ -570,14 +603,18 @@ def build_hermies_iii(**calibration: float) -> VehicleSpec:
         if not lo <= value <= hi:
             raise ValueError(f"calibration parameter {name} must lie in [{lo}, {hi}], got {value!r}")
     gains = MotorDriverGains(kp=values["kp"])
-    wheels = (
-        DriveWheel(
-            position=(0.0, -HALF_TRACK), gains=gains, steering_offset=values["steering_offset_1"]
-        ),  # right
-        DriveWheel(
-            position=(0.0, +HALF_TRACK), gains=gains, steering_offset=values["steering_offset_2"]
-        ),  # left
-    )
+
+    def wheel(i: int, y: float) -> DriveWheel:
+        return DriveWheel(
+            position=(0.0, y),
+            gains=gains,
+            steering_offset=values.get(f"steering_offset_{i}", 0.0),
+            steering_scale_error=values.get(f"steering_scale_error_{i}", 0.0),
+            contact_offset=values.get(f"contact_offset_{i}", 0.0),
+            steering_compliance=values.get("steering_compliance", 0.0),
+        )
+
+    wheels = (wheel(1, -HALF_TRACK), wheel(2, +HALF_TRACK))  # right, left
     half_l, half_w = 0.8, 0.65  # the 1.6 m x 1.3 m footprint
     inset = 0.1  # assumption: casters 10 cm inside the corners
     casters = tuple(
@@ -592,8 +629,33 @@ def build_hermies_iii(**calibration: float) -> VehicleSpec:
         payload=Payload(mass=160.0, offset=(0.2, 0.0), yaw_inertia=5.0),
         wheels=wheels,
         casters=casters,
-        tyre=Tyre(slip_velocity_ref=values["slip_velocity_ref"]),
+        tyre=Tyre(
+            slip_velocity_ref=values["slip_velocity_ref"],
+            lateral_stiffness_ratio=values.get("lateral_stiffness_ratio", 1.0),
+        ),
     )
+
+
+#: The values of the calibration parameters a hypothesis leaves out: aligned, exact, rigid, isotropic.
+NOMINAL_CALIBRATION: dict[str, float] = {
+    "steering_offset_1": 0.0,
+    "steering_offset_2": 0.0,
+    "steering_scale_error_1": 0.0,
+    "steering_scale_error_2": 0.0,
+    "contact_offset_1": 0.0,
+    "contact_offset_2": 0.0,
+    "steering_compliance": 0.0,
+    "lateral_stiffness_ratio": 1.0,
+}
+
+
+def hermies_iii_preset(values: dict[str, float]) -> VehicleSpec:
+    """HERMIES-III with exactly ``values`` (``kp`` and ``slip_velocity_ref`` among them) and
+    :data:`NOMINAL_CALIBRATION` for every other calibration parameter."""
+    missing = {"kp", "slip_velocity_ref"} - set(values)
+    if missing:
+        raise ValueError(f"values must hold {sorted(missing)}, got {sorted(values)}")
+    return build_hermies_iii(**{**NOMINAL_CALIBRATION, **values})
 
 
 def _four_wheel(c: float = 0.6, d: float = 0.45) -> VehicleSpec:
@@ -606,10 +668,16 @@ def _four_wheel(c: float = 0.6, d: float = 0.45) -> VehicleSpec:
     )
 
 
-HERMIES_III: VehicleSpec = build_hermies_iii()
+HERMIES_III: VehicleSpec = hermies_iii_preset(HERMIES_III_CALIBRATION)
 FOUR_WHEEL: VehicleSpec = _four_wheel()
 
-PRESETS: dict[str, VehicleSpec] = {"hermies_iii": HERMIES_III, "four_wheel": FOUR_WHEEL}
+#: ``"hermies_iii"`` (the default hypothesis' fit), ``"hermies_iii_{hypothesis}"`` for every fitted
+#: hypothesis, ``"four_wheel"``.
+PRESETS: dict[str, VehicleSpec] = {
+    "hermies_iii": HERMIES_III,
+    **{f"hermies_iii_{name}": hermies_iii_preset(values) for name, values in FITTED_CALIBRATIONS.items()},
+    "four_wheel": FOUR_WHEEL,
+}
 
 
 def resolve_vehicle(vehicle: VehicleSpec | str) -> VehicleSpec:

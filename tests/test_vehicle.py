@@ -85,3 +85,27 @@ def test_any_layout():
     )
     assert spec.n_wheels == 3
     assert spec.wheel_loads.sum() == pytest.approx(300.0 * GRAVITY)
+
+
+def test_calibration_presets_load_from_package_data():
+    from hermies_env import vehicle as v
+
+    assert v.DEFAULT_HYPOTHESIS in v.FITTED_CALIBRATIONS
+    assert v.HERMIES_III_CALIBRATION == v.FITTED_CALIBRATIONS[v.DEFAULT_HYPOTHESIS]
+    for name, values in v.FITTED_CALIBRATIONS.items():
+        assert set(values) <= set(v.HYPOTHESES[name]), name
+        spec = v.PRESETS[f"hermies_iii_{name}"]
+        assert spec.wheels[0].gains.kp == pytest.approx(values["kp"])
+        assert spec.tyre.slip_velocity_ref == pytest.approx(values["slip_velocity_ref"])
+
+
+def test_hermies_iii_preset_needs_gain_and_tyre_and_leaves_the_rest_nominal():
+    from hermies_env import vehicle as v
+
+    with pytest.raises(ValueError, match="slip_velocity_ref"):
+        v.hermies_iii_preset({"kp": 1000.0})
+    spec = v.hermies_iii_preset({"kp": 1000.0, "slip_velocity_ref": 0.01})
+    assert all(w.steering_offset == 0.0 and w.contact_offset == 0.0 for w in spec.wheels)
+    assert spec.tyre.lateral_stiffness_ratio == 1.0
+    with pytest.raises(ValueError, match="steering_compliance"):
+        v.hermies_iii_preset({"kp": 1000.0, "slip_velocity_ref": 0.01, "steering_compliance": 1.0})
