@@ -7,9 +7,10 @@ The report gives no motor-loop gain, tyre stiffness or alignment data. For each
 hypothesis of :data:`hermies_env.vehicle.HYPOTHESES` this fits its parameters,
 inside their plausible ranges (:data:`hermies_env.vehicle.CALIBRATION_RANGES`), so
 that the independent-wheel controller reproduces Table 3's cases 1 and 2 (-5.49 and
--5.61 %) and cases 5 and 6 (more than 8 % in size); then it fits again with the
-Motor Driver's gain held at each of ``experiments.hypotheses.PROFILE_KP`` (the
-direction the force-off cases cannot fix), and runs every fit's predictions with the
+-5.61 %) and cases 5 and 6 (more than 8 % in size): first with the Motor Driver's
+gain held at each of ``experiments.hypotheses.PROFILE_KP`` (the profile of the
+direction the force-off cases cannot fix), then with the gain free, starting from the
+best profile fit. It runs every fit's predictions with the
 report's two loops (a 20 Hz Wheel Driver through the 100 Hz Motor Driver): the
 force-on cases, the true rotation, the straight move's heading change, torques and
 friction use. The force-on cases are never fitted: they test the fits.
@@ -35,7 +36,7 @@ import tyro
 
 from agents.io import write_json_atomic, write_text_atomic
 from experiments import hypotheses as H
-from experiments.hypotheses import NOMINAL, loss, to_params, to_unit  # noqa: F401  (the coordinates)
+from experiments.hypotheses import NOMINAL, PREDICTIONS, loss, to_params, to_unit  # noqa: F401  (the coordinates)
 from hermies_env.vehicle import CALIBRATION_RANGES, CALIBRATIONS_FILE, HYPOTHESES
 
 
@@ -63,17 +64,21 @@ class Task:
         return self.hypothesis if self.kp is None else f"{self.hypothesis}-kp{self.kp:g}"
 
 
-def run_task(task: Task, out: str, max_evals: int) -> dict:
-    """Fit and predict one task (cached in ``out/tasks/{name}.json``)."""
+def run_task(task: Task, out: str, max_evals: int, start: dict[str, float] | None = None) -> dict:
+    """Fit (from ``start``, default the nominal guess) and predict one task (cached in
+    ``out/tasks/{name}.json``, reused when it was started from the same values)."""
     path = Path(out) / "tasks" / f"{task.name}.json"
     if path.is_file():
-        return json.loads(path.read_text())
+        record = json.loads(path.read_text())
+        if record.get("start") == start:
+            return record
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     fixed = None if task.kp is None else {"kp": task.kp}
-    f = H.fit(task.hypothesis, fixed=fixed, max_evals=max_evals)
+    f = H.fit(task.hypothesis, fixed=fixed, max_evals=max_evals, start=start)
     record = {
         "task": task.name,
         "hypothesis": task.hypothesis,
+        "start": start,
         "fixed": f.fixed,
         "params": f.params,
         "force_off_errors_pct": {str(k): v for k, v in f.errors.items()},
@@ -94,19 +99,6 @@ class Summary:
     bands: dict[str, dict[str, list[float]]] = field(default_factory=dict)
     default: str = "toe"
     reason: str = ""
-
-
-PREDICTIONS = (
-    ("case3_ratio_error_pct", "force-on ratio error, case 3 (%)"),
-    ("case4_ratio_error_pct", "case 4 (%)"),
-    ("case7_ratio_error_pct", "case 7 (%)"),
-    ("rotation_error_pct_off", "true rotation error, force off (%)"),
-    ("rotation_error_pct_on", "true rotation error, force on (%)"),
-    ("heading_change_deg_off", "heading change of the straight move, force off (deg)"),
-    ("heading_change_deg_on", "force on (deg)"),
-    ("peak_torque_on", "peak torque, force on (N m)"),
-    ("peak_friction_on", "peak friction use, force on"),
-)
 
 
 def summarize(records: list[dict]) -> Summary:
@@ -207,20 +199,16 @@ def main(argv: list[str] | None = None) -> dict:
         raise SystemExit(f"--hypotheses must be among {sorted(HYPOTHESES)}, got {sorted(unknown)}")
     if args.jobs < 1 or args.max_evals < 2:
         raise SystemExit("--jobs must be >= 1 and --max-evals >= 2")
-    tasks = [Task(h, kp) for h in args.hypotheses for kp in (None, *H.PROFILE_KP)]
-    done = sum((args.out / "tasks" / f"{t.name}.json").is_file() for t in tasks)
-    print(f"{len(tasks)} fits ({done} cached in {args.out / 'tasks'}), {args.jobs} at a time", flush=True)
-    records = []
-    if args.jobs == 1:
-        for t in tasks:
-            records.append(run_task(t, str(args.out), args.max_evals))
-            _report(records[-1], len(records), len(tasks))
-    else:
-        with ProcessPoolExecutor(args.jobs, mp_context=get_context("spawn")) as pool:
-            futures = [pool.submit(run_task, t, str(args.out), args.max_evals) for t in tasks]
-            for i, fut in enumerate(futures):
-                records.append(fut.result())
-                _report(records[-1], i + 1, len(tasks))
+    profiles = [Task(h, kp) for h in args.hypotheses for kp in H.PROFILE_KP]
+    n = len(profiles) + len(args.hypotheses)
+    done = sum((args.out / "tasks" / f"{t.name}.json").is_file() for t in profiles)
+    print(f"{n} fits ({done} profile fits cached in {args.out / 'tasks'}), {args.jobs} at a time", flush=True)
+    # the profile first; each free fit starts from its hypothesis' best profile fit, so that it
+    # is at least as good as that (Nelder-Mead finds a local minimum only)
+    records = _run(profiles, [None] * len(profiles), args, 0, n)
+    starts = [min((r for r in records if r["hypothesis"] == h), key=lambda r: r["loss"])["params"]
+              for h in args.hypotheses]  # fmt: skip
+    records += _run([Task(h, None) for h in args.hypotheses], starts, args, len(records), n)
     summary = summarize(records)
     text = markdown(summary)
     print(text)
@@ -235,6 +223,24 @@ def main(argv: list[str] | None = None) -> dict:
         write_presets(summary)
         print(f"wrote the presets into {CALIBRATIONS_FILE}")
     return result
+
+
+def _run(tasks: list[Task], starts: list, args: Args, offset: int, n: int) -> list[dict]:
+    records = []
+    if args.jobs == 1:
+        for t, s in zip(tasks, starts, strict=True):
+            records.append(run_task(t, str(args.out), args.max_evals, s))
+            _report(records[-1], offset + len(records), n)
+        return records
+    with ProcessPoolExecutor(args.jobs, mp_context=get_context("spawn")) as pool:
+        futures = [
+            pool.submit(run_task, t, str(args.out), args.max_evals, s)
+            for t, s in zip(tasks, starts, strict=True)
+        ]
+        for fut in futures:
+            records.append(fut.result())
+            _report(records[-1], offset + len(records), n)
+    return records
 
 
 def _report(r: dict, i: int, n: int) -> None:

@@ -17,6 +17,7 @@ plausible ranges.
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -24,8 +25,21 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import minimize
 
-from experiments.paper import TABLE3, run_case
-from hermies_env.vehicle import CALIBRATION_RANGES, HERMIES_III_CALIBRATION, HYPOTHESES, hermies_iii_preset
+from experiments.paper import (
+    REPORT_WHEEL_DRIVER_HZ,
+    REPORT_WHEEL_DRIVER_LATENCY,
+    TABLE3,
+    CaseResult,
+    report_loops,
+    run_case,
+)
+from hermies_env.vehicle import (
+    CALIBRATION_RANGES,
+    CALIBRATIONS_FILE,
+    HERMIES_III_CALIBRATION,
+    HYPOTHESES,
+    hermies_iii_preset,
+)
 
 #: Where a search starts and what its prior pulls toward: a mid-range loop and tyre, aligned.
 NOMINAL: dict[str, float] = {
@@ -91,7 +105,11 @@ def loss(errors: dict[int, float], params: dict[str, float]) -> float:
 
 
 def force_off_errors(params: dict[str, float]) -> dict[int, float]:
-    """Ratio error (%) of each force-off case on HERMIES-III with exactly these values."""
+    """Ratio error (%) of each force-off case on HERMIES-III with exactly these values.
+
+    Run with the controller's own Motor Driver every tick: the independent controller's
+    setpoints are the plan's, so a 20 Hz Wheel Driver gives the same errors (-5.523 % on
+    case 1 both ways, the toe preset) at a fraction of the cost."""
     spec = hermies_iii_preset(params)
     return {c.number: run_case(c, spec, record=False).episode.metrics["ratio_error_pct"] for c in FORCE_OFF}
 
@@ -180,8 +198,36 @@ def profile(hypothesis: str, evaluate: Evaluate = force_off_errors, kp_values=PR
     return [fit(hypothesis, evaluate, fixed={"kp": kp}, **kw) for kp in kp_values]
 
 
+#: What :func:`predict` returns, with the labels of the tables.
+PREDICTIONS = (
+    ("case3_ratio_error_pct", "force-on ratio error, case 3 (%)"),
+    ("case4_ratio_error_pct", "case 4 (%)"),
+    ("case7_ratio_error_pct", "case 7 (%)"),
+    ("rotation_error_pct_off", "true rotation error, force off (%)"),
+    ("rotation_error_pct_on", "true rotation error, force on (%)"),
+    ("heading_change_deg_off", "heading change of the straight move, force off (deg)"),
+    ("heading_change_deg_on", "force on (deg)"),
+    ("peak_torque_on", "peak torque, force on (N m)"),
+    ("peak_friction_on", "peak friction use, force on"),
+)
+
+
+def predictions_of(results: dict[int, CaseResult]) -> dict[str, float]:
+    """The :data:`PREDICTIONS` of recorded runs of cases 1, 3, 4, 5, 7, 8 (by number)."""
+    out = {f"case{n}_ratio_error_pct": results[n].episode.metrics["ratio_error_pct"] for n in (3, 4, 7, 8)}
+    out["rotation_error_pct_off"] = results[1].episode.metrics["rotation_error_pct"]
+    out["rotation_error_pct_on"] = results[3].episode.metrics["rotation_error_pct"]
+    out["heading_change_deg_off"] = results[5].heading_change_deg
+    out["heading_change_deg_on"] = results[7].heading_change_deg
+    out["peak_torque_on"] = float(np.abs(results[3].episode.trace["torque"]).max())
+    out["peak_friction_on"] = results[3].episode.metrics["peak_friction_utilization"]
+    return out
+
+
 def predict(
-    params: dict[str, float], wheel_driver_hz: float = 20.0, latency: float = 0.01
+    params: dict[str, float],
+    wheel_driver_hz: float = REPORT_WHEEL_DRIVER_HZ,
+    latency: float = REPORT_WHEEL_DRIVER_LATENCY,
 ) -> dict[str, float]:
     """What a fit predicts for what it was not fitted to, with the report's two loops (the Wheel
     Driver at ``wheel_driver_hz`` through the 100 Hz Motor Driver, its commands ``latency`` s late):
@@ -194,33 +240,19 @@ def predict(
       friction use.
     """
     spec = hermies_iii_preset(params)
-    kw = _loop_kwargs(wheel_driver_hz, latency)
-    out: dict[str, float] = {}
+    kw = report_loops(wheel_driver_hz, latency)
     results = {
         c.number: run_case(c, spec, record=True, **kw) for c in TABLE3 if c.number in (1, 3, 4, 5, 7, 8)
     }
-    for n in (3, 4, 7, 8):
-        out[f"case{n}_ratio_error_pct"] = results[n].episode.metrics["ratio_error_pct"]
-    out["rotation_error_pct_off"] = results[1].episode.metrics["rotation_error_pct"]
-    out["rotation_error_pct_on"] = results[3].episode.metrics["rotation_error_pct"]
-    for n, key in ((5, "heading_change_deg_off"), (7, "heading_change_deg_on")):
-        pose = results[n].episode.trace["pose"]
-        out[key] = math.degrees(float(pose[-1, 2] - pose[0, 2]))
-    trace = results[3].episode.trace
-    out["peak_torque_on"] = float(np.abs(trace["torque"]).max())
-    out["peak_friction_on"] = results[3].episode.metrics["peak_friction_utilization"]
-    return out
+    return predictions_of(results)
 
 
-def _loop_kwargs(wheel_driver_hz: float, latency: float) -> dict:
-    """Env kwargs of the report's two loops (or today's one loop at 100 Hz: torque commands)."""
-    if wheel_driver_hz >= 100.0 and latency == 0.0:
-        return {}
-    return {
-        "action_mode": "motor_driver",
-        "wheel_driver_hz": wheel_driver_hz,
-        "wheel_driver_latency": latency,
-    }
+def calibration_bands() -> tuple[dict[str, list[float]], str] | None:
+    """The bands of every prediction across all equally good fits, and the default hypothesis,
+    as the last calibration wrote them into the package data (None before any full run)."""
+    data = json.loads(CALIBRATIONS_FILE.read_text())
+    bands = data.get("bands", {}).get("all")
+    return None if bands is None else (bands, data["default"])
 
 
 def band(values: Sequence[float]) -> tuple[float, float]:

@@ -69,6 +69,14 @@ class CaseResult:
     plan_steering: np.ndarray | None = None
     """(T, N) planned steering angles per control step, rad."""
 
+    @property
+    def heading_change_deg(self) -> float:
+        """The vehicle's true yaw change over the episode, degrees (NaN without a trace)."""
+        if not self.episode.trace:
+            return math.nan
+        pose = self.episode.trace["pose"]
+        return math.degrees(float(pose[-1, 2] - pose[0, 2]))
+
     def row(self) -> dict[str, Any]:
         m = self.episode.metrics
         ratio = float(self.episode.trace["rotation_ratio"][-1]) if self.episode.trace else math.nan
@@ -84,10 +92,35 @@ class CaseResult:
             "final_position_error_m": m["final_position_error_m"],
             "peak_friction_utilization": m["peak_friction_utilization"],
             "rms_torque": m["rms_torque"],
+            "heading_change_deg": self.heading_change_deg,
             "report_ratio": self.case.report_ratio,
             "report_error_pct": self.case.report_error_pct,
             "report_note": self.case.report_note,
         }
+
+
+#: The report's Wheel Driver rate, Hz ("about 20 Hz"), and the delay assumed between its reading
+#: the encoders and the Motor Driver's using its setpoints (one Motor Driver tick), s.
+REPORT_WHEEL_DRIVER_HZ = 20.0
+REPORT_WHEEL_DRIVER_LATENCY = 0.01
+
+
+def report_loops(
+    wheel_driver_hz: float = REPORT_WHEEL_DRIVER_HZ, latency: float | None = None
+) -> dict[str, Any]:
+    """Env kwargs of the report's two loops: the controller (the Wheel Driver) at
+    ``wheel_driver_hz``, its setpoints ``latency`` s late (default: one tick below 100 Hz, none
+    at 100 Hz), through the env's 100 Hz Motor Driver; at 100 Hz without latency, ``{}``: the
+    controller runs its own Motor Driver every tick (torque actions, the single loop)."""
+    if latency is None:
+        latency = REPORT_WHEEL_DRIVER_LATENCY if wheel_driver_hz < 100.0 else 0.0
+    if wheel_driver_hz >= 100.0 and latency == 0.0:
+        return {}
+    return {
+        "action_mode": "motor_driver",
+        "wheel_driver_hz": wheel_driver_hz,
+        "wheel_driver_latency": latency,
+    }
 
 
 def make_case_env(case: Case, vehicle: VehicleSpec | str = "hermies_iii", **env_kwargs: Any) -> gym.Env:

@@ -1,6 +1,7 @@
 """The main job: reproduce the report's Table 3 and Figures 2-5 in simulation.
 
     python -m experiments.reproduce_paper [--out results/paper] [--video]
+        [--wheel-driver-hz 20] [--wheel-driver-latency 0.01] [--integer]
 
 Runs the eight cases (experiment 1: 120 deg about (2 m, 2 m); experiment 2:
 10 ft at 30 deg; each positive and negative, without and with force control)
@@ -9,6 +10,14 @@ report's, with what the robot could not measure (true rotation or distance
 against the plan, final position error), and writes ``table3.json``,
 ``table3.csv`` and the figures (PNG) into ``--out``; ``--video`` also writes
 ``video_cases_1_3.gif``, cases 1 and 3 animated side by side.
+
+The controllers run as the report's Wheel Driver, at 20 Hz by default, sending their
+setpoints (one tick late) to the env's 100 Hz Motor Driver; ``--wheel-driver-hz 100``
+runs them every tick with their own Motor Driver (the single loop of earlier versions,
+which ``--integer`` needs). Below the table it prints what the calibration could not fix:
+each force-on prediction beside its band across the equally good fits of every
+hypothesis (``python -m experiments.calibrate``), and whether the report's -0.20 % lies
+inside it.
 """
 
 from __future__ import annotations
@@ -25,7 +34,16 @@ import numpy as np
 from agents.evaluation import run_episode
 from agents.io import atomic_path, save_figure_atomic, write_csv_atomic, write_json_atomic
 from controllers import CONTROLLERS
-from experiments.paper import TABLE3, Case, CaseResult, make_case_env, pulling_fraction, run_case
+from experiments.hypotheses import PREDICTIONS, REPORT_CASE3, calibration_bands, predictions_of
+from experiments.paper import (
+    TABLE3,
+    Case,
+    CaseResult,
+    make_case_env,
+    pulling_fraction,
+    report_loops,
+    run_case,
+)
 from hermies_env.render import FORCE_SCALE, FRICTION_CMAP, VehicleState, draw_vehicle
 
 if TYPE_CHECKING:
@@ -81,6 +99,33 @@ def summary_lines(results: list[CaseResult]) -> list[str]:
         f"{100 * pulling_fraction(by[3]):.0f} % of the motion (report, Fig. 5: most of the motion); "
         f"case 1: {100 * pulling_fraction(by[1]):.0f} %"
     )
+    return lines
+
+
+def prediction_lines(results: list[CaseResult]) -> list[str]:
+    """Each force-on prediction of this run beside its band across the equally good fits of the
+    last calibration (the default preset's run is one of them at the report's loops)."""
+    by = {r.case.number: r for r in results}
+    sim = predictions_of(by)
+    found = calibration_bands()
+    lines = []
+    if found is None:
+        lines.append("no calibration bands (run python -m experiments.calibrate): this run's values only")
+    bands, default = found if found else ({}, "?")
+    head = f"{'prediction (not fitted)':<54} {'this run':>9}   band across the equally good fits"
+    lines += [head, "-" * len(head)]
+    for key, label in PREDICTIONS:
+        b = bands.get(key)
+        cell = f"[{b[0]:+8.2f}, {b[1]:+8.2f}]" if b else "-"
+        lines.append(f"{label:<54} {sim[key]:+9.2f}   {cell}")
+    b = bands.get("case3_ratio_error_pct")
+    if b:
+        n = bands.get("fits", ["?"])[0]
+        inside = b[0] <= REPORT_CASE3 <= b[1]
+        lines.append(
+            f"the report's {REPORT_CASE3:+.2f} % (case 3) lies {'inside' if inside else 'outside'} the band of "
+            f"the {n} equally good fits; default preset: the {default} hypothesis"
+        )
     return lines
 
 
@@ -255,7 +300,8 @@ def _case_frames(
     frames: list[_Frame] = []
 
     def keep(info: dict[str, Any]) -> None:
-        if (sim.k - 1) % frame_every == 0:
+        # the first step's state, then one every frame_every ticks (a step may be several ticks)
+        if not frames or sim.k >= frames[-1].k + frame_every:
             frames.append(_Frame(sim.k, VehicleState.of(sim.plant), float(info["ratio_error_pct"])))
 
     episode = run_episode(policy, env, seed=0, on_step=keep)
@@ -398,7 +444,21 @@ def main(argv: list[str] | None = None) -> list[CaseResult]:
     parser.add_argument("--out", type=Path, default=Path("results/paper"), help="output directory")
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     parser.add_argument(
-        "--integer", action="store_true", help="run the Motor Driver as the robot's int32 loop"
+        "--integer",
+        action="store_true",
+        help="run the Motor Driver as the robot's int32 loop (needs --wheel-driver-hz 100)",
+    )
+    parser.add_argument(
+        "--wheel-driver-hz",
+        type=float,
+        default=20.0,
+        help="the controllers' (Wheel Driver's) rate, Hz; 100: every Motor Driver tick (default 20)",
+    )
+    parser.add_argument(
+        "--wheel-driver-latency",
+        type=float,
+        default=None,
+        help="delay of the Wheel Driver's setpoints, s (default 0.01 below 100 Hz, else 0)",
     )
     parser.add_argument(
         "--video",
@@ -406,6 +466,14 @@ def main(argv: list[str] | None = None) -> list[CaseResult]:
         help=f"also write {VIDEO_NAME}: cases 1 and 3 animated side by side (about 45 s more)",
     )
     args = parser.parse_args(argv)
+    if not (math.isfinite(args.wheel_driver_hz) and 0 < args.wheel_driver_hz <= 100):
+        parser.error(f"--wheel-driver-hz must be in (0, 100] and divide 100, got {args.wheel_driver_hz}")
+    loops = report_loops(args.wheel_driver_hz, args.wheel_driver_latency)
+    if args.integer and loops:
+        parser.error(
+            "--integer runs the controller's own int32 Motor Driver every tick: it needs "
+            f"--wheel-driver-hz 100 (and no latency), got {args.wheel_driver_hz} Hz"
+        )
     try:
         from tqdm import tqdm
     except ImportError:  # the progress bar is optional
@@ -415,11 +483,19 @@ def main(argv: list[str] | None = None) -> list[CaseResult]:
     results = []
     bar = tqdm(TABLE3, desc="Table 3", unit="case") if tqdm else TABLE3
     for case in bar:
-        results.append(run_case(case, integer=args.integer))
+        results.append(run_case(case, integer=args.integer, **loops))
     print()
+    print(
+        f"Wheel Driver at {args.wheel_driver_hz:g} Hz"
+        + (f", {loops['wheel_driver_latency'] * 1000:g} ms late," if loops else ",")
+        + " Motor Driver at 100 Hz"
+    )
     print_table(results)
     print()
     for line in summary_lines(results):
+        print(line)
+    print()
+    for line in prediction_lines(results):
         print(line)
     rows = [r.row() for r in results]
     write_json_atomic(args.out / "table3.json", rows)
@@ -428,7 +504,7 @@ def main(argv: list[str] | None = None) -> list[CaseResult]:
     if not args.no_figures:
         written += make_figures(results, args.out)
     if args.video:
-        written.append(write_video(args.out / VIDEO_NAME, integer=args.integer))
+        written.append(write_video(args.out / VIDEO_NAME, integer=args.integer, **loops))
     print()
     print(f"wrote {', '.join(str(p) for p in written)} in {time.perf_counter() - t0:.1f} s")
     return results
