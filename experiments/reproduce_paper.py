@@ -463,7 +463,7 @@ def main(argv: list[str] | None = None) -> list[CaseResult]:
     parser.add_argument(
         "--video",
         action="store_true",
-        help=f"also write {VIDEO_NAME}: cases 1 and 3 animated side by side (about 45 s more)",
+        help=f"also write {VIDEO_NAME}: cases 1 and 3 animated side by side (about 25 s more)",
     )
     args = parser.parse_args(argv)
     if not (math.isfinite(args.wheel_driver_hz) and 0 < args.wheel_driver_hz <= 100):
