@@ -109,3 +109,40 @@ def test_calibration_coordinates_and_loss():
     assert calibrate.loss({**perfect, 5: 4.0}, calibrate.NOMINAL) == pytest.approx(4.5**2)
     with pytest.raises(ValueError, match="kp must lie in"):
         build_hermies_iii(kp=1e6)
+
+
+def test_reproduce_paper_runs_the_reports_loops_and_prints_the_bands(tmp_path, capsys):
+    from experiments import reproduce_paper
+    from experiments.hypotheses import calibration_bands
+
+    results = reproduce_paper.main(["--out", str(tmp_path), "--no-figures"])
+    out = capsys.readouterr().out
+    assert "Wheel Driver at 20 Hz, 10 ms late" in out
+    by = {r.case.number: r for r in results}
+    # the default preset keeps the force-off cases within a point of -5.5 % and above 8 %
+    for n in (1, 2):
+        assert abs(by[n].episode.metrics["ratio_error_pct"] + 5.5) <= 1.0
+    for n in (5, 6):
+        assert abs(by[n].episode.metrics["ratio_error_pct"]) > 8.0
+    rows = json.loads((tmp_path / "table3.json").read_text())
+    assert {"heading_change_deg"} <= set(rows[0])
+    found = calibration_bands()
+    assert found is not None  # the package data holds the last calibration's bands
+    bands, default = found
+    lo, hi = bands["case3_ratio_error_pct"]
+    assert lo <= hi
+    assert f"default preset: the {default} hypothesis" in out
+    assert ("lies inside" in out) == (lo <= -0.20 <= hi)
+    # this run is the default preset's fit at the calibration's loops: inside its own band
+    case3 = by[3].episode.metrics["ratio_error_pct"]
+    assert lo - 1e-6 <= case3 <= hi + 1e-6
+
+
+def test_reproduce_paper_rejects_the_integer_driver_with_the_slow_loop(capsys):
+    from experiments import reproduce_paper
+
+    with pytest.raises(SystemExit):
+        reproduce_paper.main(["--integer", "--no-figures"])
+    assert "--wheel-driver-hz 100" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        reproduce_paper.main(["--wheel-driver-hz", "0", "--no-figures"])
