@@ -188,19 +188,27 @@ when the policy cannot act on that env."""
 
 
 def evaluate_on_set(
-    make_policy: PolicyFactory, eval_set: EvalSet, n_envs: int = 8, native: bool | None = None
+    make_policy: PolicyFactory,
+    eval_set: EvalSet,
+    n_envs: int = 8,
+    native: bool | None = None,
+    interface: dict[str, Any] | None = None,
 ) -> list[Episode] | None:
-    """Every condition of ``eval_set`` with the policy, batched; ``None`` if the policy does not fit the env."""
+    """Every condition of ``eval_set`` with the policy, batched; ``None`` if the policy does not fit the env.
+
+    ``interface``: the env kwargs of the policy's observations and actions (e.g. ``action_mode``,
+    ``wheel_driver_hz``), added to every condition's."""
     episodes: list[Episode] = []
     for group in eval_set.groups:
-        probe = gym.make(full_env_id(group.env_id), **group.env_kwargs)
+        kwargs = {**group.env_kwargs, **(interface or {})}
+        probe = gym.make(full_env_id(group.env_id), **kwargs)
         try:
             policy = make_policy(probe)
         except ValueError:
             return None
         finally:
             probe.close()
-        venv = make_eval_vec_env(group.env_id, min(n_envs, len(group.seeds)), native, **group.env_kwargs)
+        venv = make_eval_vec_env(group.env_id, min(n_envs, len(group.seeds)), native, **kwargs)
         try:
             episodes.extend(evaluate_batch(policy, venv, group.seeds))
         finally:
@@ -276,13 +284,20 @@ def error_profile(
     return performance_profile(s, tau, lower_is_better=True, reps=reps, task_bootstrap=True, seed=seed)
 
 
-def classical_validation_rewards(env_id: str, n_episodes: int) -> dict[str, float]:
+def classical_validation_rewards(
+    env_id: str,
+    n_episodes: int,
+    env_kwargs: dict[str, Any] | None = None,
+    names: Sequence[str] = ("independent", "force"),
+) -> dict[str, float]:
     """Mean reward of each classical controller on the first ``n_episodes`` validation seeds of
-    ``env_id`` (the references drawn beside the learning curves)."""
+    ``env_id`` with ``env_kwargs`` (a learner's training kwargs: its interface and reward
+    weights), the references drawn beside that learner's curves."""
     seeds = [VALIDATION_SEED_BASE + k for k in range(n_episodes)]
     out = {}
-    for name, cls in CONTROLLERS.items():
-        venv = make_eval_vec_env(env_id, len(seeds))
+    for name in names:
+        cls = CONTROLLERS[name]
+        venv = make_eval_vec_env(env_id, len(seeds), **(env_kwargs or {}))
         try:
             out[name] = float(
                 np.mean([e.total_reward for e in evaluate_batch(cls.from_env(venv), venv, seeds)])
@@ -319,8 +334,9 @@ def comparison_rows(
     """Per policy: a row per set and metric (:func:`aggregate`), then its training statistics.
 
     ``scores[(policy, set_name)]`` holds every policy on every set; ``runs`` are the
-    training runs (``variant`` and the :data:`TRAINING_KEYS`), whose statistics are
-    the IQM and interval over the runs of that variant (none for a classical controller).
+    training runs (``policy``, else ``variant``, and the :data:`TRAINING_KEYS`), whose
+    statistics are the IQM and interval over the runs of that policy (none for a classical
+    controller).
     """
     rows = []
     for policy in policies:
@@ -329,7 +345,7 @@ def comparison_rows(
                 rows.append(
                     result_row(policy, s.name, m.key, aggregate(scores[(policy, s.name)], m.key, reps))
                 )
-        mine = [r for r in runs if r["variant"] == policy]
+        mine = [r for r in runs if r.get("policy", r["variant"]) == policy]
         for key in TRAINING_KEYS:
             vals = np.array([[r[key]] for r in mine], dtype=float)  # (runs, 1)
             est = (

@@ -206,12 +206,19 @@ HYPERPARAMS_BY_ACTION_MODE: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
 
 #: The comparison's budget, for the Budget section of ``comparison.md`` (``experiments.compare``).
 #: The measurements behind it: docs/ppo_hyperparameter_sweeps.md.
+def _budget(tables: dict[str, dict[str, dict[str, Any]]]) -> str:
+    parts = []
+    for v in VARIANTS:
+        hp = tables[v]["HermiesRandom-v0"]
+        parts.append(f"{v} {hp['n_timesteps'] / 1e6:g}M ({hp['n_envs']} x {hp['n_steps']}-step rollouts)")
+    return ", ".join(parts)
+
+
 BUDGET_NOTE = (
-    "Budget per variant (environment steps per training run; `n_timesteps` in `agents/config.py`): **"
-    + ", ".join(f"{v} {PPO_HYPERPARAMS[v]['HermiesRandom-v0']['n_timesteps'] / 1000:g}k" for v in VARIANTS)
-    + f"** (rounded up to whole {_COMMON['n_steps'] * _COMMON['n_envs']:,}-step rollouts), "
-    f"{_COMMON['n_envs']} native sub-envs per run. Why these "
-    "budgets suffice, with the throughput and learning curves measured when they were chosen: "
+    "Budget per variant (environment steps per training run; `n_timesteps` in `agents/config.py`), "
+    f"torque actions: **{_budget(PPO_HYPERPARAMS)}**; motor-driver actions (`-md`): "
+    f"**{_budget(MOTOR_DRIVER_HYPERPARAMS)}**, native sub-envs, rounded up to whole rollouts. "
+    "The learning curves behind the budgets and the settings tried: "
     "`docs/ppo_hyperparameter_sweeps.md`.\n"
 )
 

@@ -1,13 +1,20 @@
 """The learning comparison: PPO policies (pure and residual) against the report's controllers.
 
     python -m experiments.compare [--quick] [--out DIR] [--seeds N] [--jobs J] [--ray-address ADDR]
-        [--variants V ...]
+        [--variants V ...] [--action-modes M ...]
 
-1. Trains (or loads, or resumes) every PPO variant for ``--seeds`` training seeds on
-   ``HermiesRandom-v0`` (``agents.config.PPO_HYPERPARAMS``: budget per variant), into
-   ``DIR/runs/{variant}/seed{S}``; a finished run there is loaded, not retrained.
-2. Evaluates them and the classical ``independent`` and ``force`` controllers on the
-   sets of :mod:`agents.comparison` (Table 3, held-out randomised conditions, stress).
+1. Trains (or loads, or resumes) every PPO variant through every action mode for ``--seeds``
+   training seeds on ``HermiesRandom-v0`` (``agents.config``: the tables per action mode,
+   budget per variant), into ``DIR/runs/{name}/seed{S}``; a finished run there is loaded, not
+   retrained. A learner's name is its variant (``pure``, ``residual-independent``,
+   ``residual-force``) for torque actions and the variant with ``-md`` for
+   ``action_mode="motor_driver"`` (the Wheel Driver's setpoints at 20 Hz to the 100 Hz Motor
+   Driver, the report's interface).
+2. Evaluates them and the classical controllers on the sets of :mod:`agents.comparison`
+   (Table 3, held-out randomised conditions, stress): ``independent`` and ``force`` through
+   torque actions every 10 ms, and ``independent-md`` and ``force-md`` through the
+   motor-driver interface the ``-md`` learners use, so that learner and controller command
+   the same thing.
 3. Writes into ``DIR``: ``comparison.json`` (one object per policy, set and metric:
    ``policy``, ``set``, ``metric``, ``iqm``, ``ci_low``, ``ci_high``, ``n``), ``comparison.csv``,
    ``comparison.md`` (tables and who wins where, README-ready), ``episodes.csv``
@@ -58,7 +65,46 @@ from agents.parallel import run_trials
 from controllers import CONTROLLERS
 
 TRAIN_ENV = "HermiesRandom-v0"
-CLASSICAL_NAMES = tuple(CONTROLLERS)
+
+#: The motor-driver interface of the comparison: the ``-md`` learners' (their tables' env kwargs)
+#: and the classical ``-md`` controllers'.
+MOTOR_DRIVER_INTERFACE: dict[str, Any] = {"action_mode": "motor_driver", "wheel_driver_hz": 20.0}
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One compared policy: a classical controller or a PPO learner, and its interface."""
+
+    name: str
+    """Its name in the tables (and, for a learner, its run directories)."""
+    action_mode: str
+    controller: str | None = None
+    """The classical controller (:data:`controllers.CONTROLLERS`), or None for a learner."""
+    variant: str | None = None
+    """The learner's PPO variant, or None for a classical controller."""
+
+    @property
+    def interface(self) -> dict[str, Any]:
+        """The env kwargs of its observations and actions (added to every evaluation condition)."""
+        return dict(MOTOR_DRIVER_INTERFACE) if self.action_mode == "motor_driver" else {}
+
+    @property
+    def learner(self) -> bool:
+        return self.variant is not None
+
+
+def _suffix(action_mode: str) -> str:
+    return "-md" if action_mode == "motor_driver" else ""
+
+
+def entries(cfg: CompareConfig) -> list[Entry]:
+    """Every compared policy, in the order of the tables: per action mode, the classical
+    controllers, then the learners."""
+    out = []
+    for mode in cfg.action_modes:
+        out += [Entry(f"{c}{_suffix(mode)}", mode, controller=c) for c in ("independent", "force")]
+        out += [Entry(f"{v}{_suffix(mode)}", mode, variant=v) for v in cfg.variants]
+    return out
 
 
 @dataclass
@@ -73,6 +119,8 @@ class CompareConfig:
     """Training seeds per variant (0 .. N-1); default 5 (2 with --quick)."""
     variants: tuple[Literal["pure", "residual-independent", "residual-force"], ...] = VARIANTS  # type: ignore[assignment]
     """PPO variants to train and compare."""
+    action_modes: tuple[Literal["torque", "motor_driver"], ...] = ("torque", "motor_driver")
+    """Action interfaces: each gets its classical controllers and every variant (``-md``: motor_driver)."""
     timesteps: int | None = None
     """Override every variant's budget (environment steps per run)."""
     held_out: int | None = None
@@ -103,6 +151,7 @@ class CompareConfig:
             out=self.out or Path("results") / ("compare_quick" if q else "compare"),
             seeds=self.seeds or (2 if q else 5),
             variants=tuple(self.variants),
+            action_modes=tuple(self.action_modes),
             timesteps=self.timesteps or (QUICK_TIMESTEPS if q else None),
             held_out=self.held_out or (6 if q else 50),
             stress=self.stress or (3 if q else 15),
@@ -124,16 +173,17 @@ QUICK_BUDGET_NOTE = "`--quick`: a smoke test of the pipeline, far too short to l
 
 
 def _policy_names(cfg: CompareConfig) -> list[str]:
-    """Every compared policy, in the order of the tables: the classical controllers, then the variants."""
-    return [*CLASSICAL_NAMES, *cfg.variants]
+    """Every compared policy's name, in the order of the tables."""
+    return [e.name for e in entries(cfg)]
 
 
 # ------------------------------------------------------------------------ training
-def train_configs(cfg: CompareConfig) -> list[TrainConfig]:
+def train_configs(cfg: CompareConfig) -> list[tuple[Entry, TrainConfig]]:
     out = []
-    for variant in cfg.variants:
+    for e in (e for e in entries(cfg) if e.learner):
         for seed in range(cfg.seeds):
-            budget = cfg.timesteps or int(hyperparams_for(variant, TRAIN_ENV)["n_timesteps"])
+            hp = hyperparams_for(e.variant, TRAIN_ENV, action_mode=e.action_mode)
+            budget = cfg.timesteps or int(hp["n_timesteps"])
             extra: dict[str, Any] = {
                 "n_eval_episodes": 5 if not cfg.quick else 2,
                 "eval_freq": max(budget // 8, 1),
@@ -144,13 +194,11 @@ def train_configs(cfg: CompareConfig) -> list[TrainConfig]:
                     hyperparams=QUICK_HYPERPARAMS, n_envs=QUICK_N_ENVS, eval_freq=max(budget // 3, 1)
                 )
             extra.update(cfg.train_overrides)
-            out.append(
-                TrainConfig(
-                    variant=variant, env=TRAIN_ENV, timesteps=budget, seed=seed,
-                    out=Path(cfg.out) / "runs" / variant / f"seed{seed}", vec=cfg.vec, resume=True,
-                    progress_bar=cfg.progress_bar and cfg.jobs == 1, **extra,
-                )
-            )  # fmt: skip
+            out.append((e, TrainConfig(
+                variant=e.variant, action_mode=e.action_mode, env=TRAIN_ENV, timesteps=budget, seed=seed,
+                out=Path(cfg.out) / "runs" / e.name / f"seed{seed}", vec=cfg.vec, resume=True,
+                progress_bar=cfg.progress_bar and cfg.jobs == 1, **extra,
+            )))  # fmt: skip
     return out
 
 
@@ -162,49 +210,56 @@ def _check_existing(tc: TrainConfig) -> None:
     from agents.config import parse_overrides
 
     saved = json.loads(path.read_text())
-    wanted = hyperparams_for(tc.variant, tc.env_id, parse_overrides(tc.hyperparams))
+    wanted = hyperparams_for(tc.variant, tc.env_id, parse_overrides(tc.hyperparams), tc.action_mode)
     if json.loads(json.dumps(saved.get("hyperparams"))) != json.loads(json.dumps(wanted)):
         raise ValueError(
             f"{tc.model_dir()} holds a run with other hyperparameters (a --quick run?): use another --out"
         )
 
 
-def _train_one(tc: TrainConfig) -> dict[str, Any]:
+def _train_one(task: tuple[str, TrainConfig]) -> dict[str, Any]:
     from agents.ppo import train
 
+    name, tc = task
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     r = train(tc)
     return {
-        "variant": r.variant, "seed": r.seed, "model_dir": str(r.model_dir), "timesteps": r.timesteps,
-        "wall_clock_s": r.wall_clock_s, "eval_wall_clock_s": r.eval_wall_clock_s,
-        "steps_per_s": r.steps_per_s, "skipped": r.skipped, "resumed": r.resumed,
+        "policy": name, "variant": r.variant, "action_mode": tc.action_mode, "seed": r.seed,
+        "model_dir": str(r.model_dir), "timesteps": r.timesteps, "wall_clock_s": r.wall_clock_s,
+        "eval_wall_clock_s": r.eval_wall_clock_s, "steps_per_s": r.steps_per_s, "skipped": r.skipped,
+        "resumed": r.resumed,
     }  # fmt: skip
 
 
+#: Relative cost per step of each variant's training, most expensive first (the force/position
+#: controller runs every step of residual-force).
+_COST = {"residual-force": 0, "pure": 1, "residual-independent": 2}
+
+
 def train_all(cfg: CompareConfig) -> list[dict[str, Any]]:
-    configs = train_configs(cfg)
-    for tc in configs:
+    configs = [(e.name, tc) for e, tc in train_configs(cfg)]
+    for _, tc in configs:
         _check_existing(tc)
     if cfg.jobs <= 1 and cfg.ray_address is None:
         results = []
-        for tc in configs:
-            print(
-                f"[train] {tc.variant} seed {tc.seed} ({tc.timesteps} steps) -> {tc.model_dir()}", flush=True
-            )
-            results.append(_train_one(tc))
+        for name, tc in configs:
+            print(f"[train] {name} seed {tc.seed} ({tc.timesteps} steps) -> {tc.model_dir()}", flush=True)
+            results.append(_train_one((name, tc)))
         return results
-    # longest first (the force controller costs most per step), so the last runs end together
-    cost = {"residual-force": 0, "pure": 1, "residual-independent": 2}
-    order = sorted(range(len(configs)), key=lambda i: (cost.get(configs[i].variant, 3), i))
+    # the longest first, so that the last runs end together
+    order = sorted(
+        range(len(configs)),
+        key=lambda i: (-configs[i][1].timesteps, _COST.get(configs[i][1].variant, 3), i),
+    )
     ordered = run_trials(_train_one, [configs[i] for i in order], jobs=cfg.jobs, ray_address=cfg.ray_address)
     done = dict(zip(order, ordered, strict=True))
     return [done[i] for i in range(len(configs))]
 
 
 # ---------------------------------------------------------------------- evaluation
-def _policy_factory(name: str, model_dir: str | None):
+def _policy_factory(controller: str | None, model_dir: str | None):
     if model_dir is None:
-        cls = CONTROLLERS[name]
+        cls = CONTROLLERS[controller]
         return lambda env: cls.from_env(env)
 
     def make(env):
@@ -216,13 +271,14 @@ def _policy_factory(name: str, model_dir: str | None):
 
 
 def _evaluate_one(
-    task: tuple[str, int, str | None, EvalSet, int, bool | None],
+    task: tuple[str, str | None, int, str | None, dict[str, Any], EvalSet, int, bool | None],
 ) -> tuple[str, int, str, list | None]:
-    name, run, model_dir, eval_set, n_envs, native = task
+    name, controller, run, model_dir, interface, eval_set, n_envs, native = task
     import torch
 
     torch.set_num_threads(1)
-    episodes = evaluate_on_set(_policy_factory(name, model_dir), eval_set, n_envs=n_envs, native=native)
+    make = _policy_factory(controller, model_dir)
+    episodes = evaluate_on_set(make, eval_set, n_envs=n_envs, native=native, interface=interface)
     return name, run, eval_set.name, episodes
 
 
@@ -230,18 +286,21 @@ def evaluate_all(
     cfg: CompareConfig, runs: list[dict[str, Any]], sets: list[EvalSet]
 ) -> dict[tuple[str, str], Scores]:
     native = None if cfg.vec is None else cfg.vec == "native"
+    by_name = {e.name: e for e in entries(cfg)}
     tasks = []
     for s in sets:
-        for name in CLASSICAL_NAMES:
-            tasks.append((name, 0, None, s, cfg.eval_envs, native))
+        for e in by_name.values():
+            if not e.learner:
+                tasks.append((e.name, e.controller, 0, None, e.interface, s, cfg.eval_envs, native))
         for r in runs:
-            tasks.append((r["variant"], r["seed"], r["model_dir"], s, cfg.eval_envs, native))
+            e = by_name[r["policy"]]
+            tasks.append((e.name, None, r["seed"], r["model_dir"], e.interface, s, cfg.eval_envs, native))
     if cfg.jobs <= 1 and cfg.ray_address is None:
         results = []
         for t in tasks:
             t0 = time.perf_counter()
             results.append(_evaluate_one(t))
-            print(f"[eval] {t[0]} run {t[1]} on {t[3].name}: {time.perf_counter() - t0:.1f} s", flush=True)
+            print(f"[eval] {t[0]} run {t[2]} on {t[5].name}: {time.perf_counter() - t0:.1f} s", flush=True)
     else:
         results = run_trials(_evaluate_one, tasks, jobs=cfg.jobs, ray_address=cfg.ray_address)
     grouped: dict[tuple[str, str], list] = {}
@@ -303,7 +362,7 @@ def figure_performance_profiles(
 
     policies = _policy_names(cfg)
     colors = {p: f"C{k}" for k, p in enumerate(policies)}  # the colours of iqm.png
-    styles = {p: "-" if p in CLASSICAL_NAMES else "--" for p in policies}
+    styles = {e.name: "--" if e.learner else "-" for e in entries(cfg)}
     reps = min(cfg.bootstrap_reps, PROFILE_REPS)
     errors = [m for m in METRICS if m.key in PROFILE_METRICS]
     fig, axes = plt.subplots(len(errors), len(sets), figsize=(3.2 * len(sets), 2.8 * len(errors) + 0.8),
@@ -334,33 +393,53 @@ def figure_performance_profiles(
     plt.close(fig)
 
 
+def validation_references(cfg: CompareConfig) -> dict[str, dict[str, float]]:
+    """Per learner, the classical controllers' validation reward with that learner's training env
+    kwargs (its interface and reward weights): the lines drawn beside its curves."""
+    n_val = 2 if cfg.quick else 5
+    out: dict[str, dict[str, float]] = {}
+    cache: dict[str, dict[str, float]] = {}
+    for e in (e for e in entries(cfg) if e.learner):
+        kwargs = hyperparams_for(e.variant, TRAIN_ENV, action_mode=e.action_mode).get("env_kwargs", {})
+        kwargs = {**kwargs, "action_mode": e.action_mode}
+        key = json.dumps(kwargs, sort_keys=True, default=str)
+        if key not in cache:
+            cache[key] = classical_validation_rewards(TRAIN_ENV, n_val, kwargs)
+        out[e.name] = cache[key]
+    return out
+
+
 def figure_learning_curves(
-    cfg: CompareConfig, runs, references: dict[str, float], path: Path
+    cfg: CompareConfig, runs, references: dict[str, dict[str, float]], path: Path
 ) -> dict[str, Any]:
-    """Top: validation reward (log-like scale) with the classical controllers' on the same seeds.
-    Bottom: its change since the untrained policy (linear), where flattening shows."""
+    """Top: validation reward (log-like scale) with the classical controllers' on the same seeds
+    and reward. Bottom: its change since the untrained policy (linear), where flattening shows."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.ticker import FuncFormatter
 
-    n = len(cfg.variants)
-    fig, axes = plt.subplots(2, n, figsize=(4.6 * n, 6.4), squeeze=False, constrained_layout=True)
+    learners = [e.name for e in entries(cfg) if e.learner]
+    n = len(learners)
+    cols = min(n, 3)
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(2 * rows, cols, figsize=(4.6 * cols, 6.4 * rows), squeeze=False,
+                             constrained_layout=True)  # fmt: skip
     curves: dict[str, Any] = {}
-    for k, variant in enumerate(cfg.variants):
-        top, bottom = axes[0][k], axes[1][k]
-        curves[variant] = []
-        for r in (r for r in runs if r["variant"] == variant):
+    for k, name in enumerate(learners):
+        top, bottom = axes[2 * (k // cols)][k % cols], axes[2 * (k // cols) + 1][k % cols]
+        curves[name] = []
+        for r in (r for r in runs if r["policy"] == name):
             with np.load(Path(r["model_dir"]) / "evaluations.npz") as ev:
                 t, y = ev["timesteps"], ev["results"].mean(axis=1)
             top.plot(t, y, lw=1, alpha=0.8, label=f"seed {r['seed']}")
             bottom.plot(t, y - y[0], lw=1, alpha=0.8)
-            curves[variant].append({"seed": r["seed"], "timesteps": t.tolist(), "mean_reward": y.tolist()})
-        for name, style in (("independent", ":"), ("force", "--")):
-            if name in references:
-                top.axhline(references[name], color="k", ls=style, lw=1, label=name)
-        top.set_title(variant)
+            curves[name].append({"seed": r["seed"], "timesteps": t.tolist(), "mean_reward": y.tolist()})
+        for ref, style in (("independent", ":"), ("force", "--")):
+            if ref in references.get(name, {}):
+                top.axhline(references[name][ref], color="k", ls=style, lw=1, label=ref)
+        top.set_title(name)
         top.set_yscale("symlog", linthresh=10)
         top.set_ylabel("validation reward (episode mean)")
         bottom.axhline(0.0, color="k", lw=0.8)
@@ -370,6 +449,9 @@ def figure_learning_curves(
             ax.grid(alpha=0.3)
             ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x / 1000:.0f}k"))
         top.legend(fontsize=7)
+    for k in range(n, rows * cols):
+        axes[2 * (k // cols)][k % cols].set_visible(False)
+        axes[2 * (k // cols) + 1][k % cols].set_visible(False)
     save_figure_atomic(fig, path, dpi=120)
     plt.close(fig)
     return curves
@@ -383,13 +465,22 @@ def figure_trajectories(cfg: CompareConfig, runs, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    policies = _policy_names(cfg)
-    fig, axes = plt.subplots(1, len(policies), figsize=(3.4 * len(policies), 3.6), squeeze=False,
+    listed = entries(cfg)
+    cols = min(len(listed), 5)
+    n_rows = -(-len(listed) // cols)
+    fig, axes = plt.subplots(n_rows, cols, figsize=(3.4 * cols, 3.6 * n_rows), squeeze=False,
                              constrained_layout=True)  # fmt: skip
-    for ax, name in zip(axes[0], policies, strict=True):
-        env = gym.make("hermies_env:HermiesRotate-v0", direction=1)
-        model_dir = next((r["model_dir"] for r in runs if r["variant"] == name and r["seed"] == 0), None)
-        policy = _policy_factory(name, model_dir)(env)
+    flat = [ax for row in axes for ax in row]
+    for ax in flat[len(listed) :]:
+        ax.set_visible(False)
+    for ax, e in zip(flat, listed, strict=False):
+        name = e.name
+        env = gym.make("hermies_env:HermiesRotate-v0", direction=1, **e.interface)
+        model_dir = next((r["model_dir"] for r in runs if r["policy"] == name and r["seed"] == 0), None)
+        if e.learner and model_dir is None:
+            ax.set_visible(False)
+            continue
+        policy = _policy_factory(e.controller, model_dir)(env)
         ep = run_episode(policy, env, seed=0, record=True)
         plan = env.unwrapped.plan.pose
         pose = ep.trace["pose"]
@@ -403,7 +494,8 @@ def figure_trajectories(cfg: CompareConfig, runs, path: Path) -> None:
                      f"rot. err {m['rotation_error_pct']:.1f} %", fontsize=8)  # fmt: skip
         ax.set_xlabel("x (m)")
         ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel("y (m)")
+    for row in axes:
+        row[0].set_ylabel("y (m)")
     axes[0][0].legend(fontsize=7)
     save_figure_atomic(fig, path, dpi=120)
     plt.close(fig)
@@ -429,8 +521,7 @@ def run(cfg: CompareConfig) -> dict[str, Any]:
     write_csv_atomic(out / "comparison.csv", rows)
     write_csv_atomic(out / "episodes.csv", episode_rows(scores, sets))
 
-    n_val = 2 if cfg.quick else 5
-    references = classical_validation_rewards(TRAIN_ENV, n_val)
+    references = validation_references(cfg)
     figure_iqm(cfg, rows, sets, out / "iqm.png")
     figure_performance_profiles(cfg, scores, sets, out / "performance_profiles.png")
     curves = figure_learning_curves(cfg, runs, references, out / "learning_curves.png")
