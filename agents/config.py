@@ -427,6 +427,7 @@ class TrainConfig:
                 raise ValueError(f"{name} must be >= 1 step, got {v}")
         if self.torch_threads < 1:
             raise ValueError(f"torch_threads must be >= 1, got {self.torch_threads}")
+        self.env_kwargs = dict(self.env_kwargs)  # the caller's dict stays as it was
         for item in self.env_kwarg:
             key, sep, raw = item.partition("=")
             if not sep or not key.isidentifier():

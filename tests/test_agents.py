@@ -237,40 +237,36 @@ def test_hyperparameters_are_zoo_entries():
         train_env_seed(VALIDATION_SEED_BASE, 8)
 
 
-def _return_of_constant(env, action, seed):
-    env.reset(seed=seed)
-    total = 0.0
-    while True:
-        _, reward, terminated, truncated, _ = env.step(action)
-        total += reward
-        if terminated or truncated:
-            return total
-
-
 def test_short_training_beats_the_untrained_policy(tmp_path):
-    """3072 steps of pure PPO on the 10 deg rotation: the mean validation reward rises above the
-    untrained policy's, on the same seeds (row 0 of evaluations.npz is the untrained policy).
+    """16384 steps of pure PPO through the Motor Driver (the report's 20 Hz Wheel Driver) on the
+    10 deg rotation: the mean validation reward closes at least half of the room between the
+    untrained policy (row 0 of evaluations.npz, on the same seeds) and the independent-wheel
+    controller through the same interface.
 
-    What so short a run learns is to cancel the untrained network's small, misdirected
-    torques: driving the plan takes far longer. The casters' grip absorbs much of what those
-    torques cost (untrained -230.8, zero torque -229.1), so the test asks for half of the
-    room between the untrained policy and zero torque.
+    The untrained network asks for about zero wheel speed: the vehicle stands while the plan
+    moves on (about -2300). To drive the plan it must map the observed planned speed to the
+    speed target, which a few thousand steps teach (seeds 0, 1, 2 reach -684, -741, -868;
+    the independent-wheel controller scores -192). In torque mode so short a run learns
+    nothing measurable: the casters' grip makes the untrained policy about as good as zero
+    torque.
     """
+    env_kwargs = {**SHORT, "wheel_driver_hz": 20.0, "reward_weights": {"tracking": 10.0}}
     cfg = _config(
-        tmp_path, "learn", "pure", timesteps=3072, n_envs=4, n_eval_episodes=2, eval_freq=3072,
-        hyperparams=("n_steps:256", "batch_size:128", "learning_rate:1e-4", "use_sde:False",
-                     "policy_kwargs:{'log_std_init': -3.0}", "gamma:0.99", "gae_lambda:0.95",
+        tmp_path, "learn", "pure", timesteps=16384, n_envs=4, n_eval_episodes=2, eval_freq=16384,
+        action_mode="motor_driver", env_kwargs=env_kwargs,
+        hyperparams=("n_steps:256", "batch_size:128", "learning_rate:3e-4", "use_sde:False",
+                     "policy_kwargs:{'log_std_init': -1.0}", "gamma:0.99", "gae_lambda:0.95",
                      "normalize:{'norm_obs': True, 'norm_reward': True, 'clip_obs': 10.0, 'gamma': 0.99}"),
     )  # fmt: skip
     result = train(cfg)
     with np.load(result.model_dir / "evaluations.npz") as ev:
-        assert list(ev["timesteps"]) == [0, 3072]
+        assert list(ev["timesteps"]) == [0, 16384]
         untrained, trained = ev["results"][0].mean(), ev["results"][-1].mean()
-    env = _short_env()
-    zero = np.zeros(env.action_space.shape, np.float32)
-    still = np.mean([_return_of_constant(env, zero, VALIDATION_SEED_BASE + k) for k in range(2)])
-    assert still > untrained + 1.0, (untrained, still)  # there is room to learn
-    assert trained > untrained + 0.5 * (still - untrained), (untrained, trained, still)
+    env = _short_env(action_mode="motor_driver", **{k: v for k, v in env_kwargs.items() if k not in SHORT})
+    baseline = make_policy("independent", env)
+    reference = np.mean([run_episode(baseline, env, seed=VALIDATION_SEED_BASE + k).total_reward for k in range(2)])
+    assert reference > untrained + 1000.0, (untrained, reference)  # there is room to learn
+    assert trained > untrained + 0.5 * (reference - untrained), (untrained, trained, reference)
     # the saved model, evaluated like a classical controller, scores what the callback saw
     policy = load_policy(result.model_dir, env)
     final = np.mean([run_episode(policy, env, seed=VALIDATION_SEED_BASE + k).total_reward for k in range(2)])
