@@ -13,11 +13,13 @@ functions per vehicle are the definitions:
 
 The state of ``M`` episodes is :data:`EPISODE` (M,) (step count, plan
 constants, running sums, reward weights), :data:`WHEEL_READINGS` (M, N) (each
-wheel's last command and encoder readings) and the plans as padded tables of
-:data:`PLAN_SAMPLE` (M, R, N) and :data:`PLAN_POSE` (M, R), with the driven
-poses in ``history`` (M, R, 3). Each step's info values go into one float row
-per vehicle, its slots named by :data:`INFO_SCALARS`, :data:`INFO_WHEEL_BLOCKS`
-and :func:`info_slices`.
+wheel's last command, steering correction and encoder readings) and the plans as
+padded tables of :data:`PLAN_SAMPLE` (M, R, N) and :data:`PLAN_POSE` (M, R), with
+the driven poses in ``history`` (M, R, 3) and the sensors' noise in a table of
+:data:`~hermies_env.sensors.SENSOR_NOISE` (M, R). What the env's options switch on
+(sensors, steering correction) is one :data:`STEP_OPTIONS` record shared by all
+vehicles. Each step's info values go into one float row per vehicle, its slots
+named by :data:`INFO_SCALARS`, :data:`INFO_WHEEL_BLOCKS` and :func:`info_slices`.
 """
 
 from __future__ import annotations
@@ -29,6 +31,8 @@ from numba import njit
 
 from hermies_env._kernels import physics_period, quantize
 from hermies_env.motor_driver import motor_torque, setpoint_step
+from hermies_env.observation import ObservationLayout
+from hermies_env.sensors import SensorSuite, gyro_sample, wrap_angle
 from hermies_env.tasks import Plan
 
 #: The reward's named terms, in the order of ``EPISODE["terms"]``.
@@ -49,6 +53,7 @@ EPISODE = np.dtype(
         ("path_length", np.float64),  # reference-point path length driven so far, m
         ("torque_sq", np.float64),  # sum of squared commanded torques, (N m)^2
         ("weights", np.float64, (4,)),  # reward weights (ratio, tracking, effort, slip)
+        ("gyro_sum", np.float64),  # sum of the gyro's samples over the env step so far, rad/s
     ],
     align=True,
 )
@@ -63,9 +68,60 @@ WHEEL_READINGS = np.dtype(
         ("v_set", np.float64),  # setpoint velocity, m/s
         ("d_set", np.float64),  # setpoint distance, m
         ("saturated", np.float64),  # +1/-1 where the last torque command was clipped, else 0
+        ("correction", np.float64),  # steering correction added to the plan's angle, rad
     ],
     align=True,
 )
+
+#: What the env's options switch on, shared by every vehicle of a simulation (one record):
+#: the gyro's quantisation, the pose fix's timing, the steering correction's limits and the
+#: offsets of the optional observation blocks (-1: absent; :class:`~hermies_env.observation.ObservationLayout`).
+STEP_OPTIONS = np.dtype(
+    [
+        ("gyro_lsb", np.float64),  # rad/s, 0: no quantisation
+        ("gyro_full_scale", np.float64),  # rad/s
+        ("fix_period", np.int64),  # control periods between pose fixes (0: no fix)
+        ("fix_latency", np.int64),  # control periods from a fix's measurement to its arrival
+        ("correction_max", np.float64),  # largest steering correction, rad (0: none)
+        ("correction_rate", np.float64),  # the correction's rate limit, rad/s
+        ("o_gyro", np.int64),  # observation offsets of the optional blocks
+        ("o_plan_pose", np.int64),
+        ("o_fix", np.int64),
+        ("o_fix_age", np.int64),
+        ("o_correction", np.int64),
+    ],
+    align=True,
+)
+
+
+def step_options(
+    layout: ObservationLayout,
+    sensors: SensorSuite,
+    correction_max: float = 0.0,
+    correction_rate: float = 0.0,
+) -> np.ndarray:
+    """The (1,) :data:`STEP_OPTIONS` record of a simulation with this observation ``layout``,
+    these ``sensors`` and a steering correction of at most ``correction_max`` rad moving at
+    ``correction_rate`` rad/s (0: none)."""
+    opts = np.zeros(1, STEP_OPTIONS)
+    o = opts[0]
+    if sensors.gyro is not None:
+        o["gyro_lsb"] = sensors.gyro.lsb
+        o["gyro_full_scale"] = sensors.gyro.full_scale
+    o["fix_period"] = sensors.fix_period
+    o["fix_latency"] = sensors.fix_latency
+    o["correction_max"] = correction_max
+    o["correction_rate"] = correction_rate
+    for field, block in (
+        ("o_gyro", "gyro_rate"),
+        ("o_plan_pose", "plan_pose"),
+        ("o_fix", "pose_fix"),
+        ("o_fix_age", "pose_fix_age"),
+        ("o_correction", "steering_correction"),
+    ):
+        o[field] = layout.offset(block)
+    return opts
+
 
 #: What an action commands (``HermiesEnv(action_mode=...)``): per wheel a torque fraction, or the
 #: Wheel Driver's velocity target and setpoint rate for the Motor Driver.
@@ -217,6 +273,44 @@ def observe(readings, wheel_state, steering_step, plan, k, n_steps, hold, dt, po
             out[base + 3 + i] = wheel_state[i].ground_speed
 
 
+@njit(cache=True)
+def observe_options(opts, readings, poses, history, noise, k, n_steps, hold, dt, gyro, out):
+    """The optional blocks of one vehicle's observation at tick ``k``
+    (:mod:`hermies_env.observation`, offsets in ``opts``, a :data:`STEP_OPTIONS` record):
+
+    * ``gyro_rate``: ``gyro``, the step's mean gyro sample (rad/s);
+    * ``plan_pose``: the plan's pose for the end of the next step (``poses`` (R,) :data:`PLAN_POSE`);
+    * ``pose_fix``, ``pose_fix_age``: fix ``f = (k - L) // P`` (P, L: the fix's period and
+      latency in ticks), measured at tick ``j = f P``: the true pose ``history[j]`` plus the
+      noise ``noise[f].fix`` (yaw wrapped), and its age ``(k - j) dt``; before the first
+      fix has arrived (``k < P + L``), the start pose ``history[0]`` and ``k dt``;
+    * ``steering_correction``: each wheel's correction (rad).
+    """
+    if opts.o_gyro >= 0:
+        out[opts.o_gyro] = gyro
+    if opts.o_plan_pose >= 0:
+        nxt = min(k + hold, n_steps)
+        for j in range(3):
+            out[opts.o_plan_pose + j] = poses[nxt].pose[j]
+    if opts.o_fix >= 0:
+        p = opts.fix_period
+        if k >= p + opts.fix_latency:
+            f = (k - opts.fix_latency) // p
+            j = f * p
+            out[opts.o_fix] = history[j, 0] + noise[f].fix[0]
+            out[opts.o_fix + 1] = history[j, 1] + noise[f].fix[1]
+            out[opts.o_fix + 2] = wrap_angle(history[j, 2] + noise[f].fix[2])
+        else:
+            j = 0
+            out[opts.o_fix] = history[0, 0]
+            out[opts.o_fix + 1] = history[0, 1]
+            out[opts.o_fix + 2] = wrap_angle(history[0, 2])
+        out[opts.o_fix_age] = (k - j) * dt
+    if opts.o_correction >= 0:
+        for i in range(readings.shape[0]):
+            out[opts.o_correction + i] = readings[i].correction
+
+
 # ------------------------------------------------------------------------- rewards
 @njit(cache=True)
 def reward_terms(readings, slip_speed, plan_k, weights):
@@ -316,18 +410,26 @@ def motor_driver_tick(wp, r, sp, rate, dt):
 
 
 @njit(cache=True)
-def command(mode, action, active, wheel, episode, plan, readings, torque, target, dt):
+def command(mode, action, active, wheel, episode, plan, readings, torque, target, dt, opts):
     """The commands of one control step: the motor torques ``torque`` (M, N), their fractions of
     the limits (``readings.action``) and the servos' targets ``target`` (M, N): each vehicle's plan
-    steering at the end of the step.
+    steering at the end of the step, plus its steering correction.
 
     ``mode`` :data:`TORQUE`: ``action`` (M, N) are torque fractions, clipped to [-1, 1] (the
     motor saturates). :data:`MOTOR_DRIVER`: ``action`` (M, 2N), clipped to [-1, 1], holds per
     wheel the velocity target ``a_i * velocity_full_scale`` and then the setpoint rate
     ``(a_{N+i} + 1) / 2 * rate_full_scale``, which one tick of the Motor Driver turns into torques.
+
+    With a steering correction (``opts.correction_max`` c > 0, a :data:`STEP_OPTIONS` record)
+    the action has N more values ``a_{B+i}`` (B = N or 2N): wheel ``i``'s correction moves
+    toward ``clip(a_{B+i}, -1, 1) c`` by at most ``opts.correction_rate * dt`` per tick and is
+    added to its planned angle; the servo then aims at that sum (quantised, at its rate limit).
     """
     last = plan.shape[1] - 1
     n = readings.shape[1]
+    base = n if mode == TORQUE else 2 * n
+    c_max = opts.correction_max
+    c_step = opts.correction_rate * dt
     for m in range(readings.shape[0]):
         if not active[m]:
             continue
@@ -345,14 +447,19 @@ def command(mode, action, active, wheel, episode, plan, readings, torque, target
                 a = tq / wp.torque_limit
             r.action = a
             torque[m, i] = tq
-            target[m, i] = plan[m, row, i].steering
+            if c_max > 0.0:
+                d = _clip1(action[m, base + i]) * c_max - r.correction
+                r.correction += c_step if d > c_step else (-c_step if d < -c_step else d)
+            target[m, i] = plan[m, row, i].steering + r.correction
 
 
 @njit(cache=True)
-def finish_tick(wheel_state, wheel, body, ep, readings, torque, plan, history, dt, info, first):
+def finish_tick(wheel_state, wheel, body, ep, readings, torque, plan, history, dt, info, first, opts, noise):
     """After the physics of one Motor Driver tick: one vehicle's encoder readings, episode sums,
-    pose history and reward terms (summed into its info row over the env step; ``first``: the
-    step's first tick) and its contact summary (``torque``: its commanded torques)."""
+    pose history, gyro sample (with a gyro: summed over the env step, ``noise`` (R,)
+    :data:`~hermies_env.sensors.SENSOR_NOISE`) and reward terms (summed into its info row over
+    the env step; ``first``: the step's first tick) and its contact summary (``torque``: its
+    commanded torques)."""
     n = readings.shape[0]
     ep.k += 1
     k = ep.k
@@ -379,6 +486,9 @@ def finish_tick(wheel_state, wheel, body, ep, readings, torque, plan, history, d
     for j in range(3):
         history[k, j] = pose[j]
         info[I_POSE + j] = pose[j]
+    if opts.o_gyro >= 0:
+        g = gyro_sample((pose[2] - last[2]) / dt, noise[k], opts.gyro_lsb, opts.gyro_full_scale)
+        ep.gyro_sum = g if first else ep.gyro_sum + g
     r0, r1, r2, r3 = reward_terms(readings, slip, plan[k], ep.weights)
     if first:
         info[I_TERMS] = r0
@@ -393,8 +503,11 @@ def finish_tick(wheel_state, wheel, body, ep, readings, torque, plan, history, d
 
 
 @njit(cache=True)
-def finish_step(wheel_state, veh, body, ep, readings, plan, hold, dt, ground_truth, obs, info):
-    """At the end of an env step: one vehicle's reward, metric, end flag and observation."""
+def finish_step(
+    wheel_state, veh, body, ep, readings, plan, hold, dt, ground_truth, obs, info, opts, poses, history, noise
+):  # fmt: skip
+    """At the end of an env step: one vehicle's reward, metric, end flag and observation
+    (its optional blocks by :func:`observe_options`)."""
     n = readings.shape[0]
     k = ep.k
     ep.steps += 1
@@ -409,29 +522,35 @@ def finish_step(wheel_state, veh, body, ep, readings, plan, hold, dt, ground_tru
     observe(
         readings, wheel_state, veh.steering_step, plan, k, ep.n_steps, hold, dt, body.pose, ground_truth, obs
     )
+    observe_options(opts, readings, poses, history, noise, k, ep.n_steps, hold, dt, ep.gyro_sum / hold, obs)
     for i in range(n):
         readings[i].encoder_at_step = readings[i].encoder
 
 
 @njit(cache=True)
-def finish_ticks(active, wheel_state, wheel, body, episode, readings, torque, plan, history, dt, info, first):
+def finish_ticks(
+    active, wheel_state, wheel, body, episode, readings, torque, plan, history, dt, info, first, opts, noise
+):  # fmt: skip
     """:func:`finish_tick` of every active vehicle."""
     for m in range(active.shape[0]):
         if active[m]:
             finish_tick(
                 wheel_state[m], wheel[m], body[m], episode[m], readings[m], torque[m], plan[m], history[m],
-                dt, info[m], first,
+                dt, info[m], first, opts, noise[m],
             )  # fmt: skip
 
 
 @njit(cache=True)
-def finish_steps(active, wheel_state, veh, body, episode, readings, plan, hold, dt, ground_truth, obs, info):
+def finish_steps(
+    active, wheel_state, veh, body, episode, readings, plan, hold, dt, ground_truth, obs, info,
+    opts, plan_pose, history, noise,
+):  # fmt: skip
     """:func:`finish_step` of every active vehicle."""
     for m in range(active.shape[0]):
         if active[m]:
             finish_step(
                 wheel_state[m], veh[m], body[m], episode[m], readings[m], plan[m], hold, dt, ground_truth,
-                obs[m], info[m],
+                obs[m], info[m], opts, plan_pose[m], history[m], noise[m],
             )  # fmt: skip
 
 
@@ -440,10 +559,14 @@ def control_step(
     mode, action, held, active, handles, pointers, counts, state, out, records,
     wheel, caster, wheel_state, veh, scratch, body, caster_state,
     episode, readings, torque, target, plan, history, obs, info, dt, substeps, hold, latency, ground_truth,
+    options, plan_pose, noise,
 ):  # fmt: skip
     """One env step of every active vehicle, in one call: ``hold`` Motor Driver ticks, each
     :func:`command`, ``substeps`` physics steps (:func:`~hermies_env._kernels.physics_period`)
     and :func:`finish_tick`; then :func:`finish_step`.
+
+    ``options``: the (1,) :data:`STEP_OPTIONS` record; ``plan_pose`` (M, R) :data:`PLAN_POSE`;
+    ``noise`` (M, R) :data:`~hermies_env.sensors.SENSOR_NOISE`.
 
     ``mode`` and ``action``: see :func:`command` (finite values; clipped there). The first
     ``latency`` ticks of the step still apply the previous step's action, ``held``, which
@@ -452,18 +575,24 @@ def control_step(
     buffers went wrong (see ``physics_period``).
     """
     ok = True
+    opts = options[0]
     for t in range(hold):
         command(
-            mode, held if t < latency else action, active, wheel, episode, plan, readings, torque, target, dt
-        )
+            mode, held if t < latency else action, active, wheel, episode, plan, readings, torque, target, dt,
+            opts,
+        )  # fmt: skip
         ok &= physics_period(
             handles, pointers, counts, state, out, records, active, torque, target,
             wheel, caster, wheel_state, veh, scratch, body, caster_state, dt / substeps, substeps,
         )  # fmt: skip
         finish_ticks(
-            active, wheel_state, wheel, body, episode, readings, torque, plan, history, dt, info, t == 0
-        )
-    finish_steps(active, wheel_state, veh, body, episode, readings, plan, hold, dt, ground_truth, obs, info)
+            active, wheel_state, wheel, body, episode, readings, torque, plan, history, dt, info, t == 0,
+            opts, noise,
+        )  # fmt: skip
+    finish_steps(
+        active, wheel_state, veh, body, episode, readings, plan, hold, dt, ground_truth, obs, info,
+        opts, plan_pose, history, noise,
+    )  # fmt: skip
     for m in range(active.shape[0]):
         if active[m]:
             held[m, :] = action[m, :]

@@ -16,6 +16,7 @@ from hermies_env.core import ACTION_MODES
 from hermies_env.observation import ObservationLayout
 from hermies_env.plant import VehiclePlant
 from hermies_env.randomization import Randomization
+from hermies_env.sensors import SensorSuite
 from hermies_env.simulation import Simulation
 from hermies_env.tasks import Plan
 from hermies_env.vehicle import VehicleSpec, resolve_vehicle
@@ -25,6 +26,11 @@ TaskFactory = Callable[[VehicleSpec, np.random.Generator, float], Plan]
 #: The default physics rate, Hz (a multiple of the 100 Hz control rate; see the README's
 #: convergence study).
 DEFAULT_PHYSICS_HZ = 100.0
+#: The steering correction's default rate limit, rad/s: a trim, ten times slower than the
+#: servo's 1.0546 rad/s (a full 0.05 rad correction takes 0.5 s).
+DEFAULT_STEERING_CORRECTION_RATE = 0.1
+#: The largest steering correction allowed, rad (11.5 deg).
+MAX_STEERING_CORRECTION = 0.2
 
 
 @dataclass(frozen=True)
@@ -113,12 +119,22 @@ class HermiesEnv(gym.Env):
     default). Either way, values outside ``[-1, 1]`` are clipped (the motor and
     the setpoint saturate); NaN, inf or a wrong shape raise ``ValueError``.
 
+    With ``steering_correction=c`` (rad) the action gains N values at its end
+    (``Box(-1, 1, (2 N,))`` or ``(3 N,)``): value ``a`` of wheel ``i`` asks for a
+    correction ``a c`` of its planned steering angle. The correction moves toward
+    it at ``steering_correction_rate`` (rad/s, default 0.1) and is added to the
+    plan's angle; the servo aims at the sum as at the plan (quantised to its
+    encoder step, at its rate limit). The observation then reports the corrections.
+
     ## Observation Space
 
     ``Box(float32)`` of ``8 N + 1`` values: what the robot measures and the plan
     (see :mod:`hermies_env.observation` for the table of blocks, units and
     bounds). With ``observe_ground_truth=True``, ``3 + N`` ground-truth values
-    follow (true pose, true wheel ground speeds).
+    follow (true pose, true wheel ground speeds). Then, when switched on: the gyro
+    (``gyro_rate``, 1 value), the plan's pose (``plan_pose``, 3, with any sensor),
+    the pose fix (``pose_fix`` and ``pose_fix_age``, 4) and the steering
+    corrections (N); :mod:`hermies_env.sensors` defines the sensors' readings.
 
     ## Rewards
 
@@ -164,6 +180,10 @@ class HermiesEnv(gym.Env):
     | ``action_mode`` | ``"torque"`` | or ``"motor_driver"`` (see Action Space) |
     | ``wheel_driver_hz`` | ``control_hz`` | the rate of ``step``: each action holds for ``control_hz / wheel_driver_hz`` Motor Driver ticks (the report's Wheel Driver: 20 Hz) |
     | ``wheel_driver_latency`` | 0 | s, whole control periods up to one step: until then the previous action holds |
+    | ``sensors`` | ``()`` | names from ``("gyro", "pose_fix")`` (:mod:`hermies_env.sensors`) |
+    | ``sensor_params`` | ``None`` | ``{name: GyroSpec / PoseFixSpec or a dict of its fields}`` for sensors switched on |
+    | ``steering_correction`` | ``None`` | largest steering correction, rad, in (0, 0.2]: N more action values (see Action Space) |
+    | ``steering_correction_rate`` | 0.1 | the correction's rate limit, rad/s, > 0 |
 
     ## Version History
 
@@ -188,6 +208,10 @@ class HermiesEnv(gym.Env):
         action_mode: str = "torque",
         wheel_driver_hz: float | None = None,
         wheel_driver_latency: float = 0.0,
+        sensors: tuple[str, ...] = (),
+        sensor_params: dict[str, Any] | None = None,
+        steering_correction: float | None = None,
+        steering_correction_rate: float = DEFAULT_STEERING_CORRECTION_RATE,
     ) -> None:
         self.base_vehicle = resolve_vehicle(vehicle)
         if action_mode not in ACTION_MODES:
@@ -252,13 +276,30 @@ class HermiesEnv(gym.Env):
         if not isinstance(observe_ground_truth, bool | np.bool_):
             raise ValueError(f"observe_ground_truth must be True or False, got {observe_ground_truth!r}")
         self.observe_ground_truth = bool(observe_ground_truth)
+        self.sensors = SensorSuite.resolve(sensors, sensor_params, self.dt)
+        if steering_correction is not None:
+            steering_correction = _check_number("steering_correction", steering_correction)
+            if not 0.0 < steering_correction <= MAX_STEERING_CORRECTION:
+                raise ValueError(
+                    f"steering_correction must lie in (0, {MAX_STEERING_CORRECTION}] rad or be None, "
+                    f"got {steering_correction!r}"
+                )
+        self.steering_correction = steering_correction
+        rate = _check_number("steering_correction_rate", steering_correction_rate)
+        if rate <= 0:
+            raise ValueError(f"steering_correction_rate must be > 0 rad/s, got {steering_correction_rate!r}")
+        self.steering_correction_rate = rate
 
         n = self.base_vehicle.n_wheels
         self.n_wheels = n
-        self.layout = ObservationLayout(n, self.observe_ground_truth)
+        self.layout = ObservationLayout(
+            n, self.observe_ground_truth, self.sensors.names, steering_correction is not None
+        )
         low, high = self.layout.bounds()
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
-        self.action_size = n if action_mode == "torque" else 2 * n
+        self.action_size = (n if action_mode == "torque" else 2 * n) + (
+            0 if steering_correction is None else n
+        )
         self.action_space = spaces.Box(-1.0, 1.0, shape=(self.action_size,), dtype=np.float32)
         self.vehicle = self.base_vehicle
         self.plan: Plan = (
@@ -283,6 +324,9 @@ class HermiesEnv(gym.Env):
             action_mode=self.action_mode,
             hold=self.hold,
             latency=self.latency_ticks,
+            sensors=self.sensors,
+            steering_correction=self.steering_correction,
+            steering_correction_rate=self.steering_correction_rate,
         )
 
     def attach(self, simulation: Simulation, slot: int) -> None:
@@ -300,8 +344,13 @@ class HermiesEnv(gym.Env):
             simulation.n_wheels != self.n_wheels
             or simulation.dt != self.dt
             or simulation.substeps != self.substeps
+            or simulation.layout != self.layout
+            or simulation.action_size != self.action_size
         ):
-            raise ValueError("simulation must have this env's wheel count, control period and substeps")
+            raise ValueError(
+                "simulation must have this env's wheel count, control period, substeps, observation "
+                "layout and action size"
+            )
         self._sim = simulation
         self._slot = int(slot)
         self._shared = True
@@ -356,7 +405,7 @@ class HermiesEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         self.vehicle, self.plan = self.draw_episode(self.np_random)
-        self._sim.load(self._slot, self.vehicle, self.plan, self.reward_weights.as_tuple())
+        self._sim.load(self._slot, self.vehicle, self.plan, self.reward_weights.as_tuple(), self.np_random)
         info = {"goal_ratio": self.plan.goal_ratio, "plan_kind": self.plan.kind}
         if self.render_mode == "human":
             self.render()

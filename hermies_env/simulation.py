@@ -19,6 +19,7 @@ import numpy as np
 from hermies_env import core
 from hermies_env.fleet import Fleet
 from hermies_env.observation import ObservationLayout
+from hermies_env.sensors import SENSOR_NOISE, SensorSuite, draw_noise
 from hermies_env.tasks import Plan
 from hermies_env.vehicle import VehicleSpec
 
@@ -44,6 +45,12 @@ class Simulation:
         Motor Driver ticks per step (>= 1): each action holds for ``hold`` control periods.
     latency:
         Ticks (0 .. ``hold``) before an action takes effect; until then the previous one holds.
+    sensors:
+        The :class:`~hermies_env.sensors.SensorSuite` (default: none).
+    steering_correction:
+        Largest steering correction, rad (``None``: the action has no correction values).
+    steering_correction_rate:
+        The correction's rate limit, rad/s (> 0 with a correction).
 
     Attributes
     ----------
@@ -63,6 +70,11 @@ class Simulation:
     obs:
         (M, D) float32 observations (row ``m`` current after :meth:`load` and
         after each step of vehicle ``m``).
+    sensor_noise:
+        (M, R) :data:`~hermies_env.sensors.SENSOR_NOISE`: each episode's sensor noise,
+        drawn by :meth:`load`.
+    options:
+        (1,) :data:`~hermies_env.core.STEP_OPTIONS`.
     info_rows:
         (M, I) float64: each vehicle's last step's info values, reward and end
         flag (slots: :func:`hermies_env.core.info_slices`, ``core.I_REWARD``,
@@ -83,6 +95,9 @@ class Simulation:
         action_mode: str = "torque",
         hold: int = 1,
         latency: int = 0,
+        sensors: SensorSuite | None = None,
+        steering_correction: float | None = None,
+        steering_correction_rate: float = 0.0,
     ) -> None:
         if isinstance(dt, bool) or not isinstance(dt, float | int) or not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be > 0 s, got {dt!r}")
@@ -105,9 +120,28 @@ class Simulation:
             raise ValueError(f"action_mode must be one of {list(core.ACTION_MODES)}, got {action_mode!r}")
         self.action_mode = action_mode
         self._mode = core.ACTION_MODES.index(action_mode)
-        self.action_size = n if self._mode == core.TORQUE else 2 * n
+        self.sensors = SensorSuite() if sensors is None else sensors
+        if not isinstance(self.sensors, SensorSuite):
+            raise ValueError(f"sensors must be a SensorSuite or None, got {sensors!r}")
+        if self.sensors.any and abs(self.sensors.dt - self.dt) > 1e-12:
+            raise ValueError(
+                f"sensors were resolved for dt={self.sensors.dt} s, the control period is {self.dt} s"
+            )
+        corrected = steering_correction is not None
+        if corrected and not (math.isfinite(steering_correction) and steering_correction > 0):
+            raise ValueError(f"steering_correction must be > 0 rad or None, got {steering_correction!r}")
+        if corrected and not (math.isfinite(steering_correction_rate) and steering_correction_rate > 0):
+            raise ValueError(f"steering_correction_rate must be > 0 rad/s, got {steering_correction_rate!r}")
+        self.steering_correction = float(steering_correction) if corrected else None
+        self.action_size = (n if self._mode == core.TORQUE else 2 * n) + (n if corrected else 0)
         self.held = np.zeros((m, self.action_size))
-        self.layout = ObservationLayout(n, self.ground_truth)
+        self.layout = ObservationLayout(n, self.ground_truth, self.sensors.names, corrected)
+        self.options = core.step_options(
+            self.layout,
+            self.sensors,
+            self.steering_correction or 0.0,
+            steering_correction_rate if corrected else 0.0,
+        )
         self.episode = np.zeros(m, core.EPISODE)
         self.episode["n_steps"] = 1
         self.readings = np.zeros((m, n), core.WHEEL_READINGS)
@@ -116,6 +150,7 @@ class Simulation:
         self.plan = np.zeros((m, 2, n), core.PLAN_SAMPLE)
         self.plan_pose = np.zeros((m, 2), core.PLAN_POSE)
         self.history = np.zeros((m, 2, 3))
+        self.sensor_noise = np.zeros((m, 2), SENSOR_NOISE)
         self.obs = np.zeros((m, self.layout.size), dtype=np.float32)
         self.info_rows = np.full((m, core.info_size(n)), math.nan)
         self.info_slices = core.info_slices(n)
@@ -126,12 +161,19 @@ class Simulation:
 
     # ------------------------------------------------------------------ episodes
     def load(
-        self, m: int, vehicle: VehicleSpec, plan: Plan, weights: tuple[float, float, float, float]
+        self,
+        m: int,
+        vehicle: VehicleSpec,
+        plan: Plan,
+        weights: tuple[float, float, float, float],
+        rng: np.random.Generator | None = None,
     ) -> None:
         """Start vehicle ``m``'s episode: ``vehicle`` at rest at the origin on ``plan``.
 
-        ``weights``: the reward weights (ratio, tracking, effort, slip). Row ``m``
-        of :attr:`obs` is the first observation afterwards.
+        ``weights``: the reward weights (ratio, tracking, effort, slip). ``rng``: the
+        generator the sensors' noise is drawn from (:func:`~hermies_env.sensors.draw_noise`,
+        one row per sample of the plan; ``None``: ``numpy.random.default_rng(0)``); nothing
+        is drawn without sensors. Row ``m`` of :attr:`obs` is the first observation afterwards.
         """
         if not isinstance(plan, Plan):
             raise ValueError(f"plan must be a Plan, got {type(plan).__name__}")
@@ -164,9 +206,21 @@ class Simulation:
         self.info_rows[m, core.I_TERMINATED] = 0.0
         self.torque[m] = 0.0
         self.history[m, 0] = pose
+        noise = self.sensor_noise[m]
+        if self.sensors.any:
+            draw_noise(self.sensors, np.random.default_rng(0) if rng is None else rng, noise[:rows])
+            noise[rows:] = 0
+        gyro = 0.0
+        opts = self.options[0]
+        if self.sensors.gyro is not None:  # one sample at rest
+            gyro = core.gyro_sample(0.0, noise[0], opts["gyro_lsb"], opts["gyro_full_scale"])
         core.observe(
             self.readings[m], self.fleet.wheel_state[m], self.fleet.vehicle[m]["steering_step"], self.plan[m],
             0, plan.n_steps, self.hold, self.dt, pose, self.ground_truth, self.obs[m],
+        )  # fmt: skip
+        core.observe_options(
+            opts, self.readings[m], self.plan_pose[m], self.history[m], noise, 0, plan.n_steps, self.hold,
+            self.dt, gyro, self.obs[m],
         )  # fmt: skip
 
     def _grow(self, rows: int) -> None:
@@ -178,7 +232,9 @@ class Simulation:
         plan_pose[:, :old] = self.plan_pose
         history = np.zeros((m, rows, 3))
         history[:, :old] = self.history
-        self.plan, self.plan_pose, self.history = plan, plan_pose, history
+        noise = np.zeros((m, rows), SENSOR_NOISE)
+        noise[:, :old] = self.sensor_noise
+        self.plan, self.plan_pose, self.history, self.sensor_noise = plan, plan_pose, history, noise
 
     def set_weights(self, m: int, weights: tuple[float, float, float, float]) -> None:
         """Change vehicle ``m``'s reward weights from its next step on."""
@@ -189,8 +245,8 @@ class Simulation:
         """One control step of the ``active`` vehicles (default all).
 
         ``action`` (M, A) float64, finite: torque fractions (A = N) or Motor Driver
-        commands (A = 2N), as :func:`hermies_env.core.command` reads them; clipped to
-        ``[-1, 1]``. The caller makes sure that no active vehicle's plan has ended.
+        commands (A = 2N), then N steering corrections if the simulation has them, as
+        :func:`hermies_env.core.command` reads them; clipped to ``[-1, 1]``. The caller makes sure that no active vehicle's plan has ended.
         The results are in the active rows of :attr:`obs`, :attr:`episode`,
         :attr:`readings`, :attr:`torque` and the fleet's arrays.
         """
@@ -204,25 +260,27 @@ class Simulation:
                 f.wheel, f.caster, f.wheel_state, f.vehicle, f.scratch, f.body, f.caster_state,
                 self.episode, self.readings, self.torque, self.target, self.plan, self.history, self.obs,
                 self.info_rows, self.dt, self.substeps, self.hold, self.latency, self.ground_truth,
+                self.options, self.plan_pose, self.sensor_noise,
             )  # fmt: skip
             if not ok:
                 raise RuntimeError(
                     "a Pymunk batch buffer was reallocated: the space holds more bodies than expected"
                 )
             return
+        opts = self.options[0]
         for t in range(self.hold):
             core.command(
                 self._mode, self.held if t < self.latency else action, active, f.wheel, self.episode, self.plan,
-                self.readings, self.torque, self.target, self.dt,
+                self.readings, self.torque, self.target, self.dt, opts,
             )  # fmt: skip
             f.run(self.torque, self.target, self.physics_dt, self.substeps, active)
             core.finish_ticks(
                 active, f.wheel_state, f.wheel, f.body, self.episode, self.readings, self.torque, self.plan,
-                self.history, self.dt, self.info_rows, t == 0,
+                self.history, self.dt, self.info_rows, t == 0, opts, self.sensor_noise,
             )  # fmt: skip
         core.finish_steps(
             active, f.wheel_state, f.vehicle, f.body, self.episode, self.readings, self.plan, self.hold, self.dt,
-            self.ground_truth, self.obs, self.info_rows,
+            self.ground_truth, self.obs, self.info_rows, opts, self.plan_pose, self.history, self.sensor_noise,
         )  # fmt: skip
         self.held[active] = action[active]
 
