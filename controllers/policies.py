@@ -11,8 +11,10 @@ exactly like a trained PPO model::
 * ``predict(observation, state=None, episode_start=None, deterministic=True)``
   takes one observation ``(obs_dim,)`` or a batch ``(n_envs, obs_dim)`` (the
   layout of :mod:`hermies_env.observation`, with or without the ground-truth
-  blocks, which are never read) and returns ``(action, None)``: float32 torque
-  fractions in ``[-1, 1]``, ``(N,)`` or ``(n_envs, N)``. The controllers'
+  blocks, which are never read; or the env's own layout, sensors included, which
+  :meth:`WheelPolicy.from_env` passes) and returns ``(action, None)``: float32 torque
+  fractions in ``[-1, 1]``, ``(N,)`` or ``(n_envs, N)`` (with ``steering_correction``,
+  N more values: zero, no correction, unless the controller steers). The controllers'
   integrators are kept inside the policy, one set per env of the batch; ``state``
   is ignored and ``None`` is returned (as SB3 does for non-recurrent policies).
   ``episode_start`` (bool, one per env) resets the integrators of the envs where
@@ -57,7 +59,7 @@ from controllers.constraints import (
 )
 from controllers.motor_driver import TORQUE_FULL_SCALE, IntegerMotorDriver, MotorDriver
 from hermies_env import ACTION_MODES
-from hermies_env.observation import PER_WHEEL_BLOCKS, Observation, ObservationLayout
+from hermies_env.observation import PER_WHEEL_BLOCKS, SCALAR_BLOCKS, Observation, ObservationLayout
 from hermies_env.vehicle import VehicleSpec
 
 __all__ = [
@@ -79,12 +81,19 @@ def _split_batch(layout: ObservationLayout, batch: np.ndarray) -> Observation:
     if layout.ground_truth:
         truth = {"true_pose": batch[:, s["true_pose"]], "true_ground_speed": batch[:, s["true_ground_speed"]]}
     blocks = {name: batch[:, s[name]] for name in PER_WHEEL_BLOCKS}
-    return Observation(**blocks, phase=batch[:, s["phase"].start], **truth)
+    extra = {
+        name: batch[:, s[name].start] if name in SCALAR_BLOCKS else batch[:, s[name]]
+        for name in layout.blocks
+    }
+    return Observation(**blocks, phase=batch[:, s["phase"].start], **truth, **extra)
 
 
 def _env(obs: Observation, k: int) -> Observation:
     """Env ``k`` of a batch from :func:`_split_batch`, as ``ObservationLayout.split`` gives it."""
-    return Observation(*(None if x is None else x[k] for x in obs))._replace(phase=float(obs.phase[k]))
+    one = Observation(*(None if x is None else x[k] for x in obs))
+    return one._replace(
+        **{name: float(getattr(one, name)) for name in SCALAR_BLOCKS if getattr(one, name) is not None}
+    )
 
 
 class Signals(NamedTuple):
@@ -225,6 +234,13 @@ class WheelPolicy:
         (torque fractions: the controller runs the Motor Driver itself) or
         ``"motor_driver"`` (the setpoint and its rate, for the env's Motor Driver;
         float Motor Driver only). :meth:`from_env` takes the env's.
+    observation_layout:
+        The observations' :class:`~hermies_env.observation.ObservationLayout`
+        (``None``: the plain or the ground-truth layout, told apart by size).
+        :meth:`from_env` takes the env's.
+    steering_correction:
+        The env's largest steering correction, rad (``None``: its actions have none);
+        the actions then end with N correction values. :meth:`from_env` takes the env's.
     """
 
     def __init__(
@@ -235,6 +251,8 @@ class WheelPolicy:
         integer: bool = False,
         record: bool = False,
         action_mode: str = "torque",
+        observation_layout: ObservationLayout | None = None,
+        steering_correction: float | None = None,
     ) -> None:
         if not isinstance(vehicle, VehicleSpec):
             raise ValueError(f"vehicle must be a VehicleSpec, got {type(vehicle).__name__}")
@@ -259,13 +277,33 @@ class WheelPolicy:
         self._vectorised = not self.integer
         self.motor_driver = MotorDriver.from_vehicle(vehicle)
         self.torque_limit = self.motor_driver.torque_limit
-        layout = ObservationLayout(self.n_wheels)
+        if observation_layout is None:
+            layout = ObservationLayout(self.n_wheels)
+            with_truth = ObservationLayout(self.n_wheels, ground_truth=True)  # accepted, never read
+            self._layouts: dict[int, ObservationLayout] = {layout.size: layout, with_truth.size: with_truth}
+        elif not isinstance(observation_layout, ObservationLayout):
+            raise ValueError(
+                f"observation_layout must be an ObservationLayout or None, got {observation_layout!r}"
+            )
+        elif observation_layout.n_wheels != self.n_wheels:
+            raise ValueError(
+                f"observation_layout is for {observation_layout.n_wheels} wheels, the vehicle has {self.n_wheels}"
+            )
+        else:
+            layout = observation_layout
+            self._layouts = {layout.size: layout}
+        self.layout = layout
         low, high = layout.bounds()
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
-        size = self.n_wheels if action_mode == "torque" else 2 * self.n_wheels
+        if steering_correction is not None and not (
+            math.isfinite(steering_correction) and steering_correction > 0
+        ):
+            raise ValueError(f"steering_correction must be > 0 rad or None, got {steering_correction!r}")
+        self.steering_correction = None if steering_correction is None else float(steering_correction)
+        #: the length of the Motor Driver part of an action (the steering corrections follow)
+        self.base_action_size = self.n_wheels if action_mode == "torque" else 2 * self.n_wheels
+        size = self.base_action_size + (0 if steering_correction is None else self.n_wheels)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(size,), dtype=np.float32)
-        with_truth = ObservationLayout(self.n_wheels, ground_truth=True)  # accepted, never read
-        self._layouts: dict[int, ObservationLayout] = {layout.size: layout, with_truth.size: with_truth}
         self._states: list[Any] = []
         self.signals: Signals | tuple[Signals, ...] | None = None
         self.history: list[Signals | tuple[Signals, ...]] = []
@@ -285,14 +323,18 @@ class WheelPolicy:
         base = env.unwrapped
         if hasattr(base, "base_vehicle"):
             vehicle, dt, mode = base.base_vehicle, base.step_dt, base.action_mode
+            layout, correction = base.layout, base.steering_correction
         elif hasattr(env, "get_attr"):  # a vector env: the sub-envs share one nominal vehicle
             vehicles, dts = env.get_attr("base_vehicle"), env.get_attr("step_dt")
             if any(v != vehicles[0] for v in vehicles) or any(d != dts[0] for d in dts):
                 raise ValueError("the sub-envs of env must share one base_vehicle and step_dt")
             vehicle, dt, mode = vehicles[0], dts[0], env.get_attr("action_mode")[0]
+            layout, correction = env.get_attr("layout")[0], env.get_attr("steering_correction")[0]
         else:
             raise ValueError(f"env must be a HermiesEnv or a vector env of them, got {env!r}")
         kwargs.setdefault("action_mode", mode)
+        kwargs.setdefault("observation_layout", layout)
+        kwargs.setdefault("steering_correction", correction)
         policy = cls(vehicle, dt, **kwargs)
         space = getattr(env, "single_observation_space", getattr(env, "observation_space", None))
         shape = getattr(space, "shape", None)
@@ -333,9 +375,13 @@ class WheelPolicy:
         layout = self._layouts.get(batch.shape[1])
         if layout is None:
             sizes = sorted(self._layouts)
+            expected = (
+                f"{sizes[0]} values ({sizes[1]} with ground truth)"
+                if len(sizes) == 2
+                else f"{sizes[0]} values"
+            )
             raise ValueError(
-                f"observation must have {sizes[0]} values ({sizes[1]} with ground truth) for "
-                f"{self.n_wheels} wheels, got {batch.shape[1]}"
+                f"observation must have {expected} for {self.n_wheels} wheels, got {batch.shape[1]}"
             )
         batch = np.array(batch, dtype=np.float64)  # a copy: nothing the caller owns is kept
         finite = np.isfinite(batch).all(axis=1)
@@ -350,6 +396,9 @@ class WheelPolicy:
                 )
             starts = es
         actions, sigs = self._act(_split_batch(layout, batch), starts)
+        extra = self.action_space.shape[0] - actions.shape[1]
+        if extra:  # the steering corrections of a controller that does not steer
+            actions = np.concatenate([actions, np.zeros((n_envs, extra), dtype=np.float32)], axis=1)
         self.signals = sigs[0] if single else tuple(sigs)
         if self.record:
             self.history.append(self.signals)
@@ -366,7 +415,7 @@ class WheelPolicy:
         n_envs = starts.size
         if not isinstance(self._states, list) or len(self._states) != n_envs:
             self._states = [self._new_state() for _ in range(n_envs)]
-        actions = np.empty((n_envs, *self.action_space.shape), dtype=np.float32)
+        actions = np.empty((n_envs, self.base_action_size), dtype=np.float32)
         sigs = []
         for k in range(n_envs):
             if starts[k]:
@@ -723,7 +772,7 @@ class ForcePositionController(WheelPolicy):
 
     Parameters
     ----------
-    vehicle, dt, integer, record:
+    vehicle, dt, integer, record, action_mode, observation_layout, steering_correction:
         See :class:`WheelPolicy`.
     gains:
         :class:`ForceGains` (default: the documented defaults).
@@ -747,8 +796,13 @@ class ForcePositionController(WheelPolicy):
         integer: bool = False,
         record: bool = False,
         action_mode: str = "torque",
+        observation_layout: ObservationLayout | None = None,
+        steering_correction: float | None = None,
     ) -> None:
-        super().__init__(vehicle, dt, integer=integer, record=record, action_mode=action_mode)
+        super().__init__(
+            vehicle, dt, integer=integer, record=record, action_mode=action_mode,
+            observation_layout=observation_layout, steering_correction=steering_correction,
+        )  # fmt: skip
         self.anti_windup = bool(anti_windup)
         gains = ForceGains() if gains is None else gains
         if not isinstance(gains, ForceGains):

@@ -4,16 +4,20 @@ from __future__ import annotations
 
 from typing import Any
 
+from controllers.heading import ForceHeadingController
 from controllers.policies import ForcePositionController, IndependentWheelController, WheelPolicy
 from hermies_env.vehicle import VehicleSpec
 
 __all__ = ["CONTROLLERS", "controller_class", "make_controller"]
 
 #: ``"independent"``: the independent-wheel baseline (the report without force control);
-#: ``"force"``: the report's force/position controller. Tables list them in this order.
+#: ``"force"``: the report's force/position controller; ``"force_heading"``: the force/position
+#: controller with a heading and pose loop on the gyro and the pose fixes (the env's ``sensors``;
+#: without any it is ``"force"``). Tables list them in this order.
 CONTROLLERS: dict[str, type[WheelPolicy]] = {
     "independent": IndependentWheelController,
     "force": ForcePositionController,
+    "force_heading": ForceHeadingController,
 }
 
 
