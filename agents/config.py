@@ -165,6 +165,12 @@ PPO_HYPERPARAMS: dict[str, dict[str, dict[str, Any]]] = {
 #: Wheel Driver rate of 20 Hz (``wheel_driver_hz``: each action holds for five Motor Driver
 #: ticks). At 100 Hz, white exploration noise on the setpoints is mostly filtered away by the
 #: Motor Driver's rate limit and the policy learned about 3x slower per environment step.
+#: It observes each wheel's tracking error (``agents.features``: planned minus encoder
+#: distance, which ``VecNormalize`` otherwise buries in two large values) and trains on a
+#: reward whose ``tracking`` weight is 10: what it must learn is a position loop in encoder
+#: space, and with the default weight the ``slip`` and ``effort`` terms drown that signal.
+#: With neither, 300k steps on HermiesRotate-v0 reached -4.6 % ratio error; with both -1.2 %
+#: (docs/ppo_hyperparameter_sweeps.md).
 _PURE_MOTOR_DRIVER: dict[str, Any] = {
     **_COMMON,
     "n_timesteps": 1_000_000,
@@ -173,7 +179,8 @@ _PURE_MOTOR_DRIVER: dict[str, Any] = {
     "gamma": 0.98,
     "gae_lambda": 0.95,
     "normalize": {"norm_obs": True, "norm_reward": True, "clip_obs": 10.0, "gamma": 0.98},
-    "env_kwargs": {"wheel_driver_hz": 20.0},
+    "env_kwargs": {"wheel_driver_hz": 20.0, "reward_weights": {"tracking": 10.0}},
+    "env_wrapper": [{"agents.features.FeaturesWrapper": {"names": ["tracking_error"]}}],
     "policy_kwargs": {
         "log_std_init": -1.0,
         "ortho_init": True,
@@ -203,6 +210,7 @@ HYPERPARAMS_BY_ACTION_MODE: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
     "torque": PPO_HYPERPARAMS,
     "motor_driver": MOTOR_DRIVER_HYPERPARAMS,
 }
+
 
 #: The comparison's budget, for the Budget section of ``comparison.md`` (``experiments.compare``).
 #: The measurements behind it: docs/ppo_hyperparameter_sweeps.md.
@@ -274,6 +282,7 @@ _ALLOWED_NEW_KEYS = {
     "clip_range_vf",
     "policy_kwargs",
     "env_kwargs",
+    "env_wrapper",
 }
 
 
@@ -290,12 +299,18 @@ def parse_overrides(items: list[str] | tuple[str, ...]) -> dict[str, Any]:
 
 def residual_spec(hp: dict[str, Any]) -> dict[str, Any] | None:
     """The residual wrapper's kwargs (``base``, ``scale``, ...) of a zoo ``env_wrapper`` entry, or None."""
+    spec = None
     for entry in hp.get("env_wrapper") or []:
         name, kwargs = next(iter(entry.items())) if isinstance(entry, dict) else (entry, {})
-        if name.rsplit(".", 1)[-1] in ("ResidualWrapper", "VecResidual"):
-            return dict(kwargs or {})
-        raise ValueError(f"unsupported env_wrapper {name!r}: only agents.residual.ResidualWrapper")
-    return None
+        short = name.rsplit(".", 1)[-1]
+        if short in ("ResidualWrapper", "VecResidual"):
+            spec = dict(kwargs or {})
+        elif short not in ("FeaturesWrapper", "VecFeatures"):
+            raise ValueError(
+                f"unsupported env_wrapper {name!r}: only agents.residual.ResidualWrapper and "
+                "agents.features.FeaturesWrapper"
+            )
+    return spec
 
 
 def _deep_copy(d: Any) -> Any:

@@ -46,6 +46,7 @@ from agents.config import (
     residual_spec,
     train_env_seed,
 )
+from agents.features import FeaturesWrapper, ObservationFeatures, VecFeatures, features_spec
 from agents.io import atomic_path, write_json_atomic
 from agents.residual import ResidualAction, ResidualWrapper, VecResidual
 from agents.rollouts import evaluate_batch, make_eval_vec_env, native_available
@@ -119,6 +120,7 @@ def make_train_env(
     vec: str | None = None,
     env_kwargs: dict[str, Any] | None = None,
     residual: dict[str, Any] | None = None,
+    features: list[str] | tuple[str, ...] = (),
 ) -> VecEnv:
     """The training ``VecEnv`` (before ``VecNormalize``): ``n_envs`` sub-envs seeded ``seed + i``.
 
@@ -127,6 +129,9 @@ def make_train_env(
     ``"subproc"`` (SB3's ``make_vec_env``, a ``Monitor`` and, for a residual
     variant, a :class:`~agents.residual.ResidualWrapper` around each sub-env);
     ``None``: native when available. ``residual``: the wrapper's kwargs, or None.
+    ``features``: names from :data:`agents.features.FEATURES`, appended last
+    (:class:`~agents.features.VecFeatures`, or a :class:`~agents.features.FeaturesWrapper`
+    around each sub-env).
     """
     kind = _vec_kind(vec)
     full_id = full_env_id(env_id)
@@ -135,8 +140,15 @@ def make_train_env(
         from agents.vec_env import make_vec_env as native_make_vec_env
 
         venv = native_make_vec_env(full_id, n_envs, seed=seed, native=True, **env_kwargs)
-        return VecResidual(venv, **residual) if residual is not None else venv
+        if residual is not None:
+            venv = VecResidual(venv, **residual)
+        return VecFeatures(venv, features) if features else venv
     from stable_baselines3.common.env_util import make_vec_env as sb3_make_vec_env
+
+    def wrap(env: gym.Env) -> gym.Env:
+        if residual is not None:
+            env = ResidualWrapper(env, **residual)
+        return FeaturesWrapper(env, features) if features else env
 
     return sb3_make_vec_env(
         full_id,
@@ -144,8 +156,7 @@ def make_train_env(
         seed=seed,
         vec_env_cls=SubprocVecEnv if kind == "subproc" else DummyVecEnv,
         env_kwargs=env_kwargs,
-        wrapper_class=ResidualWrapper if residual is not None else None,
-        wrapper_kwargs=residual,
+        wrapper_class=wrap if (residual is not None or features) else None,
     )
 
 
@@ -158,6 +169,7 @@ class TrainedPolicy:
     env, and returns ``(action, None)``, the torque fractions the env takes. In
     between: the base controller's action and the learner's observation (residual
     variants, :class:`~agents.residual.ResidualAction`), the observation
+    features (:class:`~agents.features.ObservationFeatures`, if the run had any), the
     normalisation (``normalizer.normalize_obs``, statistics frozen), the model's
     action (the mean when ``deterministic``), and the residual composition.
     ``episode_start`` resets the base controller's integrators of those envs;
@@ -170,11 +182,13 @@ class TrainedPolicy:
         normalizer: VecNormalize | None,
         residual: ResidualAction | None,
         obs_dim: int,
+        features: ObservationFeatures | None = None,
     ) -> None:
         self.model = model
         self.normalizer = normalizer
         self.residual = residual
         self.obs_dim = int(obs_dim)
+        self.features = features
 
     def reset(self) -> None:
         if self.residual is not None:
@@ -199,6 +213,8 @@ class TrainedPolicy:
             x = self.residual.observation(batch, base)
         else:
             x = batch
+        if self.features is not None:
+            x = self.features.append(x, batch)
         if self.normalizer is not None:
             x = self.normalizer.normalize_obs(x)
         out, _ = self.model.predict(x, deterministic=deterministic)
@@ -255,7 +271,9 @@ def load_policy(path: str | Path, env: gym.Env) -> TrainedPolicy:
     if spec is not None:
         base = env.unwrapped
         residual = ResidualAction.from_spec(spec, base.base_vehicle, base.step_dt, base.action_mode)
-    return TrainedPolicy(model, normalizer, residual, obs_dim)
+    names = cfg.get("features") or []
+    features = ObservationFeatures(names, int(env.unwrapped.n_wheels)) if names else None
+    return TrainedPolicy(model, normalizer, residual, obs_dim, features)
 
 
 # --------------------------------------------------------------------- callbacks
@@ -475,7 +493,7 @@ def train(config: TrainConfig, verbose: int = 0, callbacks: Sequence[BaseCallbac
     venv = _normalized_train_env(run)
     model = _build_model(run, venv, verbose)
     done_steps = int(model.num_timesteps) if run.checkpoint is not None else 0
-    obs_dim = _env_obs_dim(venv, run.residual)
+    obs_dim = _env_obs_dim(venv, run.residual, run.features)
     clock = _RunClock(run.prior_wall_clock_s, run.prior_eval_wall_clock_s)
     eval_cb = clock.eval_callback = _eval_callback(run, model, obs_dim, clock, done_steps)
     ckpt_cb = CheckpointCallback(
@@ -514,6 +532,8 @@ class _Run:
     vec: str
     residual: dict[str, Any] | None
     """The residual wrapper's kwargs (:func:`~agents.config.residual_spec`), None for ``pure``."""
+    features: tuple[str, ...]
+    """The observation features (:func:`~agents.features.features_spec`), () for none."""
     checkpoint: tuple[int, Path, Path | None] | None
     """The checkpoint to continue from (:func:`latest_checkpoint`); None for a fresh run."""
     resume_index: int
@@ -564,6 +584,7 @@ def _resolve_run(config: TrainConfig, out: Path, hp: dict[str, Any], timesteps: 
         n_envs=int(config.n_envs if config.n_envs is not None else hp["n_envs"]),
         vec=_vec_kind(config.vec),
         residual=residual_spec(hp),
+        features=tuple(features_spec(hp)),
         checkpoint=ckpt,
         resume_index=resume_index,
         prior_wall_clock_s=wall,
@@ -574,7 +595,9 @@ def _resolve_run(config: TrainConfig, out: Path, hp: dict[str, Any], timesteps: 
 def _normalized_train_env(run: _Run) -> VecEnv:
     """The training env inside ``VecNormalize``: the checkpoint's statistics on resume, else fresh."""
     config = run.config
-    venv = make_train_env(config.env_id, run.n_envs, run.env_seed, run.vec, config.env_kwargs, run.residual)
+    venv = make_train_env(
+        config.env_id, run.n_envs, run.env_seed, run.vec, config.env_kwargs, run.residual, run.features
+    )
     if run.checkpoint is not None and run.checkpoint[2] is not None:
         venv = VecNormalize.load(str(run.checkpoint[2]), venv)
         venv.training = True
@@ -617,9 +640,12 @@ def _build_model(run: _Run, venv: VecEnv, verbose: int) -> PPO:
     return model
 
 
-def _env_obs_dim(venv: VecEnv, residual: dict[str, Any] | None) -> int:
-    """Size of the env's own observation: the learner's minus the base action it may observe."""
+def _env_obs_dim(venv: VecEnv, residual: dict[str, Any] | None, features: tuple[str, ...] = ()) -> int:
+    """Size of the env's own observation: the learner's minus the base action it may observe and
+    minus the features."""
     n = int(venv.observation_space.shape[0])
+    if features:
+        n -= ObservationFeatures(features, int(venv.get_attr("n_wheels", indices=[0])[0])).size
     if residual is not None and residual.get("observe_base_action", True):
         n -= int(venv.get_attr("action_size", indices=[0])[0])
     return n
@@ -663,10 +689,11 @@ def _eval_callback(
     )
     vehicle, dt = eval_env.unwrapped.get_attr("base_vehicle")[0], eval_env.unwrapped.get_attr("step_dt")[0]
     mode = eval_env.unwrapped.get_attr("action_mode")[0]
+    features = ObservationFeatures(run.features, vehicle.n_wheels) if run.features else None
 
     def current_policy() -> TrainedPolicy:
         res = None if run.residual is None else ResidualAction.from_spec(run.residual, vehicle, dt, mode)
-        return TrainedPolicy(model, model.get_vec_normalize_env(), res, obs_dim)
+        return TrainedPolicy(model, model.get_vec_normalize_env(), res, obs_dim, features)
 
     callback = HeldOutEvalCallback(
         eval_env,
@@ -695,6 +722,7 @@ def _run_record(run: _Run, obs_dim: int, n_wheels: int) -> dict[str, Any]:
         "vec": run.vec,
         "hyperparams": run.hp,
         "residual": run.residual,
+        "features": list(run.features),
         "obs_dim": obs_dim,
         "n_wheels": n_wheels,
         "validation_seeds": [VALIDATION_SEED_BASE, VALIDATION_SEED_BASE + config.n_eval_episodes],

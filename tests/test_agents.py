@@ -244,11 +244,11 @@ def test_short_training_beats_the_untrained_policy(tmp_path):
     controller through the same interface.
 
     The untrained network asks for about zero wheel speed: the vehicle stands while the plan
-    moves on (about -2300). To drive the plan it must map the observed planned speed to the
-    speed target, which a few thousand steps teach (seeds 0, 1, 2 reach -684, -741, -868;
-    the independent-wheel controller scores -192). In torque mode so short a run learns
-    nothing measurable: the casters' grip makes the untrained policy about as good as zero
-    torque.
+    moves on (about -2300). To drive the plan it must map the observed planned speed and its
+    tracking error (the table's feature) to the speed target, which a few thousand steps teach
+    (seeds 0, 1, 2 reach -480, -670, -855; the independent-wheel controller scores -192). In
+    torque mode so short a run learns nothing measurable: the casters' grip makes the
+    untrained policy about as good as zero torque.
     """
     env_kwargs = {**SHORT, "wheel_driver_hz": 20.0, "reward_weights": {"tracking": 10.0}}
     cfg = _config(
@@ -264,7 +264,9 @@ def test_short_training_beats_the_untrained_policy(tmp_path):
         untrained, trained = ev["results"][0].mean(), ev["results"][-1].mean()
     env = _short_env(action_mode="motor_driver", **{k: v for k, v in env_kwargs.items() if k not in SHORT})
     baseline = make_policy("independent", env)
-    reference = np.mean([run_episode(baseline, env, seed=VALIDATION_SEED_BASE + k).total_reward for k in range(2)])
+    reference = np.mean(
+        [run_episode(baseline, env, seed=VALIDATION_SEED_BASE + k).total_reward for k in range(2)]
+    )
     assert reference > untrained + 1000.0, (untrained, reference)  # there is room to learn
     assert trained > untrained + 0.5 * (reference - untrained), (untrained, trained, reference)
     # the saved model, evaluated like a classical controller, scores what the callback saw
