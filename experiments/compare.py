@@ -70,6 +70,18 @@ TRAIN_ENV = "HermiesRandom-v0"
 #: and the classical ``-md`` controllers'.
 MOTOR_DRIVER_INTERFACE: dict[str, Any] = {"action_mode": "motor_driver", "wheel_driver_hz": 20.0}
 
+#: The sensor group's interface (``-md-s``): the motor-driver interface plus a yaw-rate gyro,
+#: pose fixes at 2 Hz (``hermies_env.sensors``' datasheet defaults) and a steering correction
+#: of up to 0.05 rad per wheel, for ``force_heading`` and the learners that see the sensors.
+SENSOR_INTERFACE: dict[str, Any] = {
+    **MOTOR_DRIVER_INTERFACE,
+    "sensors": ("gyro", "pose_fix"),
+    "steering_correction": 0.05,
+}
+#: The learners of the sensor group (a residual learner would need its base controller to read
+#: the sensors' observation layout; the classical competitor there is ``force_heading``).
+SENSOR_VARIANTS = ("pure",)
+
 
 @dataclass(frozen=True)
 class Entry:
@@ -82,11 +94,24 @@ class Entry:
     """The classical controller (:data:`controllers.CONTROLLERS`), or None for a learner."""
     variant: str | None = None
     """The learner's PPO variant, or None for a classical controller."""
+    sensing: bool = False
+    """In the sensor group: :data:`SENSOR_INTERFACE` (gyro, pose fixes, steering correction)."""
 
     @property
     def interface(self) -> dict[str, Any]:
         """The env kwargs of its observations and actions (added to every evaluation condition)."""
+        if self.sensing:
+            return dict(SENSOR_INTERFACE)
         return dict(MOTOR_DRIVER_INTERFACE) if self.action_mode == "motor_driver" else {}
+
+    @property
+    def sensor_kwargs(self) -> dict[str, Any]:
+        """Its interface's env kwargs beyond its action mode's (the sensor group's sensors)."""
+        return (
+            {k: v for k, v in SENSOR_INTERFACE.items() if k not in MOTOR_DRIVER_INTERFACE}
+            if self.sensing
+            else {}
+        )
 
     @property
     def learner(self) -> bool:
@@ -99,11 +124,18 @@ def _suffix(action_mode: str) -> str:
 
 def entries(cfg: CompareConfig) -> list[Entry]:
     """Every compared policy, in the order of the tables: per action mode, the classical
-    controllers, then the learners."""
+    controllers, then the learners; then the sensor group (``--sensor-group``)."""
     out = []
     for mode in cfg.action_modes:
         out += [Entry(f"{c}{_suffix(mode)}", mode, controller=c) for c in ("independent", "force")]
         out += [Entry(f"{v}{_suffix(mode)}", mode, variant=v) for v in cfg.variants]
+    if cfg.sensor_group:
+        out.append(Entry("force_heading-md-s", "motor_driver", controller="force_heading", sensing=True))
+        out += [
+            Entry(f"{v}-md-s", "motor_driver", variant=v, sensing=True)
+            for v in cfg.variants
+            if v in SENSOR_VARIANTS
+        ]
     return out
 
 
@@ -121,6 +153,9 @@ class CompareConfig:
     """PPO variants to train and compare."""
     action_modes: tuple[Literal["torque", "motor_driver"], ...] = ("torque", "motor_driver")
     """Action interfaces: each gets its classical controllers and every variant (``-md``: motor_driver)."""
+    sensor_group: bool = True
+    """The sensor group (``-md-s``): ``force_heading`` and the pure learner through the motor-driver
+    interface with a gyro, pose fixes and the steering correction (:data:`SENSOR_INTERFACE`)."""
     timesteps: int | None = None
     """Override every variant's budget (environment steps per run)."""
     held_out: int | None = None
@@ -152,6 +187,7 @@ class CompareConfig:
             seeds=self.seeds or (2 if q else 5),
             variants=tuple(self.variants),
             action_modes=tuple(self.action_modes),
+            sensor_group=self.sensor_group,
             timesteps=self.timesteps or (QUICK_TIMESTEPS if q else None),
             held_out=self.held_out or (6 if q else 50),
             stress=self.stress or (3 if q else 15),
@@ -193,6 +229,8 @@ def train_configs(cfg: CompareConfig) -> list[tuple[Entry, TrainConfig]]:
                 extra.update(
                     hyperparams=QUICK_HYPERPARAMS, n_envs=QUICK_N_ENVS, eval_freq=max(budget // 3, 1)
                 )
+            if e.sensing:
+                extra["env_kwargs"] = e.sensor_kwargs
             extra.update(cfg.train_overrides)
             out.append((e, TrainConfig(
                 variant=e.variant, action_mode=e.action_mode, env=TRAIN_ENV, timesteps=budget, seed=seed,
@@ -401,10 +439,11 @@ def validation_references(cfg: CompareConfig) -> dict[str, dict[str, float]]:
     cache: dict[str, dict[str, float]] = {}
     for e in (e for e in entries(cfg) if e.learner):
         kwargs = hyperparams_for(e.variant, TRAIN_ENV, action_mode=e.action_mode).get("env_kwargs", {})
-        kwargs = {**kwargs, "action_mode": e.action_mode}
+        kwargs = {**kwargs, "action_mode": e.action_mode, **e.sensor_kwargs}
+        names = ("independent", "force", "force_heading") if e.sensing else ("independent", "force")
         key = json.dumps(kwargs, sort_keys=True, default=str)
         if key not in cache:
-            cache[key] = classical_validation_rewards(TRAIN_ENV, n_val, kwargs)
+            cache[key] = classical_validation_rewards(TRAIN_ENV, n_val, kwargs, names)
         out[e.name] = cache[key]
     return out
 
@@ -436,7 +475,7 @@ def figure_learning_curves(
             top.plot(t, y, lw=1, alpha=0.8, label=f"seed {r['seed']}")
             bottom.plot(t, y - y[0], lw=1, alpha=0.8)
             curves[name].append({"seed": r["seed"], "timesteps": t.tolist(), "mean_reward": y.tolist()})
-        for ref, style in (("independent", ":"), ("force", "--")):
+        for ref, style in (("independent", ":"), ("force", "--"), ("force_heading", "-.")):
             if ref in references.get(name, {}):
                 top.axhline(references[name][ref], color="k", ls=style, lw=1, label=ref)
         top.set_title(name)
