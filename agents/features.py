@@ -9,6 +9,12 @@ the observation hands it over as a value of its own, normalised like the others.
 function of the observation (no hidden state, nothing the policy could not compute), so the
 classical controllers keep the same information.
 
+Each feature is soft-clipped, ``s tanh(d / s)`` of the difference ``d`` with a scale ``s``
+(:data:`FEATURES`): the identity within a fraction of ``s`` and bounded by it. An untrained
+policy's errors reach metres (the vehicle stands while the plan moves on); ``VecNormalize``'s
+running variance keeps every value it has seen, so unclipped they would set the feature's scale
+for the rest of the training and bury the centimetres that matter once it drives.
+
 :data:`FEATURES` names the features; :class:`ObservationFeatures` computes them for a batch of
 observations; :class:`FeaturesWrapper` (a Gymnasium wrapper) and :class:`VecFeatures` (an SB3
 ``VecEnvWrapper``) append them to an env's observations. A zoo ``env_wrapper`` entry
@@ -33,13 +39,14 @@ from hermies_env.observation import ObservationLayout
 
 __all__ = ["FEATURES", "FeaturesWrapper", "ObservationFeatures", "VecFeatures", "features_spec"]
 
-#: The features, each ``n_wheels`` values:
-#: ``"tracking_error"``: per wheel, planned distance minus encoder distance, m (what the
-#: reward's ``tracking`` term penalises; positive: the wheel lags its plan);
-#: ``"velocity_error"``: per wheel, planned velocity minus encoder velocity, m/s.
-FEATURES: dict[str, tuple[str, str]] = {
-    "tracking_error": ("plan_distance", "encoder_distance"),
-    "velocity_error": ("plan_velocity", "encoder_velocity"),
+#: The features, each ``n_wheels`` values ``(minuend block, subtrahend block, soft-clip scale)``:
+#: ``"tracking_error"``: per wheel, planned distance minus encoder distance, m, soft-clipped at
+#: 0.1 m (what the reward's ``tracking`` term penalises; positive: the wheel lags its plan);
+#: ``"velocity_error"``: per wheel, planned velocity minus encoder velocity, m/s, soft-clipped
+#: at 0.2 m/s.
+FEATURES: dict[str, tuple[str, str, float]] = {
+    "tracking_error": ("plan_distance", "encoder_distance", 0.1),
+    "velocity_error": ("plan_velocity", "encoder_velocity", 0.2),
 }
 
 
@@ -64,6 +71,7 @@ class ObservationFeatures:
         self.names = tuple(names)
         self.n_wheels = int(n_wheels)
         self._pairs = [(layout.slices[FEATURES[n][0]], layout.slices[FEATURES[n][1]]) for n in self.names]
+        self.scales = tuple(FEATURES[n][2] for n in self.names)
         self.size = len(self.names) * self.n_wheels
         self._min_width = layout.size
 
@@ -76,25 +84,21 @@ class ObservationFeatures:
             )
         if not self._pairs:
             return np.zeros((len(batch), 0), np.float32)
-        return np.concatenate([batch[:, a] - batch[:, b] for a, b in self._pairs], axis=1)
+        parts = [
+            s * np.tanh((batch[:, a] - batch[:, b]) / s)
+            for (a, b), s in zip(self._pairs, self.scales, strict=True)
+        ]
+        return np.concatenate(parts, axis=1).astype(np.float32)
 
     def append(self, x: np.ndarray, obs: np.ndarray) -> np.ndarray:
         return np.concatenate([np.asarray(x, np.float32), self.compute(obs)], axis=1)
 
     def space(self, base: spaces.Box) -> spaces.Box:
         """``base`` (the observation space without the features) with the features' bounds appended."""
-        low = np.asarray(base.low, np.float32)[None, :]
-        high = np.asarray(base.high, np.float32)[None, :]
-        # a difference a - b lies in [low_a - high_b, high_a - low_b]
-        lo = (
-            np.concatenate([low[:, a] - high[:, b] for a, b in self._pairs], 1) if self._pairs else low[:, :0]
-        )
-        hi = (
-            np.concatenate([high[:, a] - low[:, b] for a, b in self._pairs], 1)
-            if self._pairs
-            else high[:, :0]
-        )
-        return spaces.Box(np.concatenate([low, lo], 1)[0], np.concatenate([high, hi], 1)[0], dtype=np.float32)
+        bound = np.repeat(np.asarray(self.scales, np.float32), self.n_wheels)  # |s tanh(d / s)| <= s
+        low = np.concatenate([np.asarray(base.low, np.float32), -bound])
+        high = np.concatenate([np.asarray(base.high, np.float32), bound])
+        return spaces.Box(low, high, dtype=np.float32)
 
     def to_json(self) -> list[str]:
         return list(self.names)
@@ -104,7 +108,9 @@ class FeaturesWrapper(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     """A Gymnasium env whose observations end with the features ``names``."""
 
     def __init__(self, env: gym.Env, names: list[str] | tuple[str, ...] = ("tracking_error",)) -> None:
-        gym.utils.RecordConstructorArgs.__init__(self, names=list(names) if isinstance(names, list | tuple) else names)
+        gym.utils.RecordConstructorArgs.__init__(
+            self, names=list(names) if isinstance(names, list | tuple) else names
+        )
         gym.ObservationWrapper.__init__(self, env)
         self.features = ObservationFeatures(names, env.unwrapped.n_wheels)
         self.observation_space = self.features.space(env.observation_space)

@@ -146,3 +146,28 @@ def test_reproduce_paper_rejects_the_integer_driver_with_the_slow_loop(capsys):
     assert "--wheel-driver-hz 100" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         reproduce_paper.main(["--wheel-driver-hz", "0", "--no-figures"])
+
+
+def test_observability_regression_finds_a_signal_and_not_noise():
+    from experiments.observability import ridge_r2
+
+    rng = np.random.default_rng(0)
+    xs = [rng.normal(size=(200, 4)) for _ in range(8)]
+    signal = [np.stack([x[:, 0] * x[:, 1] + 0.5 * x[:, 2], rng.normal(size=len(x))], 1) for x in xs]
+    x_test = rng.normal(size=(400, 4))
+    y_test = np.stack([x_test[:, 0] * x_test[:, 1] + 0.5 * x_test[:, 2], rng.normal(size=400)], 1)
+    r2, lam = ridge_r2(xs, signal, x_test, y_test)
+    assert r2[0] > 0.99  # a quadratic function of the inputs is found
+    assert r2[1] < 0.02  # noise is not
+    assert lam.shape == (2,)
+
+
+def test_observability_runs_end_to_end(tmp_path):
+    from experiments import observability
+
+    res = observability.run(observability.Args(episodes=4, out=tmp_path))
+    assert list(res["r2"]) == list(observability.OBSERVATION_SETS)
+    assert res["steps_fit"] > 100 and res["steps_scored"] > 100
+    assert "R^2 yaw_error_deg" in observability.markdown(res)
+    with pytest.raises(ValueError, match="episodes"):
+        observability.run(observability.Args(episodes=1))

@@ -34,12 +34,11 @@ def test_features_are_the_differences_of_their_blocks(n_wheels, rows, seed):
     out = f.compute(obs)
     assert out.shape == (rows, 2 * n_wheels) and f.size == 2 * n_wheels
     s = layout.slices
-    np.testing.assert_array_equal(
-        out[:, :n_wheels], obs[:, s["plan_velocity"]] - obs[:, s["encoder_velocity"]]
-    )
-    np.testing.assert_array_equal(
-        out[:, n_wheels:], obs[:, s["plan_distance"]] - obs[:, s["encoder_distance"]]
-    )
+    dv = obs[:, s["plan_velocity"]] - obs[:, s["encoder_velocity"]]
+    dx = obs[:, s["plan_distance"]] - obs[:, s["encoder_distance"]]
+    np.testing.assert_allclose(out[:, :n_wheels], 0.2 * np.tanh(dv / 0.2), rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(out[:, n_wheels:], 0.1 * np.tanh(dx / 0.1), rtol=1e-6, atol=1e-7)
+    assert np.all(np.abs(out[:, :n_wheels]) <= 0.2) and np.all(np.abs(out[:, n_wheels:]) <= 0.1)
     np.testing.assert_array_equal(f.append(obs, obs)[:, : obs.shape[1]], obs)
 
 
@@ -54,7 +53,12 @@ def test_the_wrapper_passes_the_checker_and_its_bounds_hold_the_features():
         obs, *_ = env.step(env.action_space.sample())
         assert env.observation_space.contains(obs)
     s = ObservationLayout(n).slices
-    np.testing.assert_allclose(obs[-n:], obs[s["plan_distance"]] - obs[s["encoder_distance"]], atol=1e-6)
+    d = obs[s["plan_distance"]] - obs[s["encoder_distance"]]
+    np.testing.assert_allclose(obs[-n:], 0.1 * np.tanh(d / 0.1), atol=1e-6)
+    small = np.zeros((1, obs.size - n), np.float32)
+    small[0, s["plan_distance"]] = 0.004  # 4 mm behind: the feature is the error itself, to 0.2 %
+    feature = ObservationFeatures(["tracking_error"], n).compute(small)
+    np.testing.assert_allclose(feature, 0.004, rtol=2e-3)
 
 
 def test_the_vec_wrapper_equals_the_gym_wrapper_and_fixes_terminal_observations():

@@ -1,0 +1,225 @@
+"""What a memoryless policy can see of the pose error that the report's controller leaves.
+
+    python -m experiments.observability [--episodes 40] [--out results/observability]
+
+Drives the report's controller (``force``, through the motor-driver interface the ``-md``
+learners use) on ``--episodes`` held-out conditions of ``HermiesRandom-v0`` (the comparison's
+held-out seeds), with the ground truth, a gyro and pose fixes switched on so that every step
+records the true pose error against the plan: the yaw error, and the position error along and
+across the planned heading. Then, per observation set, a ridge regression from one step's
+observation to each error, fitted on half of the episodes and scored (R^2) on the other half:
+
+* ``encoders + plan``: what every encoder-only learner sees (the residual variants as well);
+* ``+ gyro rate``: the gyro's current reading besides;
+* ``+ gyro + pose fix``: also the last pose fix and the plan's pose (what ``pure-md-s`` sees).
+
+Inputs are the blocks' values, the per-wheel tracking and velocity errors
+(:mod:`agents.features`) and, with a fix, the fix's offset from the plan's pose in the plan's
+frame (all functions of the observation), standardised, and their pairwise products (a quadratic model: what a
+small network can represent around a point). An R^2 near 0 means that one step's observation
+holds no information on the error: no memoryless policy on it, learned or not, can correct it.
+The comparison's policies are memoryless (SB3's ``MlpPolicy``).
+
+Writes ``observability.json`` and ``observability.md`` into ``--out``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import tyro
+
+from agents.config import HELD_OUT_SEED_BASE
+from agents.features import ObservationFeatures
+from agents.io import write_json_atomic, write_text_atomic
+from controllers import CONTROLLERS
+from hermies_env.observation import PER_WHEEL_BLOCKS
+
+ENV_ID = "hermies_env:HermiesRandom-v0"
+#: The interface of the recorded runs: the comparison's motor-driver interface, with the sensors
+#: (and the ground truth) observed; the report's controller reads none of them.
+ENV_KWARGS: dict[str, Any] = {
+    "action_mode": "motor_driver",
+    "wheel_driver_hz": 20.0,
+    "sensors": ("gyro", "pose_fix"),
+    "observe_ground_truth": True,
+}
+#: The observation sets: the blocks each adds (cumulative).
+OBSERVATION_SETS: dict[str, tuple[str, ...]] = {
+    "encoders + plan": (*PER_WHEEL_BLOCKS, "phase"),
+    "+ gyro rate": ("gyro_rate",),
+    "+ gyro + pose fix": ("pose_fix", "pose_fix_age", "plan_pose"),
+}
+TARGETS = ("yaw_error_deg", "along_track_error_m", "cross_track_error_m")
+#: The ridge weights tried (per sample, on standardised features).
+RIDGES = (1e-4, 1e-3, 1e-2, 1e-1, 1.0, 10.0)
+
+
+@dataclass
+class Args:
+    episodes: int = 40
+    """Held-out conditions (seeds from the comparison's held-out base); half fit, half score."""
+    policy: str = "force"
+    """The classical controller that drives the recorded runs."""
+    out: Path | None = Path("results/observability")
+    """Output directory (``None``: print only)."""
+
+
+def record(policy_name: str, seed: int) -> tuple[np.ndarray, np.ndarray, Any]:
+    """One episode: the observations ``(T, D)`` before each step and the errors ``(T, 3)`` after it."""
+    env = gym.make(ENV_ID, **ENV_KWARGS)
+    policy = CONTROLLERS[policy_name].from_env(env)
+    layout = env.unwrapped.layout
+    o, _ = env.reset(seed=seed)
+    policy.reset()
+    rows, start, done = [o], True, False
+    while not done:
+        action, _ = policy.predict(o, episode_start=np.array([start]))
+        o, _, terminated, truncated, _ = env.step(action)
+        rows.append(o)
+        start, done = False, terminated or truncated
+    obs = np.asarray(rows, dtype=np.float64)
+    truth, plan = obs[:, layout.slices["true_pose"]], obs[:, layout.slices["plan_pose"]]
+    dyaw = np.angle(np.exp(1j * (truth[:, 2] - plan[:, 2])))
+    d = truth[:, :2] - plan[:, :2]
+    c, s = np.cos(plan[:, 2]), np.sin(plan[:, 2])
+    errors = np.stack([np.degrees(dyaw), c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
+    # the observation before step k predicts the error after it: drop the last observation, the first error
+    return obs[:-1], errors[1:], layout
+
+
+def design(obs: np.ndarray, layout: Any, blocks: tuple[str, ...]) -> np.ndarray:
+    cols = [obs[:, layout.slices[b]] for b in blocks]
+    if "encoder_distance" in blocks:
+        feats = ObservationFeatures(["tracking_error", "velocity_error"], layout.n_wheels)
+        cols.append(feats.compute(obs[:, : feats._min_width].astype(np.float32)).astype(np.float64))
+    if "pose_fix" in blocks:  # the fix against the plan now, in the plan's frame (a function of the blocks)
+        fix, plan = obs[:, layout.slices["pose_fix"]], obs[:, layout.slices["plan_pose"]]
+        d = fix[:, :2] - plan[:, :2]
+        c, s = np.cos(plan[:, 2]), np.sin(plan[:, 2])
+        dyaw = np.angle(np.exp(1j * (fix[:, 2] - plan[:, 2])))
+        cols.append(np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], dyaw], axis=1))
+    return np.concatenate(cols, axis=1)
+
+
+def quadratic(x: np.ndarray) -> np.ndarray:
+    i, j = np.triu_indices(x.shape[1])
+    return np.concatenate([x, x[:, i] * x[:, j]], axis=1)
+
+
+def _standardise(fit: np.ndarray, *others: np.ndarray) -> list[np.ndarray]:
+    mu, sd = fit.mean(0), fit.std(0)
+    keep = sd > 1e-12
+    return [(x[:, keep] - mu[keep]) / sd[keep] for x in (fit, *others)]
+
+
+def _ridge_predict(qf: np.ndarray, y: np.ndarray, qt: np.ndarray, lam: float) -> np.ndarray:
+    ym = y.mean(0)
+    a = qf.T @ qf + lam * len(qf) * np.eye(qf.shape[1])
+    return qt @ np.linalg.solve(a, qf.T @ (y - ym)) + ym
+
+
+def _r2(y: np.ndarray, pred: np.ndarray) -> np.ndarray:
+    return 1.0 - ((y - pred) ** 2).sum(0) / ((y - y.mean(0)) ** 2).sum(0)
+
+
+def ridge_r2(
+    x_fit: list[np.ndarray], y_fit: list[np.ndarray], x_test: np.ndarray, y_test: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Held-out R^2 per target column of a ridge regression on standardised quadratic features,
+    and the ridge weight of each (chosen per target by 4-fold cross-validation over the fitting
+    episodes, ``x_fit``/``y_fit`` one array per episode)."""
+    k = min(4, len(x_fit))
+    folds = [list(range(i, len(x_fit), k)) for i in range(k)]
+    cv = np.zeros((len(RIDGES), y_fit[0].shape[1]))
+    for fold in folds:
+        inner = [i for i in range(len(x_fit)) if i not in fold]
+        xf, xv = np.concatenate([x_fit[i] for i in inner]), np.concatenate([x_fit[i] for i in fold])
+        yf, yv = np.concatenate([y_fit[i] for i in inner]), np.concatenate([y_fit[i] for i in fold])
+        qf, qv = _standardise(*(quadratic(z) for z in _standardise(xf, xv)))
+        for j, lam in enumerate(RIDGES):
+            cv[j] += _r2(yv, _ridge_predict(qf, yf, qv, lam)) / k
+    best = np.asarray(RIDGES)[np.argmax(cv, axis=0)]
+    xf, yf = np.concatenate(x_fit), np.concatenate(y_fit)
+    qf, qt = _standardise(*(quadratic(z) for z in _standardise(xf, x_test)))
+    r2 = np.array(
+        [_r2(y_test[:, [t]], _ridge_predict(qf, yf[:, [t]], qt, lam))[0] for t, lam in enumerate(best)]
+    )
+    return r2, best
+
+
+def run(args: Args) -> dict[str, Any]:
+    if args.episodes < 2:
+        raise ValueError(f"episodes must be >= 2 (half fit, half score), got {args.episodes}")
+    if args.policy not in CONTROLLERS:
+        raise ValueError(f"policy must be one of {sorted(CONTROLLERS)}, got {args.policy!r}")
+    t0 = time.perf_counter()
+    seeds = [HELD_OUT_SEED_BASE + k for k in range(args.episodes)]
+    recorded = [record(args.policy, s) for s in seeds]
+    layout = recorded[0][2]
+    half = len(recorded) // 2
+    fit, test = recorded[:half], recorded[half:]
+    y_fit = np.concatenate([r[1] for r in fit])
+    y_test = np.concatenate([r[1] for r in test])
+    results: dict[str, dict[str, float]] = {}
+    ridges: dict[str, dict[str, float]] = {}
+    blocks: tuple[str, ...] = ()
+    for name, added in OBSERVATION_SETS.items():
+        blocks = (*blocks, *added)
+        x_fit = [design(r[0], layout, blocks) for r in fit]
+        x_test = np.concatenate([design(r[0], layout, blocks) for r in test])
+        r2, lam = ridge_r2(x_fit, [r[1] for r in fit], x_test, y_test)
+        results[name] = {t: float(v) for t, v in zip(TARGETS, r2, strict=True)}
+        ridges[name] = {t: float(v) for t, v in zip(TARGETS, lam, strict=True)}
+    spread = {t: float(np.sqrt(np.mean(y_test[:, k] ** 2))) for k, t in enumerate(TARGETS)}
+    out = {
+        "policy": args.policy,
+        "env_id": ENV_ID,
+        "env_kwargs": {k: list(v) if isinstance(v, tuple) else v for k, v in ENV_KWARGS.items()},
+        "seeds": [seeds[0], seeds[-1]],
+        "steps_fit": int(len(y_fit)),
+        "steps_scored": int(len(y_test)),
+        "rms_error_scored": spread,
+        "r2": results,
+        "ridge": ridges,
+        "wall_s": time.perf_counter() - t0,
+    }
+    return out
+
+
+def markdown(res: dict[str, Any]) -> str:
+    rms = res["rms_error_scored"]
+    head = "| observation | " + " | ".join(f"R^2 {t}" for t in TARGETS) + " |\n"
+    head += "|---|" + "---|" * len(TARGETS) + "\n"
+    rows = "".join(
+        f"| {name} | " + " | ".join(f"{v:.2f}" for v in r2.values()) + " |\n"
+        for name, r2 in res["r2"].items()
+    )
+    return (
+        f"`{res['policy']}` through the motor-driver interface on {res['steps_fit'] + res['steps_scored']:,} steps "
+        f"of {res['seeds'][1] - res['seeds'][0] + 1} held-out `HermiesRandom-v0` conditions (seeds "
+        f"{res['seeds'][0]}-{res['seeds'][1]}; fitted on the first half, scored on the second). RMS of the "
+        f"scored errors: yaw {rms['yaw_error_deg']:.2f} deg, along-track {rms['along_track_error_m']:.3f} m, "
+        f"cross-track {rms['cross_track_error_m']:.3f} m.\n\n" + head + rows
+    )
+
+
+def main(args: Args) -> None:
+    res = run(args)
+    text = markdown(res)
+    print(text)
+    print(f"{res['wall_s']:.0f} s")
+    if args.out is not None:
+        out = Path(args.out)
+        write_json_atomic(out / "observability.json", res)
+        write_text_atomic(out / "observability.md", text)
+        print(f"wrote {out / 'observability.json'} and {out / 'observability.md'}")
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
