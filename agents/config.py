@@ -166,20 +166,23 @@ PPO_HYPERPARAMS: dict[str, dict[str, dict[str, Any]]] = {
 #: ticks). At 100 Hz, white exploration noise on the setpoints is mostly filtered away by the
 #: Motor Driver's rate limit and the policy learned about 3x slower per environment step.
 #: It observes each wheel's tracking error (``agents.features``: planned minus encoder
-#: distance, which ``VecNormalize`` otherwise buries in two large values) and trains on a
-#: reward whose ``tracking`` weight is 10: what it must learn is a position loop in encoder
-#: space, and with the default weight the ``slip`` and ``effort`` terms drown that signal.
-#: With neither, 300k steps on HermiesRotate-v0 reached -4.6 % ratio error; with both -1.2 %
-#: (docs/ppo_hyperparameter_sweeps.md).
+#: distance, which ``VecNormalize`` otherwise buries in two large values; soft-clipped at
+#: 0.1 m) and trains on a reward whose ``tracking`` weight is 10 and ``ratio`` weight 0.2
+#: (10x the defaults): what it must learn is a position loop in encoder space, and with the
+#: default weights the ``slip`` and ``effort`` terms drown that signal. 300k steps on
+#: HermiesRotate-v0, seeds 0/1/2, ratio error of the seed-0 episode: neither -4.5 %; feature
+#: and tracking weight -4.2/-0.7/-0.1 %; all three -0.7/-0.9/.. % (docs/ppo_hyperparameter_sweeps.md).
+#: Budget 2M steps: on HermiesRandom-v0 the validation ratio error levels off at about 0.04 %
+#: from 1.3M steps on, while the validation reward still creeps up.
 _PURE_MOTOR_DRIVER: dict[str, Any] = {
     **_COMMON,
-    "n_timesteps": 1_000_000,
+    "n_timesteps": 2_000_000,
     "n_envs": 16,
     "n_steps": 256,
     "gamma": 0.98,
     "gae_lambda": 0.95,
     "normalize": {"norm_obs": True, "norm_reward": True, "clip_obs": 10.0, "gamma": 0.98},
-    "env_kwargs": {"wheel_driver_hz": 20.0, "reward_weights": {"tracking": 10.0}},
+    "env_kwargs": {"wheel_driver_hz": 20.0, "reward_weights": {"tracking": 10.0, "ratio": 0.2}},
     "env_wrapper": [{"agents.features.FeaturesWrapper": {"names": ["tracking_error"]}}],
     "policy_kwargs": {
         "log_std_init": -1.0,
