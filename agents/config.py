@@ -171,7 +171,7 @@ PPO_HYPERPARAMS: dict[str, dict[str, dict[str, Any]]] = {
 #: (10x the defaults): what it must learn is a position loop in encoder space, and with the
 #: default weights the ``slip`` and ``effort`` terms drown that signal. 300k steps on
 #: HermiesRotate-v0, seeds 0/1/2, ratio error of the seed-0 episode: neither -4.5 %; feature
-#: and tracking weight -4.2/-0.7/-0.1 %; all three -0.7/-0.9/.. % (docs/ppo_hyperparameter_sweeps.md).
+#: and tracking weight -4.2/-0.7/-0.1 %; all three -0.7/-0.9/-0.2 % (docs/ppo_hyperparameter_sweeps.md).
 #: Budget 2M steps: on HermiesRandom-v0 the validation ratio error levels off at about 0.04 %
 #: from 1.3M steps on, while the validation reward still creeps up.
 _PURE_MOTOR_DRIVER: dict[str, Any] = {
