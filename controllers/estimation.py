@@ -40,22 +40,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from hermies_env.sensors import GyroSpec, PoseFixSpec, SensorSuite
+from hermies_env.tasks import twist_map
 
 __all__ = ["FilterNoise", "PoseFilter", "twist_map"]
-
-
-def twist_map(positions: np.ndarray) -> np.ndarray:
-    """(3, 2N) least-squares map from the stacked wheel velocity vectors ``(u_1x, u_1y, ...)`` to
-    the body twist ``(v_x, v_y, omega)`` of the reference point (wheel ``i`` at ``(x_i, y_i)``
-    moves at ``(v_x - omega y_i, v_y + omega x_i)``)."""
-    p = np.asarray(positions, dtype=float)
-    n = p.shape[0]
-    g = np.zeros((2 * n, 3))
-    g[0::2, 0] = 1.0
-    g[1::2, 1] = 1.0
-    g[0::2, 2] = -p[:, 1]
-    g[1::2, 2] = p[:, 0]
-    return np.linalg.pinv(g)
 
 
 @dataclass(frozen=True)

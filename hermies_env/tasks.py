@@ -159,13 +159,15 @@ class Plan:
 
 
 # ---------------------------------------------------------------- kinematics
-def _twist_map(positions: np.ndarray) -> np.ndarray:
-    """(3, 2N) least-squares map from stacked wheel velocity vectors to the body twist.
+def twist_map(positions: np.ndarray) -> np.ndarray:
+    """(3, 2N) least-squares map from stacked wheel velocity vectors ``(u_1x, u_1y, ...)`` to the
+    body twist of the reference point.
 
     Wheel i moves at ``(vx - w * y_i, vy + w * x_i)`` for a body twist
     ``(vx, vy, w)`` of the reference point.
     """
     n = len(positions)
+    positions = np.asarray(positions, dtype=float)
     G = np.zeros((2 * n, 3))
     G[0::2, 0] = 1.0
     G[1::2, 1] = 1.0
@@ -229,7 +231,7 @@ def _finish(
     ang = 0.5 * (steering[1:] + steering[:-1])
     v = 0.5 * (velocity[1:] + velocity[:-1])
     vec = np.stack([v * np.cos(ang), v * np.sin(ang)], axis=-1).reshape(len(v), -1)
-    twists = vec @ _twist_map(vehicle.wheel_positions).T
+    twists = vec @ twist_map(vehicle.wheel_positions).T
     pose = _integrate_pose(twists, dt)
     for a in (velocity, distance, acceleration, steering, steering_rate, pose):
         a.setflags(write=False)
