@@ -18,7 +18,10 @@ of wall time after a warm-up:
    to ``--async-max`` sub-envs;
 3. PPO's end-to-end training steps per second (rollouts and updates,
    ``torch`` on one thread) on the native vector env against SB3's
-   ``SubprocVecEnv``, ``--ppo-envs`` sub-envs each.
+   ``SubprocVecEnv``, ``--ppo-envs`` sub-envs each;
+4. the classical controllers' cost (``predict`` only) per vehicle-step on the vector env's
+   tasks, for a batch of one vehicle and of ``--controller-batch`` vehicles
+   (:func:`controller_costs`).
 """
 
 from __future__ import annotations
@@ -181,6 +184,36 @@ def ppo_steps_per_second(vec_env, seconds: float, n_steps: int) -> float:
             return (model.num_timesteps - start) / elapsed
 
 
+def controller_costs(env_id: str, batch: int, seconds: float, seed: int = 0) -> dict[str, dict[str, float]]:
+    """Microseconds of ``predict`` per vehicle-step of each classical controller, driving a native
+    vector env of ``env_id`` (torque actions, 100 Hz) with 1 and with ``batch`` vehicles."""
+    from controllers import CONTROLLERS
+
+    out: dict[str, dict[str, float]] = {}
+    for name in ("independent", "force"):
+        out[name] = {}
+        for m in sorted({1, batch}):
+            venv = gym.make_vec(
+                hermies_env.full_env_id(env_id), num_envs=m, vectorization_mode="vector_entry_point"
+            )
+            try:
+                policy = CONTROLLERS[name].from_env(venv)
+                obs, _ = venv.reset(seed=seed)
+                start = np.ones(m, dtype=bool)
+                spent, steps, t_end = 0.0, 0, time.perf_counter() + seconds
+                while time.perf_counter() < t_end:
+                    t0 = time.perf_counter()
+                    action, _ = policy.predict(obs, episode_start=start)
+                    spent += time.perf_counter() - t0
+                    obs, _, terminated, truncated, _ = venv.step(action)
+                    start = terminated | truncated
+                    steps += m
+                out[name][str(m)] = 1e6 * spent / steps
+            finally:
+                venv.close()
+    return out
+
+
 def reference_env() -> tuple[str, gym.Env]:
     try:
         return "HalfCheetah-v5", gym.make("HalfCheetah-v5")
@@ -204,9 +237,12 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--ppo-envs", type=int, default=16, help="sub-envs of the PPO comparison")
     parser.add_argument("--ppo-steps", type=int, default=128, help="PPO n_steps (per sub-env and rollout)")
     parser.add_argument("--skip-ppo", action="store_true", help="skip part 3")
+    parser.add_argument(
+        "--controller-batch", type=int, default=64, help="batch size of part 4 (the controllers' cost)"
+    )
     args = parser.parse_args(argv)
-    if min(args.num_envs) < 1 or args.ppo_envs < 1 or args.ppo_steps < 2:
-        parser.error("--num-envs and --ppo-envs must be >= 1, --ppo-steps >= 2")
+    if min(args.num_envs) < 1 or args.ppo_envs < 1 or args.ppo_steps < 2 or args.controller_batch < 1:
+        parser.error("--num-envs, --ppo-envs and --controller-batch must be >= 1, --ppo-steps >= 2")
 
     # 1. single envs
     results: dict[str, float] = {}
@@ -277,6 +313,13 @@ def main(argv: list[str] | None = None) -> dict:
             f"{os.cpu_count()} cores)"
         )
         out["ppo"] = ppo
+
+    # 4. classical controllers
+    costs = controller_costs(args.vector_env, args.controller_batch, args.seconds)
+    print(f"\nclassical controllers on {args.vector_env}, predict per vehicle-step (us):")
+    for name, row in costs.items():
+        print(f"  {name:12s} " + ", ".join(f"M = {m}: {us:.0f}" for m, us in row.items()))
+    out["controllers_us"] = {"env_id": args.vector_env, **costs}
 
     if args.json is not None:
         write_json_atomic(args.json, out)

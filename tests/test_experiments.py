@@ -171,3 +171,12 @@ def test_observability_runs_end_to_end(tmp_path):
     assert "R^2 yaw_error_deg" in observability.markdown(res)
     with pytest.raises(ValueError, match="episodes"):
         observability.run(observability.Args(episodes=1))
+
+
+def test_benchmark_measures_each_classical_controller_at_both_batch_sizes():
+    from experiments.benchmark import controller_costs
+
+    costs = controller_costs("HermiesRandom-v0", 3, seconds=0.05)
+    assert set(costs) == {"independent", "force"}
+    for row in costs.values():
+        assert set(row) == {"1", "3"} and all(us > 0 for us in row.values())
