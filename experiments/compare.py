@@ -148,7 +148,8 @@ class CompareConfig:
     out: Path | None = None
     """Output directory; default results/compare (results/compare_quick with --quick)."""
     seeds: int | None = None
-    """Training seeds per variant (0 .. N-1); default 5 (2 with --quick)."""
+    """Training seeds per variant (0 .. N-1); default 3 (2 with --quick): with the sensor group
+    the default run takes about 1.5 hours on 2 cores (5 seeds: about 2.3 hours)."""
     variants: tuple[Literal["pure", "residual-independent", "residual-force"], ...] = VARIANTS  # type: ignore[assignment]
     """PPO variants to train and compare."""
     action_modes: tuple[Literal["torque", "motor_driver"], ...] = ("torque", "motor_driver")
@@ -184,7 +185,7 @@ class CompareConfig:
         return CompareConfig(
             quick=q,
             out=self.out or Path("results") / ("compare_quick" if q else "compare"),
-            seeds=self.seeds or (2 if q else 5),
+            seeds=self.seeds or (2 if q else 3),
             variants=tuple(self.variants),
             action_modes=tuple(self.action_modes),
             sensor_group=self.sensor_group,
