@@ -324,7 +324,7 @@ def main(argv: list[str] | None = None) -> dict:
     if args.json is not None:
         write_json_atomic(args.json, out)
     ratio = results["HermiesRotate-v0"] / ref_sps
-    print(f"\nHermiesRotate-v0 / {ref_id} = {ratio:.2f}x  (target >= 0.5x)")
+    print(f"\nHermiesRotate-v0 / {ref_id} = {ratio:.2f}x  (target >= 1.5x)")
     return out
 
 

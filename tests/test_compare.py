@@ -45,7 +45,10 @@ def test_compare_trains_and_evaluates_through_the_motor_driver(tiny):
     cfg = json.loads((out / "runs" / "pure-md" / "seed0" / "config.json").read_text())
     assert cfg["env_kwargs"]["action_mode"] == "motor_driver" and "sensors" not in cfg["env_kwargs"]
     cfg = json.loads((out / "runs" / "pure-md-s" / "seed0" / "config.json").read_text())
-    assert cfg["env_kwargs"]["sensors"] == ["gyro", "pose_fix"] and cfg["env_kwargs"]["steering_correction"] == 0.05
+    assert (
+        cfg["env_kwargs"]["sensors"] == ["gyro", "pose_fix"]
+        and cfg["env_kwargs"]["steering_correction"] == 0.05
+    )
     index = {(r["policy"], r["set"], r["metric"]): r for r in rows}
     # the classical controllers through the learners' interface still do what the report says
     assert index[("force-md", "table3", "ratio_error_pct")]["iqm"] < 0.2
