@@ -100,19 +100,15 @@ class ObservationFeatures:
         high = np.concatenate([np.asarray(base.high, np.float32), bound])
         return spaces.Box(low, high, dtype=np.float32)
 
-    def to_json(self) -> list[str]:
-        return list(self.names)
-
 
 class FeaturesWrapper(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     """A Gymnasium env whose observations end with the features ``names``."""
 
     def __init__(self, env: gym.Env, names: list[str] | tuple[str, ...] = ("tracking_error",)) -> None:
-        gym.utils.RecordConstructorArgs.__init__(
-            self, names=list(names) if isinstance(names, list | tuple) else names
-        )
+        features = ObservationFeatures(names, env.unwrapped.n_wheels)  # checks the names
+        gym.utils.RecordConstructorArgs.__init__(self, names=list(features.names))
         gym.ObservationWrapper.__init__(self, env)
-        self.features = ObservationFeatures(names, env.unwrapped.n_wheels)
+        self.features = features
         self.observation_space = self.features.space(env.observation_space)
 
     def observation(self, observation: np.ndarray) -> np.ndarray:

@@ -38,22 +38,12 @@ from hermies_env.vehicle import (
     CALIBRATIONS_FILE,
     HERMIES_III_CALIBRATION,
     HYPOTHESES,
+    NOMINAL_CALIBRATION,
     hermies_iii_preset,
 )
 
 #: Where a search starts and what its prior pulls toward: a mid-range loop and tyre, aligned.
-NOMINAL: dict[str, float] = {
-    "kp": 2000.0,
-    "slip_velocity_ref": 0.01,
-    "steering_offset_1": 0.0,
-    "steering_offset_2": 0.0,
-    "steering_scale_error_1": 0.0,
-    "steering_scale_error_2": 0.0,
-    "contact_offset_1": 0.0,
-    "contact_offset_2": 0.0,
-    "steering_compliance": 0.0,
-    "lateral_stiffness_ratio": 1.0,
-}
+NOMINAL: dict[str, float] = {"kp": 2000.0, "slip_velocity_ref": 0.01, **NOMINAL_CALIBRATION}
 #: Parameters searched on a log scale.
 LOG_SCALE = ("kp", "slip_velocity_ref", "lateral_stiffness_ratio")
 FORCE_OFF = tuple(c for c in TABLE3 if not c.force_control)

@@ -97,7 +97,7 @@ def design(obs: np.ndarray, layout: Any, blocks: tuple[str, ...]) -> np.ndarray:
     cols = [obs[:, layout.slices[b]] for b in blocks]
     if "encoder_distance" in blocks:
         feats = ObservationFeatures(["tracking_error", "velocity_error"], layout.n_wheels)
-        cols.append(feats.compute(obs[:, : feats._min_width].astype(np.float32)).astype(np.float64))
+        cols.append(feats.compute(obs).astype(np.float64))
     if "pose_fix" in blocks:  # the fix against the plan now, in the plan's frame (a function of the blocks)
         fix, plan = obs[:, layout.slices["pose_fix"]], obs[:, layout.slices["plan_pose"]]
         d = fix[:, :2] - plan[:, :2]
