@@ -17,8 +17,8 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from controllers.estimation import FilterNoise, PoseFilter, twist_map
-from controllers.policies import ForceGains, ForcePositionController, Signals
-from hermies_env.observation import Observation, ObservationLayout
+from controllers.policies import ForcePositionController, Signals
+from hermies_env.observation import Observation
 from hermies_env.sensors import SensorSuite
 from hermies_env.vehicle import VehicleSpec
 
@@ -208,15 +208,18 @@ class ForceHeadingController(ForcePositionController):
 
     Parameters
     ----------
-    vehicle, dt, gains, steering, anti_windup, record, action_mode, observation_layout, steering_correction:
-        See :class:`~controllers.policies.ForcePositionController` (``integer=True`` is
-        not supported).
+    vehicle, dt:
+        See :class:`~controllers.policies.WheelPolicy`.
     heading_gains:
         :class:`HeadingGains` (default: the documented defaults).
     sensors:
         The env's :class:`~hermies_env.sensors.SensorSuite`: its datasheets are the
         filter's noise model (:meth:`from_env` passes it). ``None``: the default specs
         of the sensors in ``observation_layout``.
+    options:
+        :class:`~controllers.policies.ForcePositionController`'s keywords (``gains``,
+        ``steering``, ``anti_windup``) and :class:`~controllers.policies.WheelPolicy`'s
+        (``integer=True`` is not supported).
 
     Without any sensor in the layout the loop has nothing to feed back and the
     controller is the force/position controller.
@@ -229,22 +232,11 @@ class ForceHeadingController(ForcePositionController):
         *,
         heading_gains: HeadingGains | None = None,
         sensors: SensorSuite | None = None,
-        gains: ForceGains | None = None,
-        steering: str = "target",
-        anti_windup: bool = True,
-        integer: bool = False,
-        record: bool = False,
-        action_mode: str = "torque",
-        observation_layout: ObservationLayout | None = None,
-        steering_correction: float | None = None,
+        **options: Any,
     ) -> None:
-        if integer:
+        if options.get("integer"):
             raise ValueError("ForceHeadingController runs the float Motor Driver only: integer must be False")
-        super().__init__(
-            vehicle, dt, gains=gains, steering=steering, anti_windup=anti_windup, record=record,
-            action_mode=action_mode, observation_layout=observation_layout,
-            steering_correction=steering_correction,
-        )  # fmt: skip
+        super().__init__(vehicle, dt, **options)
         hg = HeadingGains() if heading_gains is None else heading_gains
         if not isinstance(hg, HeadingGains):
             raise ValueError(f"heading_gains must be a HeadingGains, got {type(hg).__name__}")

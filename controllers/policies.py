@@ -19,8 +19,8 @@ exactly like a trained PPO model::
   is ignored and ``None`` is returned (as SB3 does for non-recurrent policies).
   ``episode_start`` (bool, one per env) resets the integrators of the envs where
   it is True before acting; a change of the batch size resets all of them.
-  A wrong shape or a NaN/inf raises ``ValueError``. The force/position
-  controller computes a whole batch in one vectorised pass (see
+  A wrong shape or a NaN/inf raises ``ValueError``. Each control law is written
+  once, over a batch (a single observation is a batch of one; see
   :class:`ForcePositionController`).
 * The action is ``torque / torque_limit`` of each wheel of the *nominal* spec,
   saturated: the Motor Driver's torque is clipped to ``+-torque_limit`` before it
@@ -43,7 +43,7 @@ advances the integrators by ``dt``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -86,14 +86,6 @@ def _split_batch(layout: ObservationLayout, batch: np.ndarray) -> Observation:
         for name in layout.blocks
     }
     return Observation(**blocks, phase=batch[:, s["phase"].start], **truth, **extra)
-
-
-def _env(obs: Observation, k: int) -> Observation:
-    """Env ``k`` of a batch from :func:`_split_batch`, as ``ObservationLayout.split`` gives it."""
-    one = Observation(*(None if x is None else x[k] for x in obs))
-    return one._replace(
-        **{name: float(getattr(one, name)) for name in SCALAR_BLOCKS if getattr(one, name) is not None}
-    )
 
 
 class Signals(NamedTuple):
@@ -272,9 +264,6 @@ class WheelPolicy:
                 "it cannot be combined with integer=True"
             )
         self.action_mode = action_mode
-        #: compute a batch at once (the subclasses' ``_act``); False: env by env (:meth:`_step`),
-        #: which the integer Motor Driver always does. Changing it restarts every env's integrators.
-        self._vectorised = not self.integer
         self.motor_driver = MotorDriver.from_vehicle(vehicle)
         self.torque_limit = self.motor_driver.torque_limit
         if observation_layout is None:
@@ -304,7 +293,7 @@ class WheelPolicy:
         self.base_action_size = self.n_wheels if action_mode == "torque" else 2 * self.n_wheels
         size = self.base_action_size + (0 if steering_correction is None else self.n_wheels)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(size,), dtype=np.float32)
-        self._states: list[Any] = []
+        self._states: Any = None  # the batch's integrators (the subclass's, see _batch)
         self.signals: Signals | tuple[Signals, ...] | None = None
         self.history: list[Signals | tuple[Signals, ...]] = []
 
@@ -346,7 +335,7 @@ class WheelPolicy:
 
     def reset(self) -> None:
         """Forget every env's integrators, the last signals and the history."""
-        self._states = []
+        self._states = None
         self.signals = None
         self.history = []
 
@@ -406,29 +395,37 @@ class WheelPolicy:
 
     # ---------------------------------------------------------------- hooks
     def _act(self, obs: Observation, starts: np.ndarray) -> tuple[np.ndarray, list[Signals]]:
-        """Actions ``(n_envs, action_dim)`` and Signals of one step of a batch, env by env.
+        """Actions ``(n_envs, base_action_size)`` and the Signals of one step of a batch.
 
         ``obs`` holds the batch's blocks (``(n_envs, N)``, see :func:`_split_batch`);
-        ``starts`` (bool, ``(n_envs,)``) marks the envs whose integrators restart.
-        Subclasses that compute the whole batch at once override this.
+        ``starts`` (bool, ``(n_envs,)``) marks the envs whose integrators restart. A single
+        observation is a batch of one.
         """
-        n_envs = starts.size
-        if not isinstance(self._states, list) or len(self._states) != n_envs:
-            self._states = [self._new_state() for _ in range(n_envs)]
-        actions = np.empty((n_envs, self.base_action_size), dtype=np.float32)
-        sigs = []
-        for k in range(n_envs):
-            if starts[k]:
-                self._states[k] = self._new_state()
-            actions[k], sig = self._step(self._states[k], _env(obs, k))
-            sigs.append(sig)
-        return actions, sigs
-
-    def _new_state(self) -> Any:
         raise NotImplementedError
 
-    def _step(self, state: Any, obs: Observation) -> tuple[np.ndarray, Signals]:
-        raise NotImplementedError
+    def _batch(self, starts: np.ndarray, at_rest: Any) -> Any:
+        """The batch's state (``at_rest(n_envs)`` for a new batch size; the envs of ``starts``
+        restarted), with a fresh :class:`IntegerMotorDriver` for every new or restarted env
+        when ``integer``."""
+        st = self._states
+        if st is None or len(st) != starts.size:
+            st = self._states = at_rest(starts.size)
+            st.drivers = [self._new_driver() for _ in range(starts.size)] if self.integer else None
+        elif starts.any():
+            st.restart(starts)
+            for m in np.flatnonzero(starts).tolist() if self.integer else ():
+                st.drivers[m] = self._new_driver()
+        return st
+
+    def _new_driver(self) -> IntegerMotorDriver:
+        return IntegerMotorDriver(self.vehicle, self.dt)
+
+    @property
+    def motor_drivers(self) -> tuple[IntegerMotorDriver, ...]:
+        """The integer Motor Drivers of the last batch, one per env (``integer=True``; empty
+        otherwise or before the first call). A restarted env gets a new one."""
+        st = self._states
+        return tuple(st.drivers) if st is not None and st.drivers is not None else ()
 
     # -------------------------------------------------------------- helpers
     def _float_torque(self, v_sp, d_sp, a_sp, obs: Observation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -464,6 +461,11 @@ class WheelPolicy:
         cmd = md.torque_command * md.torque_unit
         return cmd, torque, md.saturated.copy(), (counts / TORQUE_FULL_SCALE).astype(np.float32)
 
+    def _integer_batch(self, drivers: list[IntegerMotorDriver], v_sp: np.ndarray) -> tuple[np.ndarray, ...]:
+        """:meth:`_integer_torque` of every env to the setpoints ``v_sp`` (E, N), m/s, stacked."""
+        rows = [self._integer_torque(md, md.velocity_counts(v)) for md, v in zip(drivers, v_sp, strict=True)]
+        return tuple(np.stack(x) for x in zip(*rows, strict=True))
+
 
 # ----------------------------------------------------------------------------
 # independent wheels (force control off)
@@ -471,22 +473,21 @@ class WheelPolicy:
 
 
 @dataclass
-class _IndependentState:
-    k: int = 0
-    driver: IntegerMotorDriver | None = None
-
-
-@dataclass
 class _IndependentBatch:
-    """Every env's step count (the float independent controller has no other state)."""
+    """Every env's step count (the independent controller has no integrators of its own)."""
 
     k: np.ndarray  # (E,)
+    drivers: list[IntegerMotorDriver] | None = None  # integer=True: one per env
+
+    @classmethod
+    def at_rest(cls, n_envs: int) -> _IndependentBatch:
+        return cls(k=np.zeros(n_envs, dtype=np.int64))
+
+    def restart(self, envs: np.ndarray) -> None:
+        self.k = np.where(envs, 0, self.k)
 
     def __len__(self) -> int:
         return self.k.size
-
-    def __getitem__(self, env: int) -> _IndependentState:
-        return _IndependentState(k=int(self.k[env]))
 
 
 class IndependentWheelController(WheelPolicy):
@@ -496,25 +497,27 @@ class IndependentWheelController(WheelPolicy):
     + kff plan_acceleration_i`` (the float :class:`MotorDriver`), or the same loop
     in integers (``integer=True``: ``sp = plan_velocity`` in counts, ``sine = 0``:
     unconstrained). The controller has no integrators of its own: its setpoints
-    are the plan's, so there is nothing to wind up. The float loop computes a
-    batch at once (the same numbers as env by env); ``integer=True`` runs env by
-    env.
+    are the plan's, so there is nothing to wind up. A batch is computed at once (a
+    single observation is a batch of one); ``integer=True`` runs one
+    :class:`~controllers.motor_driver.IntegerMotorDriver` per env.
 
     Parameters: see :class:`WheelPolicy`.
     """
 
     def _act(self, obs: Observation, starts: np.ndarray) -> tuple[np.ndarray, list[Signals]]:
-        if not self._vectorised:
-            return super()._act(obs, starts)
-        st = self._states
-        if not isinstance(st, _IndependentBatch) or len(st) != starts.size:
-            st = self._states = _IndependentBatch(k=np.zeros(starts.size, dtype=np.int64))
-        k = np.where(starts, 0, st.k)
+        st = self._batch(starts, _IndependentBatch.at_rest)
+        k = st.k
         st.k = k + 1
         # the plan is the setpoint (views of predict's own copy of the batch)
         v_sp, d_sp, tau = obs.plan_velocity, obs.plan_distance, obs.plan_acceleration
-        cmd, torque, sat = self._float_torque(v_sp, d_sp, tau, obs)
-        actions = self._action(torque, v_sp, tau)
+        if st.drivers is None:
+            cmd, torque, sat = self._float_torque(v_sp, d_sp, tau, obs)
+            actions = self._action(torque, v_sp, tau)
+        else:
+            for md, d in zip(st.drivers, obs.encoder_distance, strict=True):
+                md.sense(md.encoder_clicks(d))
+            cmd, torque, sat, actions = self._integer_batch(st.drivers, v_sp)
+            d_sp = np.full_like(v_sp, np.nan)
         zeros = np.zeros_like(torque)
         sigs = [
             Signals(
@@ -525,30 +528,6 @@ class IndependentWheelController(WheelPolicy):
             for m, t in enumerate((k * self.dt).tolist())
         ]  # fmt: skip
         return actions, sigs
-
-    def _new_state(self) -> _IndependentState:
-        return _IndependentState(driver=IntegerMotorDriver(self.vehicle, self.dt) if self.integer else None)
-
-    def _step(self, st: _IndependentState, o: Observation) -> tuple[np.ndarray, Signals]:
-        t = st.k * self.dt
-        st.k += 1
-        if st.driver is None:
-            cmd, torque, sat = self._float_torque(o.plan_velocity, o.plan_distance, o.plan_acceleration, o)
-            action = self._action(torque, o.plan_velocity, o.plan_acceleration)
-            d_sp = o.plan_distance.copy()
-        else:
-            md = st.driver
-            md.sense(md.encoder_clicks(o.encoder_distance))
-            cmd, torque, sat, action = self._integer_torque(md, md.velocity_counts(o.plan_velocity))
-            d_sp = np.full(self.n_wheels, np.nan)
-        n = self.n_wheels
-        sig = Signals(
-            t=t, u1=_EMPTY, u2=_EMPTY, e=_EMPTY, e_dot=_EMPTY, eps=_EMPTY, v=_EMPTY, v_goal=_EMPTY,
-            tau=o.plan_acceleration.copy(), tau_fdot=np.zeros(n), torque=torque, torque_command=cmd,
-            v_sp=o.plan_velocity.copy(), d_sp=d_sp, saturated=sat, pairs=(), stopping=False,
-            e_pairs=_EMPTY,
-        )  # fmt: skip
-        return action, sig
 
 
 # ----------------------------------------------------------------------------
@@ -616,19 +595,6 @@ def _vm(x: np.ndarray, mat: np.ndarray) -> np.ndarray:
 
 
 @dataclass
-class _ForceState:
-    n_pairs: int
-    k: int = 0
-    e_pairs: np.ndarray = field(default_factory=lambda: _EMPTY)  # (P,) m
-    eps: np.ndarray = field(default_factory=lambda: _EMPTY)  # (M,)
-    F_prev: np.ndarray | None = None  # (N, M) of the previous step
-    v_sp: np.ndarray = field(default_factory=lambda: _EMPTY)  # (N,) m/s
-    d_sp: np.ndarray = field(default_factory=lambda: _EMPTY)  # (N,) m
-    saturated: np.ndarray = field(default_factory=lambda: _EMPTY)  # (N,) previous step
-    driver: IntegerMotorDriver | None = None
-
-
-@dataclass
 class _ForceBatch:
     """The integrators of every env of a batch, one row each (padded as :class:`_BatchGeometry`).
 
@@ -647,6 +613,7 @@ class _ForceBatch:
     geometry: _BatchGeometry | None = None  # the last step's, reused while the steering stays
     steering: tuple[np.ndarray, np.ndarray] | None = None  # the (angles, rates) it was built from
     slots: list[tuple[bytes, tuple]] | None = None  # N > 2: each env's padded geometry and its key
+    drivers: list[IntegerMotorDriver] | None = None  # integer=True: one per env
 
     @classmethod
     def at_rest(cls, n_envs: int, n_wheels: int, n_pairs: int) -> _ForceBatch:
@@ -665,15 +632,6 @@ class _ForceBatch:
 
     def __len__(self) -> int:
         return self.k.size
-
-    def __getitem__(self, env: int) -> _ForceState:
-        """Env ``env``'s integrators in the per-env form (a copy)."""
-        m = int(self.n_free[env])
-        return _ForceState(
-            n_pairs=self.e_pairs.shape[1], k=int(self.k[env]), e_pairs=self.e_pairs[env].copy(),
-            eps=self.eps[env, :m].copy() if m else _EMPTY, F_prev=self.F_prev[env, :, :m].copy() if m else None,
-            v_sp=self.v_sp[env].copy(), d_sp=self.d_sp[env].copy(), saturated=self.saturated[env].copy(),
-        )  # fmt: skip
 
 
 class ForcePositionController(WheelPolicy):
@@ -757,22 +715,23 @@ class ForcePositionController(WheelPolicy):
     torque; the Wheel Driver (this class: geometry, ``u1``, ``u2``, ``tau``,
     ``v_sp``) stays in floating point and sends ``sp = v_sp`` in counts each tick.
 
-    Batches. The floating-point controller computes a batch of E envs in one
-    vectorised pass (:meth:`_step_batch`): every quantity above gets a leading
-    axis, ``A``, ``B``, ``F`` are padded to ``K' <= N - 1`` rows and ``M <= N``
-    pseudovelocities with zeros beyond each env's own counts, and each env's
-    actions and Signals are those of the env-by-env :meth:`_step` to round-off
-    (measured: the actions bit for bit, the Signals within 1e-12). The geometry
-    of two-wheel vehicles comes from the closed forms in one call
+    Batches. The law is written once, for a batch of E envs in one vectorised pass
+    (:meth:`_step_batch`; a single observation is a batch of one): every quantity above
+    gets a leading axis, ``A``, ``B``, ``F`` are padded to ``K' <= N - 1`` rows and
+    ``M <= N`` pseudovelocities with zeros beyond each env's own counts, so each env's
+    actions and Signals are those it gets on its own (measured: the actions bit for bit,
+    the Signals within 1e-12, ``tests/test_batched_controllers.py``). The geometry of
+    two-wheel vehicles comes from the closed forms in one call
     (:func:`~controllers.constraints.two_wheel_decompositions`, degenerate
     configurations included); for N > 2 wheels the pivoted-QR row selection stays
     per env (:meth:`geometry`, kept while an env's steering does not change), and
-    the rest of the law is vectorised. ``integer=True`` runs env by env (one
-    :class:`~controllers.motor_driver.IntegerMotorDriver` each).
+    the rest of the law is vectorised. ``integer=True`` gives each env its own
+    :class:`~controllers.motor_driver.IntegerMotorDriver` (:attr:`~WheelPolicy.motor_drivers`),
+    called env by env where the law hands over to it; the rest is the same pass.
 
     Parameters
     ----------
-    vehicle, dt, integer, record, action_mode, observation_layout, steering_correction:
+    vehicle, dt:
         See :class:`WheelPolicy`.
     gains:
         :class:`ForceGains` (default: the documented defaults).
@@ -783,6 +742,9 @@ class ForcePositionController(WheelPolicy):
     anti_windup:
         Conditional integration as described above (default). ``False`` integrates
         regardless of saturation (for comparison only).
+    options:
+        :class:`WheelPolicy`'s keywords (``integer``, ``record``, ``action_mode``,
+        ``observation_layout``, ``steering_correction``), listed there once.
     """
 
     def __init__(
@@ -793,16 +755,9 @@ class ForcePositionController(WheelPolicy):
         gains: ForceGains | None = None,
         steering: str = "target",
         anti_windup: bool = True,
-        integer: bool = False,
-        record: bool = False,
-        action_mode: str = "torque",
-        observation_layout: ObservationLayout | None = None,
-        steering_correction: float | None = None,
+        **options: Any,
     ) -> None:
-        super().__init__(
-            vehicle, dt, integer=integer, record=record, action_mode=action_mode,
-            observation_layout=observation_layout, steering_correction=steering_correction,
-        )  # fmt: skip
+        super().__init__(vehicle, dt, **options)
         self.anti_windup = bool(anti_windup)
         gains = ForceGains() if gains is None else gains
         if not isinstance(gains, ForceGains):
@@ -819,20 +774,8 @@ class ForcePositionController(WheelPolicy):
         self._cache_key: bytes | None = None
         self._cache: _Geometry | None = None
 
-    def _new_state(self) -> _ForceState:
-        n, p = self.n_wheels, len(self.all_pairs)
-        return _ForceState(
-            n_pairs=p,
-            e_pairs=np.zeros(p),
-            v_sp=np.zeros(n),
-            d_sp=np.zeros(n),
-            saturated=np.zeros(n, dtype=np.int64),
-            driver=IntegerMotorDriver(
-                self.vehicle, self.dt, alpha=self.gains.alpha, anti_windup=self.anti_windup
-            )
-            if self.integer
-            else None,
-        )
+    def _new_driver(self) -> IntegerMotorDriver:
+        return IntegerMotorDriver(self.vehicle, self.dt, alpha=self.gains.alpha, anti_windup=self.anti_windup)
 
     # ------------------------------------------------------------ geometry
     def geometry(self, steering: np.ndarray, steering_rate: np.ndarray) -> _Geometry:
@@ -861,97 +804,10 @@ class ForcePositionController(WheelPolicy):
         self._cache_key, self._cache = key, geo
         return geo
 
-    # ---------------------------------------------------------------- step
-    def _step(self, st: _ForceState, o: Observation) -> tuple[np.ndarray, Signals]:
-        g = self.gains
-        dt = self.dt
-        t = st.k * dt
-        st.k += 1
-        theta = o.plan_steering if self.steering == "target" else o.steering_measured
-        geo = self.geometry(theta, o.plan_steering_rate)
-        A, B, F, sel = geo.A, geo.B, geo.F, geo.selected
-        s = st.saturated if self.anti_windup else np.zeros(self.n_wheels, dtype=np.int64)  # last step's
-        saturating = bool(np.any(s))
-        md = st.driver
-
-        q_dot_goal = o.plan_velocity.astype(np.float64)
-        v_goal = B @ q_dot_goal  # Eq. 52
-        stopping = bool(np.max(np.abs(F @ v_goal), initial=0.0) < g.stop_speed)
-
-        # constraint errors of every pair (Eqs. 48, 53)
-        if md is None:
-            q_dot = o.encoder_velocity.astype(np.float64)
-            e_prev = np.where(geo.nonempty, st.e_pairs, 0.0)
-            e_dot_pairs = geo.rows @ q_dot
-            if stopping:
-                e_dot_pairs = e_dot_pairs - g.alpha * e_prev
-            de = e_dot_pairs * dt
-            if saturating and sel.size:
-                push = (s @ (-g.k2 * A.T)) * de[sel] > 0.0
-                de[sel[push]] = 0.0
-            st.e_pairs = e_prev + de
-            e_dot_pairs = de / dt
-        else:
-            force_sign = np.zeros((self.n_wheels, st.n_pairs))
-            force_sign[:, sel] = -g.k2 * A.T
-            md.set_constraints(md.pair_coefficients(geo.rows), decay=stopping, force_gain_sign=force_sign)
-            e_prev = md.constraint_error_m()
-            vel = md.sense(md.encoder_clicks(o.encoder_distance))
-            q_dot = vel * md.metres_per_click / dt
-            st.e_pairs = md.constraint_error_m()
-            e_dot_pairs = (st.e_pairs - e_prev) / dt
-        e = st.e_pairs[sel]
-        e_dot = e_dot_pairs[sel]
-
-        # pseudovelocity and its cumulative error (Eqs. 20, 50), carried through basis changes
-        v = B @ q_dot
-        m = B.shape[0]
-        eps = B @ (st.F_prev @ st.eps) if st.F_prev is not None and st.eps.size else np.zeros(m)
-        deps = (v_goal - v) * dt
-        if saturating and m:
-            push = (s @ (g.keps * F)) * deps > 0.0
-            deps = np.where(push, 0.0, deps)
-        st.eps = eps + deps
-        st.F_prev = F
-
-        # forces, motion, decoupling (Eqs. 49, 51, 43)
-        u1 = -(g.k1 * e_dot + g.k2 * e)
-        v_goal_dot = B @ o.plan_acceleration + geo.B_dot @ q_dot_goal  # d(B q_dot_G)/dt
-        u2 = v_goal_dot + g.kv * (v_goal - v) + g.keps * st.eps
-        tau_fdot = geo.F_dot @ v
-        tau = A.T @ u1 + F @ u2 + tau_fdot
-
-        # the Motor Driver's setpoints, integrated from rest (anti-windup: hold while pushing)
-        v_sp_prev = st.v_sp
-        st.v_sp = np.where(s * tau > 0.0, v_sp_prev, v_sp_prev + tau * dt)
-        if md is None:
-            d_sp = st.d_sp + 0.5 * (v_sp_prev + st.v_sp) * dt
-            hold = s * (st.v_sp - q_dot) > 0.0
-            st.d_sp = np.where(hold, st.d_sp + q_dot * dt, d_sp)
-            cmd, torque, sat = self._float_torque(st.v_sp, st.d_sp, tau, o)
-            action = self._action(torque, st.v_sp, (st.v_sp - v_sp_prev) / dt)
-            d_sp_sig = st.d_sp.copy()
-        else:
-            cmd, torque, sat, action = self._integer_torque(md, md.velocity_counts(st.v_sp))
-            d_sp_sig = np.full(self.n_wheels, np.nan)
-        st.saturated = sat
-        sig = Signals(
-            t=t, u1=u1, u2=u2, e=e.copy(), e_dot=e_dot, eps=st.eps.copy(), v=v, v_goal=v_goal,
-            tau=tau, tau_fdot=tau_fdot, torque=torque, torque_command=cmd, v_sp=st.v_sp.copy(),
-            d_sp=d_sp_sig, saturated=sat, pairs=geo.pairs, stopping=stopping, e_pairs=st.e_pairs.copy(),
-        )  # fmt: skip
-        return action, sig
-
     # ----------------------------------------------------- the whole batch
     def _act(self, obs: Observation, starts: np.ndarray) -> tuple[np.ndarray, list[Signals]]:
-        if not self._vectorised:
-            return super()._act(obs, starts)
-        st = self._states
-        if not isinstance(st, _ForceBatch) or len(st) != starts.size:
-            st = self._states = _ForceBatch.at_rest(starts.size, self.n_wheels, len(self.all_pairs))
-        elif starts.any():
-            st.restart(starts)
-        return self._step_batch(st, obs)
+        n, p = self.n_wheels, len(self.all_pairs)
+        return self._step_batch(self._batch(starts, lambda e: _ForceBatch.at_rest(e, n, p)), obs)
 
     def _batch_geometry(
         self, st: _ForceBatch, steering: np.ndarray, steering_rate: np.ndarray
@@ -988,12 +844,51 @@ class ForcePositionController(WheelPolicy):
         st.geometry, st.steering = geo, (steering.copy(), steering_rate.copy())
         return geo
 
-    def _step_batch(self, st: _ForceBatch, o: Observation) -> tuple[np.ndarray, list[Signals]]:
-        """:meth:`_step` for every env of the batch at once (``o``: ``(E, N)`` blocks).
+    def _float_errors(
+        self, st: _ForceBatch, geo: _BatchGeometry, stopping: np.ndarray, s: np.ndarray, q_dot: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Every pair's constraint error and its rate (Eqs. 48, 53), (E, P) each, integrated in
+        floating point from the encoder velocities ``q_dot``; ``s``: last step's saturation."""
+        g, dt = self.gains, self.dt
+        sel, active = geo.selected, geo.active
+        e_prev = np.where(geo.nonempty, st.e_pairs, 0.0)
+        e_dot_pairs = _mv(geo.rows, q_dot)
+        e_dot_pairs = np.where(stopping[:, None], e_dot_pairs - g.alpha * e_prev, e_dot_pairs)
+        de = e_dot_pairs * dt
+        envs = np.arange(sel.shape[0])[:, None]
+        push = active & (_vm(s, -g.k2 * geo.A.transpose(0, 2, 1)) * de[envs, sel] > 0.0)
+        if push.any():
+            env, row = np.nonzero(push)
+            de[env, sel[env, row]] = 0.0
+        return e_prev + de, de / dt
 
-        The same law and the same arithmetic, over padded arrays (see
-        :class:`_BatchGeometry`); each env's actions and Signals are :meth:`_step`'s.
-        """
+    def _integer_errors(
+        self, drivers: list[IntegerMotorDriver], geo: _BatchGeometry, stopping: np.ndarray, o: Observation
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(encoder velocities (E, N), pair errors (E, P), their rates (E, P)) from each env's
+        integer Motor Driver, which accumulates the errors from the encoder clicks through the
+        ``sine`` coefficients of the pair rows (its own anti-windup on ``-k2 A^T``)."""
+        dt, n, p = self.dt, self.n_wheels, len(self.all_pairs)
+        q_dot, e_prev, e_pairs = (
+            np.empty((len(drivers), n)),
+            np.empty((len(drivers), p)),
+            np.empty((len(drivers), p)),
+        )
+        for m, md in enumerate(drivers):
+            k = int(geo.rank[m])
+            force_sign = np.zeros((n, p))
+            force_sign[:, geo.selected[m, :k]] = -self.gains.k2 * geo.A[m, :k].T
+            md.set_constraints(
+                md.pair_coefficients(geo.rows[m]), decay=bool(stopping[m]), force_gain_sign=force_sign
+            )
+            e_prev[m] = md.constraint_error_m()
+            q_dot[m] = md.sense(md.encoder_clicks(o.encoder_distance[m])) * md.metres_per_click / dt
+            e_pairs[m] = md.constraint_error_m()
+        return q_dot, e_pairs, (e_pairs - e_prev) / dt
+
+    def _step_batch(self, st: _ForceBatch, o: Observation) -> tuple[np.ndarray, list[Signals]]:
+        """One step of the law (the class docstring) for every env of the batch (``o``: ``(E, N)``
+        blocks), over padded arrays (see :class:`_BatchGeometry`)."""
         g = self.gains
         dt, n = self.dt, self.n_wheels
         t = (st.k * dt).tolist()
@@ -1008,18 +903,12 @@ class ForcePositionController(WheelPolicy):
         stopping = np.max(np.abs(_mv(F, v_goal)), axis=1) < g.stop_speed
 
         # constraint errors of every pair (Eqs. 48, 53)
-        q_dot = o.encoder_velocity
-        e_prev = np.where(geo.nonempty, st.e_pairs, 0.0)
-        e_dot_pairs = _mv(geo.rows, q_dot)
-        e_dot_pairs = np.where(stopping[:, None], e_dot_pairs - g.alpha * e_prev, e_dot_pairs)
-        de = e_dot_pairs * dt
+        if st.drivers is None:
+            q_dot = o.encoder_velocity
+            e_pairs, e_dot_pairs = self._float_errors(st, geo, stopping, s, q_dot)
+        else:
+            q_dot, e_pairs, e_dot_pairs = self._integer_errors(st.drivers, geo, stopping, o)
         envs = np.arange(sel.shape[0])[:, None]
-        push = active & (_vm(s, -g.k2 * A.transpose(0, 2, 1)) * de[envs, sel] > 0.0)
-        if push.any():
-            env, row = np.nonzero(push)
-            de[env, sel[env, row]] = 0.0
-        e_pairs = e_prev + de
-        e_dot_pairs = de / dt
         e = np.where(active, e_pairs[envs, sel], 0.0)
         e_dot = np.where(active, e_dot_pairs[envs, sel], 0.0)
 
@@ -1039,10 +928,14 @@ class ForcePositionController(WheelPolicy):
         # the Motor Driver's setpoints, integrated from rest (anti-windup: hold while pushing)
         v_sp_prev = st.v_sp
         v_sp = np.where(s * tau > 0.0, v_sp_prev, v_sp_prev + tau * dt)
-        d_sp = st.d_sp + 0.5 * (v_sp_prev + v_sp) * dt
-        d_sp = np.where(s * (v_sp - q_dot) > 0.0, st.d_sp + q_dot * dt, d_sp)
-        cmd, torque, sat = self._float_torque(v_sp, d_sp, tau, o)
-        actions = self._action(torque, v_sp, (v_sp - v_sp_prev) / dt)
+        if st.drivers is None:
+            d_sp = st.d_sp + 0.5 * (v_sp_prev + v_sp) * dt
+            d_sp = np.where(s * (v_sp - q_dot) > 0.0, st.d_sp + q_dot * dt, d_sp)
+            cmd, torque, sat = self._float_torque(v_sp, d_sp, tau, o)
+            actions = self._action(torque, v_sp, (v_sp - v_sp_prev) / dt)
+        else:  # the distance error lives in the integer driver
+            d_sp = np.full_like(v_sp, np.nan)
+            cmd, torque, sat, actions = self._integer_batch(st.drivers, v_sp)
         st.e_pairs, st.eps, st.F_prev, st.n_free = e_pairs, eps, F, n - geo.rank
         st.v_sp, st.d_sp, st.saturated = v_sp, d_sp, sat
 
@@ -1050,25 +943,11 @@ class ForcePositionController(WheelPolicy):
         e_pairs, eps, v_sp, d_sp, sat = e_pairs.copy(), eps.copy(), v_sp.copy(), d_sp.copy(), sat.copy()
         sigs = [
             Signals(
-                t=t[m],
-                u1=u1[m, :k],
-                u2=u2[m, : n - k],
-                e=e[m, :k],
-                e_dot=e_dot[m, :k],
-                eps=eps[m, : n - k],
-                v=v[m, : n - k],
-                v_goal=v_goal[m, : n - k],
-                tau=tau[m],
-                tau_fdot=tau_fdot[m],
-                torque=torque[m],
-                torque_command=cmd[m],
-                v_sp=v_sp[m],
-                d_sp=d_sp[m],
-                saturated=sat[m],
-                pairs=geo.pairs[m],
-                stopping=stop,
-                e_pairs=e_pairs[m],
+                t=t[m], u1=u1[m, :k], u2=u2[m, : n - k], e=e[m, :k], e_dot=e_dot[m, :k], eps=eps[m, : n - k],
+                v=v[m, : n - k], v_goal=v_goal[m, : n - k], tau=tau[m], tau_fdot=tau_fdot[m], torque=torque[m],
+                torque_command=cmd[m], v_sp=v_sp[m], d_sp=d_sp[m], saturated=sat[m], pairs=geo.pairs[m],
+                stopping=stop, e_pairs=e_pairs[m],
             )
             for m, (k, stop) in enumerate(zip(geo.rank.tolist(), stopping.tolist(), strict=True))
-        ]
+        ]  # fmt: skip
         return actions, sigs

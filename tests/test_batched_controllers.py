@@ -1,15 +1,16 @@
 """The classical controllers on a batch at once equal the same controllers env by env.
 
-Both controllers see the same observations: a native vector env is driven by the
-per-env reference (``_vectorised = False``), and at every step both predict on the
+Both see the same observations: a native vector env is driven by the per-env
+reference (one controller per env, each predicting on its env's single observation,
+a batch of one), and at every step the batched controller predicts on the whole
 batch it returns. Actions must agree to one float32 ulp and every Signals field to
 1e-9 (measured: the actions are bit for bit equal and the Signals within 1e-12,
-the round-off of products summed in another order).
+the round-off of products summed in another order). The Signals hold every
+integrator (``e_pairs``, ``eps``, ``v_sp``, ``d_sp``, the saturation and the step
+count through ``t``), so the per-env state is compared at every step.
 """
 
 from __future__ import annotations
-
-import dataclasses
 
 import gymnasium as gym
 import numpy as np
@@ -52,14 +53,12 @@ def _assert_same_signals(got, want):
 
 
 def _compare(venv, steps: int, restarts: int = 0, cls=ForcePositionController, **kwargs) -> dict[str, float]:
-    """Drive ``venv`` with the per-env controller ``cls`` for ``steps``, the batched one predicting
+    """Drive ``venv`` with the per-env controllers ``cls`` for ``steps``, the batched one predicting
     on the same observations; env ``m`` is also restarted (``episode_start``) every ``restarts``
     steps from step ``37 m``. Returns what the run covered."""
     batched = cls.from_env(venv, **kwargs)
-    reference = cls.from_env(venv, **kwargs)
-    reference._vectorised = False
-    assert batched._vectorised
     n = venv.num_envs
+    reference = [cls.from_env(venv, **kwargs) for _ in range(n)]
     rate = ObservationLayout(venv.n_wheels).slices["plan_steering_rate"]
     obs, _ = venv.reset(seed=5)
     start = np.ones(n, dtype=bool)
@@ -68,10 +67,13 @@ def _compare(venv, steps: int, restarts: int = 0, cls=ForcePositionController, *
         if restarts:
             start = start | ((k - 37 * np.arange(n)) % restarts == 0) & (k > 0)
         a, _ = batched.predict(obs, episode_start=start)
-        b, _ = reference.predict(obs, episode_start=start)
+        singles = [r.predict(obs[m], episode_start=start[m]) for m, r in enumerate(reference)]
+        b = np.stack([action for action, _ in singles])
         assert a.dtype == b.dtype == np.float32 and a.shape == b.shape
         np.testing.assert_array_max_ulp(a, b, maxulp=1)
-        for got, want in zip(batched.signals, reference.signals, strict=True):
+        assert isinstance(batched.signals, tuple) and len(batched.signals) == n
+        for got, r in zip(batched.signals, reference, strict=True):
+            want = r.signals
             _assert_same_signals(got, want)
             seen["ranks"].add(len(want.e))
             seen["saturated"] += bool(want.saturated.any()) / (steps * n)
@@ -80,14 +82,6 @@ def _compare(venv, steps: int, restarts: int = 0, cls=ForcePositionController, *
         seen["starts"] += int(start.sum())
         obs, _, terminated, truncated, _ = venv.step(b)
         start = terminated | truncated
-    for m in range(n):  # the per-env view of the batch's integrators
-        got, want = batched._states[m], reference._states[m]
-        for name in (f.name for f in dataclasses.fields(want)):
-            x, y = getattr(got, name), getattr(want, name)
-            if y is None or isinstance(y, int):
-                assert x == y, name
-            else:
-                np.testing.assert_allclose(x, y, rtol=0, atol=1e-9, err_msg=name)
     return seen
 
 
@@ -145,13 +139,22 @@ def test_independent_controller(action_mode):
     assert seen["moving"] > 0.05 and seen["ranks"] == {0}
 
 
-def test_switching_paths_restarts_the_integrators():
-    """Changing ``_vectorised`` between calls starts every env afresh, like a new batch size."""
+@pytest.mark.parametrize("cls", [ForcePositionController, IndependentWheelController])
+def test_integer_motor_driver_on_a_batch(cls):
+    """``integer=True`` on a batch: one int32 Motor Driver per env, each as on its own."""
+    venv = HermiesVectorEnv(2, task=_rank_change_plan(), vehicle=MISALIGNED)
+    seen = _compare(venv, 450, restarts=170, cls=cls, integer=True)
+    assert seen["ranks"] == ({0, 1} if cls is ForcePositionController else {0})
+    assert seen["stopping"] > 0.1 or cls is IndependentWheelController
+
+
+def test_changing_the_batch_size_restarts_the_integrators():
+    """A batch of another size starts every env afresh."""
     venv = _vec("hermies_env:HermiesRotate-v0", 2)
     obs, _ = venv.reset(seed=0)
     policy = ForcePositionController.from_env(venv)
     fresh = ForcePositionController.from_env(venv)
     for _ in range(300):
         obs = venv.step(policy.predict(obs)[0])[0]
-    policy._vectorised = False
-    np.testing.assert_array_equal(policy.predict(obs)[0], fresh.predict(obs)[0])
+    assert np.abs(policy.signals[0].v_sp).max() > 0.1  # moving, integrators loaded
+    np.testing.assert_array_equal(policy.predict(obs[:1])[0], fresh.predict(obs[:1])[0])

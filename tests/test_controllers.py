@@ -77,8 +77,9 @@ def _report_case(env_id: str, direction: int, controller: str, integer: bool = F
     cls = ForcePositionController if controller == "force" else IndependentWheelController
     policy = cls.from_env(env, integer=integer)
     info, _ = _episode(env, policy)
-    driver = policy._states[0].driver
-    return info["episode_metrics"], (driver.checker.max_magnitude if driver is not None else 0)
+    drivers = policy.motor_drivers
+    assert len(drivers) == (1 if integer else 0)
+    return info["episode_metrics"], (drivers[0].checker.max_magnitude if integer else 0)
 
 
 def _obs(layout: ObservationLayout, **blocks) -> np.ndarray:
@@ -128,7 +129,7 @@ def test_batch_keeps_per_env_state_and_episode_start_resets_one_env():
             a, _ = singles[k].predict(obs[k])
             np.testing.assert_array_equal(acts[k], a)
         obs = np.stack([e.step(acts[k])[0] for k, e in enumerate(envs)])
-    assert np.any(np.abs(batched._states[0].v_sp) > 0.1)  # moving, integrators loaded
+    assert np.any(np.abs(batched.signals[0].v_sp) > 0.1)  # moving, integrators loaded
     # episode_start resets env 0 only: env 0 acts like a fresh controller, env 1 carries on
     fresh = ForcePositionController.from_env(envs[0])
     acts, _ = batched.predict(obs, episode_start=[True, False])
@@ -511,3 +512,62 @@ def test_vector_env_batch_with_episode_start():
     np.testing.assert_allclose(
         info["episode_metrics"]["ratio_error_pct"], single["episode_metrics"]["ratio_error_pct"]
     )
+
+
+# ----------------------------------------------------------------------------
+# the int32 Motor Driver path against recorded numbers
+# ----------------------------------------------------------------------------
+
+_RANK_CHANGE_SEGMENTS = (
+    tasks.Segment(1.0, (0.0, 0.0), (0.0, 0.0)),
+    tasks.Segment(2.0, (0.3, 0.3), (0.0, 0.0)),
+    tasks.Segment(2.0, (0.3, 0.3), (0.5236, 0.5236)),
+    tasks.Segment(1.5, (0.3, 0.3), (0.0, 0.0)),
+    tasks.Segment(2.5, (0.0, 0.0), (0.0, 0.0)),
+)
+
+#: ``integer=True``, seed 0, recorded with the per-env law the integer path ran before it became
+#: a batch of one of the batched law: steps, the sum of |torque counts| over the episode, the
+#: ratio error (%), the largest int32 magnitude, the sum of |e| over the Signals and the number of
+#: saturated wheel-steps. The counts and the int32 magnitude are integers: they must match exactly.
+INTEGER_REFERENCE = {
+    "independent rotate 30": ("independent", 1127, 2866560, -3.6641311137816253, 23177765, 0.0, 0),
+    "force rotate 30": ("force", 1127, 16473571, 0.020211250907579748, 98500740, 0.08594626674875765, 0),
+    "force four-wheel 45": ("force", 1376, 5930449, 0.009171186585955858, 15811800, 0.040616927379330404, 0),
+    "force rank changes": ("force", 900, 8276483, -0.06848533272457713, 76427585, 0.04789743029575396, 0),
+    "force saturating": ("force", 1127, 49459194, -4.672742023255941, 20652052, 0.12989961001164355, 1269),
+}
+
+
+def _integer_case_env(case: str):
+    if case.startswith("force four-wheel"):
+        return gym.make(ROTATE, vehicle=_four_wheel_misaligned(), center=(0.0, 3.0), angle_deg=45)
+    if case == "force rank changes":
+        plan = tasks.from_segments(MISALIGNED, _RANK_CHANGE_SEGMENTS, dt=0.01, kind="translation")
+        return HermiesEnv(vehicle=MISALIGNED, task=plan)
+    weak = MISALIGNED.with_wheels(torque_limit=5.0)
+    return gym.make(ROTATE, vehicle=weak if case == "force saturating" else MISALIGNED, angle_deg=30)
+
+
+@pytest.mark.parametrize("case", list(INTEGER_REFERENCE))
+def test_integer_motor_driver_matches_recorded_numbers(case):
+    name, steps, counts, ratio, max_int, e_sum, saturated = INTEGER_REFERENCE[case]
+    env = _integer_case_env(case)
+    cls = ForcePositionController if name == "force" else IndependentWheelController
+    policy = cls.from_env(env, integer=True, record=True)
+    obs, _ = env.reset(seed=0)
+    actions = []
+    while True:
+        action, _ = policy.predict(obs)
+        actions.append(action)
+        obs, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            break
+    h = policy.history
+    assert len(actions) == steps
+    assert int(np.rint(np.abs(np.array(actions, dtype=np.float64)) * 32767).sum()) == counts
+    assert info["episode_metrics"]["ratio_error_pct"] == pytest.approx(ratio, rel=1e-12, abs=1e-15)
+    assert policy.motor_drivers[0].checker.max_magnitude == max_int
+    assert float(sum(np.abs(s.e).sum() for s in h)) == pytest.approx(e_sum, rel=1e-9, abs=1e-15)
+    assert int(sum(np.abs(s.saturated).sum() for s in h)) == saturated
+    assert all(np.isnan(s.d_sp).all() for s in h)  # the distance error lives in the driver
