@@ -45,7 +45,7 @@ from agents.stats import (
     performance_profile,
     stratified_bootstrap_ci,
 )
-from controllers import CONTROLLERS
+from controllers import controller_class, controller_names
 from hermies_env import full_env_id
 from hermies_env.randomization import Randomization
 from hermies_env.vehicle import FOUR_WHEEL
@@ -288,15 +288,16 @@ def classical_validation_rewards(
     env_id: str,
     n_episodes: int,
     env_kwargs: dict[str, Any] | None = None,
-    names: Sequence[str] = ("independent", "force"),
+    names: Sequence[str] | None = None,
 ) -> dict[str, float]:
-    """Mean reward of each classical controller on the first ``n_episodes`` validation seeds of
+    """Mean reward of each classical controller ``names`` (default: the registry's compared ones
+    without sensors, ``independent`` and ``force``) on the first ``n_episodes`` validation seeds of
     ``env_id`` with ``env_kwargs`` (a learner's training kwargs: its interface and reward
     weights), the references drawn beside that learner's curves."""
     seeds = [VALIDATION_SEED_BASE + k for k in range(n_episodes)]
     out = {}
-    for name in names:
-        cls = CONTROLLERS[name]
+    for name in controller_names(compared=True, sensors=False) if names is None else names:
+        cls = controller_class(name)
         venv = make_eval_vec_env(env_id, len(seeds), **(env_kwargs or {}))
         try:
             out[name] = float(

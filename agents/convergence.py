@@ -17,7 +17,7 @@ import gymnasium as gym
 import numpy as np
 
 from agents.evaluation import run_episode
-from controllers import CONTROLLERS
+from controllers import controller_class, report_controller
 
 #: The metrics compared, with the unit of their deviation.
 METRICS = {
@@ -47,24 +47,25 @@ def table3_runs() -> list[Run]:
         for force in (False, True):
             for direction in (1, -1):
                 case = 4 * (experiment - 1) + 2 * force + (1 if direction > 0 else 2)
-                controller = "force" if force else "independent"
+                controller = report_controller(force)
                 runs.append(Run(f"case {case}", env_id, (("direction", direction),), controller, 0))
     return runs
 
 
 def random_runs(n: int, seed: int = 0) -> list[Run]:
-    """``n`` randomised tasks (seeds ``seed .. seed + n - 1``), each with both classical controllers."""
+    """``n`` randomised tasks (seeds ``seed .. seed + n - 1``), each with the report's two
+    controllers (force control off, then on)."""
     return [
         Run(f"random {s} {c}", "hermies_env:HermiesRandom-v0", (), c, s)
         for s in range(seed, seed + n)
-        for c in ("independent", "force")
+        for c in (report_controller(False), report_controller(True))
     ]
 
 
 def run_metrics(run: Run, physics_hz: float) -> dict[str, float]:
     """The episode metrics of ``run`` at ``physics_hz``."""
     env = gym.make(run.env_id, physics_hz=physics_hz, **dict(run.env_kwargs))
-    policy = CONTROLLERS[run.controller].from_env(env)
+    policy = controller_class(run.controller).from_env(env)
     episode = run_episode(policy, env, seed=run.seed)
     env.close()
     return {k: episode.metrics[k] for k in METRICS}

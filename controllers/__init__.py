@@ -6,7 +6,8 @@
   and as the robot's integer loop (Section 6);
 * :mod:`controllers.policies`: the independent-wheel baseline and the
   force/position controller (Sections 4-5) as SB3-style policies;
-* :mod:`controllers.registry`: those policies by name (:data:`CONTROLLERS`,
+* :mod:`controllers.registry`: those policies by name, the one list the experiments read
+  (:data:`CONTROLLERS`, :func:`register_controller`, :func:`controller_names`,
   :func:`make_controller`).
 """
 
@@ -18,10 +19,10 @@ from controllers.policies import (
     Signals,
     WheelPolicy,
 )
-from controllers.registry import CONTROLLERS, controller_class, make_controller
+from controllers.registry import *  # noqa: F403 (the registry's public names: its __all__)
+from controllers.registry import __all__ as _REGISTRY_NAMES
 
 __all__ = [
-    "CONTROLLERS",
     "ForceGains",
     "ForcePositionController",
     "IndependentWheelController",
@@ -30,6 +31,5 @@ __all__ = [
     "MotorDriver",
     "Signals",
     "WheelPolicy",
-    "controller_class",
-    "make_controller",
+    *_REGISTRY_NAMES,
 ]

@@ -692,13 +692,8 @@ def _as_angle_rows(name: str, value: ArrayLike, n: int) -> FloatArray:
 
 
 def two_wheel_decompositions(
-    positions: ArrayLike,
-    steering: ArrayLike,
-    steering_rate: ArrayLike,
-    *,
-    h: float = 1e-6,
-    tol: float = DEFAULT_TOL,
-) -> TwoWheelDecompositions:
+    positions: ArrayLike, steering: ArrayLike, steering_rate: ArrayLike, *, h: float = 1e-6, tol: float = DEFAULT_TOL
+) -> TwoWheelDecompositions:  # fmt: skip
     """``A``, ``B``, ``F`` and their rates for M two-wheel vehicles in one vectorised call.
 
     The closed forms of Section 3 for ``N = 2``: with ``u`` the unit vector from

@@ -185,12 +185,13 @@ def ppo_steps_per_second(vec_env, seconds: float, n_steps: int) -> float:
 
 
 def controller_costs(env_id: str, batch: int, seconds: float, seed: int = 0) -> dict[str, dict[str, float]]:
-    """Microseconds of ``predict`` per vehicle-step of each classical controller, driving a native
-    vector env of ``env_id`` (torque actions, 100 Hz) with 1 and with ``batch`` vehicles."""
-    from controllers import CONTROLLERS
+    """Microseconds of ``predict`` per vehicle-step of each registered classical controller that
+    needs no sensors (:func:`controllers.controller_names`), driving a native vector env of
+    ``env_id`` (torque actions, 100 Hz) with 1 and with ``batch`` vehicles."""
+    from controllers import CONTROLLERS, controller_names
 
     out: dict[str, dict[str, float]] = {}
-    for name in ("independent", "force"):
+    for name in controller_names(sensors=False):
         out[name] = {}
         for m in sorted({1, batch}):
             venv = gym.make_vec(

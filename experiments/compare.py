@@ -14,7 +14,10 @@
    (Table 3, held-out randomised conditions, stress): ``independent`` and ``force`` through
    torque actions every 10 ms, and ``independent-md`` and ``force-md`` through the
    motor-driver interface the ``-md`` learners use, so that learner and controller command
-   the same thing.
+   the same thing. ``--controllers NAME ...`` picks the classical arms from
+   :mod:`controllers.registry` (default its ``compared`` ones: ``independent``, ``force`` and,
+   in the sensor group, ``force_heading``); a controller registered from outside the package
+   runs when named there (from a script that registers it, then calls :func:`main`).
 3. Writes into ``DIR``: ``comparison.json`` (one object per policy, set and metric:
    ``policy``, ``set``, ``metric``, ``iqm``, ``ci_low``, ``ci_high``, ``n``), ``comparison.csv``,
    ``comparison.md`` (tables and who wins where, README-ready), ``episodes.csv``
@@ -62,7 +65,7 @@ from agents.config import BUDGET_NOTE, VARIANTS, TrainConfig, hyperparams_for
 from agents.evaluation import run_episode
 from agents.io import save_figure_atomic, write_csv_atomic, write_json_atomic, write_text_atomic
 from agents.parallel import run_trials
-from controllers import CONTROLLERS
+from controllers import controller_class, controller_info, controller_names
 
 TRAIN_ENV = "HermiesRandom-v0"
 
@@ -122,15 +125,22 @@ def _suffix(action_mode: str) -> str:
     return "-md" if action_mode == "motor_driver" else ""
 
 
+def _classical(cfg: CompareConfig, sensors: bool) -> tuple[str, ...]:
+    """The classical arms of ``cfg`` (its ``controllers``, default the registry's compared ones)
+    that read the sensors (``sensors=True``: the sensor group's) or not (each action mode's)."""
+    names = controller_names(compared=True) if cfg.controllers is None else cfg.controllers
+    return tuple(c for c in names if controller_info(c).sensors == sensors)
+
+
 def entries(cfg: CompareConfig) -> list[Entry]:
     """Every compared policy, in the order of the tables: per action mode, the classical
     controllers, then the learners; then the sensor group (``--sensor-group``)."""
     out = []
     for mode in cfg.action_modes:
-        out += [Entry(f"{c}{_suffix(mode)}", mode, controller=c) for c in ("independent", "force")]
+        out += [Entry(f"{c}{_suffix(mode)}", mode, controller=c) for c in _classical(cfg, False)]
         out += [Entry(f"{v}{_suffix(mode)}", mode, variant=v) for v in cfg.variants]
     if cfg.sensor_group:
-        out.append(Entry("force_heading-md-s", "motor_driver", controller="force_heading", sensing=True))
+        out += [Entry(f"{c}-md-s", "motor_driver", controller=c, sensing=True) for c in _classical(cfg, True)]
         out += [
             Entry(f"{v}-md-s", "motor_driver", variant=v, sensing=True)
             for v in cfg.variants
@@ -157,6 +167,11 @@ class CompareConfig:
     sensor_group: bool = True
     """The sensor group (``-md-s``): ``force_heading`` and the pure learner through the motor-driver
     interface with a gyro, pose fixes and the steering correction (:data:`SENSOR_INTERFACE`)."""
+    controllers: tuple[str, ...] | None = None
+    """The classical arms, by their names in :mod:`controllers.registry` (one registered from
+    outside the package too); default the registry's ``compared`` ones: ``independent``, ``force``
+    (each action mode) and ``force_heading`` (the sensor group). One that reads the sensors runs
+    in the sensor group, the others through each action mode, in the order given."""
     timesteps: int | None = None
     """Override every variant's budget (environment steps per run)."""
     held_out: int | None = None
@@ -182,6 +197,7 @@ class CompareConfig:
 
     def resolved(self) -> CompareConfig:
         q = self.quick
+        arms = controller_names(compared=True) if self.controllers is None else self.controllers
         return CompareConfig(
             quick=q,
             out=self.out or Path("results") / ("compare_quick" if q else "compare"),
@@ -189,6 +205,7 @@ class CompareConfig:
             variants=tuple(self.variants),
             action_modes=tuple(self.action_modes),
             sensor_group=self.sensor_group,
+            controllers=tuple(map(_controller_name, arms)),
             timesteps=self.timesteps or (QUICK_TIMESTEPS if q else None),
             held_out=self.held_out or (6 if q else 50),
             stress=self.stress or (3 if q else 15),
@@ -200,6 +217,11 @@ class CompareConfig:
             progress_bar=self.progress_bar,
             train_overrides=dict(self.train_overrides),
         )
+
+
+def _controller_name(name: str) -> str:
+    controller_class(name)  # raises the ValueError naming the registered ones
+    return name
 
 
 #: --quick: steps per run, and the hyperparameter changes that let PPO update a few times in them.
@@ -298,7 +320,7 @@ def train_all(cfg: CompareConfig) -> list[dict[str, Any]]:
 # ---------------------------------------------------------------------- evaluation
 def _policy_factory(controller: str | None, model_dir: str | None):
     if model_dir is None:
-        cls = CONTROLLERS[controller]
+        cls = controller_class(controller)
         return lambda env: cls.from_env(env)
 
     def make(env):
@@ -441,12 +463,16 @@ def validation_references(cfg: CompareConfig) -> dict[str, dict[str, float]]:
     for e in (e for e in entries(cfg) if e.learner):
         kwargs = hyperparams_for(e.variant, TRAIN_ENV, action_mode=e.action_mode).get("env_kwargs", {})
         kwargs = {**kwargs, "action_mode": e.action_mode, **e.sensor_kwargs}
-        names = ("independent", "force", "force_heading") if e.sensing else ("independent", "force")
+        names = _classical(cfg, False) + (_classical(cfg, True) if e.sensing else ())
         key = json.dumps(kwargs, sort_keys=True, default=str)
         if key not in cache:
             cache[key] = classical_validation_rewards(TRAIN_ENV, n_val, kwargs, names)
         out[e.name] = cache[key]
     return out
+
+
+#: The line styles of the classical controllers' reference lines, in the order of the arms.
+_REFERENCE_STYLES = (":", "--", "-.", (0, (1, 4)), (0, (5, 2, 1, 2, 1, 2)), (0, (8, 3)))
 
 
 def figure_learning_curves(
@@ -476,9 +502,9 @@ def figure_learning_curves(
             top.plot(t, y, lw=1, alpha=0.8, label=f"seed {r['seed']}")
             bottom.plot(t, y - y[0], lw=1, alpha=0.8)
             curves[name].append({"seed": r["seed"], "timesteps": t.tolist(), "mean_reward": y.tolist()})
-        for ref, style in (("independent", ":"), ("force", "--"), ("force_heading", "-.")):
-            if ref in references.get(name, {}):
-                top.axhline(references[name][ref], color="k", ls=style, lw=1, label=ref)
+        for j, ref in enumerate(references.get(name, {})):
+            style = _REFERENCE_STYLES[j % len(_REFERENCE_STYLES)]
+            top.axhline(references[name][ref], color="k", ls=style, lw=1, label=ref)
         top.set_title(name)
         top.set_yscale("symlog", linthresh=10)
         top.set_ylabel("validation reward (episode mean)")

@@ -14,7 +14,7 @@ import gymnasium as gym
 import numpy as np
 
 from agents.evaluation import Episode, run_episode
-from controllers import CONTROLLERS
+from controllers import CONTROLLERS, report_controller
 from hermies_env.vehicle import VehicleSpec
 
 
@@ -37,7 +37,7 @@ class Case:
     @property
     def controller(self) -> str:
         """The controller's name in :data:`controllers.CONTROLLERS`: force control on or off."""
-        return "force" if self.force_control else "independent"
+        return report_controller(self.force_control)
 
     @property
     def direction_name(self) -> str:

@@ -33,7 +33,7 @@ import numpy as np
 
 from agents.evaluation import run_episode
 from agents.io import atomic_path, save_figure_atomic, write_csv_atomic, write_json_atomic
-from controllers import CONTROLLERS
+from controllers import CONTROLLERS, controller_info
 from experiments.hypotheses import PREDICTIONS, REPORT_CASE3, calibration_bands, predictions_of
 from experiments.paper import (
     TABLE3,
@@ -267,12 +267,6 @@ def make_figures(results: list[CaseResult], out: Path) -> list[Path]:
 #: The animation's file name in the output directory.
 VIDEO_NAME = "video_cases_1_3.gif"
 
-#: The animation's controller names, by :attr:`Case.controller`.
-_CONTROLLER_TITLES = {
-    "independent": "independent-wheel controller (no force control)",
-    "force": "force/position controller",
-}
-
 
 @dataclass(frozen=True)
 class _Frame:
@@ -422,7 +416,7 @@ def write_video(
             planned = math.degrees(plan.pose[min(f.k, plan.n_steps), 2] - plan.pose[0, 2])
             err = f"{f.ratio_error_pct:+.2f} %" if math.isfinite(f.ratio_error_pct) else "-"
             ax.set_title(
-                f"case {case.number}: {_CONTROLLER_TITLES.get(case.controller, case.controller)}\n"
+                f"case {case.number}: {controller_info(case.controller).title}\n"
                 f"t = {f.k * dt:4.1f} s   encoder ratio error {err}\n"
                 f"rotated {turned:5.1f} deg of the plan's {planned:5.1f} deg",
                 fontsize=9,
