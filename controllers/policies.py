@@ -411,7 +411,7 @@ class WheelPolicy:
         if st is None or len(st) != starts.size:
             st = self._states = at_rest(starts.size)
             st.drivers = [self._new_driver() for _ in range(starts.size)] if self.integer else None
-        elif starts.any():
+        elif True in starts.tolist():  # (faster than starts.any() for a batch of one)
             st.restart(starts)
             for m in np.flatnonzero(starts).tolist() if self.integer else ():
                 st.drivers[m] = self._new_driver()
@@ -464,6 +464,8 @@ class WheelPolicy:
     def _integer_batch(self, drivers: list[IntegerMotorDriver], v_sp: np.ndarray) -> tuple[np.ndarray, ...]:
         """:meth:`_integer_torque` of every env to the setpoints ``v_sp`` (E, N), m/s, stacked."""
         rows = [self._integer_torque(md, md.velocity_counts(v)) for md, v in zip(drivers, v_sp, strict=True)]
+        if len(rows) == 1:  # a batch of one: views of the fresh arrays (np.stack costs 7 us each)
+            return tuple(x[None] for x in rows[0])
         return tuple(np.stack(x) for x in zip(*rows, strict=True))
 
 
