@@ -114,11 +114,11 @@ def step_costs(env_id: str, seconds: float, seed: int = 0) -> dict[str, float]:
     def sim_step(a) -> bool:
         batch[0] = a
         sim.step(batch)
-        return sim.terminated(0)
+        return bool(sim.terminated[0])
 
     io = sim.fleet.io
     h, ptr, counts = io.handles, io.pointers, io.counts
-    dt, steps = sim.physics_dt, sim.substeps
+    dt, steps = sim.config.physics_dt, sim.config.substeps
 
     def chipmunk(a) -> bool:
         _kernels.space_calls(h, ptr, counts, 0, steps, dt)
@@ -134,7 +134,7 @@ def step_costs(env_id: str, seconds: float, seed: int = 0) -> dict[str, float]:
     total = timed(env_step, reset)
     compiled_call = timed(sim_step, reset)
     chip = timed(chipmunk, reset) - timed(passing, reset)
-    # the argument passing of the simulation's call: its 30 arguments against space_calls' 6
+    # the argument passing of the simulation's call: its records against space_calls' 6 arguments
     compiled = compiled_call - _call_overhead(sim)
     return {
         "total": total,
@@ -153,13 +153,7 @@ def _call_overhead(sim) -> float:
     def nop(*args):
         return True
 
-    f, io = sim.fleet, sim.fleet.io
-    args = (
-        0, sim.held, sim.held, np.ones(1, bool), io.handles, io.pointers, io.counts, io.state, io.out, f.records,
-        f.wheel, f.caster, f.wheel_state, f.vehicle, f.scratch, f.body, f.caster_state, sim.episode,
-        sim.readings, sim.torque, sim.target, sim.plan, sim.history, sim.obs, sim.info_rows, sim.dt,
-        sim.substeps, sim.hold, sim.latency, sim.ground_truth,
-    )  # fmt: skip
+    args = (sim.held, np.ones(1, bool), sim.physics(), sim.episodes(), sim.options)
     nop(*args)
     n, t0 = 20000, time.perf_counter()
     for _ in range(n):

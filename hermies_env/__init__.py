@@ -11,11 +11,18 @@ Importing the package registers the Gymnasium environments:
 
 from gymnasium.envs.registration import register, registry
 
-from hermies_env.core import ACTION_MODES
-from hermies_env.env import HermiesEnv, HermiesRandomEnv, HermiesRotateEnv, HermiesTranslateEnv, RewardWeights
-from hermies_env.observation import Observation, ObservationLayout
+from hermies_env.config import ACTION_MODES, EnvConfig
+from hermies_env.env import HermiesEnv, HermiesRandomEnv, HermiesRotateEnv, HermiesTranslateEnv
+from hermies_env.observation import (
+    OBSERVATION_TABLE,
+    Observation,
+    ObservationBlock,
+    ObservationLayout,
+    register_observation_block,
+)
 from hermies_env.plant import VehiclePlant
 from hermies_env.randomization import Randomization
+from hermies_env.rewards import REWARD_TABLE, RewardTerm, RewardWeights, register_reward_term
 from hermies_env.tasks import Plan, Segment
 from hermies_env.vehicle import (
     FOUR_WHEEL,
@@ -29,6 +36,7 @@ from hermies_env.vehicle import (
     Tyre,
     VehicleSpec,
 )
+from hermies_env.views import StepArrays
 
 #: Episodes end when the plan completes; this TimeLimit is only a safety net (100 s at 100 Hz).
 MAX_EPISODE_STEPS = 10_000
@@ -61,6 +69,14 @@ for _id, _cls in zip(ENV_IDS, ("HermiesRotate", "HermiesTranslate", "HermiesRand
 __all__ = [
     "ACTION_MODES",
     "ENV_IDS",
+    "OBSERVATION_TABLE",
+    "REWARD_TABLE",
+    "EnvConfig",
+    "ObservationBlock",
+    "RewardTerm",
+    "StepArrays",
+    "register_observation_block",
+    "register_reward_term",
     "full_env_id",
     "FOUR_WHEEL",
     "HERMIES_III",

@@ -2,43 +2,50 @@
 
 Pure functions on arrays with a leading ``M`` axis (compiled by Numba). The
 single env is the batch of one and the vector env the batch of many; both run
-:func:`control_step` and build their infos from the arrays it writes. The
-functions per vehicle are the definitions:
+:func:`control_step` and build their infos from the arrays it writes
+(:func:`build_infos`). The functions per vehicle are the definitions:
 
 * :func:`read_encoders`: whole encoder clicks times the *nominal* metres per click;
-* :func:`observe`: the observation of :mod:`hermies_env.observation`;
-* :func:`reward_terms`: the four terms of ``HermiesEnv``'s reward;
+* :func:`observe` and :func:`observe_options`: the built-in blocks of
+  :mod:`hermies_env.observation`, at the offsets of the env's layout;
+* :func:`reward_terms`: the four built-in terms of :data:`hermies_env.rewards.REWARD_TABLE`;
 * :func:`rotation_ratio` and :func:`wheel_ratio_errors`: the report's metric;
 * :func:`episode_metrics`: the episode's summary.
 
-The state of ``M`` episodes is :data:`EPISODE` (M,) (step count, plan
-constants, running sums, reward weights), :data:`WHEEL_READINGS` (M, N) (each
-wheel's last command, steering correction and encoder readings) and the plans as
-padded tables of :data:`PLAN_SAMPLE` (M, R, N) and :data:`PLAN_POSE` (M, R), with
-the driven poses in ``history`` (M, R, 3) and the sensors' noise in a table of
-:data:`~hermies_env.sensors.SENSOR_NOISE` (M, R). What the env's options switch on
-(sensors, steering correction) is one :data:`STEP_OPTIONS` record shared by all
-vehicles. Each step's info values go into one float row per vehicle, its slots
-named by :data:`INFO_SCALARS`, :data:`INFO_WHEEL_BLOCKS` and :func:`info_slices`.
+:func:`control_step` takes three records built by the
+:class:`~hermies_env.simulation.Simulation`: :class:`Physics` (the fleet's arrays),
+:class:`Episodes` (the episode arrays below) and the (1,) :data:`STEP_OPTIONS` (what
+the env's configuration switches on, shared by all vehicles). The episode state is
+:data:`EPISODE` (M,) (step count, plan constants, running sums, reward weights),
+:data:`WHEEL_READINGS` (M, N) (each wheel's last command, steering correction and
+encoder readings) and the plans as padded tables of :data:`PLAN_SAMPLE` (M, R, N) and
+:data:`PLAN_POSE` (M, R), with the driven poses in ``history`` (M, R, 3) and the
+sensors' noise in a table of :data:`~hermies_env.sensors.SENSOR_NOISE` (M, R). Each
+step's info values go into one float row per vehicle, its slots named by
+:func:`info_slices`; the reward and the end flag into arrays of their own.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Any, NamedTuple
 
 import numpy as np
 from numba import njit
 
 from hermies_env._kernels import physics_period, quantize
+from hermies_env.config import ACTION_MODES, EnvConfig
 from hermies_env.motor_driver import motor_torque, setpoint_step
-from hermies_env.observation import ObservationLayout
-from hermies_env.sensors import SensorSuite, gyro_sample, wrap_angle
+from hermies_env.observation import BUILTIN_BLOCKS
+from hermies_env.rewards import BUILTIN_TERMS, RATIO_DISTANCE_FLOOR, REWARD_TABLE
+from hermies_env.sensors import gyro_sample, wrap_angle
 from hermies_env.tasks import Plan
 
-#: The reward's named terms, in the order of ``EPISODE["terms"]``.
-REWARD_TERMS = ("reward_ratio", "reward_tracking", "reward_effort", "reward_slip")
-#: The ratio term's distance floor, m (``max(|p|, 0.1 m)``).
-RATIO_DISTANCE_FLOOR = 0.1
+__all__ = ["ACTION_MODES", "MOTOR_DRIVER", "TORQUE", "Episodes", "Physics", "control_step"]
+
+TORQUE, MOTOR_DRIVER = range(len(ACTION_MODES))
+#: The built-in reward terms' info keys, in the order of ``EPISODE["weights"]``.
+REWARD_TERMS = tuple(REWARD_TABLE[name].info_key for name in BUILTIN_TERMS)
 
 #: Per vehicle: its episode so far.
 EPISODE = np.dtype(
@@ -52,7 +59,7 @@ EPISODE = np.dtype(
         ("start_yaw", np.float64),  # yaw at the reset, rad
         ("path_length", np.float64),  # reference-point path length driven so far, m
         ("torque_sq", np.float64),  # sum of squared commanded torques, (N m)^2
-        ("weights", np.float64, (4,)),  # reward weights (ratio, tracking, effort, slip)
+        ("weights", np.float64, (len(BUILTIN_TERMS),)),  # the built-in terms' weights
         ("gyro_sum", np.float64),  # sum of the gyro's samples over the env step so far, rad/s
     ],
     align=True,
@@ -73,76 +80,94 @@ WHEEL_READINGS = np.dtype(
     align=True,
 )
 
-#: What the env's options switch on, shared by every vehicle of a simulation (one record):
-#: the gyro's quantisation, the pose fix's timing, the steering correction's limits and the
-#: offsets of the optional observation blocks (-1: absent; :class:`~hermies_env.observation.ObservationLayout`).
+#: What the env's configuration switches on, shared by every vehicle of a simulation (one
+#: record): the action mode and periods, the gyro's quantisation, the pose fix's timing, the
+#: steering correction's limits and ``o_<block>``, the offset of every built-in observation
+#: block (-1: absent), from the :class:`~hermies_env.observation.ObservationLayout`.
 STEP_OPTIONS = np.dtype(
     [
+        ("mode", np.int64),  # TORQUE or MOTOR_DRIVER
+        ("dt", np.float64),  # control period, s
+        ("substeps", np.int64),  # physics steps per control period
+        ("hold", np.int64),  # control periods per env step
+        ("latency", np.int64),  # control periods before an action takes effect
         ("gyro_lsb", np.float64),  # rad/s, 0: no quantisation
         ("gyro_full_scale", np.float64),  # rad/s
         ("fix_period", np.int64),  # control periods between pose fixes (0: no fix)
         ("fix_latency", np.int64),  # control periods from a fix's measurement to its arrival
         ("correction_max", np.float64),  # largest steering correction, rad (0: none)
         ("correction_rate", np.float64),  # the correction's rate limit, rad/s
-        ("o_gyro", np.int64),  # observation offsets of the optional blocks
-        ("o_plan_pose", np.int64),
-        ("o_fix", np.int64),
-        ("o_fix_age", np.int64),
-        ("o_correction", np.int64),
+        *[(f"o_{name}", np.int64) for name in BUILTIN_BLOCKS],
     ],
     align=True,
 )
 
 
-def step_options(
-    layout: ObservationLayout,
-    sensors: SensorSuite,
-    correction_max: float = 0.0,
-    correction_rate: float = 0.0,
-) -> np.ndarray:
-    """The (1,) :data:`STEP_OPTIONS` record of a simulation with this observation ``layout``,
-    these ``sensors`` and a steering correction of at most ``correction_max`` rad moving at
-    ``correction_rate`` rad/s (0: none)."""
+def step_options(config: EnvConfig) -> np.ndarray:
+    """The (1,) :data:`STEP_OPTIONS` record of a simulation of ``config``."""
     opts = np.zeros(1, STEP_OPTIONS)
     o = opts[0]
+    o["mode"] = config.mode
+    o["dt"] = config.dt
+    o["substeps"] = config.substeps
+    o["hold"] = config.hold
+    o["latency"] = config.latency_ticks
+    sensors = config.sensors
     if sensors.gyro is not None:
         o["gyro_lsb"] = sensors.gyro.lsb
         o["gyro_full_scale"] = sensors.gyro.full_scale
     o["fix_period"] = sensors.fix_period
     o["fix_latency"] = sensors.fix_latency
-    o["correction_max"] = correction_max
-    o["correction_rate"] = correction_rate
-    for field, block in (
-        ("o_gyro", "gyro_rate"),
-        ("o_plan_pose", "plan_pose"),
-        ("o_fix", "pose_fix"),
-        ("o_fix_age", "pose_fix_age"),
-        ("o_correction", "steering_correction"),
-    ):
-        o[field] = layout.offset(block)
+    if config.steering_correction is not None:
+        o["correction_max"] = config.steering_correction
+        o["correction_rate"] = config.steering_correction_rate
+    for name in BUILTIN_BLOCKS:
+        o[f"o_{name}"] = config.layout.offset(name)
     return opts
 
 
-#: What an action commands (``HermiesEnv(action_mode=...)``): per wheel a torque fraction, or the
-#: Wheel Driver's velocity target and setpoint rate for the Motor Driver.
-ACTION_MODES = ("torque", "motor_driver")
-TORQUE, MOTOR_DRIVER = range(len(ACTION_MODES))
+class Physics(NamedTuple):
+    """The fleet's arrays (:class:`~hermies_env.fleet.Fleet`) and its Chipmunk link, as the step reads them."""
+
+    handles: np.ndarray
+    pointers: np.ndarray
+    counts: np.ndarray
+    state: np.ndarray
+    out: np.ndarray
+    records: np.ndarray
+    wheel: np.ndarray
+    caster: np.ndarray
+    wheel_state: np.ndarray
+    vehicle: np.ndarray
+    scratch: np.ndarray
+    body: np.ndarray
+    caster_state: np.ndarray
+
+
+class Episodes(NamedTuple):
+    """The episode arrays of a :class:`~hermies_env.simulation.Simulation` (one row per vehicle)."""
+
+    episode: np.ndarray  # (M,) EPISODE
+    readings: np.ndarray  # (M, N) WHEEL_READINGS
+    torque: np.ndarray  # (M, N) the last tick's commanded torques, N m
+    target: np.ndarray  # (M, N) the last tick's steering targets, rad
+    plan: np.ndarray  # (M, R, N) PLAN_SAMPLE
+    plan_pose: np.ndarray  # (M, R) PLAN_POSE
+    history: np.ndarray  # (M, R, 3) the pose after each tick
+    noise: np.ndarray  # (M, R) SENSOR_NOISE
+    obs: np.ndarray  # (M, D) float32 observations
+    info: np.ndarray  # (M, I) info rows
+    reward: np.ndarray  # (M,) the last step's reward
+    terminated: np.ndarray  # (M,) bool, the plan ended with the last step
+    held: np.ndarray  # (M, A) the last step's action
+
 
 # --- the per-step info of one vehicle: one float row -------------------------------------
-#: Scalar slots of an info row (``Simulation.info_rows``): the names are the info keys.
-INFO_SCALARS = (
-    "time",
-    "rotation_ratio",
-    "ratio_error_pct",
-    "reward_ratio",
-    "reward_tracking",
-    "reward_effort",
-    "reward_slip",
-    "reward",
-    "terminated",
-)
-I_TIME, I_RATIO, I_RATIO_ERROR, I_TERMS, _, _, _, I_REWARD, I_TERMINATED = range(len(INFO_SCALARS))
-#: Then the pose (x, y, yaw), then one block of N values per name of :data:`INFO_WHEEL_BLOCKS`.
+#: Scalar slots of an info row: the names are the info keys.
+INFO_SCALARS = ("time", "rotation_ratio", "ratio_error_pct", *REWARD_TERMS)
+I_TIME, I_RATIO, I_RATIO_ERROR, I_TERMS = range(4)
+#: Then the pose (x, y, yaw), then one block of N values per name of :data:`INFO_WHEEL_BLOCKS`,
+#: then one slot per registered reward term switched on.
 I_POSE = len(INFO_SCALARS)
 I_WHEELS = I_POSE + 3
 INFO_WHEEL_BLOCKS = (
@@ -157,15 +182,15 @@ INFO_WHEEL_BLOCKS = (
 W_DISTANCE, W_SLIP, W_FORCE, W_LOAD, W_UTILIZATION, W_TORQUE, W_RATIO_ERROR = range(len(INFO_WHEEL_BLOCKS))
 
 
-def info_size(n_wheels: int) -> int:
-    """Length of an info row of a vehicle with ``n_wheels`` drive wheels."""
-    return I_WHEELS + len(INFO_WHEEL_BLOCKS) * n_wheels
+def info_size(n_wheels: int, n_terms: int = 0) -> int:
+    """Length of an info row of a vehicle with ``n_wheels`` drive wheels and ``n_terms`` registered terms."""
+    return I_WHEELS + len(INFO_WHEEL_BLOCKS) * n_wheels + n_terms
 
 
-def info_slices(n_wheels: int) -> dict[str, int | slice]:
+def info_slices(n_wheels: int, terms: tuple[str, ...] = ()) -> dict[str, int | slice]:
     """Info key -> its slot (an int, for a scalar) or slice in an info row, in the order the envs
-    report them (the private ``reward`` and ``terminated`` slots are left out;
-    ``wheel_ratio_error_pct`` only for more than two wheels)."""
+    report them (``wheel_ratio_error_pct`` only for more than two wheels; ``terms``: the
+    registered reward terms switched on, after the built-in ones)."""
     n = n_wheels
 
     def block(b: int) -> slice:
@@ -183,11 +208,30 @@ def info_slices(n_wheels: int) -> dict[str, int | slice]:
         "friction_utilization": block(W_UTILIZATION),
         "torque": block(W_TORQUE),
     }
-    for j, name in enumerate(REWARD_TERMS):
-        out[name] = I_TERMS + j
+    for j, key in enumerate(REWARD_TERMS):
+        out[key] = I_TERMS + j
+    for j, name in enumerate(terms):
+        out[REWARD_TABLE[name].info_key] = info_size(n) + j
     if n > 2:
         out["wheel_ratio_error_pct"] = block(W_RATIO_ERROR)
     return out
+
+
+def info_spec(slices: dict[str, int | slice]) -> tuple[tuple[str, int | slice, bool], ...]:
+    """``(key, slot, is_scalar)`` of every info key of ``slices``, in order (what :func:`build_infos` reads)."""
+    return tuple((key, sl, isinstance(sl, int)) for key, sl in slices.items())
+
+
+def build_infos(rows: np.ndarray, spec: tuple[tuple[str, int | slice, bool], ...]) -> list[dict[str, Any]]:
+    """The info dicts of info ``rows`` (S, I), keys in the order of ``spec`` (:func:`info_spec`): the
+    one builder of the single env's and the vector env's per-vehicle infos. The arrays are views
+    of one copy of ``rows``, not of the simulation's."""
+    rows = rows.copy()
+    values = rows.tolist()
+    if len(values) == 1:  # the single env's case, every step
+        row, v = rows[0], values[0]
+        return [{key: v[sl] if scalar else row[sl] for key, sl, scalar in spec}]
+    return [{key: v[sl] if scalar else row[sl] for key, sl, scalar in spec} for row, v in zip(rows, values)]
 
 
 #: A plan's per-wheel sample ``k``.
@@ -236,9 +280,10 @@ def read_encoders(wheel_state, wheel, out):
 
 # --------------------------------------------------------------------- observation
 @njit(cache=True)
-def observe(readings, wheel_state, steering_step, plan, k, n_steps, hold, dt, pose, ground_truth, out):
-    """The observation of one vehicle at tick ``k`` (layout of :mod:`hermies_env.observation`),
-    for env steps of ``hold`` Motor Driver ticks of ``dt`` seconds.
+def observe(opts, readings, wheel_state, steering_step, plan, k, n_steps, pose, out):
+    """The always-present and ground-truth blocks of one vehicle's observation at tick ``k``
+    (:mod:`hermies_env.observation`, at the offsets ``o_<block>`` of ``opts``, a
+    :data:`STEP_OPTIONS` record), for env steps of ``opts.hold`` ticks of ``opts.dt`` seconds.
 
     ``readings`` (N,) :data:`WHEEL_READINGS`, ``plan`` (R, N) :data:`PLAN_SAMPLE`. The encoder
     velocity is the click difference over the last env step; the plan's targets are those
@@ -246,37 +291,37 @@ def observe(readings, wheel_state, steering_step, plan, k, n_steps, hold, dt, po
     plan's own rates over the next tick).
     """
     n = readings.shape[0]
+    hold, dt = opts.hold, opts.dt
     nxt = min(k + hold, n_steps)
     for i in range(n):
-        out[i] = readings[i].encoder
-        out[n + i] = (
+        out[opts.o_encoder_distance + i] = readings[i].encoder
+        out[opts.o_encoder_velocity + i] = (
             readings[i].encoder_velocity
             if hold == 1
             else (readings[i].encoder - readings[i].encoder_at_step) / (hold * dt)
         )
-        out[2 * n + i] = quantize(wheel_state[i].servo, steering_step)
-        out[3 * n + i] = plan[nxt, i].velocity
-        out[4 * n + i] = plan[nxt, i].distance
-        out[5 * n + i] = plan[nxt, i].steering
+        out[opts.o_steering_measured + i] = quantize(wheel_state[i].servo, steering_step)
+        out[opts.o_plan_velocity + i] = plan[nxt, i].velocity
+        out[opts.o_plan_distance + i] = plan[nxt, i].distance
+        out[opts.o_plan_steering + i] = plan[nxt, i].steering
         if hold == 1:
-            out[6 * n + i] = plan[k, i].acceleration
-            out[7 * n + i] = plan[k, i].steering_rate
+            out[opts.o_plan_acceleration + i] = plan[k, i].acceleration
+            out[opts.o_plan_steering_rate + i] = plan[k, i].steering_rate
         else:
-            out[6 * n + i] = (plan[nxt, i].velocity - plan[k, i].velocity) / (hold * dt)
-            out[7 * n + i] = (plan[nxt, i].steering - plan[k, i].steering) / (hold * dt)
-    out[8 * n] = k / n_steps
-    if ground_truth:
-        base = 8 * n + 1
+            out[opts.o_plan_acceleration + i] = (plan[nxt, i].velocity - plan[k, i].velocity) / (hold * dt)
+            out[opts.o_plan_steering_rate + i] = (plan[nxt, i].steering - plan[k, i].steering) / (hold * dt)
+    out[opts.o_phase] = k / n_steps
+    if opts.o_true_pose >= 0:
         for j in range(3):
-            out[base + j] = pose[j]
+            out[opts.o_true_pose + j] = pose[j]
         for i in range(n):
-            out[base + 3 + i] = wheel_state[i].ground_speed
+            out[opts.o_true_ground_speed + i] = wheel_state[i].ground_speed
 
 
 @njit(cache=True)
-def observe_options(opts, readings, poses, history, noise, k, n_steps, hold, dt, gyro, out):
-    """The optional blocks of one vehicle's observation at tick ``k``
-    (:mod:`hermies_env.observation`, offsets in ``opts``, a :data:`STEP_OPTIONS` record):
+def observe_options(opts, readings, poses, history, noise, k, n_steps, gyro, out):
+    """The sensors' and the steering correction's blocks of one vehicle's observation at tick ``k``
+    (:mod:`hermies_env.observation`, at the offsets of ``opts``, a :data:`STEP_OPTIONS` record):
 
     * ``gyro_rate``: ``gyro``, the step's mean gyro sample (rad/s);
     * ``plan_pose``: the plan's pose for the end of the next step (``poses`` (R,) :data:`PLAN_POSE`);
@@ -286,35 +331,37 @@ def observe_options(opts, readings, poses, history, noise, k, n_steps, hold, dt,
       fix has arrived (``k < P + L``), the start pose ``history[0]`` and ``k dt``;
     * ``steering_correction``: each wheel's correction (rad).
     """
-    if opts.o_gyro >= 0:
-        out[opts.o_gyro] = gyro
+    if opts.o_gyro_rate >= 0:
+        out[opts.o_gyro_rate] = gyro
     if opts.o_plan_pose >= 0:
-        nxt = min(k + hold, n_steps)
+        nxt = min(k + opts.hold, n_steps)
         for j in range(3):
             out[opts.o_plan_pose + j] = poses[nxt].pose[j]
-    if opts.o_fix >= 0:
+    o_fix = opts.o_pose_fix
+    if o_fix >= 0:
         p = opts.fix_period
         if k >= p + opts.fix_latency:
             f = (k - opts.fix_latency) // p
             j = f * p
-            out[opts.o_fix] = history[j, 0] + noise[f].fix[0]
-            out[opts.o_fix + 1] = history[j, 1] + noise[f].fix[1]
-            out[opts.o_fix + 2] = wrap_angle(history[j, 2] + noise[f].fix[2])
+            out[o_fix] = history[j, 0] + noise[f].fix[0]
+            out[o_fix + 1] = history[j, 1] + noise[f].fix[1]
+            out[o_fix + 2] = wrap_angle(history[j, 2] + noise[f].fix[2])
         else:
             j = 0
-            out[opts.o_fix] = history[0, 0]
-            out[opts.o_fix + 1] = history[0, 1]
-            out[opts.o_fix + 2] = wrap_angle(history[0, 2])
-        out[opts.o_fix_age] = (k - j) * dt
-    if opts.o_correction >= 0:
+            out[o_fix] = history[0, 0]
+            out[o_fix + 1] = history[0, 1]
+            out[o_fix + 2] = wrap_angle(history[0, 2])
+        out[opts.o_pose_fix_age] = (k - j) * opts.dt
+    if opts.o_steering_correction >= 0:
         for i in range(readings.shape[0]):
-            out[opts.o_correction + i] = readings[i].correction
+            out[opts.o_steering_correction + i] = readings[i].correction
 
 
 # ------------------------------------------------------------------------- rewards
 @njit(cache=True)
 def reward_terms(readings, slip_speed, plan_k, weights):
-    """The reward's four terms (each <= 0) of one vehicle after a step:
+    """The reward's four built-in terms (each <= 0) of one vehicle after a tick
+    (:data:`hermies_env.rewards.REWARD_TABLE`; their ``fn`` is this in numpy):
 
     * ratio: ``-w.ratio * 100 * |q - (q.p) p / |p|^2| / max(|p|, 0.1 m)``;
     * tracking: ``-w.tracking * mean_i |q_i - p_i|``;
@@ -410,12 +457,12 @@ def motor_driver_tick(wp, r, sp, rate, dt):
 
 
 @njit(cache=True)
-def command(mode, action, active, wheel, episode, plan, readings, torque, target, dt, opts):
-    """The commands of one control step: the motor torques ``torque`` (M, N), their fractions of
-    the limits (``readings.action``) and the servos' targets ``target`` (M, N): each vehicle's plan
-    steering at the end of the step, plus its steering correction.
+def command(action, active, wheel, e, opts):
+    """The commands of one control tick: the motor torques ``e.torque`` (M, N), their fractions of
+    the limits (``e.readings.action``) and the servos' targets ``e.target`` (M, N): each vehicle's
+    plan steering at the end of the tick, plus its steering correction (``e``: :class:`Episodes`).
 
-    ``mode`` :data:`TORQUE`: ``action`` (M, N) are torque fractions, clipped to [-1, 1] (the
+    ``opts.mode`` :data:`TORQUE`: ``action`` (M, N) are torque fractions, clipped to [-1, 1] (the
     motor saturates). :data:`MOTOR_DRIVER`: ``action`` (M, 2N), clipped to [-1, 1], holds per
     wheel the velocity target ``a_i * velocity_full_scale`` and then the setpoint rate
     ``(a_{N+i} + 1) / 2 * rate_full_scale``, which one tick of the Motor Driver turns into torques.
@@ -425,6 +472,8 @@ def command(mode, action, active, wheel, episode, plan, readings, torque, target
     toward ``clip(a_{B+i}, -1, 1) c`` by at most ``opts.correction_rate * dt`` per tick and is
     added to its planned angle; the servo then aims at that sum (quantised, at its rate limit).
     """
+    mode, dt = opts.mode, opts.dt
+    episode, plan, readings, torque, target = e.episode, e.plan, e.readings, e.torque, e.target
     last = plan.shape[1] - 1
     n = readings.shape[1]
     base = n if mode == TORQUE else 2 * n
@@ -454,147 +503,152 @@ def command(mode, action, active, wheel, episode, plan, readings, torque, target
 
 
 @njit(cache=True)
-def finish_tick(wheel_state, wheel, body, ep, readings, torque, plan, history, dt, info, first, opts, noise):
+def contact_info(wheel_state, wheel, torque, info):
+    """One vehicle's contact summary into its info row: slip speeds, tyre forces, normal loads,
+    friction utilisation and torques (``torque``: its commanded torques); returns the sum of the
+    squared torques."""
+    n = wheel_state.shape[0]
+    tsq = 0.0
+    for i in range(n):
+        st = wheel_state[i]
+        force = math.hypot(st.force_x, st.force_y)
+        info[I_WHEELS + W_SLIP * n + i] = math.hypot(st.slip_x, st.slip_y)
+        info[I_WHEELS + W_FORCE * n + i] = force
+        info[I_WHEELS + W_LOAD * n + i] = wheel[i].normal_load
+        info[I_WHEELS + W_UTILIZATION * n + i] = force / wheel[i].mu_n
+        info[I_WHEELS + W_TORQUE * n + i] = torque[i]
+        tsq += torque[i] * torque[i]
+    return tsq
+
+
+@njit(cache=True)
+def finish_tick(wheel_state, wheel, body, ep, readings, torque, plan, history, info, first, opts, noise):
     """After the physics of one Motor Driver tick: one vehicle's encoder readings, episode sums,
     pose history, gyro sample (with a gyro: summed over the env step, ``noise`` (R,)
     :data:`~hermies_env.sensors.SENSOR_NOISE`) and reward terms (summed into its info row over
     the env step; ``first``: the step's first tick) and its contact summary (``torque``: its
     commanded torques)."""
     n = readings.shape[0]
+    dt = opts.dt
     ep.k += 1
     k = ep.k
-    slip = info[I_WHEELS + W_SLIP * n : I_WHEELS + (W_SLIP + 1) * n]
-    tsq = 0.0
     for i in range(n):
-        st = wheel_state[i]
         r = readings[i]
-        q = math.floor(st.angle * wheel[i].clicks_per_rad) * wheel[i].metres_per_click
+        q = math.floor(wheel_state[i].angle * wheel[i].clicks_per_rad) * wheel[i].metres_per_click
         r.encoder_velocity = (q - r.encoder) / dt
         r.encoder = q
-        force = math.hypot(st.force_x, st.force_y)
-        slip[i] = math.hypot(st.slip_x, st.slip_y)
         info[I_WHEELS + W_DISTANCE * n + i] = q
-        info[I_WHEELS + W_FORCE * n + i] = force
-        info[I_WHEELS + W_LOAD * n + i] = wheel[i].normal_load
-        info[I_WHEELS + W_UTILIZATION * n + i] = force / wheel[i].mu_n
-        info[I_WHEELS + W_TORQUE * n + i] = torque[i]
-        tsq += torque[i] * torque[i]
-    ep.torque_sq += tsq
+    ep.torque_sq += contact_info(wheel_state, wheel, torque, info)
     pose = body.pose
     last = history[k - 1]
     ep.path_length += math.hypot(pose[0] - last[0], pose[1] - last[1])
     for j in range(3):
         history[k, j] = pose[j]
         info[I_POSE + j] = pose[j]
-    if opts.o_gyro >= 0:
+    if opts.o_gyro_rate >= 0:
         g = gyro_sample((pose[2] - last[2]) / dt, noise[k], opts.gyro_lsb, opts.gyro_full_scale)
         ep.gyro_sum = g if first else ep.gyro_sum + g
-    r0, r1, r2, r3 = reward_terms(readings, slip, plan[k], ep.weights)
-    if first:
-        info[I_TERMS] = r0
-        info[I_TERMS + 1] = r1
-        info[I_TERMS + 2] = r2
-        info[I_TERMS + 3] = r3
-    else:
-        info[I_TERMS] += r0
-        info[I_TERMS + 1] += r1
-        info[I_TERMS + 2] += r2
-        info[I_TERMS + 3] += r3
+    slip = info[I_WHEELS + W_SLIP * n : I_WHEELS + (W_SLIP + 1) * n]
+    terms = reward_terms(readings, slip, plan[k], ep.weights)
+    for j in range(len(terms)):
+        info[I_TERMS + j] = terms[j] if first else info[I_TERMS + j] + terms[j]
 
 
 @njit(cache=True)
-def finish_step(
-    wheel_state, veh, body, ep, readings, plan, hold, dt, ground_truth, obs, info, opts, poses, history, noise
-):  # fmt: skip
-    """At the end of an env step: one vehicle's reward, metric, end flag and observation
-    (its optional blocks by :func:`observe_options`)."""
+def info_metric(ep, readings, plan_k, info):
+    """One vehicle's rotation-ratio slots (and, past two wheels, its wheel ratio errors)."""
     n = readings.shape[0]
-    k = ep.k
-    ep.steps += 1
-    info[I_REWARD] = info[I_TERMS] + info[I_TERMS + 1] + info[I_TERMS + 2] + info[I_TERMS + 3]
-    info[I_TIME] = k * dt
     info[I_RATIO], info[I_RATIO_ERROR] = rotation_ratio(
         readings[0].encoder, readings[1].encoder, ep.min_metres_per_click, ep.goal_ratio
     )
     if n > 2:
-        wheel_ratio_errors(readings, plan[k], ep.min_metres_per_click, info[I_WHEELS + W_RATIO_ERROR * n :])
-    info[I_TERMINATED] = 1.0 if k >= ep.n_steps else 0.0
+        wheel_ratio_errors(readings, plan_k, ep.min_metres_per_click, info[I_WHEELS + W_RATIO_ERROR * n :])
+
+
+@njit(cache=True)
+def finish_step(p, e, m, opts):
+    """At the end of an env step: vehicle ``m``'s reward, metric, end flag and observation
+    (``p``: :class:`Physics`, ``e``: :class:`Episodes`)."""
+    ep, readings, info = e.episode[m], e.readings[m], e.info[m]
+    k = ep.k
+    ep.steps += 1
+    reward = info[I_TERMS]
+    for j in range(1, len(ep.weights)):
+        reward += info[I_TERMS + j]
+    e.reward[m] = reward
+    info_metric(ep, readings, e.plan[m, k], info)
+    info[I_TIME] = k * opts.dt
+    e.terminated[m] = k >= ep.n_steps
     observe(
-        readings, wheel_state, veh.steering_step, plan, k, ep.n_steps, hold, dt, body.pose, ground_truth, obs
+        opts, readings, p.wheel_state[m], p.vehicle[m].steering_step, e.plan[m], k, ep.n_steps, p.body[m].pose,
+        e.obs[m],
+    )  # fmt: skip
+    observe_options(
+        opts,
+        readings,
+        e.plan_pose[m],
+        e.history[m],
+        e.noise[m],
+        k,
+        ep.n_steps,
+        ep.gyro_sum / opts.hold,
+        e.obs[m],
     )
-    observe_options(opts, readings, poses, history, noise, k, ep.n_steps, hold, dt, ep.gyro_sum / hold, obs)
-    for i in range(n):
+    for i in range(readings.shape[0]):
         readings[i].encoder_at_step = readings[i].encoder
 
 
 @njit(cache=True)
-def finish_ticks(
-    active, wheel_state, wheel, body, episode, readings, torque, plan, history, dt, info, first, opts, noise
-):  # fmt: skip
-    """:func:`finish_tick` of every active vehicle."""
-    for m in range(active.shape[0]):
-        if active[m]:
-            finish_tick(
-                wheel_state[m], wheel[m], body[m], episode[m], readings[m], torque[m], plan[m], history[m],
-                dt, info[m], first, opts, noise[m],
-            )  # fmt: skip
+def reset_vehicle(p, e, m, options, gyro):
+    """Vehicle ``m``'s observation and info row at its reset (tick 0; ``gyro``: the gyro's sample
+    at rest): the state at the reset, reward terms 0."""
+    opts = options[0]
+    ep, readings, info = e.episode[m], e.readings[m], e.info[m]
+    info[:] = 0.0
+    info_metric(ep, readings, e.plan[m, 0], info)
+    contact_info(p.wheel_state[m], p.wheel[m], e.torque[m], info)
+    pose = p.body[m].pose
+    for j in range(3):
+        info[I_POSE + j] = pose[j]
+    observe(
+        opts, readings, p.wheel_state[m], p.vehicle[m].steering_step, e.plan[m], 0, ep.n_steps, pose, e.obs[m]
+    )
+    observe_options(opts, readings, e.plan_pose[m], e.history[m], e.noise[m], 0, ep.n_steps, gyro, e.obs[m])
 
 
 @njit(cache=True)
-def finish_steps(
-    active, wheel_state, veh, body, episode, readings, plan, hold, dt, ground_truth, obs, info,
-    opts, plan_pose, history, noise,
-):  # fmt: skip
-    """:func:`finish_step` of every active vehicle."""
-    for m in range(active.shape[0]):
-        if active[m]:
-            finish_step(
-                wheel_state[m], veh[m], body[m], episode[m], readings[m], plan[m], hold, dt, ground_truth,
-                obs[m], info[m], opts, plan_pose[m], history[m], noise[m],
-            )  # fmt: skip
-
-
-@njit(cache=True)
-def control_step(
-    mode, action, held, active, handles, pointers, counts, state, out, records,
-    wheel, caster, wheel_state, veh, scratch, body, caster_state,
-    episode, readings, torque, target, plan, history, obs, info, dt, substeps, hold, latency, ground_truth,
-    options, plan_pose, noise,
-):  # fmt: skip
+def control_step(action, active, p, e, options):
     """One env step of every active vehicle, in one call: ``hold`` Motor Driver ticks, each
     :func:`command`, ``substeps`` physics steps (:func:`~hermies_env._kernels.physics_period`)
     and :func:`finish_tick`; then :func:`finish_step`.
 
-    ``options``: the (1,) :data:`STEP_OPTIONS` record; ``plan_pose`` (M, R) :data:`PLAN_POSE`;
-    ``noise`` (M, R) :data:`~hermies_env.sensors.SENSOR_NOISE`.
-
-    ``mode`` and ``action``: see :func:`command` (finite values; clipped there). The first
-    ``latency`` ticks of the step still apply the previous step's action, ``held``, which
-    then becomes ``action`` (a command takes ``latency`` ticks to arrive). The caller makes
-    sure no active vehicle's plan ends within the step. Returns False if the physics'
-    buffers went wrong (see ``physics_period``).
+    ``p``: :class:`Physics`; ``e``: :class:`Episodes`; ``options``: the (1,)
+    :data:`STEP_OPTIONS` record. ``action``: see :func:`command` (finite values; clipped
+    there). The first ``latency`` ticks of the step still apply the previous step's action,
+    ``e.held``, which then becomes ``action`` (a command takes ``latency`` ticks to arrive).
+    The caller makes sure no active vehicle's plan ends within the step. Returns False if
+    the physics' buffers went wrong (see ``physics_period``).
     """
     ok = True
     opts = options[0]
-    for t in range(hold):
-        command(
-            mode, held if t < latency else action, active, wheel, episode, plan, readings, torque, target, dt,
-            opts,
-        )  # fmt: skip
+    substeps = opts.substeps
+    held = e.held
+    for t in range(opts.hold):
+        command(held if t < opts.latency else action, active, p.wheel, e, opts)
         ok &= physics_period(
-            handles, pointers, counts, state, out, records, active, torque, target,
-            wheel, caster, wheel_state, veh, scratch, body, caster_state, dt / substeps, substeps,
+            p.handles, p.pointers, p.counts, p.state, p.out, p.records, active, e.torque, e.target,
+            p.wheel, p.caster, p.wheel_state, p.vehicle, p.scratch, p.body, p.caster_state,
+            opts.dt / substeps, substeps,
         )  # fmt: skip
-        finish_ticks(
-            active, wheel_state, wheel, body, episode, readings, torque, plan, history, dt, info, t == 0,
-            opts, noise,
-        )  # fmt: skip
-    finish_steps(
-        active, wheel_state, veh, body, episode, readings, plan, hold, dt, ground_truth, obs, info,
-        opts, plan_pose, history, noise,
-    )  # fmt: skip
+        for m in range(active.shape[0]):
+            if active[m]:
+                finish_tick(
+                    p.wheel_state[m], p.wheel[m], p.body[m], e.episode[m], e.readings[m], e.torque[m],
+                    e.plan[m], e.history[m], e.info[m], t == 0, opts, e.noise[m],
+                )  # fmt: skip
     for m in range(active.shape[0]):
         if active[m]:
+            finish_step(p, e, m, opts)
             held[m, :] = action[m, :]
     return ok
 

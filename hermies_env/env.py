@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
 from typing import Any
 
 import gymnasium as gym
@@ -12,185 +13,157 @@ import numpy as np
 from gymnasium import spaces
 
 from hermies_env import tasks
-from hermies_env.core import ACTION_MODES
-from hermies_env.observation import ObservationLayout
+from hermies_env.config import (
+    DEFAULT_PHYSICS_HZ,
+    DEFAULT_STEERING_CORRECTION_RATE,
+    MAX_STEERING_CORRECTION,
+    EnvConfig,
+    check_number,
+    check_rate,
+)
 from hermies_env.plant import VehiclePlant
 from hermies_env.randomization import Randomization
-from hermies_env.sensors import SensorSuite
+from hermies_env.rewards import RewardWeights, reward_table_markdown
 from hermies_env.simulation import Simulation
 from hermies_env.tasks import Plan
 from hermies_env.vehicle import VehicleSpec, resolve_vehicle
 
+__all__ = [
+    "DEFAULT_PHYSICS_HZ",
+    "DEFAULT_STEERING_CORRECTION_RATE",
+    "MAX_STEERING_CORRECTION",
+    "HermiesEnv",
+    "HermiesRandomEnv",
+    "HermiesRotateEnv",
+    "HermiesTranslateEnv",
+    "RewardWeights",
+    "check_action",
+    "check_rate",
+]
+
 TaskFactory = Callable[[VehicleSpec, np.random.Generator, float], Plan]
 
-#: The default physics rate, Hz (a multiple of the 100 Hz control rate; see the README's
-#: convergence study).
-DEFAULT_PHYSICS_HZ = 100.0
-#: The steering correction's default rate limit, rad/s: a trim, ten times slower than the
-#: servo's 1.0546 rad/s (a full 0.05 rad correction takes 0.5 s).
-DEFAULT_STEERING_CORRECTION_RATE = 0.1
-#: The largest steering correction allowed, rad (11.5 deg).
-MAX_STEERING_CORRECTION = 0.2
+#: Set while a vector env builds its sub-envs: they get no simulation of their own (it attaches them).
+_DEFER_SIMULATION: ContextVar[bool] = ContextVar("hermies_defer_simulation", default=False)
 
 
-@dataclass(frozen=True)
-class RewardWeights:
-    """Weights of the reward's named terms (each term is <= 0).
-
-    Attributes
-    ----------
-    ratio:
-        Per percent of constraint violation: the encoder distances' deviation
-        from the planned wheel-distance *direction*, relative to the planned
-        distance (for two wheels, about the rotation-ratio error).
-    tracking:
-        Per metre of mean |encoder distance - planned distance|.
-    effort:
-        Per unit of mean squared action (torque fraction).
-    slip:
-        Per m/s of mean true contact slip speed (ground truth the policy does
-        not observe).
-    """
-
-    ratio: float = 0.02
-    tracking: float = 1.0
-    effort: float = 0.05
-    slip: float = 1.0
-
-    def __post_init__(self) -> None:
-        for name in ("ratio", "tracking", "effort", "slip"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating):
-                raise ValueError(f"reward weight {name} must be a number >= 0, got {v!r}")
-            if not math.isfinite(v) or v < 0:
-                raise ValueError(f"reward weight {name} must be >= 0, got {v!r}")
-
-    @classmethod
-    def resolve(cls, weights: RewardWeights | dict[str, float] | None) -> RewardWeights:
-        """``weights`` as a :class:`RewardWeights` (``None``: the defaults; a dict: its fields)."""
-        if weights is None:
-            return cls()
-        if isinstance(weights, cls):
-            return weights
-        if isinstance(weights, dict):
-            unknown = sorted(set(weights) - {"ratio", "tracking", "effort", "slip"})
-            if unknown:
-                raise ValueError(
-                    f"reward_weights has unknown keys {unknown}; allowed: ratio, tracking, effort, slip"
-                )
-            return cls(**weights)
-        raise ValueError(f"reward_weights must be a RewardWeights, a dict or None, got {weights!r}")
-
-    def as_tuple(self) -> tuple[float, float, float, float]:
-        """(ratio, tracking, effort, slip)."""
-        return (self.ratio, self.tracking, self.effort, self.slip)
+@contextmanager
+def deferred_simulation() -> Iterator[None]:
+    """Within it, a new :class:`HermiesEnv` builds no simulation: the caller must
+    :meth:`~HermiesEnv.attach` it to one (as :class:`~hermies_env.vector.HermiesVectorEnv` does)."""
+    token = _DEFER_SIMULATION.set(True)
+    try:
+        yield
+    finally:
+        _DEFER_SIMULATION.reset(token)
 
 
 class HermiesEnv(gym.Env):
     """## Description
 
-    A top-down rigid vehicle on ``N >= 2`` steerable drive wheels whose tyres
-    can slip (Pymunk chassis, friction-circle tyres, wheel spin states,
-    casters), after the HERMIES-III report of Reister and Unseren (ORNL). The
-    vehicle must execute a planned motion (a segment table: rotation about a
-    centre, a straight move or a moving-ICR path). Steering follows the plan
-    (exogenous, as in the report); the policy commands the drive-wheel torques.
-    Independently controlled wheels violate the rigid-body constraints and
-    fight; the report's force/position controller (``controllers``) fixes that
-    through this same interface.
+        A top-down rigid vehicle on ``N >= 2`` steerable drive wheels whose tyres
+        can slip (Pymunk chassis, friction-circle tyres, wheel spin states,
+        casters), after the HERMIES-III report of Reister and Unseren (ORNL). The
+        vehicle must execute a planned motion (a segment table: rotation about a
+        centre, a straight move or a moving-ICR path). Steering follows the plan
+        (exogenous, as in the report); the policy commands the drive-wheel torques.
+        Independently controlled wheels violate the rigid-body constraints and
+        fight; the report's force/position controller (``controllers``) fixes that
+        through this same interface.
 
-    ## Action Space
+        ## Action Space
 
-    ``action_mode="torque"`` (the default): ``Box(-1, 1, (N,), float32)``, the
-    motor torque command of each drive wheel as a fraction of its torque limit
-    (wheel order as in the vehicle spec; for HERMIES-III wheel 1 is the right,
-    wheel 2 the left).
+        ``action_mode="torque"`` (the default): ``Box(-1, 1, (N,), float32)``, the
+        motor torque command of each drive wheel as a fraction of its torque limit
+        (wheel order as in the vehicle spec; for HERMIES-III wheel 1 is the right,
+        wheel 2 the left).
 
-    ``action_mode="motor_driver"``: ``Box(-1, 1, (2 N,), float32)``, what the
-    report's Wheel Driver sends the robot's 100 Hz Motor Driver
-    (:mod:`hermies_env.motor_driver`), which turns it into the torques:
+        ``action_mode="motor_driver"``: ``Box(-1, 1, (2 N,), float32)``, what the
+        report's Wheel Driver sends the robot's 100 Hz Motor Driver
+        (:mod:`hermies_env.motor_driver`), which turns it into the torques:
 
-    | index | meaning | unit | -1 | +1 |
-    |---|---|---|---|---|
-    | ``0 .. N-1`` | velocity target ``sp`` of wheel ``i`` | m/s | ``-velocity_full_scale`` | ``+velocity_full_scale`` |
-    | ``N .. 2N-1`` | setpoint rate ``sp_dot`` of wheel ``i`` | m/s^2 | 0 | ``rate_full_scale`` |
+        | index | meaning | unit | -1 | +1 |
+        |---|---|---|---|---|
+        | ``0 .. N-1`` | velocity target ``sp`` of wheel ``i`` | m/s | ``-velocity_full_scale`` | ``+velocity_full_scale`` |
+        | ``N .. 2N-1`` | setpoint rate ``sp_dot`` of wheel ``i`` | m/s^2 | 0 | ``rate_full_scale`` |
 
-    (full scales: the spec's ``MotorDriverGains``, 0.8 m/s and 4 m/s^2 by
-    default). Either way, values outside ``[-1, 1]`` are clipped (the motor and
-    the setpoint saturate); NaN, inf or a wrong shape raise ``ValueError``.
+        (full scales: the spec's ``MotorDriverGains``, 0.8 m/s and 4 m/s^2 by
+        default). Either way, values outside ``[-1, 1]`` are clipped (the motor and
+        the setpoint saturate); NaN, inf or a wrong shape raise ``ValueError``.
 
-    With ``steering_correction=c`` (rad) the action gains N values at its end
-    (``Box(-1, 1, (2 N,))`` or ``(3 N,)``): value ``a`` of wheel ``i`` asks for a
-    correction ``a c`` of its planned steering angle. The correction moves toward
-    it at ``steering_correction_rate`` (rad/s, default 0.1) and is added to the
-    plan's angle; the servo aims at the sum as at the plan (quantised to its
-    encoder step, at its rate limit). The observation then reports the corrections.
+        With ``steering_correction=c`` (rad) the action gains N values at its end
+        (``Box(-1, 1, (2 N,))`` or ``(3 N,)``): value ``a`` of wheel ``i`` asks for a
+        correction ``a c`` of its planned steering angle. The correction moves toward
+        it at ``steering_correction_rate`` (rad/s, default 0.1) and is added to the
+        plan's angle; the servo aims at the sum as at the plan (quantised to its
+        encoder step, at its rate limit). The observation then reports the corrections.
 
-    ## Observation Space
+        ## Observation Space
 
-    ``Box(float32)`` of ``8 N + 1`` values: what the robot measures and the plan
-    (see :mod:`hermies_env.observation` for the table of blocks, units and
-    bounds). With ``observe_ground_truth=True``, ``3 + N`` ground-truth values
-    follow (true pose, true wheel ground speeds). Then, when switched on: the gyro
-    (``gyro_rate``, 1 value), the plan's pose (``plan_pose``, 3, with any sensor),
-    the pose fix (``pose_fix`` and ``pose_fix_age``, 4) and the steering
-    corrections (N); :mod:`hermies_env.sensors` defines the sensors' readings.
+        ``Box(float32)`` of ``8 N + 1`` values: what the robot measures and the plan
+        (see :mod:`hermies_env.observation` for the table of blocks, units and
+        bounds). With ``observe_ground_truth=True``, ``3 + N`` ground-truth values
+        follow (true pose, true wheel ground speeds). Then, when switched on: the gyro
+        (``gyro_rate``, 1 value), the plan's pose (``plan_pose``, 3, with any sensor),
+        the pose fix (``pose_fix`` and ``pose_fix_age``, 4) and the steering
+        corrections (N); :mod:`hermies_env.sensors` defines the sensors' readings.
 
-    ## Rewards
+        ## Rewards
 
-    ``reward = reward_ratio + reward_tracking + reward_effort + reward_slip``,
-    each term in ``info``:
+        ``reward = sum_k reward_<k>``, each term in ``info`` (``reward_<k> = w.k * term_k``,
+        ``w``: ``reward_weights``), from the table :data:`hermies_env.rewards.REWARD_TABLE`
+        (built in: ratio, tracking, effort, slip; more from
+        :func:`~hermies_env.rewards.register_reward_term`, switched on by naming them in
+        ``reward_weights``):
 
-    | term | value |
-    |---|---|
-    | ``reward_ratio`` | ``-w.ratio * 100 * |q - (q.p) p / |p|^2| / max(|p|, 0.1 m)`` |
-    | ``reward_tracking`` | ``-w.tracking * mean_i |q_i - p_i|`` (m) |
-    | ``reward_effort`` | ``-w.effort * mean_i a_i^2`` (``a``: the torque as a fraction of the limit) |
-    | ``reward_slip`` | ``-w.slip * mean_i |s_i|`` (m/s, true slip) |
+    {reward_table}
 
-    with ``q`` the encoder distances, ``p`` the planned distances and ``a`` the action.
+        with ``q`` the encoder distances, ``p`` the planned distances and ``a`` the action.
 
-    ## Starting State
+        ## Starting State
 
-    At rest at the origin, steering straight ahead; the plan starts with the
-    wheels steered at rest. ``HermiesRandom-v0`` draws task and physics from
-    the ``reset`` seed.
+        At rest at the origin, steering straight ahead; the plan starts with the
+        wheels steered at rest. ``HermiesRandom-v0`` draws task and physics from
+        the ``reset`` seed.
 
-    ## Episode End
+        ## Episode End
 
-    ``terminated`` when the plan is complete; ``truncated`` from the
-    ``max_episode_steps`` of the registration (TimeLimit). At termination
-    ``info["episode_metrics"]`` holds ``ratio_error_pct``,
-    ``rotation_error_pct`` (true rotation about the planned centre, or the true
-    distance, against the plan), ``final_position_error_m``,
-    ``peak_friction_utilization`` and ``rms_torque`` (N*m).
+        ``terminated`` when the plan is complete; ``truncated`` from the
+        ``max_episode_steps`` of the registration (TimeLimit). At termination
+        ``info["episode_metrics"]`` holds ``ratio_error_pct``,
+        ``rotation_error_pct`` (true rotation about the planned centre, or the true
+        distance, against the plan), ``final_position_error_m``,
+        ``peak_friction_utilization`` and ``rms_torque`` (N*m).
 
-    ## Arguments
+        ## Arguments
 
-    | argument | default | meaning |
-    |---|---|---|
-    | ``vehicle`` | ``"hermies_iii"`` | a ``VehicleSpec`` or a preset name |
-    | ``task`` | rotation of 120 deg about (2, 2) | a ``Plan``, or a factory ``(vehicle, rng, dt) -> Plan`` |
-    | ``control_hz`` | 100 | the Motor Driver's rate |
-    | ``physics_hz`` | 100 | a multiple of ``control_hz`` (the README's convergence study) |
-    | ``randomization`` | ``None`` | a ``Randomization``: redraw the vehicle at every reset |
-    | ``reward_weights`` | ``RewardWeights()`` | or a dict of its fields |
-    | ``observe_ground_truth`` | ``False`` | append pose and wheel ground speeds |
-    | ``render_mode`` | ``None`` | ``"rgb_array"`` or ``"human"`` |
-    | ``action_mode`` | ``"torque"`` | or ``"motor_driver"`` (see Action Space) |
-    | ``wheel_driver_hz`` | ``control_hz`` | the rate of ``step``: each action holds for ``control_hz / wheel_driver_hz`` Motor Driver ticks (the report's Wheel Driver: 20 Hz) |
-    | ``wheel_driver_latency`` | 0 | s, whole control periods up to one step: until then the previous action holds |
-    | ``sensors`` | ``()`` | names from ``("gyro", "pose_fix")`` (:mod:`hermies_env.sensors`) |
-    | ``sensor_params`` | ``None`` | ``{name: GyroSpec / PoseFixSpec or a dict of its fields}`` for sensors switched on |
-    | ``steering_correction`` | ``None`` | largest steering correction, rad, in (0, 0.2]: N more action values (see Action Space) |
-    | ``steering_correction_rate`` | 0.1 | the correction's rate limit, rad/s, > 0 |
+        | argument | default | meaning |
+        |---|---|---|
+        | ``vehicle`` | ``"hermies_iii"`` | a ``VehicleSpec`` or a preset name |
+        | ``task`` | rotation of 120 deg about (2, 2) | a ``Plan``, or a factory ``(vehicle, rng, dt) -> Plan`` |
+        | ``control_hz`` | 100 | the Motor Driver's rate |
+        | ``physics_hz`` | 100 | a multiple of ``control_hz`` (the README's convergence study) |
+        | ``randomization`` | ``None`` | a ``Randomization``: redraw the vehicle at every reset |
+        | ``reward_weights`` | ``RewardWeights()`` | or a dict of weights by term name |
+        | ``observe_ground_truth`` | ``False`` | append pose and wheel ground speeds |
+        | ``render_mode`` | ``None`` | ``"rgb_array"`` or ``"human"`` |
+        | ``action_mode`` | ``"torque"`` | or ``"motor_driver"`` (see Action Space) |
+        | ``wheel_driver_hz`` | ``control_hz`` | the rate of ``step``: each action holds for ``control_hz / wheel_driver_hz`` Motor Driver ticks (the report's Wheel Driver: 20 Hz) |
+        | ``wheel_driver_latency`` | 0 | s, whole control periods up to one step: until then the previous action holds |
+        | ``sensors`` | ``()`` | names from ``("gyro", "pose_fix")`` (:mod:`hermies_env.sensors`) |
+        | ``sensor_params`` | ``None`` | ``{name: GyroSpec / PoseFixSpec or a dict of its fields}`` for sensors switched on |
+        | ``steering_correction`` | ``None`` | largest steering correction, rad, in (0, 0.2]: N more action values (see Action Space) |
+        | ``steering_correction_rate`` | 0.1 | the correction's rate limit, rad/s, > 0 |
+        | ``observation_blocks`` | ``()`` | registered blocks to append (:func:`~hermies_env.observation.register_observation_block`) |
 
-    ## Version History
+        ## Version History
 
-    * v0: initial version. The default ``physics_hz`` is 100 Hz (one implicit physics
-      step per control step) since the batch-first core; it was 1000 Hz. Every Table 3
-      metric moves by less than 0.003 points of ratio error, 0.02 points of rotation
-      error and 8 mm of final position (``python -m experiments.convergence``).
+        * v0: initial version. The default ``physics_hz`` is 100 Hz (one implicit physics
+          step per control step) since the batch-first core; it was 1000 Hz. Against 4000 Hz
+          physics, Table 3's metrics move by at most 0.019 points of ratio error, 0.079 points
+          of rotation error and 7 mm of final position; random tasks' by up to 0.46 points of
+          ratio error and 2.2 points of rotation error (the README's convergence table,
+          ``python -m experiments.convergence``; ``physics_hz=500`` for better).
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
@@ -212,122 +185,60 @@ class HermiesEnv(gym.Env):
         sensor_params: dict[str, Any] | None = None,
         steering_correction: float | None = None,
         steering_correction_rate: float = DEFAULT_STEERING_CORRECTION_RATE,
+        observation_blocks: tuple[str, ...] = (),
     ) -> None:
         self.base_vehicle = resolve_vehicle(vehicle)
-        if action_mode not in ACTION_MODES:
-            raise ValueError(f"action_mode must be one of {list(ACTION_MODES)}, got {action_mode!r}")
-        self.action_mode = action_mode
-        check_rate("control_hz", control_hz)
-        check_rate("physics_hz", physics_hz)
-        ratio = physics_hz / control_hz
-        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-            raise ValueError(
-                f"physics_hz must be a whole multiple of control_hz, got physics_hz={physics_hz} "
-                f"and control_hz={control_hz}"
-            )
-        self.control_hz = float(control_hz)
-        self.physics_hz = float(physics_hz)
-        self.dt = 1.0 / self.control_hz
-        self.substeps = int(round(ratio))
-        self.physics_dt = self.dt / self.substeps
-        if wheel_driver_hz is None:
-            wheel_driver_hz = control_hz
-        check_rate("wheel_driver_hz", wheel_driver_hz)
-        hold = control_hz / wheel_driver_hz
-        if abs(hold - round(hold)) > 1e-9 or round(hold) < 1:
-            raise ValueError(
-                f"wheel_driver_hz must divide control_hz, got wheel_driver_hz={wheel_driver_hz} and "
-                f"control_hz={control_hz}"
-            )
-        self.wheel_driver_hz = float(wheel_driver_hz)
-        self.hold = int(round(hold))
-        self.step_dt = self.hold * self.dt
-        latency = _check_number("wheel_driver_latency", wheel_driver_latency)
-        self.latency_ticks = int(round(latency / self.dt))
-        if (
-            latency < 0
-            or self.latency_ticks > self.hold
-            or abs(self.latency_ticks * self.dt - latency) > 1e-9
-        ):
-            raise ValueError(
-                f"wheel_driver_latency must be a whole number of {self.dt} s control periods in [0, "
-                f"{self.step_dt}] s (one Wheel Driver period), got {wheel_driver_latency!r}"
-            )
-        self.wheel_driver_latency = float(latency)
-        if task is None:
-            task = tasks.rotation(self.base_vehicle, dt=self.dt)
-        if isinstance(task, Plan):
-            if abs(task.dt - self.dt) > 1e-12:
-                raise ValueError(f"task was sampled at dt={task.dt} s, the control period is {self.dt} s")
-            if task.n_wheels != self.base_vehicle.n_wheels:
-                raise ValueError(f"task has {task.n_wheels} wheels, the vehicle {self.base_vehicle.n_wheels}")
-        elif not callable(task):
-            raise ValueError(f"task must be a Plan or a callable (vehicle, rng, dt) -> Plan, got {task!r}")
-        self.task = task
+        self.config = EnvConfig.from_kwargs(
+            self.base_vehicle.n_wheels, len(self.base_vehicle.casters), control_hz=control_hz,
+            physics_hz=physics_hz, reward_weights=reward_weights, observe_ground_truth=observe_ground_truth,
+            action_mode=action_mode, wheel_driver_hz=wheel_driver_hz, wheel_driver_latency=wheel_driver_latency,
+            sensors=sensors, sensor_params=sensor_params, steering_correction=steering_correction,
+            steering_correction_rate=steering_correction_rate, observation_blocks=observation_blocks,
+        )  # fmt: skip
+        self.task = self._check_task(task)
         if randomization is not None and not isinstance(randomization, Randomization):
             raise ValueError(f"randomization must be a Randomization or None, got {randomization!r}")
         self.randomization = randomization
-        self.reward_weights = RewardWeights.resolve(reward_weights)
+        self.reward_weights = self.config.reward_weights
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}"
             )
         self.render_mode = render_mode
-        if not isinstance(observe_ground_truth, bool | np.bool_):
-            raise ValueError(f"observe_ground_truth must be True or False, got {observe_ground_truth!r}")
-        self.observe_ground_truth = bool(observe_ground_truth)
-        self.sensors = SensorSuite.resolve(sensors, sensor_params, self.dt)
-        if steering_correction is not None:
-            steering_correction = _check_number("steering_correction", steering_correction)
-            if not 0.0 < steering_correction <= MAX_STEERING_CORRECTION:
-                raise ValueError(
-                    f"steering_correction must lie in (0, {MAX_STEERING_CORRECTION}] rad or be None, "
-                    f"got {steering_correction!r}"
-                )
-        self.steering_correction = steering_correction
-        rate = _check_number("steering_correction_rate", steering_correction_rate)
-        if rate <= 0:
-            raise ValueError(f"steering_correction_rate must be > 0 rad/s, got {steering_correction_rate!r}")
-        self.steering_correction_rate = rate
-
-        n = self.base_vehicle.n_wheels
-        self.n_wheels = n
-        self.layout = ObservationLayout(
-            n, self.observe_ground_truth, self.sensors.names, steering_correction is not None
-        )
         low, high = self.layout.bounds()
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
-        self.action_size = (n if action_mode == "torque" else 2 * n) + (
-            0 if steering_correction is None else n
-        )
         self.action_space = spaces.Box(-1.0, 1.0, shape=(self.action_size,), dtype=np.float32)
         self.vehicle = self.base_vehicle
         self.plan: Plan = (
-            task if isinstance(task, Plan) else task(self.vehicle, np.random.default_rng(0), self.dt)
+            self.task
+            if isinstance(self.task, Plan)
+            else self.task(self.vehicle, np.random.default_rng(0), self.dt)
         ).padded(self.hold)
         self._renderer = None
-        self._shared = False
         self._action = np.zeros((1, self.action_size))
-        self.attach(self.make_simulation(1), 0)
+        self._index = np.zeros(1, dtype=np.intp)  # the vehicle stepped by step(): row 0 of its own simulation
+        self._rows = slice(0, 1)
         self._shared = False
+        if not _DEFER_SIMULATION.get():
+            self.attach(Simulation(self.config, 1), 0)
+            self._shared = False
+
+    def _check_task(self, task: Any) -> Plan | TaskFactory:
+        if task is None:
+            return tasks.rotation(self.base_vehicle, dt=self.dt)
+        if isinstance(task, Plan):
+            if abs(task.dt - self.dt) > 1e-12:
+                raise ValueError(f"task was sampled at dt={task.dt} s, the control period is {self.dt} s")
+            if task.n_wheels != self.n_wheels:
+                raise ValueError(f"task has {task.n_wheels} wheels, the vehicle {self.n_wheels}")
+        elif not callable(task):
+            raise ValueError(f"task must be a Plan or a callable (vehicle, rng, dt) -> Plan, got {task!r}")
+        return task
 
     # ------------------------------------------------------------ the simulation
     def make_simulation(self, num_vehicles: int) -> Simulation:
         """A :class:`~hermies_env.simulation.Simulation` of ``num_vehicles`` vehicles of this env's kind."""
-        return Simulation(
-            num_vehicles,
-            self.n_wheels,
-            len(self.base_vehicle.casters),
-            self.dt,
-            self.substeps,
-            self.observe_ground_truth,
-            action_mode=self.action_mode,
-            hold=self.hold,
-            latency=self.latency_ticks,
-            sensors=self.sensors,
-            steering_correction=self.steering_correction,
-            steering_correction_rate=self.steering_correction_rate,
-        )
+        return Simulation(self.config, num_vehicles)
 
     def attach(self, simulation: Simulation, slot: int) -> None:
         """Become vehicle ``slot`` of ``simulation`` (a vector env's), with this env's current episode.
@@ -340,22 +251,15 @@ class HermiesEnv(gym.Env):
             raise ValueError(f"simulation must be a Simulation, got {type(simulation).__name__}")
         if not 0 <= slot < simulation.num_vehicles:
             raise ValueError(f"slot must lie in [0, {simulation.num_vehicles}), got {slot!r}")
-        if (
-            simulation.n_wheels != self.n_wheels
-            or simulation.dt != self.dt
-            or simulation.substeps != self.substeps
-            or simulation.layout != self.layout
-            or simulation.action_size != self.action_size
-        ):
+        if simulation.config != self.config:
             raise ValueError(
-                "simulation must have this env's wheel count, control period, substeps, observation "
-                "layout and action size"
+                f"simulation must have this env's configuration, got {simulation.config} for {self.config}"
             )
         self._sim = simulation
         self._slot = int(slot)
         self._shared = True
         self.plant = VehiclePlant(fleet=simulation.fleet, index=self._slot)
-        simulation.load(self._slot, self.vehicle, self.plan, self.reward_weights.as_tuple())
+        simulation.load(self._slot, self.vehicle, self.plan, self.reward_weights)
 
     @property
     def simulation(self) -> Simulation:
@@ -405,8 +309,10 @@ class HermiesEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         self.vehicle, self.plan = self.draw_episode(self.np_random)
-        self._sim.load(self._slot, self.vehicle, self.plan, self.reward_weights.as_tuple(), self.np_random)
-        info = {"goal_ratio": self.plan.goal_ratio, "plan_kind": self.plan.kind}
+        self._sim.load(self._slot, self.vehicle, self.plan, self.reward_weights, self.np_random)
+        info = self._sim.infos(slice(self._slot, self._slot + 1))[0]
+        info["goal_ratio"] = self.plan.goal_ratio
+        info["plan_kind"] = self.plan.kind
         if self.render_mode == "human":
             self.render()
         return self.observation(), info
@@ -418,17 +324,17 @@ class HermiesEnv(gym.Env):
                 "this env is a vehicle of a vector env's simulation: step the vector env instead"
             )
         sim = self._sim
-        if sim.terminated(0):
+        if sim.terminated[0]:
             raise RuntimeError("step() called after the plan terminated: call reset()")
         self._action[0] = a
-        sim.step(self._action)
-        terminated = sim.terminated(0)
-        info = sim.info(0)
+        sim.step(self._action, index=self._index)
+        terminated = bool(sim.terminated[0])
+        info = sim.infos(self._rows)[0]
         if terminated:
             info["episode_metrics"] = sim.episode_metrics(0)
         if self.render_mode == "human":
             self.render()
-        return sim.obs[0].copy(), sim.reward(0), terminated, False, info
+        return sim.obs[0].copy(), float(sim.reward[0]), terminated, False, info
 
     def render(self):
         if self.render_mode is None:
@@ -446,15 +352,6 @@ class HermiesEnv(gym.Env):
             self._renderer = None
 
 
-def check_rate(name: str, value: Any) -> float:
-    """``value`` as a rate in Hz; ``ValueError`` naming ``name`` unless it is a finite number > 0."""
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise ValueError(f"{name} must be a number of Hz > 0, got {value!r}")
-    if not math.isfinite(value) or value <= 0:
-        raise ValueError(f"{name} must be > 0 Hz, got {value!r}")
-    return float(value)
-
-
 def check_action(action: Any, size: int) -> np.ndarray:
     """``action`` as a float64 array of shape (size,); ``ValueError`` for a wrong shape or a NaN/inf."""
     try:
@@ -468,18 +365,29 @@ def check_action(action: Any, size: int) -> np.ndarray:
     return a
 
 
-def _check_number(name: str, value: Any, positive: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise ValueError(f"{name} must be a number, got {value!r}")
-    if not math.isfinite(value) or (positive and value <= 0):
-        raise ValueError(f"{name} must be {'> 0' if positive else 'finite'}, got {value!r}")
-    return float(value)
-
-
 def _check_direction(direction: Any) -> int:
     if isinstance(direction, bool) or direction not in (1, -1):
         raise ValueError(f"direction must be +1 or -1, got {direction!r}")
     return int(direction)
+
+
+#: HermiesEnv's attributes that read its configuration (:class:`~hermies_env.config.EnvConfig`).
+CONFIG_ATTRIBUTES = (
+    "action_mode", "control_hz", "physics_hz", "dt", "substeps", "physics_dt", "wheel_driver_hz", "hold",
+    "step_dt", "wheel_driver_latency", "latency_ticks", "observe_ground_truth", "sensors", "steering_correction",
+    "steering_correction_rate", "n_wheels", "layout", "action_size", "observation_blocks",
+)  # fmt: skip
+
+
+def _config_property(name: str) -> property:
+    return property(lambda self: getattr(self.config, name), doc=f"``config.{name}`` (:class:`EnvConfig`).")
+
+
+for _name in CONFIG_ATTRIBUTES:
+    setattr(HermiesEnv, _name, _config_property(_name))
+HermiesEnv.__doc__ = HermiesEnv.__doc__.replace(
+    "{reward_table}", "\n".join("    " + line for line in reward_table_markdown().splitlines())
+)
 
 
 # ---------------------------------------------------------------- registered
@@ -500,9 +408,9 @@ class HermiesRotateEnv(HermiesEnv):
         **kwargs: Any,
     ) -> None:
         direction = _check_direction(direction)
-        angle_deg = _check_number("angle_deg", angle_deg, positive=True)
+        angle_deg = check_number("angle_deg", angle_deg, positive=True)
         try:
-            center = tuple(_check_number(f"center[{i}]", c) for i, c in enumerate(center))
+            center = tuple(check_number(f"center[{i}]", c) for i, c in enumerate(center))
         except TypeError as e:
             raise ValueError(f"center must be a pair (x, y) in metres, got {center!r}") from e
         if len(center) != 2:
@@ -530,8 +438,8 @@ class HermiesTranslateEnv(HermiesEnv):
         **kwargs: Any,
     ) -> None:
         direction = _check_direction(direction)
-        distance = _check_number("distance", distance, positive=True)
-        heading_deg = _check_number("heading_deg", heading_deg)
+        distance = check_number("distance", distance, positive=True)
+        heading_deg = check_number("heading_deg", heading_deg)
         if not -90.0 < heading_deg <= 90.0:
             raise ValueError(f"heading_deg must lie in (-90, 90], got {heading_deg!r}")
         dt = 1.0 / check_rate("control_hz", control_hz)

@@ -26,8 +26,15 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from hermies_env.core import I_REWARD, I_TERMINATED
-from hermies_env.env import HermiesEnv, HermiesRandomEnv, HermiesRotateEnv, HermiesTranslateEnv
+from hermies_env.core import build_infos, info_spec
+from hermies_env.env import (
+    HermiesEnv,
+    HermiesRandomEnv,
+    HermiesRotateEnv,
+    HermiesTranslateEnv,
+    deferred_simulation,
+)
+from hermies_env.simulation import Simulation
 
 __all__ = [
     "BatchStep",
@@ -61,27 +68,17 @@ class BatchStep:
         return {key: self.rows[:, sl].copy() for key, sl in self.slices.items()}
 
     def env_infos(self) -> list[dict[str, Any]]:
-        """Every row's info as the single env returns it (:meth:`env_info` of each row, faster)."""
-        values = self.rows.tolist()
-        blocks = {key: self.rows[:, sl].copy() for key, sl in self.slices.items() if isinstance(sl, slice)}
-        infos = []
-        for row, m in enumerate(self.index.tolist()):
-            v = values[row]
-            info = {
-                key: v[sl] if isinstance(sl, int) else blocks[key][row] for key, sl in self.slices.items()
-            }
-            if m in self.metrics:
-                info["episode_metrics"] = self.metrics[m]
-            infos.append(info)
+        """Every row's info as the single env returns it (:func:`hermies_env.core.build_infos`)."""
+        infos = build_infos(self.rows, info_spec(self.slices))
+        if self.metrics:
+            for info, m in zip(infos, self.index.tolist(), strict=True):
+                if m in self.metrics:
+                    info["episode_metrics"] = self.metrics[m]
         return infos
 
     def env_info(self, row: int) -> dict[str, Any]:
         """Row ``row``'s info as the single env returns it."""
-        r = self.rows[row]
-        values = r.tolist()
-        info: dict[str, Any] = {
-            key: values[sl] if isinstance(sl, int) else r[sl].copy() for key, sl in self.slices.items()
-        }
+        info = build_infos(self.rows[row : row + 1], info_spec(self.slices))[0]
         m = int(self.index[row])
         if m in self.metrics:
             info["episode_metrics"] = self.metrics[m]
@@ -98,8 +95,9 @@ class HermiesVectorEnv(VectorEnv):
 
     ## Action Space
 
-    ``Box(-1, 1, (num_envs, N), float32)``: row ``m`` is sub-env ``m``'s action
-    (see :class:`~hermies_env.env.HermiesEnv`). NaN, inf or a wrong shape raise
+    ``Box(-1, 1, (num_envs, A), float32)``: row ``m`` is sub-env ``m``'s action of ``A``
+    values (see :class:`~hermies_env.env.HermiesEnv`: ``A`` = N torques, 2N Motor Driver
+    commands, plus N steering corrections). NaN, inf or a wrong shape raise
     ``ValueError`` before anything moves.
 
     ## Observation Space
@@ -182,9 +180,10 @@ class HermiesVectorEnv(VectorEnv):
             raise ValueError(f"render_mode must be None or 'rgb_array' for a vector env, got {render_mode!r}")
 
         self.num_envs = int(num_envs)
-        self.envs: list[HermiesEnv] = [env_cls(**env_kwargs) for _ in range(self.num_envs)]
+        with deferred_simulation():  # the sub-envs are views on one simulation of M: they build none
+            self.envs: list[HermiesEnv] = [env_cls(**env_kwargs) for _ in range(self.num_envs)]
         first = self.envs[0]
-        self.simulation = first.make_simulation(self.num_envs)
+        self.simulation = Simulation(first.config, self.num_envs)
         for m, env in enumerate(self.envs):
             env.attach(self.simulation, m)
         self.env_cls = env_cls
@@ -220,7 +219,7 @@ class HermiesVectorEnv(VectorEnv):
         return obs, info
 
     def check_actions(self, actions: Any) -> np.ndarray:
-        """``actions`` as a float64 (M, N) array; ``ValueError`` for a wrong shape or a NaN/inf."""
+        """``actions`` as a float64 (M, A) array; ``ValueError`` for a wrong shape or a NaN/inf."""
         try:
             a = np.asarray(actions, dtype=np.float64)
         except (TypeError, ValueError) as e:
@@ -256,16 +255,16 @@ class HermiesVectorEnv(VectorEnv):
         else:
             active = np.zeros(self.num_envs, dtype=bool)
             active[index] = True
-        sim.step(actions, active)
+        sim.step(actions, active, index)
         rows = sim.info_rows[index]
-        terminated = rows[:, I_TERMINATED] > 0.5
+        terminated = sim.terminated[index]
         if self.max_episode_steps is None:
             truncated = np.zeros(index.size, dtype=bool)
         else:
             truncated = sim.episode["steps"][index] >= self.max_episode_steps  # as TimeLimit counts
         metrics = {int(index[i]): sim.episode_metrics(int(index[i])) for i in np.flatnonzero(terminated)}
         return BatchStep(
-            index, sim.obs[index], rows[:, I_REWARD], terminated, truncated, rows, sim.info_slices, metrics
+            index, sim.obs[index], sim.reward[index], terminated, truncated, rows, sim.info_slices, metrics
         )
 
     # --------------------------------------------------------------------- API

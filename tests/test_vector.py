@@ -10,6 +10,7 @@ from gymnasium.wrappers import TimeLimit
 
 from agents.vec_env import make_vec_env, to_sb3
 from hermies_env import ENV_IDS, HermiesEnv, Randomization, tasks
+from hermies_env.core import REWARD_TERMS
 from hermies_env.vector import HermiesVectorEnv
 
 #: Tolerance of every comparison with the single env that is not bit-for-bit: the
@@ -182,10 +183,12 @@ def test_autoreset_matches_sync_vector_env(mode):
         seen["final_obs"] += int(info.get("_final_obs", np.zeros(m, bool)).sum())
         seen["reset"] += int(info.get("_goal_ratio", np.zeros(m, bool)).sum())
         if mode == AutoresetMode.NEXT_STEP:
-            # a reset step: reward 0, not done, the reset info and no step info
+            # a reset step: reward 0, not done, the reset info (the step's keys, at the reset's
+            # state: time 0, no reward, no wheel moved)
             r = info.get("_goal_ratio", np.zeros(m, bool))
             assert np.all(reward[r] == 0.0) and not term[r].any() and not trunc[r].any()
-            assert not info.get("_pose", np.zeros(m, bool))[r].any()
+            assert np.all(info["time"][r] == 0.0) and np.all(info["wheel_distance"][r] == 0.0)
+            assert all(np.all(info[key][r] == 0.0) for key in REWARD_TERMS)
     assert seen["terminated"] >= 3 and seen["truncated"] >= 2, seen
     # vehicles rebuilt at every reset: each vehicle's space holds exactly its current bodies
     # (chassis, caster forks, anchors) and its casters' three joints each, nothing left over

@@ -1,0 +1,206 @@
+"""One configuration record of an env: :class:`EnvConfig`, built and validated once from its kwargs.
+
+:class:`~hermies_env.env.HermiesEnv` builds it (:meth:`EnvConfig.from_kwargs`) and hands
+it to its :class:`~hermies_env.simulation.Simulation`; a vector env's sub-envs share one
+simulation because their configurations are equal.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from hermies_env.observation import ObservationLayout
+from hermies_env.rewards import RewardWeights
+from hermies_env.sensors import SensorSuite
+
+#: What an action commands (``HermiesEnv(action_mode=...)``): per wheel a torque fraction, or the
+#: Wheel Driver's velocity target and setpoint rate for the Motor Driver.
+ACTION_MODES = ("torque", "motor_driver")
+#: The default physics rate, Hz (a multiple of the 100 Hz control rate; see the README's
+#: convergence study).
+DEFAULT_PHYSICS_HZ = 100.0
+#: The steering correction's default rate limit, rad/s: a trim, ten times slower than the
+#: servo's 1.0546 rad/s (a full 0.05 rad correction takes 0.5 s).
+DEFAULT_STEERING_CORRECTION_RATE = 0.1
+#: The largest steering correction allowed, rad (11.5 deg).
+MAX_STEERING_CORRECTION = 0.2
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Everything an env's simulation is built from (frozen; :meth:`from_kwargs` validates).
+
+    Attributes
+    ----------
+    n_wheels, n_casters:
+        The vehicle's drive wheels ``N`` and casters.
+    control_hz, physics_hz, wheel_driver_hz:
+        The Motor Driver's rate, the physics rate (a whole multiple) and the rate of ``step``
+        (dividing ``control_hz``), Hz.
+    dt, physics_dt, step_dt:
+        Control period, physics step and env step, s.
+    substeps, hold:
+        Physics steps per control period; control periods (Motor Driver ticks) per env step.
+    wheel_driver_latency, latency_ticks:
+        The Wheel Driver's latency, s, and in control periods (0 .. ``hold``).
+    action_mode, action_size:
+        ``"torque"`` or ``"motor_driver"`` (:data:`ACTION_MODES`); the action's length ``A``.
+    observe_ground_truth, sensors, observation_blocks, layout:
+        The ground-truth blocks, the :class:`~hermies_env.sensors.SensorSuite`, the registered
+        blocks switched on, and the :class:`~hermies_env.observation.ObservationLayout`.
+    steering_correction, steering_correction_rate:
+        Largest steering correction, rad (``None``: none), and its rate limit, rad/s.
+    reward_weights:
+        The :class:`~hermies_env.rewards.RewardWeights` (registered terms switched on included).
+    """
+
+    n_wheels: int
+    n_casters: int
+    control_hz: float
+    physics_hz: float
+    wheel_driver_hz: float
+    dt: float
+    physics_dt: float
+    step_dt: float
+    substeps: int
+    hold: int
+    wheel_driver_latency: float
+    latency_ticks: int
+    action_mode: str
+    action_size: int
+    observe_ground_truth: bool
+    sensors: SensorSuite
+    observation_blocks: tuple[str, ...]
+    layout: ObservationLayout
+    steering_correction: float | None
+    steering_correction_rate: float
+    reward_weights: RewardWeights
+
+    @property
+    def mode(self) -> int:
+        """The action mode's index in :data:`ACTION_MODES`."""
+        return ACTION_MODES.index(self.action_mode)
+
+    @classmethod
+    def from_kwargs(
+        cls,
+        n_wheels: int,
+        n_casters: int,
+        *,
+        control_hz: float,
+        physics_hz: float,
+        reward_weights: RewardWeights | dict[str, float] | None,
+        observe_ground_truth: bool,
+        action_mode: str,
+        wheel_driver_hz: float | None,
+        wheel_driver_latency: float,
+        sensors: tuple[str, ...],
+        sensor_params: dict[str, Any] | None,
+        steering_correction: float | None,
+        steering_correction_rate: float,
+        observation_blocks: tuple[str, ...],
+    ) -> EnvConfig:
+        """Check the env's kwargs (:class:`~hermies_env.env.HermiesEnv`'s, which gives their
+        defaults and meaning; ``ValueError`` naming the argument, its value and what is
+        allowed) and derive the periods, the action size and the observation layout."""
+        if action_mode not in ACTION_MODES:
+            raise ValueError(f"action_mode must be one of {list(ACTION_MODES)}, got {action_mode!r}")
+        dt, substeps = _periods(control_hz, physics_hz)
+        if wheel_driver_hz is None:
+            wheel_driver_hz = control_hz
+        hold = _whole_ratio("wheel_driver_hz", control_hz, wheel_driver_hz, divides=True)
+        latency_ticks = _latency(wheel_driver_latency, dt, hold)
+        if not isinstance(observe_ground_truth, bool | np.bool_):
+            raise ValueError(f"observe_ground_truth must be True or False, got {observe_ground_truth!r}")
+        suite = SensorSuite.resolve(sensors, sensor_params, dt)
+        correction, rate = _correction(steering_correction, steering_correction_rate)
+        if isinstance(observation_blocks, str) or not isinstance(observation_blocks, tuple | list):
+            raise ValueError(f"observation_blocks must be a tuple of block names, got {observation_blocks!r}")
+        layout = ObservationLayout(
+            n_wheels,
+            bool(observe_ground_truth),
+            suite.names,
+            correction is not None,
+            tuple(observation_blocks),
+        )
+        size = (n_wheels if action_mode == "torque" else 2 * n_wheels) + (
+            0 if correction is None else n_wheels
+        )
+        return cls(
+            n_wheels=int(n_wheels), n_casters=int(n_casters), control_hz=float(control_hz),
+            physics_hz=float(physics_hz), wheel_driver_hz=float(wheel_driver_hz), dt=dt,
+            physics_dt=dt / substeps, step_dt=hold * dt, substeps=substeps, hold=hold,
+            wheel_driver_latency=float(wheel_driver_latency), latency_ticks=latency_ticks,
+            action_mode=action_mode, action_size=size, observe_ground_truth=bool(observe_ground_truth),
+            sensors=suite, observation_blocks=layout.extra, layout=layout, steering_correction=correction,
+            steering_correction_rate=rate, reward_weights=RewardWeights.resolve(reward_weights),
+        )  # fmt: skip
+
+
+def check_rate(name: str, value: Any) -> float:
+    """``value`` as a rate in Hz; ``ValueError`` naming ``name`` unless it is a finite number > 0."""
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise ValueError(f"{name} must be a number of Hz > 0, got {value!r}")
+    if not math.isfinite(value) or value <= 0:
+        raise ValueError(f"{name} must be > 0 Hz, got {value!r}")
+    return float(value)
+
+
+def check_number(name: str, value: Any, positive: bool = False) -> float:
+    """``value`` as a finite float (``positive``: > 0); ``ValueError`` naming ``name`` otherwise."""
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    if not math.isfinite(value) or (positive and value <= 0):
+        raise ValueError(f"{name} must be {'> 0' if positive else 'finite'}, got {value!r}")
+    return float(value)
+
+
+def _periods(control_hz: Any, physics_hz: Any) -> tuple[float, int]:
+    check_rate("control_hz", control_hz)
+    check_rate("physics_hz", physics_hz)
+    substeps = _whole_ratio("physics_hz", physics_hz, control_hz, divides=False)
+    return 1.0 / float(control_hz), substeps
+
+
+def _whole_ratio(name: str, a: Any, b: Any, divides: bool) -> int:
+    """``a / b`` as a whole number >= 1 (``ValueError`` naming ``name`` otherwise)."""
+    check_rate(name, b if divides else a)
+    ratio = a / b
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        if divides:
+            raise ValueError(
+                f"wheel_driver_hz must divide control_hz, got wheel_driver_hz={b} and control_hz={a}"
+            )
+        raise ValueError(
+            f"physics_hz must be a whole multiple of control_hz, got physics_hz={a} and control_hz={b}"
+        )
+    return int(round(ratio))
+
+
+def _latency(wheel_driver_latency: Any, dt: float, hold: int) -> int:
+    latency = check_number("wheel_driver_latency", wheel_driver_latency)
+    ticks = int(round(latency / dt))
+    if latency < 0 or ticks > hold or abs(ticks * dt - latency) > 1e-9:
+        raise ValueError(
+            f"wheel_driver_latency must be a whole number of {dt} s control periods in [0, "
+            f"{hold * dt}] s (one Wheel Driver period), got {wheel_driver_latency!r}"
+        )
+    return ticks
+
+
+def _correction(correction: Any, rate: Any) -> tuple[float | None, float]:
+    if correction is not None:
+        correction = check_number("steering_correction", correction)
+        if not 0.0 < correction <= MAX_STEERING_CORRECTION:
+            raise ValueError(
+                f"steering_correction must lie in (0, {MAX_STEERING_CORRECTION}] rad or be None, "
+                f"got {correction!r}"
+            )
+    r = check_number("steering_correction_rate", rate)
+    if r <= 0:
+        raise ValueError(f"steering_correction_rate must be > 0 rad/s, got {rate!r}")
+    return correction, r
