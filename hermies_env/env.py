@@ -61,109 +61,114 @@ def deferred_simulation() -> Iterator[None]:
 class HermiesEnv(gym.Env):
     """## Description
 
-        A top-down rigid vehicle on ``N >= 2`` steerable drive wheels whose tyres
-        can slip (Pymunk chassis, friction-circle tyres, wheel spin states,
-        casters), after the HERMIES-III report of Reister and Unseren (ORNL). The
-        vehicle must execute a planned motion (a segment table: rotation about a
-        centre, a straight move or a moving-ICR path). Steering follows the plan
-        (exogenous, as in the report); the policy commands the drive-wheel torques.
-        Independently controlled wheels violate the rigid-body constraints and
-        fight; the report's force/position controller (``controllers``) fixes that
-        through this same interface.
+    A top-down rigid vehicle on ``N >= 2`` steerable drive wheels whose tyres
+    can slip (Pymunk chassis, friction-circle tyres, wheel spin states,
+    casters), after the HERMIES-III report of Reister and Unseren (ORNL). The
+    vehicle must execute a planned motion (a segment table: rotation about a
+    centre, a straight move or a moving-ICR path). Steering follows the plan
+    (exogenous, as in the report); the policy commands the drive-wheel torques.
+    Independently controlled wheels violate the rigid-body constraints and
+    fight; the report's force/position controller (``controllers``) fixes that
+    through this same interface.
 
-        ## Action Space
+    ## Action Space
 
-        ``action_mode="torque"`` (the default): ``Box(-1, 1, (N,), float32)``, the
-        motor torque command of each drive wheel as a fraction of its torque limit
-        (wheel order as in the vehicle spec; for HERMIES-III wheel 1 is the right,
-        wheel 2 the left).
+    ``action_mode="torque"`` (the default): ``Box(-1, 1, (N,), float32)``, the
+    motor torque command of each drive wheel as a fraction of its torque limit
+    (wheel order as in the vehicle spec; for HERMIES-III wheel 1 is the right,
+    wheel 2 the left).
 
-        ``action_mode="motor_driver"``: ``Box(-1, 1, (2 N,), float32)``, what the
-        report's Wheel Driver sends the robot's 100 Hz Motor Driver
-        (:mod:`hermies_env.motor_driver`), which turns it into the torques:
+    ``action_mode="motor_driver"``: ``Box(-1, 1, (2 N,), float32)``, what the
+    report's Wheel Driver sends the robot's 100 Hz Motor Driver
+    (:mod:`hermies_env.motor_driver`), which turns it into the torques:
 
-        | index | meaning | unit | -1 | +1 |
-        |---|---|---|---|---|
-        | ``0 .. N-1`` | velocity target ``sp`` of wheel ``i`` | m/s | ``-velocity_full_scale`` | ``+velocity_full_scale`` |
-        | ``N .. 2N-1`` | setpoint rate ``sp_dot`` of wheel ``i`` | m/s^2 | 0 | ``rate_full_scale`` |
+    | index | meaning | unit | -1 | +1 |
+    |---|---|---|---|---|
+    | ``0 .. N-1`` | velocity target ``sp`` of wheel ``i`` | m/s | ``-velocity_full_scale`` | ``+velocity_full_scale`` |
+    | ``N .. 2N-1`` | setpoint rate ``sp_dot`` of wheel ``i`` | m/s^2 | 0 | ``rate_full_scale`` |
 
-        (full scales: the spec's ``MotorDriverGains``, 0.8 m/s and 4 m/s^2 by
-        default). Either way, values outside ``[-1, 1]`` are clipped (the motor and
-        the setpoint saturate); NaN, inf or a wrong shape raise ``ValueError``.
+    (full scales: the spec's ``MotorDriverGains``, 0.8 m/s and 4 m/s^2 by
+    default). Either way, values outside ``[-1, 1]`` are clipped (the motor and
+    the setpoint saturate); NaN, inf or a wrong shape raise ``ValueError``.
 
-        With ``steering_correction=c`` (rad) the action gains N values at its end
-        (``Box(-1, 1, (2 N,))`` or ``(3 N,)``): value ``a`` of wheel ``i`` asks for a
-        correction ``a c`` of its planned steering angle. The correction moves toward
-        it at ``steering_correction_rate`` (rad/s, default 0.1) and is added to the
-        plan's angle; the servo aims at the sum as at the plan (quantised to its
-        encoder step, at its rate limit). The observation then reports the corrections.
+    With ``steering_correction=c`` (rad) the action gains N values at its end
+    (``Box(-1, 1, (2 N,))`` or ``(3 N,)``): value ``a`` of wheel ``i`` asks for a
+    correction ``a c`` of its planned steering angle. The correction moves toward
+    it at ``steering_correction_rate`` (rad/s, default 0.1) and is added to the
+    plan's angle; the servo aims at the sum as at the plan (quantised to its
+    encoder step, at its rate limit). The observation then reports the corrections.
 
-        ## Observation Space
+    ## Observation Space
 
-        ``Box(float32)`` of ``8 N + 1`` values: what the robot measures and the plan
-        (see :mod:`hermies_env.observation` for the table of blocks, units and
-        bounds). With ``observe_ground_truth=True``, ``3 + N`` ground-truth values
-        follow (true pose, true wheel ground speeds). Then, when switched on: the gyro
-        (``gyro_rate``, 1 value), the plan's pose (``plan_pose``, 3, with any sensor),
-        the pose fix (``pose_fix`` and ``pose_fix_age``, 4) and the steering
-        corrections (N); :mod:`hermies_env.sensors` defines the sensors' readings.
+    ``Box(float32)`` of ``8 N + 1`` values: what the robot measures and the plan
+    (see :mod:`hermies_env.observation` for the table of blocks, units and
+    bounds). With ``observe_ground_truth=True``, ``3 + N`` ground-truth values
+    follow (true pose, true wheel ground speeds). Then, when switched on: the gyro
+    (``gyro_rate``, 1 value), the plan's pose (``plan_pose``, 3, with any sensor),
+    the pose fix (``pose_fix`` and ``pose_fix_age``, 4) and the steering
+    corrections (N); :mod:`hermies_env.sensors` defines the sensors' readings. Last, the
+    registered blocks named in ``observation_blocks``
+    (:func:`~hermies_env.observation.register_observation_block`), in that order.
+    ``env.layout`` (:class:`~hermies_env.observation.ObservationLayout`) gives every
+    block's offset; ``env.config`` (:class:`~hermies_env.config.EnvConfig`) the whole
+    configuration, validated once from the arguments.
 
-        ## Rewards
+    ## Rewards
 
-        ``reward = sum_k reward_<k>``, each term in ``info`` (``reward_<k> = w.k * term_k``,
-        ``w``: ``reward_weights``), from the table :data:`hermies_env.rewards.REWARD_TABLE`
-        (built in: ratio, tracking, effort, slip; more from
-        :func:`~hermies_env.rewards.register_reward_term`, switched on by naming them in
-        ``reward_weights``):
+    ``reward = sum_k reward_<k>``, each term in ``info`` (``reward_<k> = w.k * term_k``,
+    ``w``: ``reward_weights``), from the table :data:`hermies_env.rewards.REWARD_TABLE`
+    (built in: ratio, tracking, effort, slip; more from
+    :func:`~hermies_env.rewards.register_reward_term`, switched on by naming them in
+    ``reward_weights``):
 
     {reward_table}
 
-        with ``q`` the encoder distances, ``p`` the planned distances and ``a`` the action.
+    with ``q`` the encoder distances, ``p`` the planned distances and ``a`` the action.
 
-        ## Starting State
+    ## Starting State
 
-        At rest at the origin, steering straight ahead; the plan starts with the
-        wheels steered at rest. ``HermiesRandom-v0`` draws task and physics from
-        the ``reset`` seed.
+    At rest at the origin, steering straight ahead; the plan starts with the
+    wheels steered at rest. ``HermiesRandom-v0`` draws task and physics from
+    the ``reset`` seed.
 
-        ## Episode End
+    ## Episode End
 
-        ``terminated`` when the plan is complete; ``truncated`` from the
-        ``max_episode_steps`` of the registration (TimeLimit). At termination
-        ``info["episode_metrics"]`` holds ``ratio_error_pct``,
-        ``rotation_error_pct`` (true rotation about the planned centre, or the true
-        distance, against the plan), ``final_position_error_m``,
-        ``peak_friction_utilization`` and ``rms_torque`` (N*m).
+    ``terminated`` when the plan is complete; ``truncated`` from the
+    ``max_episode_steps`` of the registration (TimeLimit). At termination
+    ``info["episode_metrics"]`` holds ``ratio_error_pct``,
+    ``rotation_error_pct`` (true rotation about the planned centre, or the true
+    distance, against the plan), ``final_position_error_m``,
+    ``peak_friction_utilization`` and ``rms_torque`` (N*m).
 
-        ## Arguments
+    ## Arguments
 
-        | argument | default | meaning |
-        |---|---|---|
-        | ``vehicle`` | ``"hermies_iii"`` | a ``VehicleSpec`` or a preset name |
-        | ``task`` | rotation of 120 deg about (2, 2) | a ``Plan``, or a factory ``(vehicle, rng, dt) -> Plan`` |
-        | ``control_hz`` | 100 | the Motor Driver's rate |
-        | ``physics_hz`` | 100 | a multiple of ``control_hz`` (the README's convergence study) |
-        | ``randomization`` | ``None`` | a ``Randomization``: redraw the vehicle at every reset |
-        | ``reward_weights`` | ``RewardWeights()`` | or a dict of weights by term name |
-        | ``observe_ground_truth`` | ``False`` | append pose and wheel ground speeds |
-        | ``render_mode`` | ``None`` | ``"rgb_array"`` or ``"human"`` |
-        | ``action_mode`` | ``"torque"`` | or ``"motor_driver"`` (see Action Space) |
-        | ``wheel_driver_hz`` | ``control_hz`` | the rate of ``step``: each action holds for ``control_hz / wheel_driver_hz`` Motor Driver ticks (the report's Wheel Driver: 20 Hz) |
-        | ``wheel_driver_latency`` | 0 | s, whole control periods up to one step: until then the previous action holds |
-        | ``sensors`` | ``()`` | names from ``("gyro", "pose_fix")`` (:mod:`hermies_env.sensors`) |
-        | ``sensor_params`` | ``None`` | ``{name: GyroSpec / PoseFixSpec or a dict of its fields}`` for sensors switched on |
-        | ``steering_correction`` | ``None`` | largest steering correction, rad, in (0, 0.2]: N more action values (see Action Space) |
-        | ``steering_correction_rate`` | 0.1 | the correction's rate limit, rad/s, > 0 |
-        | ``observation_blocks`` | ``()`` | registered blocks to append (:func:`~hermies_env.observation.register_observation_block`) |
+    | argument | default | meaning |
+    |---|---|---|
+    | ``vehicle`` | ``"hermies_iii"`` | a ``VehicleSpec`` or a preset name |
+    | ``task`` | rotation of 120 deg about (2, 2) | a ``Plan``, or a factory ``(vehicle, rng, dt) -> Plan`` |
+    | ``control_hz`` | 100 | the Motor Driver's rate |
+    | ``physics_hz`` | 100 | a multiple of ``control_hz`` (the README's convergence study) |
+    | ``randomization`` | ``None`` | a ``Randomization``: redraw the vehicle at every reset |
+    | ``reward_weights`` | ``RewardWeights()`` | or a dict of weights by term name |
+    | ``observe_ground_truth`` | ``False`` | append pose and wheel ground speeds |
+    | ``render_mode`` | ``None`` | ``"rgb_array"`` or ``"human"`` |
+    | ``action_mode`` | ``"torque"`` | or ``"motor_driver"`` (see Action Space) |
+    | ``wheel_driver_hz`` | ``control_hz`` | the rate of ``step``: each action holds for ``control_hz / wheel_driver_hz`` Motor Driver ticks (the report's Wheel Driver: 20 Hz) |
+    | ``wheel_driver_latency`` | 0 | s, whole control periods up to one step: until then the previous action holds |
+    | ``sensors`` | ``()`` | names from ``("gyro", "pose_fix")`` (:mod:`hermies_env.sensors`) |
+    | ``sensor_params`` | ``None`` | ``{name: GyroSpec / PoseFixSpec or a dict of its fields}`` for sensors switched on |
+    | ``steering_correction`` | ``None`` | largest steering correction, rad, in (0, 0.2]: N more action values (see Action Space) |
+    | ``steering_correction_rate`` | 0.1 | the correction's rate limit, rad/s, > 0 |
+    | ``observation_blocks`` | ``()`` | registered blocks to append (:func:`~hermies_env.observation.register_observation_block`) |
 
-        ## Version History
+    ## Version History
 
-        * v0: initial version. The default ``physics_hz`` is 100 Hz (one implicit physics
-          step per control step) since the batch-first core; it was 1000 Hz. Against 4000 Hz
-          physics, Table 3's metrics move by at most 0.019 points of ratio error, 0.079 points
-          of rotation error and 7 mm of final position; random tasks' by up to 0.46 points of
-          ratio error and 2.2 points of rotation error (the README's convergence table,
-          ``python -m experiments.convergence``; ``physics_hz=500`` for better).
+    * v0: initial version. The default ``physics_hz`` is 100 Hz (one implicit physics
+      step per control step) since the batch-first core; it was 1000 Hz. Against 4000 Hz
+      physics, Table 3's metrics move by at most 0.019 points of ratio error, 0.079 points
+      of rotation error and 7 mm of final position; random tasks' by up to 0.46 points of
+      ratio error and 2.2 points of rotation error (the README's convergence table,
+      ``python -m experiments.convergence``; ``physics_hz=500`` for better).
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
@@ -236,10 +241,6 @@ class HermiesEnv(gym.Env):
         return task
 
     # ------------------------------------------------------------ the simulation
-    def make_simulation(self, num_vehicles: int) -> Simulation:
-        """A :class:`~hermies_env.simulation.Simulation` of ``num_vehicles`` vehicles of this env's kind."""
-        return Simulation(self.config, num_vehicles)
-
     def attach(self, simulation: Simulation, slot: int) -> None:
         """Become vehicle ``slot`` of ``simulation`` (a vector env's), with this env's current episode.
 
@@ -386,7 +387,7 @@ def _config_property(name: str) -> property:
 for _name in CONFIG_ATTRIBUTES:
     setattr(HermiesEnv, _name, _config_property(_name))
 HermiesEnv.__doc__ = HermiesEnv.__doc__.replace(
-    "{reward_table}", "\n".join("    " + line for line in reward_table_markdown().splitlines())
+    "{reward_table}", "\n    ".join(reward_table_markdown().splitlines())
 )
 
 

@@ -1,43 +1,15 @@
 """The observation layout, shared by the environments and every policy that reads them.
 
-An observation is a flat ``float32`` vector of named blocks, each with one value
-per drive wheel unless stated otherwise:
+An observation is a flat ``float32`` vector of named blocks, in this order (a block
+is present when its switch is on: ``always``; ``ground_truth`` with
+``observe_ground_truth=True``, values the real robot could not measure; a sensor's
+name, or ``any_sensor``, with ``HermiesEnv(sensors=...)`` (:mod:`hermies_env.sensors`);
+``steering_correction`` with ``HermiesEnv(steering_correction=...)``):
 
-====  ===================  ==========  ======================================
-block name                 unit        meaning
-====  ===================  ==========  ======================================
-0     encoder_distance     m           cumulative rolled distance (encoder)
-1     encoder_velocity     m/s         click difference over the last step
-2     steering_measured    rad         steering encoder reading (quantised)
-3     plan_velocity        m/s         velocity target for the end of the next step
-4     plan_distance        m           distance target for the end of the next step
-5     plan_steering        rad         steering target for the end of the next step
-6     plan_acceleration    m/s^2       planned acceleration over the next step
-7     plan_steering_rate   rad/s       planned steering rate over the next step
-8     phase                1 value     elapsed fraction of the plan, 0 to 1
-====  ===================  ==========  ======================================
+{blocks}
 
 A step is one control period (0.01 s at 100 Hz), or ``control_hz /
 wheel_driver_hz`` of them with a slower Wheel Driver (``HermiesEnv(wheel_driver_hz=...)``).
-
-With ``observe_ground_truth=True`` two blocks follow, which the real robot could
-not measure: ``true_pose`` (x, y, yaw of the reference point; 3 values) and
-``true_ground_speed`` (each wheel's contact velocity along its rolling
-direction, m/s).
-
-The optional sensors and the steering correction (``HermiesEnv(sensors=...,
-steering_correction=...)``, :mod:`hermies_env.sensors`) append, after those, in this
-order and only when switched on:
-
-===================  ==========  ===============================  =========================================
-block name           values      unit                             meaning
-===================  ==========  ===============================  =========================================
-gyro_rate            1           rad/s                            ``"gyro"``: mean of the gyro's samples over the last step (noise, bias, quantisation)
-plan_pose            3           m, m, rad                        any sensor: planned (x, y, yaw) of the reference point for the end of the next step
-pose_fix             3           m, m, rad                        ``"pose_fix"``: the last fix that has arrived (x, y, yaw in [-pi, pi]); the start pose before the first
-pose_fix_age         1           s                                ``"pose_fix"``: time since that fix was measured (since the reset before the first)
-steering_correction  N           rad                              ``steering_correction``: each wheel's correction now, after its rate limit
-===================  ==========  ===============================  =========================================
 
 The plan's yaw is unwrapped (it starts at 0 and turns by the planned rotation); the
 pose fix's is wrapped. Take an env's layout from its ``layout`` attribute.
@@ -116,6 +88,12 @@ class ObservationBlock:
     privileged: bool = False
     fn: Callable[[StepArrays], np.ndarray] | None = None
 
+    def __post_init__(self) -> None:
+        if self.switch not in SWITCHES:
+            raise ValueError(
+                f"observation block {self.name!r}: switch must be one of {SWITCHES}, got {self.switch!r}"
+            )
+
     def width(self, n_wheels: int) -> int:
         """Its number of values on a vehicle of ``n_wheels`` wheels."""
         return n_wheels if self.size is None else self.size
@@ -145,15 +123,34 @@ OBSERVATION_TABLE: dict[str, ObservationBlock] = {
         _block("plan_acceleration", None, -BOUND, BOUND, "m/s^2", "planned acceleration over the next step"),
         _block("plan_steering_rate", None, -BOUND, BOUND, "rad/s", "planned steering rate over the next step"),
         _block("phase", 1, 0.0, 1.0, "1", "elapsed fraction of the plan, 0 to 1"),
-        _block("true_pose", 3, -BOUND, BOUND, "m, m, rad", "true (x, y, yaw)", "ground_truth", True),
-        _block("true_ground_speed", None, -BOUND, BOUND, "m/s", "true contact velocity", "ground_truth", True),
-        _block("gyro_rate", 1, -BOUND, BOUND, "rad/s", "mean gyro sample over the last step", "gyro"),
-        _block("plan_pose", 3, -BOUND, BOUND, "m, m, rad", "planned pose, end of next step", "any_sensor"),
-        _block("pose_fix", 3, (-BOUND, -BOUND, -PI), (BOUND, BOUND, PI), "m, m, rad", "last fix", "pose_fix"),
-        _block("pose_fix_age", 1, 0.0, BOUND, "s", "time since that fix was measured", "pose_fix"),
-        _block("steering_correction", None, -PI, PI, "rad", "each wheel's correction", "steering_correction"),
+        _block("true_pose", 3, -BOUND, BOUND, "m, m, rad", "true (x, y, yaw) of the reference point", "ground_truth", True),
+        _block("true_ground_speed", None, -BOUND, BOUND, "m/s", "each wheel's true contact velocity along its rolling direction", "ground_truth", True),
+        _block("gyro_rate", 1, -BOUND, BOUND, "rad/s", "mean of the gyro's samples over the last step (noise, bias, quantisation)", "gyro"),
+        _block("plan_pose", 3, -BOUND, BOUND, "m, m, rad", "planned (x, y, yaw) of the reference point for the end of the next step", "any_sensor"),
+        _block("pose_fix", 3, (-BOUND, -BOUND, -PI), (BOUND, BOUND, PI), "m, m, rad", "the last fix that has arrived (x, y, yaw in [-pi, pi]); the start pose before the first", "pose_fix"),
+        _block("pose_fix_age", 1, 0.0, BOUND, "s", "time since that fix was measured (since the reset before the first)", "pose_fix"),
+        _block("steering_correction", None, -PI, PI, "rad", "each wheel's steering correction now, after its rate limit", "steering_correction"),
     )
 }  # fmt: skip
+
+
+def block_table_markdown() -> str:
+    """The table of observation blocks (Markdown), as this module's docstring shows it."""
+    rows = [
+        "| block | values | unit | low | high | switch | privileged | meaning |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for b in OBSERVATION_TABLE.values():
+        size = "N" if b.size is None else str(b.size)
+        low, high = (", ".join(f"{x:g}" for x in np.atleast_1d(v)) for v in (b.low, b.high))
+        privileged = "yes" if b.privileged else "no"
+        rows.append(
+            f"| ``{b.name}`` | {size} | {b.unit} | {low} | {high} | {b.switch} | {privileged} | {b.doc} |"
+        )
+    return "\n".join(rows)
+
+
+__doc__ = __doc__.replace("{blocks}", block_table_markdown())
 #: The built-in blocks' names, in their order.
 BUILTIN_BLOCKS = tuple(OBSERVATION_TABLE)
 #: The built-in blocks of one value, which :meth:`ObservationLayout.split` returns as floats.

@@ -120,7 +120,6 @@ class Simulation:
         self.info_spec = core.info_spec(self.info_slices)
         self.plans: list[Plan | None] = [None] * m
         self._all = np.ones(m, dtype=bool)
-        self._every = np.arange(m)
 
     @property
     def dt(self) -> float:
@@ -256,7 +255,8 @@ class Simulation:
         k, n_steps = ep["k"], ep["n_steps"]
         nxt = np.minimum(k + self.config.hold, n_steps)
         rows = self.info_rows[index]
-        info = {key: frozen(rows[:, sl]) for key, sl in self.info_slices.items()}
+        extra = {REWARD_TABLE[name].info_key for name in self.terms}
+        info = {key: frozen(rows[:, sl]) for key, sl in self.info_slices.items() if key not in extra}
         return StepArrays(
             index=frozen(index), k=frozen(k), time=frozen(k * self.dt), readings=frozen(self.readings[index]),
             plan=frozen(self.plan[index, k]), plan_next=frozen(self.plan[index, nxt]),

@@ -45,8 +45,9 @@ class StepArrays(NamedTuple):
         (S, A) the step's action as the env received it (zeros at a reset).
     info:
         The step's info values by key (``time``, ``wheel_distance``, ``pose``,
-        ``slip_velocity``, ``tyre_force``, ...; :data:`hermies_env.core.INFO_WHEEL_BLOCKS`),
-        (S,) or (S, N) each; at a reset, the state at the reset.
+        ``slip_velocity``, ``tyre_force``, ..., the built-in ``reward_*`` terms;
+        :func:`hermies_env.core.info_slices`), (S,) or (S, N) each; at a reset, the state
+        at the reset. The registered terms' keys are not among them.
     dt:
         Control period (one tick), s.
     step_dt:
