@@ -150,14 +150,16 @@ def _call_overhead(sim) -> float:
     from numba import njit
 
     @njit
-    def nop(*args):
+    def nop(action, active, physics, episodes, options):
         return True
 
     args = (sim.held, np.ones(1, bool), sim.physics(), sim.episodes(), sim.options)
     nop(*args)
+    # through its compiled entry point, as the simulation calls its step
+    call = nop.overloads[tuple(nop.typeof_pyval(a) for a in args)].entry_point
     n, t0 = 20000, time.perf_counter()
     for _ in range(n):
-        nop(*args)
+        call(*args)
     return (time.perf_counter() - t0) / n * 1e6
 
 

@@ -129,7 +129,8 @@ class HermiesEnv(gym.Env):
 
     At rest at the origin, steering straight ahead; the plan starts with the
     wheels steered at rest. ``HermiesRandom-v0`` draws task and physics from
-    the ``reset`` seed.
+    the ``reset`` seed. ``reset``'s info has ``step``'s keys, in the same order, at the
+    state at the reset (reward terms 0), then ``goal_ratio`` and ``plan_kind``.
 
     ## Episode End
 
