@@ -177,6 +177,16 @@ def test_single_equals_vector_vehicle_bit_for_bit():
                 if key != "episode_metrics":
                     np.testing.assert_array_equal(vinfo[key][k], value, err_msg=key)
     assert venv.unwrapped.envs[0].k == 300
+    # the per-vehicle info dicts of the vector env's building blocks: the single env's, key order included
+    u = venv.unwrapped
+    a = rng.uniform(-1, 1, venv.action_space.shape)
+    batch = u.step_envs(u.check_actions(a), np.arange(m))
+    for k, env in enumerate(singles):
+        info = env.step(a[k])[4]
+        for built in (batch.env_infos()[k], batch.env_info(k)):
+            assert list(built) == list(info)
+            for key, value in info.items():
+                np.testing.assert_array_equal(built[key], value, err_msg=key)
 
 
 def test_one_configuration_record_and_no_throwaway_simulations(monkeypatch):
