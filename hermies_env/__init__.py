@@ -7,6 +7,12 @@ Importing the package registers the Gymnasium environments:
 * ``HermiesRandom-v0``: a training distribution of tasks and physics.
 
 ``gym.make("hermies_env:HermiesRotate-v0")`` imports it for you.
+
+Two tables are open from outside the package: :func:`register_reward_term` adds a
+reward term (switched on by naming it in ``reward_weights``) and
+:func:`register_observation_block` an observation block (switched on by
+``observation_blocks=(...)``); both are functions of the step's :class:`StepArrays`.
+An env's configuration is one :class:`EnvConfig` (``env.unwrapped.config``).
 """
 
 from gymnasium.envs.registration import register, registry
