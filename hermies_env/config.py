@@ -55,7 +55,13 @@ class EnvConfig:
     steering_correction, steering_correction_rate:
         Largest steering correction, rad (``None``: none), and its rate limit, rad/s.
     reward_weights:
-        The :class:`~hermies_env.rewards.RewardWeights` (registered terms switched on included).
+        The :class:`~hermies_env.rewards.RewardWeights` (registered terms switched on included):
+        the env's ``reward_weights`` at construction. An env may take others for its next
+        episodes (``env.reward_weights = ...``, ``set_attr``), switching on the same registered
+        terms.
+
+    What is drawn or chosen per episode stays with the env, not here: the vehicle (and its
+    randomisation), the task and the render mode.
     """
 
     n_wheels: int
