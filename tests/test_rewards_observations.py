@@ -210,3 +210,23 @@ def test_one_configuration_record_and_no_throwaway_simulations(monkeypatch):
     assert all(e.simulation is venv.simulation and e.config == venv.envs[0].config for e in venv.envs)
     with pytest.raises(ValueError, match="configuration"):
         HermiesEnv().attach(venv.simulation, 0)
+
+
+def test_new_weights_take_effect_at_the_next_reset():
+    """``env.reward_weights`` may change between episodes (as ``set_attr`` does), with the same
+    registered terms switched on; other terms raise at the reset."""
+    from hermies_env import RewardWeights
+
+    a, b = HermiesEnv(**EXTENDED), HermiesEnv(**EXTENDED)
+    b.reward_weights = RewardWeights.resolve({"tracking": 2.0, "heading_error": 3 * W})
+    a.reset(seed=0)
+    b.reset(seed=0)
+    rng = np.random.default_rng(5)
+    for _ in range(30):
+        action = rng.uniform(-1, 1, a.action_space.shape)
+        ia, ib = a.step(action)[4], b.step(action)[4]
+        assert ib["reward_heading_error"] == pytest.approx(3 * ia["reward_heading_error"], rel=1e-12, abs=0)
+    assert ia["reward_heading_error"] < 0
+    b.reward_weights = RewardWeights.resolve({"tracking": 2.0})
+    with pytest.raises(ValueError, match="heading_error"):
+        b.reset(seed=0)
