@@ -244,32 +244,48 @@ def _parse_value(raw: str) -> Any:
 
 
 def hyperparams_for(
-    variant: str, env_id: str, overrides: dict[str, Any] | None = None, action_mode: str = "torque"
+    variant: str,
+    env_id: str,
+    overrides: dict[str, Any] | None = None,
+    action_mode: str = "torque",
+    algo: str = "ppo",
 ) -> dict[str, Any]:
     """A copy of the hyperparameters of ``variant`` on ``env_id`` (``hermies_env:`` prefix allowed)
-    for ``action_mode``, with ``overrides`` applied (zoo style: ``policy_kwargs`` entries merge
-    into the dict).
+    for ``action_mode`` and the algorithm ``algo`` (:data:`agents.algorithms.ALGORITHMS`; PPO's
+    are this module's tables), with ``overrides`` applied (zoo style: ``policy_kwargs`` entries
+    merge into the dict).
     """
-    if action_mode not in HYPERPARAMS_BY_ACTION_MODE:
-        raise ValueError(
-            f"action_mode must be one of {list(HYPERPARAMS_BY_ACTION_MODE)}, got {action_mode!r}"
-        )
-    tables = HYPERPARAMS_BY_ACTION_MODE[action_mode]
+    from agents.algorithms import get_algorithm
+
+    spec = get_algorithm(algo)
+    if action_mode not in spec.tables:
+        raise ValueError(f"action_mode must be one of {list(spec.tables)}, got {action_mode!r}")
+    tables = spec.tables[action_mode]
     if variant not in tables:
         raise ValueError(f"variant must be one of {list(VARIANTS)}, got {variant!r}")
     env_id = env_id.split(":")[-1]
     table = tables[variant]
     if env_id not in table:
         raise ValueError(f"no hyperparameters for env {env_id!r}; known: {sorted(table)}")
-    return _with_overrides(table[env_id], overrides or {})
+    return _with_overrides(table[env_id], overrides or {}, _allowed_new_keys(spec))
 
 
-def _with_overrides(hp: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+def _allowed_new_keys(spec: Any = None) -> set[str]:
+    """The keys an override may add to an entry: the generic ones and the algorithm's own."""
+    if spec is None:
+        return set(_ALLOWED_NEW_KEYS)
+    return _GENERIC_NEW_KEYS | set(spec.model_keys) | set(spec.extra_new_keys)
+
+
+def _with_overrides(
+    hp: dict[str, Any], overrides: dict[str, Any], allowed: set[str] | None = None
+) -> dict[str, Any]:
     """A copy of ``hp`` with zoo-style ``overrides`` (``policy_kwargs`` entries merge into the dict)."""
     hp = _deep_copy(hp)
+    allowed = _ALLOWED_NEW_KEYS if allowed is None else allowed
     for key, value in overrides.items():
-        if key not in hp and key not in _ALLOWED_NEW_KEYS:
-            raise ValueError(f"unknown hyperparameter {key!r}; known: {sorted(set(hp) | _ALLOWED_NEW_KEYS)}")
+        if key not in hp and key not in allowed:
+            raise ValueError(f"unknown hyperparameter {key!r}; known: {sorted(set(hp) | allowed)}")
         if key == "policy_kwargs" and isinstance(value, dict):
             hp[key] = {**hp.get(key, {}), **value}
         else:
@@ -277,6 +293,8 @@ def _with_overrides(hp: dict[str, Any], overrides: dict[str, Any]) -> dict[str, 
     return hp
 
 
+#: The keys an override may add to PPO's entries (:func:`_allowed_new_keys` adds every
+#: algorithm's constructor keys to :data:`_GENERIC_NEW_KEYS`).
 _ALLOWED_NEW_KEYS = {
     "target_kl",
     "use_sde",
@@ -287,6 +305,7 @@ _ALLOWED_NEW_KEYS = {
     "env_kwargs",
     "env_wrapper",
 }
+_GENERIC_NEW_KEYS = {"policy_kwargs", "env_kwargs", "env_wrapper"}
 
 
 def parse_overrides(items: list[str] | tuple[str, ...]) -> dict[str, Any]:
@@ -344,33 +363,52 @@ def load_tuned_hyperparams(path: str | Path = TUNED_HYPERPARAMS_PATH) -> dict[st
     if not path.is_file():
         return {}
     tuned = json.loads(path.read_text())
-    for variant, modes in tuned.items():
-        if variant not in VARIANTS:
-            raise ValueError(f"{path}: variant must be one of {list(VARIANTS)}, got {variant!r}")
-        for mode, entry in modes.items():
-            if mode not in HYPERPARAMS_BY_ACTION_MODE:
-                raise ValueError(
-                    f"{path}: action mode must be one of {list(HYPERPARAMS_BY_ACTION_MODE)}, got {mode!r}"
-                )
-            missing = {"env_id", "overrides"} - set(entry)
-            if missing:
-                raise ValueError(f"{path}: the entry of {variant}/{mode} lacks {sorted(missing)}")
+    for key, value in tuned.items():
+        if key in VARIANTS:
+            _check_tuned_modes(path, key, value)
+        elif key.replace("_", "").isalnum() and isinstance(value, dict) and key != "ppo":
+            for variant, modes in value.items():  # another algorithm's: {algo: {variant: {mode: entry}}}
+                if variant not in VARIANTS:
+                    raise ValueError(
+                        f"{path}: {key}: variant must be one of {list(VARIANTS)}, got {variant!r}"
+                    )
+                _check_tuned_modes(path, variant, modes)
+        else:
+            raise ValueError(
+                f"{path}: a top-level key must be a variant of {list(VARIANTS)} (PPO's entries) "
+                f"or another algorithm's name, got {key!r}"
+            )
     return tuned
+
+
+def _check_tuned_modes(path: Path, variant: str, modes: dict[str, Any]) -> None:
+    for mode, entry in modes.items():
+        if mode not in HYPERPARAMS_BY_ACTION_MODE:
+            raise ValueError(
+                f"{path}: action mode must be one of {list(HYPERPARAMS_BY_ACTION_MODE)}, got {mode!r}"
+            )
+        missing = {"env_id", "overrides"} - set(entry)
+        if missing:
+            raise ValueError(f"{path}: the entry of {variant}/{mode} lacks {sorted(missing)}")
 
 
 def merge_tuned_hyperparams(
     tuned: dict[str, dict[str, dict[str, Any]]],
     tables: dict[str, dict[str, dict[str, dict[str, Any]]]] = HYPERPARAMS_BY_ACTION_MODE,
+    allowed: set[str] | None = None,
 ) -> None:
-    """Replace the table entries that ``tuned`` names (:func:`load_tuned_hyperparams`) by the
-    entries with the tuned overrides applied, in place; the other env ids keep their entries."""
+    """Replace the table entries that ``tuned`` names (:func:`load_tuned_hyperparams`; its PPO
+    entries, keyed by variant) by the entries with the tuned overrides applied, in place; the
+    other env ids keep their entries. ``allowed``: the keys an override may add (PPO's)."""
     for variant, modes in tuned.items():
+        if variant not in VARIANTS:
+            continue  # another algorithm's entries (agents.algorithms merges them)
         for mode, entry in modes.items():
             table = tables[mode][variant]
             env_id = entry["env_id"].split(":")[-1]
             if env_id not in table:
                 raise ValueError(f"no hyperparameters for env {env_id!r}; known: {sorted(table)}")
-            table[env_id] = _with_overrides(table[env_id], entry["overrides"])
+            table[env_id] = _with_overrides(table[env_id], entry["overrides"], allowed)
 
 
 #: The entries of :data:`TUNED_HYPERPARAMS_PATH`, already merged into the tables.
@@ -381,7 +419,7 @@ merge_tuned_hyperparams(TUNED_HYPERPARAMS)
 # ------------------------------------------------------------------- the training run
 @dataclass
 class TrainConfig:
-    """One PPO training run (``python -m experiments.train``)."""
+    """One training run (``python -m experiments.train``)."""
 
     variant: Variant = "pure"
     """pure: the policy outputs the wheel torques; residual-independent / residual-force:
@@ -423,8 +461,14 @@ class TrainConfig:
     """torch CPU threads (the envs are the bottleneck on 2 cores)."""
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     """Env kwargs as objects (the library's form of ``env_kwarg``; not a CLI flag)."""
+    algo: str = "ppo"
+    """The learning algorithm, a name of :data:`agents.algorithms.ALGORITHMS` (ppo, sac, td3,
+    recurrent_ppo, tqc, or one registered with ``agents.algorithms.register_algorithm``)."""
 
     def __post_init__(self) -> None:
+        from agents.algorithms import get_algorithm
+
+        get_algorithm(self.algo)  # ValueError listing the registered names
         if self.variant not in VARIANTS:
             raise ValueError(f"variant must be one of {list(VARIANTS)}, got {self.variant!r}")
         if self.action_mode not in ACTION_MODES:
@@ -464,7 +508,11 @@ class TrainConfig:
         return self.env.split(":")[-1]
 
     def model_dir(self) -> Path:
+        """``out``, or ``results/train/{variant}[-{action_mode}][-{algo}]/{env}/seed{S}`` (PPO: no
+        algorithm suffix)."""
         if self.out is not None:
             return Path(self.out)
         variant = self.variant if self.action_mode == "torque" else f"{self.variant}-{self.action_mode}"
+        if self.algo != "ppo":
+            variant = f"{variant}-{self.algo}"
         return Path("results") / "train" / variant / self.env_id / f"seed{self.seed}"

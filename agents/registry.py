@@ -16,6 +16,10 @@ INTERFACE_KWARGS = (
     "wheel_driver_latency",
     "control_hz",
     "observe_ground_truth",
+    "sensors",
+    "sensor_params",
+    "steering_correction",
+    "steering_correction_rate",
 )
 
 
@@ -48,7 +52,7 @@ def make_policy(spec: str | Path, env: gym.Env, **kwargs: Any):
         return CONTROLLERS[name].from_env(env, **kwargs)
     path = Path(name)
     if path.exists():
-        from agents.ppo import load_policy
+        from agents.training import load_policy
 
         return load_policy(path, env)
     raise ValueError(

@@ -5,8 +5,9 @@ seeds, ``n_envs`` episodes at a time: episode ``k`` is reset with ``seeds[k]``,
 actions are deterministic, and each episode's metrics are its
 ``info["episode_metrics"]``. The policy sees a batch ``(n_envs, obs_dim)`` with
 ``episode_start`` marking the sub-envs whose episode has just begun (the
-classical controllers and :class:`agents.ppo.TrainedPolicy` reset those envs'
-integrators). The vector env is the native one of :mod:`hermies_env.vector`
+classical controllers and :class:`agents.training.TrainedPolicy` reset those envs'
+integrators, and a recurrent model those envs' hidden state) and the ``state`` the policy
+returned at the previous step (a recurrent model's hidden state, one row per sub-env). The vector env is the native one of :mod:`hermies_env.vector`
 when it is available, else Gymnasium's ``SyncVectorEnv``; both with autoreset
 disabled, so every episode starts from the seed given.
 """
@@ -94,11 +95,12 @@ def evaluate_batch(policy: Policy, venv: gym.vector.VectorEnv, seeds: Sequence[i
     if hasattr(policy, "reset"):
         policy.reset()
     starts = np.ones(n, dtype=bool)
+    state = None  # the policy's (a recurrent model's hidden state), carried from step to step
     totals = np.zeros(n)
     steps = np.zeros(n, dtype=np.int64)
     done_eps: dict[int, Episode] = {}
     while len(done_eps) < len(seeds):
-        actions, _ = policy.predict(obs, episode_start=starts, deterministic=True)
+        actions, state = policy.predict(obs, state=state, episode_start=starts, deterministic=True)
         obs, reward, terminated, truncated, info = venv.step(actions)
         starts[:] = False
         totals += reward

@@ -98,11 +98,12 @@ from agents.config import (
 )
 from agents.io import write_json_atomic
 from agents.parallel import run_trials
-from agents.ppo import METRICS, train
+from agents.training import METRICS, train
 
 __all__ = [
     "LOG_STD_RANGES",
     "PruningCallback",
+    "SEARCH_SPACES",
     "TrialOutcome",
     "TrialSpec",
     "TuneConfig",
@@ -132,13 +133,9 @@ PRUNER_STARTUP_TRIALS = 5
 SAMPLER_STARTUP_TRIALS = 10
 
 
-def search_space(variant: str, action_mode: str) -> dict[str, BaseDistribution]:
-    """The distributions of the search (the module docstring's table), by parameter name."""
-    if variant not in VARIANTS:
-        raise ValueError(f"variant must be one of {list(VARIANTS)}, got {variant!r}")
+def _ppo_space(variant: str, action_mode: str) -> dict[str, BaseDistribution]:
+    """PPO's search (the module docstring's table)."""
     kind = "pure" if variant == "pure" else "residual"
-    if (action_mode, kind) not in LOG_STD_RANGES:
-        raise ValueError(f"action_mode must be torque or motor_driver, got {action_mode!r}")
     low, high = LOG_STD_RANGES[(action_mode, kind)]
     return {
         "learning_rate": FloatDistribution(1e-5, 1e-3, log=True),
@@ -154,25 +151,85 @@ def search_space(variant: str, action_mode: str) -> dict[str, BaseDistribution]:
     }
 
 
+#: SAC's search: its tables' values (:mod:`agents.algorithms`) in the middle of each range.
+_SAC_SPACE: dict[str, BaseDistribution] = {
+    "learning_rate": FloatDistribution(1e-5, 2e-3, log=True),
+    "batch_size": CategoricalDistribution([64, 128, 256, 512]),
+    "gamma": CategoricalDistribution([0.95, 0.98, 0.99, 0.995, 0.999]),
+    "tau": CategoricalDistribution([0.005, 0.01, 0.02, 0.05]),
+    "train_freq": CategoricalDistribution([1, 4, 8, 16]),
+    "gradient_steps": CategoricalDistribution([4, 8, 16, 32]),
+    "learning_starts": CategoricalDistribution([1_000, 5_000, 10_000, 20_000]),
+    "net_width": CategoricalDistribution([64, 128, 256, 400]),
+}
+
+#: ``SEARCH_SPACES[algo](variant, action_mode)``: the distributions of a study, by parameter name.
+#: A parameter named as a hyperparameter key sets that key; ``net_width`` sets two layers of that
+#: width (``policy_kwargs.net_arch``, in the table's format), and ``log_std_init``,
+#: ``lstm_hidden_size`` and ``n_quantiles`` set ``policy_kwargs`` entries
+#: (:func:`overrides_from_params`). Add an entry for a registered algorithm to tune it.
+SEARCH_SPACES: dict[str, Callable[[str, str], dict[str, BaseDistribution]]] = {
+    "ppo": _ppo_space,
+    "recurrent_ppo": lambda variant, mode: {
+        **_ppo_space(variant, mode),
+        "lstm_hidden_size": CategoricalDistribution([32, 64, 128, 256]),
+    },
+    "sac": lambda variant, mode: dict(_SAC_SPACE),
+    "td3": lambda variant, mode: {**_SAC_SPACE, "noise_std": CategoricalDistribution([0.05, 0.1, 0.2, 0.3])},
+    "tqc": lambda variant, mode: {
+        **_SAC_SPACE,
+        "top_quantiles_to_drop_per_net": CategoricalDistribution([0, 1, 2, 3, 5]),
+    },
+}
+#: Search parameters that are ``policy_kwargs`` entries.
+_POLICY_PARAMS = ("log_std_init", "lstm_hidden_size", "n_quantiles")
+
+
+def search_space(variant: str, action_mode: str, algo: str = "ppo") -> dict[str, BaseDistribution]:
+    """The distributions of the search of ``algo`` (:data:`SEARCH_SPACES`), by parameter name."""
+    if variant not in VARIANTS:
+        raise ValueError(f"variant must be one of {list(VARIANTS)}, got {variant!r}")
+    if action_mode not in ("torque", "motor_driver"):
+        raise ValueError(f"action_mode must be torque or motor_driver, got {action_mode!r}")
+    if algo not in SEARCH_SPACES:
+        raise ValueError(
+            f"algo must be one of {list(SEARCH_SPACES)} (those with a search space), got {algo!r}"
+        )
+    return SEARCH_SPACES[algo](variant, action_mode)
+
+
+def _net_arch(base: dict[str, Any], width: int) -> Any:
+    """Two layers of ``width`` in the format of ``base``'s ``net_arch`` (PPO's ``{pi, vf}`` dict
+    or the off-policy algorithms' list)."""
+    net = (base.get("policy_kwargs") or {}).get("net_arch")
+    return [width, width] if isinstance(net, list) else {"pi": [width, width], "vf": [width, width]}
+
+
+def _plain(value: Any) -> Any:
+    return float(value) if isinstance(value, float) else int(value) if isinstance(value, int) else value
+
+
 def overrides_from_params(params: dict[str, Any], base: dict[str, Any], n_envs: int) -> dict[str, Any]:
     """The zoo-style overrides (``hyperparams_for``'s ``overrides``) of a trial's ``params`` on the
-    table entry ``base``, for a run of ``n_envs`` sub-envs (the batch is at most one rollout)."""
-    width = int(params["net_width"])
-    out: dict[str, Any] = {
-        "learning_rate": f"lin_{float(params['learning_rate'])!r}",
-        "n_steps": int(params["n_steps"]),
-        "batch_size": min(int(params["batch_size"]), int(params["n_steps"]) * n_envs),
-        "gamma": float(params["gamma"]),
-        "gae_lambda": float(params["gae_lambda"]),
-        "n_epochs": int(params["n_epochs"]),
-        "ent_coef": float(params["ent_coef"]),
-        "clip_range": float(params["clip_range"]),
-        "policy_kwargs": {
-            "log_std_init": float(params["log_std_init"]),
-            "net_arch": {"pi": [width, width], "vf": [width, width]},
-        },
-    }
-    if isinstance(base.get("normalize"), dict):
+    table entry ``base``, for a run of ``n_envs`` sub-envs (an on-policy batch is at most one
+    rollout). A ``lin_X`` learning rate in ``base`` stays a linear schedule."""
+    out: dict[str, Any] = {}
+    policy: dict[str, Any] = {}
+    for name, value in params.items():
+        if name == "learning_rate":
+            lin = str(base.get("learning_rate", "")).startswith("lin_")
+            out[name] = f"lin_{float(value)!r}" if lin else float(value)
+        elif name == "net_width":
+            policy["net_arch"] = _net_arch(base, int(value))
+        elif name in _POLICY_PARAMS:
+            policy[name] = _plain(value)
+        else:
+            out[name] = _plain(value)
+    if "n_steps" in out and "batch_size" in out:
+        out["batch_size"] = min(out["batch_size"], out["n_steps"] * n_envs)
+    if policy:
+        out["policy_kwargs"] = {k: policy[k] for k in (*_POLICY_PARAMS, "net_arch") if k in policy}
+    if "gamma" in out and isinstance(base.get("normalize"), dict):
         out["normalize"] = {**base["normalize"], "gamma": out["gamma"]}  # the return's discount
     return out
 
@@ -181,21 +238,20 @@ def params_from_hyperparams(hp: dict[str, Any], space: dict[str, BaseDistributio
     """The search parameters that a table entry ``hp`` has, where they lie in ``space`` (the
     baseline trial; parameters outside the space are left to the sampler)."""
     lr = hp.get("learning_rate")
-    net = (hp.get("policy_kwargs") or {}).get("net_arch")
+    policy = hp.get("policy_kwargs") or {}
+    net = policy.get("net_arch")
+    if isinstance(net, dict) and net.get("pi") == net.get("vf"):
+        net = net.get("pi")
     raw = {
-        "learning_rate": float(lr[4:]) if isinstance(lr, str) and lr.startswith("lin_") else None,
-        "log_std_init": (hp.get("policy_kwargs") or {}).get("log_std_init"),
-        "net_width": (
-            net["pi"][0]
-            if isinstance(net, dict) and net.get("pi") == net.get("vf") and len(set(net["pi"])) == 1
-            else None
-        ),
-        **{k: hp.get(k) for k in space if k not in ("learning_rate", "log_std_init", "net_width")},
+        **{k: hp.get(k) for k in space},
+        **{k: policy.get(k) for k in _POLICY_PARAMS},
+        "learning_rate": float(lr[4:]) if isinstance(lr, str) and lr.startswith("lin_") else lr,
+        "net_width": net[0] if isinstance(net, list) and len(set(net)) == 1 else None,
     }
     out = {}
     for name, dist in space.items():
         value = raw.get(name)
-        if value is None:
+        if value is None or isinstance(value, str):
             continue
         if isinstance(dist, CategoricalDistribution) and value in dist.choices:
             out[name] = dist.choices[dist.choices.index(value)]
@@ -216,7 +272,10 @@ class TuneConfig:
     for pure, 1.5 h for residual-force, less with pruning)."""
 
     variant: Literal["pure", "residual-independent", "residual-force"] = "pure"
-    """The PPO variant to tune."""
+    """The variant to tune."""
+    algo: str = "ppo"
+    """The learning algorithm (:data:`agents.algorithms.ALGORITHMS`, with a search space in
+    :data:`SEARCH_SPACES`): ppo, sac, td3, recurrent_ppo, tqc."""
     action_mode: Literal["torque", "motor_driver"] = "torque"
     """What the policy commands (``agents.config.TrainConfig.action_mode``)."""
     trials: int = 50
@@ -274,11 +333,13 @@ class TuneConfig:
             raise ValueError(f"jobs must be >= 1, got {self.jobs}")
         if self.serial and self.ray_address is not None:
             raise ValueError("serial runs without Ray: do not pass ray_address with it")
-        search_space(self.variant, self.action_mode)  # validates both
+        search_space(self.variant, self.action_mode, self.algo)  # validates all three
 
     @property
     def study_name(self) -> str:
-        return f"{self.variant}-{self.action_mode}"
+        """``{variant}-{action_mode}`` for PPO, ``{algo}-{variant}-{action_mode}`` for the others."""
+        name = f"{self.variant}-{self.action_mode}"
+        return name if self.algo == "ppo" else f"{self.algo}-{name}"
 
     @property
     def storage_url(self) -> str:
@@ -298,14 +359,21 @@ class TuneConfig:
 
     def base_hyperparams(self) -> dict[str, Any]:
         """The table entry the trials override."""
-        return hyperparams_for(self.variant, self.env, None, self.action_mode)
+        return hyperparams_for(self.variant, self.env, None, self.action_mode, self.algo)
 
     def resolved_n_envs(self) -> int:
         return int(self.n_envs if self.n_envs is not None else self.base_hyperparams()["n_envs"])
 
+    def space(self) -> dict[str, BaseDistribution]:
+        """The study's search space (:func:`search_space`)."""
+        return search_space(self.variant, self.action_mode, self.algo)
+
     def settings(self) -> dict[str, Any]:
-        """What makes two calls the same study (stored in it, checked on resume)."""
+        """What makes two calls the same study (stored in it, checked on resume; ``algo`` only
+        for the algorithms other than PPO, whose studies predate it)."""
+        algo = {} if self.algo == "ppo" else {"algo": self.algo}
         return {
+            **algo,
             "variant": self.variant,
             "action_mode": self.action_mode,
             "env": self.env.split(":")[-1],
@@ -316,8 +384,7 @@ class TuneConfig:
             "n_envs": self.resolved_n_envs(),
             "seed": self.seed,
             "search_space": {
-                k: optuna.distributions.distribution_to_json(d)
-                for k, d in search_space(self.variant, self.action_mode).items()
+                k: optuna.distributions.distribution_to_json(d) for k, d in self.space().items()
             },
         }
 
@@ -520,6 +587,7 @@ def trial_spec(cfg: TuneConfig, trial: optuna.Trial, completed: tuple[FrozenTria
     with the trial's overrides, and ``cfg``'s pruner over the ``completed`` trials."""
     overrides = overrides_from_params(trial.params, cfg.base_hyperparams(), cfg.resolved_n_envs())
     config = TrainConfig(
+        algo=cfg.algo,
         variant=cfg.variant,
         env=cfg.env,
         action_mode=cfg.action_mode,
@@ -575,7 +643,7 @@ def optimize(cfg: TuneConfig, log: Callable[[str], None] = print) -> optuna.Stud
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = open_study(cfg)
     _requeue_interrupted(study, log)
-    space = search_space(cfg.variant, cfg.action_mode)
+    space = cfg.space()
     if not study.get_trials(deepcopy=False):
         study.enqueue_trial(
             params_from_hyperparams(cfg.base_hyperparams(), space), user_attrs={"baseline": True}
@@ -637,9 +705,17 @@ def write_best(study: optuna.Study, cfg: TuneConfig, path: Path | None = None) -
     path = Path(path or cfg.best_path)
     entry = best_entry(study, cfg)
     tuned = load_tuned_hyperparams(path)
-    tuned.setdefault(cfg.variant, {})[cfg.action_mode] = entry
-    write_json_atomic(path, {v: dict(sorted(m.items())) for v, m in sorted(tuned.items())})
+    where = tuned if cfg.algo == "ppo" else tuned.setdefault(cfg.algo, {})  # PPO's: by variant
+    where.setdefault(cfg.variant, {})[cfg.action_mode] = entry
+    write_json_atomic(path, _sorted(tuned))
     return entry
+
+
+def _sorted(d: Any) -> Any:
+    """``d`` with its nested dicts' keys sorted, down to the entries (whose order is kept)."""
+    if isinstance(d, dict) and not {"env_id", "overrides"} <= set(d):
+        return {k: _sorted(v) for k, v in sorted(d.items())}
+    return d
 
 
 def _relative(path: Path) -> Path:
@@ -668,14 +744,12 @@ def summary_markdown(
     """The study's summary for ``docs/``: settings, best trial, the top trials and parameter
     importances (PED-ANOVA, from 4 complete trials on). ``command``: the command line that wrote it;
     ``written``: the tuned-hyperparameters file the best trial went into, if any."""
-    command = command or f"python -m experiments.tune --variant {cfg.variant} --action-mode {cfg.action_mode}"
-    trials = study.get_trials(deepcopy=False)
+    algo = "" if cfg.algo == "ppo" else f" --algo {cfg.algo}"
+    command = command or (
+        f"python -m experiments.tune{algo} --variant {cfg.variant} --action-mode {cfg.action_mode}"
+    )
     finished = finished_trials(study)
     complete = [t for t in finished if t.state == TrialState.COMPLETE]
-    pruned = [t for t in finished if t.state == TrialState.PRUNED]
-    failed = [t for t in finished if t.state == TrialState.FAIL]
-    comparison_budget = int(cfg.base_hyperparams()["n_timesteps"])
-    wall = sum(t.user_attrs.get("wall_clock_s", 0.0) for t in finished)
     lines = [
         f"# Hyperparameter study `{study.study_name}`",
         "",
@@ -686,9 +760,32 @@ def summary_markdown(
     ]
     if cfg.note:
         lines += [f"**Note:** {cfg.note}", ""]
-    lines += [
+    lines += _settings_lines(study, cfg, finished)
+    if complete:
+        lines += _best_lines(study, cfg, complete, written, algo)
+    lines += _trial_lines(cfg, finished, top)
+    lines += _importance_lines(study, complete)
+    return "\n".join(lines)
+
+
+def _settings_lines(study: optuna.Study, cfg: TuneConfig, finished: list[FrozenTrial]) -> list[str]:
+    """The summary's table of settings."""
+    n_trials = len(study.get_trials(deepcopy=False))
+    counts = {
+        s: sum(t.state == s for t in finished)
+        for s in (TrialState.COMPLETE, TrialState.PRUNED, TrialState.FAIL)
+    }
+    comparison_budget = int(cfg.base_hyperparams()["n_timesteps"])
+    wall = sum(t.user_attrs.get("wall_clock_s", 0.0) for t in finished)
+    more = (
+        f"; {n_trials - len(finished)} more in the storage (interrupted and run again, or running)"
+        if n_trials > len(finished)
+        else ""
+    )
+    return [
         "| setting | value |",
         "|---|---|",
+        *([f"| algorithm | `{cfg.algo}` |"] if cfg.algo != "ppo" else []),
         f"| env | `{cfg.env}` {' '.join(cfg.env_kwarg)} |",
         f"| budget per trial | {cfg.timesteps:,} env steps ({100 * cfg.timesteps / comparison_budget:.1f} % "
         f"of the comparison's {comparison_budget:,}), {cfg.resolved_n_envs()} sub-envs, training seed {cfg.seed} |",
@@ -698,52 +795,54 @@ def summary_markdown(
         f"| sampler | TPE (multivariate, constant liar), {SAMPLER_STARTUP_TRIALS} random trials first, seed {cfg.seed} |",
         f"| pruner | median, from {PRUNER_STARTUP_TRIALS} complete trials on and not before "
         f"evaluation {cfg.warmup_steps} |",
-        f"| trials | {len(finished)} finished: {len(complete)} complete, {len(pruned)} pruned, "
-        f"{len(failed)} failed"
-        + (
-            f"; {len(trials) - len(finished)} more in the storage (interrupted and run again, or running)"
-            if len(trials) > len(finished)
-            else ""
-        )
-        + " |",
+        f"| trials | {len(finished)} finished: {counts[TrialState.COMPLETE]} complete, "
+        f"{counts[TrialState.PRUNED]} pruned, {counts[TrialState.FAIL]} failed{more} |",
         f"| training time | {wall:,.0f} s summed over the trials |",
         "",
     ]
-    if complete:
-        best = study.best_trial
-        overrides = best.user_attrs.get("overrides", {})
-        baseline = next((t for t in complete if t.user_attrs.get("baseline")), None)
-        lines += [
-            "## Best trial",
-            "",
-            f"Trial {best.number}: final mean validation reward **{best.value:.4g}**"
-            + (
-                f" (the table's own hyperparameters, trial {baseline.number}: {baseline.value:.4g})"
-                if baseline
-                else ""
-            )
-            + ". Its final episode metrics (mean absolute): "
-            + ", ".join(f"{k} {_fmt(v)}" for k, v in best.user_attrs.get("final_metrics", {}).items())
-            + ".",
-            "",
-            "Train with it: `python -m experiments.train --variant "
-            f"{cfg.variant} --action-mode {cfg.action_mode} --hyperparams "
-            + " ".join(f'"{item}"' for item in as_cli_overrides(overrides))
-            + "`",
-            "",
-            (
-                f"Written into `{_relative(written)}` (merged into `agents/config.py`'s tables at import)."
-                if written
-                else "Not written into `agents/tuned_hyperparams.json` (run with `--write-best` to do so)."
-            ),
-            "",
-        ]
-    names = list(search_space(cfg.variant, cfg.action_mode))
+
+
+def _best_lines(
+    study: optuna.Study, cfg: TuneConfig, complete: list[FrozenTrial], written: Path | None, algo: str
+) -> list[str]:
+    """The summary's best trial: its value, metrics and the command that trains with it."""
+    best = study.best_trial
+    overrides = best.user_attrs.get("overrides", {})
+    baseline = next((t for t in complete if t.user_attrs.get("baseline")), None)
+    versus = (
+        f" (the table's own hyperparameters, trial {baseline.number}: {baseline.value:.4g})"
+        if baseline
+        else ""
+    )
+    metrics = ", ".join(f"{k} {_fmt(v)}" for k, v in best.user_attrs.get("final_metrics", {}).items())
+    return [
+        "## Best trial",
+        "",
+        f"Trial {best.number}: final mean validation reward **{best.value:.4g}**{versus}. "
+        f"Its final episode metrics (mean absolute): {metrics}.",
+        "",
+        f"Train with it: `python -m experiments.train{algo} --variant "
+        f"{cfg.variant} --action-mode {cfg.action_mode} --hyperparams "
+        + " ".join(f'"{item}"' for item in as_cli_overrides(overrides))
+        + "`",
+        "",
+        (
+            f"Written into `{_relative(written)}` (merged into `agents/config.py`'s tables at import)."
+            if written
+            else "Not written into `agents/tuned_hyperparams.json` (run with `--write-best` to do so)."
+        ),
+        "",
+    ]
+
+
+def _trial_lines(cfg: TuneConfig, finished: list[FrozenTrial], top: int) -> list[str]:
+    """The summary's table of the best ``top`` trials, and the failed trials' errors."""
+    names = list(cfg.space())
     order = {TrialState.COMPLETE: 0, TrialState.PRUNED: 1, TrialState.FAIL: 2}
     ranked = sorted(
         finished, key=lambda t: (order[t.state], -(t.value if t.value is not None else -math.inf))
     )
-    lines += [
+    lines = [
         f"## Trials (the best {min(top, len(ranked))} of {len(ranked)})",
         "",
         "Value: the final evaluation's mean validation reward (pruned: the last reported one).",
@@ -761,23 +860,28 @@ def summary_markdown(
         ]  # fmt: skip
         lines.append("| " + " | ".join(cells) + " |")
     lines.append("")
+    failed = [t for t in finished if t.state == TrialState.FAIL]
     if failed:
         lines += [
             "Failed trials: " + "; ".join(f"{t.number}: {t.user_attrs.get('error')}" for t in failed),
             "",
         ]
-    lines += ["## Parameter importances", ""]
-    if len(complete) >= 4:
-        imp = optuna.importance.get_param_importances(study)  # PED-ANOVA: deterministic, no sklearn
-        lines += [
-            "PED-ANOVA (Optuna's default evaluator) on the complete trials: how much each parameter's",
-            "distribution among the best 10 % differs from its distribution over all (normalised to 1):",
-            "",
-            "| parameter | importance |",
-            "|---|---|",
-            *(f"| {k} | {v:.3f} |" for k, v in imp.items()),
-            "",
-        ]
-    else:
-        lines += [f"Not computed: {len(complete)} complete trials (4 needed).", ""]
-    return "\n".join(lines)
+    return lines
+
+
+def _importance_lines(study: optuna.Study, complete: list[FrozenTrial]) -> list[str]:
+    """The summary's parameter importances (PED-ANOVA), from 4 complete trials on."""
+    lines = ["## Parameter importances", ""]
+    if len(complete) < 4:
+        return [*lines, f"Not computed: {len(complete)} complete trials (4 needed).", ""]
+    imp = optuna.importance.get_param_importances(study)  # PED-ANOVA: deterministic, no sklearn
+    return [
+        *lines,
+        "PED-ANOVA (Optuna's default evaluator) on the complete trials: how much each parameter's",
+        "distribution among the best 10 % differs from its distribution over all (normalised to 1):",
+        "",
+        "| parameter | importance |",
+        "|---|---|",
+        *(f"| {k} | {v:.3f} |" for k, v in imp.items()),
+        "",
+    ]
