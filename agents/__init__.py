@@ -1,11 +1,15 @@
-"""Learning and evaluation: PPO policies (pure and residual), rollouts, statistics.
+"""Learning and evaluation: learned policies (pure and residual), rollouts, statistics.
 
 * :mod:`agents.evaluation`: one episode of any SB3-style policy; means and CIs.
 * :mod:`agents.rollouts`: many seeded episodes at once on a vector env.
 * :mod:`agents.config`: PPO hyperparameters (rl-baselines3-zoo layout), seeds, budgets,
   the training run's configuration.
 * :mod:`agents.residual`: the residual wrapper (classical action + bounded correction).
-* :mod:`agents.ppo`: training with checkpoints and resume; :func:`~agents.ppo.load_policy`.
+* :mod:`agents.algorithms`: the learning algorithms by name (PPO, SAC, TD3, RecurrentPPO, TQC;
+  :func:`~agents.algorithms.register_algorithm` adds one).
+* :mod:`agents.training`: training any of them with checkpoints and exact resume;
+  :func:`~agents.training.load_policy`. :mod:`agents.checkpoint`: what a checkpoint holds
+  beyond the model. :mod:`agents.ppo`: the same names, kept for older imports.
 * :mod:`agents.stats`: interquartile mean and stratified-bootstrap intervals (rliable's method).
 * :mod:`agents.comparison`: the comparison's evaluation sets and aggregates.
 * :mod:`agents.registry`: a policy by name (a classical controller) or by model directory.
@@ -26,9 +30,12 @@ _LAZY = {
     "VecResidual": "agents.residual",
     "TrainConfig": "agents.config",
     "PPO_HYPERPARAMS": "agents.config",
-    "TrainedPolicy": "agents.ppo",
-    "load_policy": "agents.ppo",
-    "train": "agents.ppo",
+    "TrainedPolicy": "agents.training",
+    "load_policy": "agents.training",
+    "train": "agents.training",
+    "ALGORITHMS": "agents.algorithms",
+    "AlgorithmSpec": "agents.algorithms",
+    "register_algorithm": "agents.algorithms",
     "iqm": "agents.stats",
     "stratified_bootstrap_ci": "agents.stats",
 }

@@ -132,7 +132,7 @@ _PURE: dict[str, Any] = {
 }
 
 #: Residual policies start at their base controller (the action layer is zeroed,
-#: :func:`agents.ppo.train`) and explore with white noise of std exp(-2.5) = 0.08
+#: :func:`agents.training.train`) and explore with white noise of std exp(-2.5) = 0.08
 #: (1.6 % of the torque limit after the 0.2 scale); gSDE did worse
 #: (docs/ppo_hyperparameter_sweeps.md).
 _RESIDUAL_POLICY: dict[str, Any] = {

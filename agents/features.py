@@ -20,7 +20,7 @@ observations; :class:`FeaturesWrapper` (a Gymnasium wrapper) and :class:`VecFeat
 ``VecEnvWrapper``) append them to an env's observations. A zoo ``env_wrapper`` entry
 ``{"agents.features.FeaturesWrapper": {"names": ["tracking_error"]}}`` switches them on for a
 training run (:func:`features_spec`); the trained model records them in ``config.json`` and
-:func:`agents.ppo.load_policy` applies them again.
+:func:`agents.training.load_policy` applies them again.
 
 Features come after everything else the learner observes (the env's observation, then a
 residual variant's base action): they read the env's blocks, which keep their places.

@@ -8,32 +8,5 @@ names below are that module's.
 
 from __future__ import annotations
 
-from agents.training import (
-    METRICS,
-    CheckpointCallback,
-    HeldOutEvalCallback,
-    LinearSchedule,
-    TrainedPolicy,
-    TrainResult,
-    is_finished,
-    latest_checkpoint,
-    load_policy,
-    load_vecnormalize,
-    make_train_env,
-    train,
-)
-
-__all__ = [
-    "METRICS",
-    "CheckpointCallback",
-    "HeldOutEvalCallback",
-    "LinearSchedule",
-    "TrainResult",
-    "TrainedPolicy",
-    "is_finished",
-    "latest_checkpoint",
-    "load_policy",
-    "load_vecnormalize",
-    "make_train_env",
-    "train",
-]
+from agents.training import *  # noqa: F403 (every name of agents.training.__all__)
+from agents.training import __all__  # noqa: F401

@@ -306,7 +306,31 @@ def load_policy(path: str | Path, env: gym.Env) -> TrainedPolicy:
 
 
 # --------------------------------------------------------------------- callbacks
-class HeldOutEvalCallback(BaseCallback):
+class _PeriodicCallback(BaseCallback):
+    """Calls :meth:`fire` at the first rollout start ``every`` env steps after the last call (after
+    an update: a resumed run loses none), and at the training end unless it just did."""
+
+    def __init__(self, every: int) -> None:
+        super().__init__()
+        self.every = int(every)
+        self._last = 0
+
+    def fire(self) -> None:
+        raise NotImplementedError
+
+    def _on_rollout_start(self) -> None:
+        if self.num_timesteps - max(self._last, 0) >= self.every:
+            self.fire()
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_training_end(self) -> None:
+        if self._last != self.num_timesteps:
+            self.fire()
+
+
+class HeldOutEvalCallback(_PeriodicCallback):
     """Evaluate the current policy every ``eval_freq`` env steps on fixed validation seeds.
 
     Deterministic actions, observations normalised with the training statistics
@@ -326,7 +350,7 @@ class HeldOutEvalCallback(BaseCallback):
         make_policy: Callable[[], TrainedPolicy],
         clock: Callable[[], float],
     ) -> None:
-        super().__init__()
+        super().__init__(eval_freq)
         self.eval_env = eval_env
         self.seeds = list(seeds)
         self.eval_freq = int(eval_freq)
@@ -356,20 +380,9 @@ class HeldOutEvalCallback(BaseCallback):
     # (SB3's EvalCallback evaluates in ``on_step``, before the last rollout's update).
     def _on_training_start(self) -> None:
         if not self.history["timesteps"]:
-            self._evaluate()
+            self.fire()
 
-    def _on_rollout_start(self) -> None:
-        if self.num_timesteps - max(self._last, 0) >= self.eval_freq:
-            self._evaluate()
-
-    def _on_step(self) -> bool:
-        return True
-
-    def _on_training_end(self) -> None:
-        if self._last != self.num_timesteps:
-            self._evaluate()
-
-    def _evaluate(self) -> None:
+    def fire(self) -> None:
         t0 = time.perf_counter()
         episodes = evaluate_batch(self.make_policy(), self.eval_env, self.seeds)
         self.eval_seconds += time.perf_counter() - t0
@@ -394,7 +407,7 @@ class HeldOutEvalCallback(BaseCallback):
         self.logger.dump(self.num_timesteps)
 
 
-class CheckpointCallback(BaseCallback):
+class CheckpointCallback(_PeriodicCallback):
     """Save the model and the run's training state every ``save_freq`` env steps.
 
     Files as SB3's ``CheckpointCallback(save_vecnormalize=True, save_replay_buffer=True)``
@@ -416,27 +429,18 @@ class CheckpointCallback(BaseCallback):
         prefix: str = "ppo",
         replay_buffer: bool = False,
     ) -> None:
-        super().__init__()
+        super().__init__(save_freq)
         self.save_freq = int(save_freq)
         self.directory = Path(directory)
         self.state = state
         self.prefix = prefix
         self.replay_buffer = bool(replay_buffer)
-        self._last = 0
 
     def _init_callback(self) -> None:
         self._last = self.num_timesteps
 
-    def _on_rollout_start(self) -> None:  # after an update: a resumed run loses no update
-        if self.num_timesteps - self._last >= self.save_freq:
-            self.save()
-
-    def _on_step(self) -> bool:
-        return True
-
-    def _on_training_end(self) -> None:
-        if self.num_timesteps != self._last:
-            self.save()
+    def fire(self) -> None:
+        self.save()
 
     def save(self) -> None:
         t, d, prefix = self.num_timesteps, self.directory, self.prefix

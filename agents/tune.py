@@ -1,10 +1,12 @@
-"""Hyperparameter search for the PPO variants: an Optuna study (TPE sampler, median pruner, SQLite
-storage) whose trials are training runs, one after another or as Ray tasks.
+"""Hyperparameter search for the variants of each algorithm: an Optuna study (TPE sampler, median
+pruner, SQLite storage) whose trials are training runs, one after another or as Ray tasks.
 
-    python -m experiments.tune --variant pure --trials 50 [--action-mode motor_driver]
+    python -m experiments.tune --variant pure --trials 50 [--action-mode motor_driver] [--algo sac]
 
-Search space (:func:`search_space`)
------------------------------------
+Search space (:func:`search_space`, :data:`SEARCH_SPACES` per algorithm)
+------------------------------------------------------------------------
+PPO's:
+
 | parameter | distribution | zoo key it sets |
 |---|---|---|
 | ``learning_rate`` | log-uniform [1e-5, 1e-3] | ``learning_rate: lin_X`` (the tables' linear decay) |
@@ -17,6 +19,14 @@ Search space (:func:`search_space`)
 | ``clip_range`` | {0.1, 0.2, 0.3} | ``clip_range`` |
 | ``log_std_init`` | uniform, per variant and action mode (:data:`LOG_STD_RANGES`) | ``policy_kwargs.log_std_init`` |
 | ``net_width`` | {32, 64, 128, 256} | ``policy_kwargs.net_arch``: two layers of that width, policy and value |
+
+RecurrentPPO: PPO's and ``lstm_hidden_size`` {32, 64, 128, 256} (``policy_kwargs``). SAC:
+``learning_rate`` log-uniform [1e-5, 2e-3] (constant), ``batch_size`` {64, ..., 512}, ``gamma``
+{0.95, 0.98, 0.99, 0.995, 0.999}, ``tau`` {0.005, 0.01, 0.02, 0.05}, ``train_freq`` {1, 4, 8, 16}
+and ``gradient_steps`` {4, 8, 16, 32} (per sub-env step), ``learning_starts`` {1k, 5k, 10k, 20k},
+``net_width`` {64, 128, 256, 400}; TD3: SAC's and ``noise_std`` {0.05, 0.1, 0.2, 0.3}; TQC: SAC's
+and ``top_quantiles_to_drop_per_net`` {0, 1, 2, 3, 5}. Each holds its table's values
+(:mod:`agents.algorithms`).
 
 Every other hyperparameter (``n_envs``, the normalisation, the residual wrapper, ...) is the
 table's (:func:`agents.config.hyperparams_for`). The first trial of a new study is the table's
@@ -413,7 +423,7 @@ def _sampler(seed: int, number: int) -> optuna.samplers.TPESampler:
 class PruningCallback(BaseCallback):
     """Report every evaluation of a training run to an Optuna trial; prune when the pruner says so.
 
-    Reads the run's ``evaluations.npz`` (written by :class:`agents.ppo.HeldOutEvalCallback`, which
+    Reads the run's ``evaluations.npz`` (written by :class:`agents.training.HeldOutEvalCallback`, which
     runs before this callback at each rollout start) and reports each new evaluation's mean
     validation reward at step ``timesteps // eval_freq`` (one report per step: a later
     evaluation at the same step is skipped). After a report during training it raises

@@ -1,7 +1,11 @@
 """The learning comparison: PPO policies (pure and residual) against the report's controllers.
 
     python -m experiments.compare [--quick] [--out DIR] [--seeds N] [--jobs J] [--ray-address ADDR]
-        [--variants V ...] [--action-modes M ...]
+        [--variants V ...] [--action-modes M ...] [--algo {ppo,sac,td3,recurrent_ppo,tqc}]
+
+``--algo`` picks the learners' algorithm (``agents.algorithms``; default ``ppo``). A learner of
+another algorithm carries its name after the variant (``pure-sac``, ``pure-sac-md``,
+``pure-sac-md-s``); PPO's names are as below.
 
 1. Trains (or loads, or resumes) every PPO variant through every action mode for ``--seeds``
    training seeds on ``HermiesRandom-v0`` (``agents.config``: the tables per action mode,
@@ -93,7 +97,9 @@ class Entry:
     controller: str | None = None
     """The classical controller (:data:`controllers.CONTROLLERS`), or None for a learner."""
     variant: str | None = None
-    """The learner's PPO variant, or None for a classical controller."""
+    """The learner's variant, or None for a classical controller."""
+    algo: str = "ppo"
+    """The learner's algorithm (:data:`agents.algorithms.ALGORITHMS`)."""
     sensing: bool = False
     """In the sensor group: :data:`SENSOR_INTERFACE` (gyro, pose fixes, steering correction)."""
 
@@ -122,17 +128,25 @@ def _suffix(action_mode: str) -> str:
     return "-md" if action_mode == "motor_driver" else ""
 
 
+def _learner(variant: str, algo: str) -> str:
+    """A learner's name before its interface suffix: the variant, and the algorithm unless PPO."""
+    return variant if algo == "ppo" else f"{variant}-{algo}"
+
+
 def entries(cfg: CompareConfig) -> list[Entry]:
     """Every compared policy, in the order of the tables: per action mode, the classical
     controllers, then the learners; then the sensor group (``--sensor-group``)."""
     out = []
     for mode in cfg.action_modes:
         out += [Entry(f"{c}{_suffix(mode)}", mode, controller=c) for c in ("independent", "force")]
-        out += [Entry(f"{v}{_suffix(mode)}", mode, variant=v) for v in cfg.variants]
+        out += [
+            Entry(f"{_learner(v, cfg.algo)}{_suffix(mode)}", mode, variant=v, algo=cfg.algo)
+            for v in cfg.variants
+        ]
     if cfg.sensor_group:
         out.append(Entry("force_heading-md-s", "motor_driver", controller="force_heading", sensing=True))
         out += [
-            Entry(f"{v}-md-s", "motor_driver", variant=v, sensing=True)
+            Entry(f"{_learner(v, cfg.algo)}-md-s", "motor_driver", variant=v, algo=cfg.algo, sensing=True)
             for v in cfg.variants
             if v in SENSOR_VARIANTS
         ]
@@ -179,6 +193,8 @@ class CompareConfig:
     """SB3's progress bar during training."""
     train_overrides: dict[str, Any] = field(default_factory=dict)
     """(library use) extra TrainConfig fields for every run."""
+    algo: str = "ppo"
+    """The learners' algorithm (``agents.algorithms``: ppo, sac, td3, recurrent_ppo, tqc)."""
 
     def resolved(self) -> CompareConfig:
         q = self.quick
@@ -199,12 +215,22 @@ class CompareConfig:
             bootstrap_reps=self.bootstrap_reps or (2_000 if q else 10_000),
             progress_bar=self.progress_bar,
             train_overrides=dict(self.train_overrides),
+            algo=self.algo,
         )
 
 
 #: --quick: steps per run, and the hyperparameter changes that let PPO update a few times in them.
 QUICK_TIMESTEPS = 6_144
 QUICK_HYPERPARAMS = ("n_steps:256", "batch_size:256", "n_epochs:5")
+#: --quick's hyperparameter changes per algorithm (PPO's above; off-policy: updates from the
+#: 512th step on, a small buffer).
+QUICK_HYPERPARAMS_BY_ALGO: dict[str, tuple[str, ...]] = {
+    "ppo": QUICK_HYPERPARAMS,
+    "recurrent_ppo": QUICK_HYPERPARAMS,
+    "sac": ("learning_starts:512", "batch_size:64", "buffer_size:20000"),
+    "td3": ("learning_starts:512", "batch_size:64", "buffer_size:20000"),
+    "tqc": ("learning_starts:512", "batch_size:64", "buffer_size:20000"),
+}
 QUICK_N_ENVS = 4
 QUICK_BUDGET_NOTE = "`--quick`: a smoke test of the pipeline, far too short to learn anything."
 
@@ -219,7 +245,7 @@ def train_configs(cfg: CompareConfig) -> list[tuple[Entry, TrainConfig]]:
     out = []
     for e in (e for e in entries(cfg) if e.learner):
         for seed in range(cfg.seeds):
-            hp = hyperparams_for(e.variant, TRAIN_ENV, action_mode=e.action_mode)
+            hp = hyperparams_for(e.variant, TRAIN_ENV, action_mode=e.action_mode, algo=e.algo)
             budget = cfg.timesteps or int(hp["n_timesteps"])
             extra: dict[str, Any] = {
                 "n_eval_episodes": 5 if not cfg.quick else 2,
@@ -228,13 +254,15 @@ def train_configs(cfg: CompareConfig) -> list[tuple[Entry, TrainConfig]]:
             }
             if cfg.quick:
                 extra.update(
-                    hyperparams=QUICK_HYPERPARAMS, n_envs=QUICK_N_ENVS, eval_freq=max(budget // 3, 1)
+                    hyperparams=QUICK_HYPERPARAMS_BY_ALGO.get(e.algo, ()),
+                    n_envs=QUICK_N_ENVS,
+                    eval_freq=max(budget // 3, 1),
                 )
             if e.sensing:
                 extra["env_kwargs"] = e.sensor_kwargs
             extra.update(cfg.train_overrides)
             out.append((e, TrainConfig(
-                variant=e.variant, action_mode=e.action_mode, env=TRAIN_ENV, timesteps=budget, seed=seed,
+                variant=e.variant, action_mode=e.action_mode, env=TRAIN_ENV, timesteps=budget, seed=seed, algo=e.algo,
                 out=Path(cfg.out) / "runs" / e.name / f"seed{seed}", vec=cfg.vec, resume=True,
                 progress_bar=cfg.progress_bar and cfg.jobs == 1, **extra,
             )))  # fmt: skip
@@ -249,7 +277,7 @@ def _check_existing(tc: TrainConfig) -> None:
     from agents.config import parse_overrides
 
     saved = json.loads(path.read_text())
-    wanted = hyperparams_for(tc.variant, tc.env_id, parse_overrides(tc.hyperparams), tc.action_mode)
+    wanted = hyperparams_for(tc.variant, tc.env_id, parse_overrides(tc.hyperparams), tc.action_mode, tc.algo)
     if json.loads(json.dumps(saved.get("hyperparams"))) != json.loads(json.dumps(wanted)):
         raise ValueError(
             f"{tc.model_dir()} holds a run with other hyperparameters (a --quick run?): use another --out"
@@ -257,7 +285,7 @@ def _check_existing(tc: TrainConfig) -> None:
 
 
 def _train_one(task: tuple[str, TrainConfig]) -> dict[str, Any]:
-    from agents.ppo import train
+    from agents.training import train
 
     name, tc = task
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -266,7 +294,7 @@ def _train_one(task: tuple[str, TrainConfig]) -> dict[str, Any]:
         "policy": name, "variant": r.variant, "action_mode": tc.action_mode, "seed": r.seed,
         "model_dir": str(r.model_dir), "timesteps": r.timesteps, "wall_clock_s": r.wall_clock_s,
         "eval_wall_clock_s": r.eval_wall_clock_s, "steps_per_s": r.steps_per_s, "skipped": r.skipped,
-        "resumed": r.resumed,
+        "resumed": r.resumed, **({"algo": tc.algo} if tc.algo != "ppo" else {}),
     }  # fmt: skip
 
 
@@ -302,7 +330,7 @@ def _policy_factory(controller: str | None, model_dir: str | None):
         return lambda env: cls.from_env(env)
 
     def make(env):
-        from agents.ppo import load_policy
+        from agents.training import load_policy
 
         return load_policy(model_dir, env)
 
@@ -439,7 +467,9 @@ def validation_references(cfg: CompareConfig) -> dict[str, dict[str, float]]:
     out: dict[str, dict[str, float]] = {}
     cache: dict[str, dict[str, float]] = {}
     for e in (e for e in entries(cfg) if e.learner):
-        kwargs = hyperparams_for(e.variant, TRAIN_ENV, action_mode=e.action_mode).get("env_kwargs", {})
+        kwargs = hyperparams_for(e.variant, TRAIN_ENV, action_mode=e.action_mode, algo=e.algo).get(
+            "env_kwargs", {}
+        )
         kwargs = {**kwargs, "action_mode": e.action_mode, **e.sensor_kwargs}
         names = ("independent", "force", "force_heading") if e.sensing else ("independent", "force")
         key = json.dumps(kwargs, sort_keys=True, default=str)

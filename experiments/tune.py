@@ -1,14 +1,17 @@
-"""Tune a PPO variant's hyperparameters with an Optuna study (TPE, median pruning, SQLite).
+"""Tune a variant's hyperparameters with an Optuna study (TPE, median pruning, SQLite).
 
     python -m experiments.tune --variant {pure,residual-independent,residual-force} --trials N \\
-        [--action-mode {torque,motor_driver}] [--timesteps STEPS] [--jobs J] \\
+        [--algo {ppo,sac,td3,recurrent_ppo,tqc}] [--action-mode {torque,motor_driver}] \\
+        [--timesteps STEPS] [--jobs J] \\
         [--serial | --ray-address ADDRESS] [--write-best] [--note TEXT]
 
 Runs the study until it holds N finished trials, as Ray tasks (a local Ray on this machine's
 cores, or the cluster at ``--ray-address``) or, with ``--serial``, one after another here: the
-same trials either way. The study is stored in ``sqlite:///results/tune/{variant}-{action_mode}.db``:
+same trials either way. The study (``{variant}-{action_mode}`` for PPO, ``{algo}-{variant}-{action_mode}``
+for the other algorithms, each with its search space: ``agents.tune.SEARCH_SPACES``) is stored in
+``sqlite:///results/tune/{study}.db``:
 call again to resume it (the same N: nothing to do; a larger N: the difference). Writes the
-study's summary to ``docs/tuning/{variant}-{action_mode}.md`` and, with ``--write-best``, the best
+study's summary to ``docs/tuning/{study}.md`` and, with ``--write-best``, the best
 trial's overrides to ``agents/tuned_hyperparams.json``, from which ``agents.config`` takes them.
 The search space, objective, pruning and determinism: ``agents/tune.py``.
 """
