@@ -239,7 +239,7 @@ def overrides_from_params(params: dict[str, Any], base: dict[str, Any], n_envs: 
         out["batch_size"] = min(out["batch_size"], out["n_steps"] * n_envs)
     if policy:
         out["policy_kwargs"] = {k: policy[k] for k in (*_POLICY_PARAMS, "net_arch") if k in policy}
-    if "gamma" in out and isinstance(base.get("normalize"), dict):
+    if "gamma" in out and isinstance(base.get("normalize"), dict) and "gamma" in base["normalize"]:
         out["normalize"] = {**base["normalize"], "gamma": out["gamma"]}  # the return's discount
     return out
 

@@ -303,3 +303,25 @@ def test_a_two_wheel_model_is_unsupported_on_the_four_wheel_set(residual_run):
     scores = Scores.from_runs("residual-force", four.name, [(0, None)])
     est = aggregate(scores, "ratio_error_pct")
     assert est.n == 0 and np.isnan(est.point)
+
+
+def test_evaluate_loads_a_model_of_the_sensor_group(tmp_path):
+    """A model trained with sensors and the steering correction brings its interface with it:
+    experiments.evaluate builds the env it was trained on (its observations and actions)."""
+    from agents.registry import policy_env_kwargs
+    from experiments.evaluate import main as evaluate_main
+
+    sensing = {"sensors": ("gyro", "pose_fix"), "steering_correction": 0.05, "steering_correction_rate": 0.2}
+    cfg = _config(tmp_path, "s", timesteps=256, action_mode="motor_driver", n_eval_episodes=0,
+                  env_kwargs={**SHORT, **sensing}, hyperparams=("n_steps:128", "batch_size:64", "n_epochs:1"))  # fmt: skip
+    result = train(cfg)
+    kwargs = policy_env_kwargs(result.model_dir)
+    assert kwargs["sensors"] == ["gyro", "pose_fix"] and kwargs["steering_correction"] == 0.05
+    assert kwargs["steering_correction_rate"] == 0.2 and kwargs["action_mode"] == "motor_driver"
+    plain = gym.make(ROTATE, **SHORT, action_mode="motor_driver")
+    trained_on = gym.make(ROTATE, **SHORT, **kwargs)
+    assert trained_on.observation_space.shape[0] > plain.observation_space.shape[0]
+    report = evaluate_main(["--policy", str(result.model_dir), "--env", "HermiesRotate-v0", "--episodes", "1",
+                            "--env-kwarg", "angle_deg=10.0"])  # fmt: skip
+    ep = run_episode(load_policy(result.model_dir, trained_on), trained_on, seed=0)
+    assert report["per_episode"][0]["reward"] == pytest.approx(ep.total_reward)

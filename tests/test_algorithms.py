@@ -77,7 +77,9 @@ def test_the_table_holds_the_five_algorithms_with_their_tables():
 
 
 def test_an_unknown_algorithm_is_refused_naming_the_known_ones():
-    with pytest.raises(ValueError, match=r"algo must be one of \['ppo', 'sac', 'td3', 'recurrent_ppo', 'tqc'"):
+    with pytest.raises(
+        ValueError, match=r"algo must be one of \['ppo', 'sac', 'td3', 'recurrent_ppo', 'tqc'"
+    ):
         TrainConfig(algo="dqn")
     with pytest.raises(ValueError, match="already registered"):
         register_algorithm(get_algorithm("sac"))
@@ -126,7 +128,9 @@ def _check_loaded_actions(out, algo):
     for _ in range(30):
         action, state = policy.predict(obs, state=state, episode_start=np.array([start]))
         x = vn.normalize_obs(features.append(obs[None, :].astype(np.float32), obs[None, :]))
-        ref, ref_state = model.predict(x, state=ref_state, episode_start=np.array([float(start)]), deterministic=True)
+        ref, ref_state = model.predict(
+            x, state=ref_state, episode_start=np.array([float(start)]), deterministic=True
+        )
         np.testing.assert_array_equal(action, np.clip(ref[0], -1, 1))
         start = False
         obs, *_ = env.step(action)
@@ -176,7 +180,10 @@ def test_batched_evaluation_carries_each_sub_envs_state(recurrent_run):
             return policy.predict(obs, None, episode_start, deterministic)[0], None
 
     dropped = evaluate_batch(Forgetful(), venv, seeds)
-    gaps = [abs(d.total_reward - b.total_reward) / abs(b.total_reward) for d, b in zip(dropped, batch, strict=True)]
+    gaps = [
+        abs(d.total_reward - b.total_reward) / abs(b.total_reward)
+        for d, b in zip(dropped, batch, strict=True)
+    ]
     assert min(gaps) > 1e-4, gaps  # the memory matters: 10x the tolerance above
 
 

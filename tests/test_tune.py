@@ -101,6 +101,74 @@ def test_overrides_keep_the_batch_within_a_rollout_and_the_discounts_equal():
     assert over["policy_kwargs"]["net_arch"] == {"pi": [256, 256], "vf": [256, 256]}
 
 
+@pytest.mark.parametrize("algo", ["sac", "td3", "tqc", "recurrent_ppo"])
+@pytest.mark.parametrize("variant, mode", [("pure", "motor_driver"), ("residual-force", "torque")])
+def test_every_algorithms_table_lies_in_its_search_space_and_round_trips(algo, variant, mode):
+    """Each algorithm's space holds its table's values (the baseline trial is the table itself),
+    and a trial's overrides land on the keys the algorithm reads."""
+    space = search_space(variant, mode, algo)
+    hp = hyperparams_for(variant, "HermiesRandom-v0", None, mode, algo)
+    params = params_from_hyperparams(hp, space)
+    # every searched value found (TD3's layers of 400 and 300 are no single width: the sampler's)
+    # (RecurrentPPO searches PPO's space, which lacks the Motor Driver table's gamma of 0.98)
+    if algo == "recurrent_ppo":
+        assert {"lstm_hidden_size", "learning_rate", "net_width", "log_std_init", "n_steps"} <= set(params)
+    else:
+        assert set(params) == set(space) - ({"net_width"} if algo == "td3" else set()), set(space) - set(
+            params
+        )
+    rebuilt = hyperparams_for(
+        variant, "HermiesRandom-v0", overrides_from_params(params, hp, hp["n_envs"]), mode, algo
+    )
+
+    def rate(entry):  # lin_3e-4 and lin_0.0003
+        lr = entry["learning_rate"]
+        return {**entry, "learning_rate": float(lr.removeprefix("lin_")) if isinstance(lr, str) else lr}
+
+    assert rate(rebuilt) == rate(hp)
+    other = {k: d.choices[-1] if hasattr(d, "choices") else d.high for k, d in space.items()}
+    over = overrides_from_params(other, hp, hp["n_envs"])
+    changed = hyperparams_for(variant, "HermiesRandom-v0", over, mode, algo)
+    width = other["net_width"]
+    net = changed["policy_kwargs"]["net_arch"]
+    assert net == (
+        [width, width] if algo != "recurrent_ppo" else {"pi": [width, width], "vf": [width, width]}
+    )
+    if algo == "recurrent_ppo":
+        assert changed["policy_kwargs"]["lstm_hidden_size"] == other["lstm_hidden_size"]
+        assert changed["learning_rate"] == f"lin_{other['learning_rate']!r}"
+    else:
+        assert changed["learning_rate"] == other["learning_rate"] and changed["tau"] == other["tau"]
+
+
+def test_a_study_of_another_algorithm_has_its_own_name_space_and_tuned_entry(tmp_path):
+    ppo, sac = _tiny(tmp_path, "p"), _tiny(tmp_path, "s", algo="sac")
+    assert ppo.study_name == "pure-torque" and "algo" not in ppo.settings()
+    assert sac.study_name == "sac-pure-torque" and sac.settings()["algo"] == "sac"
+    assert set(sac.settings()["search_space"]) == set(search_space("pure", "torque", "sac"))
+    with pytest.raises(ValueError, match="algo must be one of"):
+        _tiny(tmp_path, "x", algo="dqn")
+    spec = trial_spec(sac, optuna.create_study().ask(search_space("pure", "torque", "sac")))
+    assert spec.config.algo == "sac"
+    tuned = tmp_path / "tuned.json"
+    ppo_entry = {"env_id": "HermiesRotate-v0", "overrides": {"n_steps": 128}}
+    sac_entry = {"env_id": "HermiesRotate-v0", "overrides": {"tau": 0.01}}
+    tuned.write_text(json.dumps({"pure": {"torque": ppo_entry}, "sac": {"pure": {"torque": sac_entry}}}))
+    loaded = load_tuned_hyperparams(tuned)
+    assert loaded["sac"]["pure"]["torque"]["overrides"] == {"tau": 0.01}
+    tables = copy.deepcopy(HYPERPARAMS_BY_ACTION_MODE)
+    merge_tuned_hyperparams(loaded, tables)  # PPO's entries only
+    assert tables["torque"]["pure"]["HermiesRotate-v0"]["n_steps"] == 128
+    assert "tau" not in tables["torque"]["pure"]["HermiesRotate-v0"]
+    from agents.algorithms import get_algorithm
+    from agents.config import _allowed_new_keys
+
+    sac_tables = copy.deepcopy(get_algorithm("sac").tables)
+    merge_tuned_hyperparams(loaded["sac"], sac_tables, _allowed_new_keys(get_algorithm("sac")))
+    assert sac_tables["torque"]["pure"]["HermiesRotate-v0"]["tau"] == 0.01
+    assert sac_tables["torque"]["pure"]["HermiesRandom-v0"]["tau"] == 0.02  # the other env's kept
+
+
 # --------------------------------------------------------- tuned hyperparameters
 def test_a_tuned_entry_replaces_only_its_table_entry(tmp_path):
     path = tmp_path / "tuned.json"
