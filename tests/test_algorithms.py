@@ -220,20 +220,30 @@ def _params(path, algo):
     return get_algorithm(algo).load_class().load(path, device="cpu").policy.state_dict()
 
 
-@pytest.mark.parametrize("mode", ["torque", "motor_driver"])
-def test_a_resumed_run_ends_with_the_weights_of_one_that_never_stopped(tmp_path, mode):
-    """PPO, 512 steps, stopped after its 256-step checkpoint and resumed: the final policy's
+@pytest.mark.parametrize(
+    "algo, variant, mode",
+    [
+        ("ppo", "pure", "torque"),
+        ("ppo", "pure", "motor_driver"),
+        ("sac", "pure", "motor_driver"),
+        ("td3", "residual-force", "torque"),
+        ("recurrent_ppo", "pure", "torque"),
+    ],
+)
+def test_a_resumed_run_ends_with_the_weights_of_one_that_never_stopped(tmp_path, algo, variant, mode):
+    """512 steps, stopped after the 256-step checkpoint and resumed: the final policy's
     parameters equal, bit for bit, those of the run that went straight through (the checkpoint
-    holds the training envs, the model's last observations and every generator)."""
-    straight = train(_config(tmp_path, "ppo", "straight", mode=mode))
+    holds the training envs, the model's last observations and LSTM state, the replay buffer
+    and every generator, including TD3's action noise)."""
+    straight = train(_config(tmp_path, algo, "straight", variant, mode))
     with pytest.raises(RuntimeError, match="stopped"):
-        train(_config(tmp_path, "ppo", "resumed", mode=mode), callbacks=[_StopAt(256)])
-    resumed = train(_config(tmp_path, "ppo", "resumed", mode=mode, resume=True))
+        train(_config(tmp_path, algo, "resumed", variant, mode), callbacks=[_StopAt(256)])
+    resumed = train(_config(tmp_path, algo, "resumed", variant, mode, resume=True))
     cfg = json.loads((resumed.model_dir / "config.json").read_text())
     assert resumed.resumed and cfg["envs_restored"] and cfg["num_timesteps"] == 512
-    a, b = _params(straight.model_dir / "model.zip", "ppo"), _params(resumed.model_dir / "model.zip", "ppo")
+    a, b = _params(straight.model_dir / "model.zip", algo), _params(resumed.model_dir / "model.zip", algo)
     assert a.keys() == b.keys()
-    worst = max(float((a[k] - b[k]).abs().max()) for k in a)
+    worst = max(float((a[k].double() - b[k].double()).abs().max()) for k in a)
     assert all(torch.equal(a[k], b[k]) for k in a), f"largest weight difference {worst:g}"
 
 
