@@ -1,5 +1,8 @@
 """Every setting of the learning experiments in one place: PPO hyperparameters, seeds, budgets.
 
+(The other algorithms' tables, built on these entries' interface settings and budgets, are in
+:mod:`agents.algorithms`; :func:`hyperparams_for` reads either with its ``algo`` argument.)
+
 The hyperparameters are written as rl-baselines3-zoo writes ``hyperparams/ppo.yml``
 (one entry per env id, the same keys: ``n_envs``, ``n_timesteps``, ``policy``,
 ``normalize``, ``n_steps``, ``batch_size``, ``learning_rate: lin_3e-4``,
@@ -454,7 +457,10 @@ class TrainConfig:
     """Environment steps between checkpoints (at the next rollout end, and at the end); default
     timesteps / 10."""
     resume: bool = False
-    """Continue from the last checkpoint in ``out`` (a finished run is left as it is)."""
+    """Continue from the last checkpoint in ``out`` (a finished run is left as it is), with the
+    checkpoint's envs, generators and replay buffer: a stopped run so resumed ends as if it had
+    not stopped. (A finished run resumed to a larger ``timesteps`` follows the new total's
+    ``lin_`` schedules from there on, so it differs from a straight run of that total.)"""
     progress_bar: bool = True
     """SB3's progress bar (tqdm + rich)."""
     torch_threads: int = 1
