@@ -18,6 +18,7 @@ from hermies_env.plant import VehiclePlant
 from hermies_env.randomization import Randomization
 from hermies_env.sensors import SensorSuite
 from hermies_env.simulation import Simulation
+from hermies_env.state import EnvState, capture_env, restore_env
 from hermies_env.tasks import Plan
 from hermies_env.vehicle import VehicleSpec, resolve_vehicle
 
@@ -445,6 +446,18 @@ class HermiesEnv(gym.Env):
             self._renderer.close()
             self._renderer = None
 
+
+    # ------------------------------------------------------------------ state
+    def get_state(self) -> EnvState:
+        """The env's whole state (:class:`hermies_env.state.EnvState`): physics (bodies, joint
+        impulses), Motor Driver, sensors, episode, generator, vehicle and plan. ``set_state`` on
+        an env built with the same arguments continues from it exactly, as often as asked."""
+        return capture_env(self)
+
+    def set_state(self, state: EnvState) -> None:
+        """Continue from ``state`` (from ``get_state`` of an env built like this one);
+        ``ValueError`` naming what differs, and nothing changed, otherwise."""
+        restore_env(self, state)
 
 def check_rate(name: str, value: Any) -> float:
     """``value`` as a rate in Hz; ``ValueError`` naming ``name`` unless it is a finite number > 0."""

@@ -21,6 +21,7 @@ import pymunk
 import pymunk.batch as pb
 
 from hermies_env import _kernels as K
+from hermies_env.state import capture_fleet, restore_fleet
 from hermies_env.vehicle import VehicleSpec
 
 #: Speed below which the casters' and wheels' rolling resistance fades out
@@ -219,6 +220,9 @@ class Fleet:
     :meth:`reset`; :meth:`run` advances all (or the ``active``) vehicles.
     """
 
+    #: The arrays that, with the Pymunk bodies and joints, make the fleet's state (:class:`hermies_env.state.FleetState`).
+    STATE_ARRAYS = ("wheel", "wheel_state", "scratch", "caster", "vehicle", "body", "caster_state")
+
     def __init__(
         self, num_vehicles: int, n_wheels: int, n_casters: int, compiled_io: bool | None = None
     ) -> None:
@@ -261,20 +265,15 @@ class Fleet:
             ]
         )
 
-    @property
-    def space(self) -> pymunk.Space:
-        """Vehicle 0's space (the only one of a fleet of one)."""
-        return self.spaces[0]
-
-    # pickling: the C addresses are found anew for the unpickled spaces
+    # pickling and copying go through the whole state (hermies_env.state): Pymunk's own pickling
+    # drops the impulses Chipmunk's solver warm-starts from
     def __getstate__(self) -> dict:
-        state = self.__dict__.copy()
-        del state["io"], state["records"]
-        return state
+        sizes = (self.num_vehicles, self.n_wheels, self.n_casters)
+        return {"sizes": sizes, "compiled_io": self._compiled_io, "state": capture_fleet(self)}
 
     def __setstate__(self, state: dict) -> None:
-        self.__dict__.update(state)
-        self._connect()
+        self.__init__(*state["sizes"], state["compiled_io"])
+        restore_fleet(self, state["state"])
 
     @property
     def pose(self) -> np.ndarray:
@@ -353,6 +352,11 @@ class Fleet:
         body.moment = spec.yaw_inertia
         self.specs[m] = spec
         self.reset(m)
+
+    def unload(self, m: int) -> None:
+        """Make vehicle ``m`` a slot without a vehicle (as before its first :meth:`load`): no joints."""
+        self.specs[m] = None
+        self._make_joints(m)
 
     def reset(
         self, m: int, pose: tuple[float, float, float] = (0.0, 0.0, 0.0), steering: np.ndarray | None = None

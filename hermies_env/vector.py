@@ -28,6 +28,7 @@ from gymnasium.vector.utils import batch_space
 
 from hermies_env.core import I_REWARD, I_TERMINATED
 from hermies_env.env import HermiesEnv, HermiesRandomEnv, HermiesRotateEnv, HermiesTranslateEnv
+from hermies_env.state import EnvState, capture_env, restore_env
 
 __all__ = [
     "BatchStep",
@@ -406,6 +407,18 @@ class HermiesVectorEnv(VectorEnv):
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.env_cls.__name__}, num_envs={self.num_envs})"
 
+
+    # ------------------------------------------------------------------ state
+    def get_state(self) -> EnvState:
+        """Every sub-env's whole state in one record (:class:`hermies_env.state.EnvState`): the
+        shared simulation, each sub-env's generator, vehicle and plan, the autoreset flags.
+        ``set_state`` on a vector env built with the same arguments continues from it exactly."""
+        return capture_env(self)
+
+    def set_state(self, state: EnvState) -> None:
+        """Continue from ``state`` (from ``get_state`` of a vector env built like this one);
+        ``ValueError`` naming what differs, and nothing changed, otherwise."""
+        restore_env(self, state)
 
 class HermiesRotateVectorEnv(HermiesVectorEnv):
     """``HermiesRotate-v0``, ``num_envs`` at once (arguments of :class:`~hermies_env.env.HermiesRotateEnv`)."""
