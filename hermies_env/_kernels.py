@@ -1,11 +1,15 @@
-"""Compiled physics of the plant: servos, motors and the implicit contact solve of one physics step.
+"""Compiled physics of the plant: servos, motors, the tyre and the implicit contact solve of one
+physics step, the casters' contacts, and the calls into Chipmunk.
 
 The method is described in :mod:`hermies_env.plant`. Everything here is plain
 loops over wheels and casters compiled by Numba, on structured arrays whose
-fields have names (the dtypes below); a batch of ``M`` vehicles is the same
-arrays with a leading ``M`` axis, and :func:`substep_batch` runs the very same
-:func:`physics_step` on each vehicle, so vehicle ``m`` of a batch gives the
-numbers a batch of one gives, operation for operation.
+fields have names (the dtypes below; :func:`record` builds one by name); a batch
+of ``M`` vehicles is the same arrays with a leading ``M`` axis, and
+:func:`physics_period` runs the very same :func:`substep_one` (the drive wheels'
+:func:`physics_step` and the casters' :func:`caster_contacts`) on each vehicle, so
+vehicle ``m`` of a batch gives the numbers a batch of one gives, operation for
+operation. The tyre's law is its own four functions (:func:`tyre_potential`,
+:func:`tyre_force`, :func:`tyre_force_and_stiffness`, :func:`tyre_rolling_slip`).
 """
 
 from __future__ import annotations
@@ -115,6 +119,21 @@ VEHICLE_STATE = np.dtype(
     ],
     align=True,
 )
+
+
+def record(dtype: np.dtype, **fields: float) -> np.void:
+    """One record of the structured ``dtype`` from its fields by name; ``ValueError`` naming any
+    field missing or unknown (no field is left at a silent default)."""
+    names = set(dtype.names)
+    missing, unknown = sorted(names - set(fields)), sorted(set(fields) - names)
+    if missing or unknown:
+        raise ValueError(f"a record of {dtype.names} needs every field: missing {missing}, unknown {unknown}")
+    out = np.zeros((), dtype)
+    for name, value in fields.items():
+        out[name] = value
+    return out[()]
+
+
 #: ``SpaceIO.handles``: Chipmunk entry points and pointers, and the batch buffers' layouts.
 (
     H_EACH_BODY, H_SPACE_STEP, H_SPACE, H_GET_FUNC, H_SET_FUNC, H_GET_DATA, H_SET_DATA,
@@ -182,6 +201,49 @@ def quantize_array(angle, step):
     return round(angle / step) * step
 
 
+# --- the tyre -------------------------------------------------------------------------
+# A tyre of friction limit ``mu N`` (times the grip factor ``c`` of an anisotropic tyre) at slip
+# velocity ``s = (s_x, k s_y)`` (rolling, and lateral in the tyre's scaled coordinate: ``k`` is
+# ``WHEEL_PARAMS.lateral_scale``, 1 for a round tyre) pushes with
+#     F = -c mu N s / rho,   rho = sqrt(s_ref^2 + |s|^2),
+# a smooth slip curve whose magnitude never reaches ``c mu N`` (the friction circle). It is
+# minus the gradient of the convex potential ``c mu N rho``, which makes the implicit step the
+# minimiser of a convex incremental potential (:func:`contact_step`). The four functions below
+# are the whole law: its potential, its force and stiffness, and its inverse along the rolling
+# direction; the contact solve calls nothing else of the tyre.
+@njit(cache=True)
+def tyre_potential(scale, slip_ref2, sx, sl):
+    """``scale * rho``: the tyre's potential (``scale = c mu N``, times the step ``dt`` when the
+    caller integrates it)."""
+    return scale * math.sqrt(slip_ref2 + sx * sx + sl * sl)
+
+
+@njit(cache=True)
+def tyre_force(limit, slip_ref2, sx, sl):
+    """The force ``(F_x, F_y) = -limit s / rho`` at slip ``(sx, sl)`` (``limit = c mu N``)."""
+    rho = math.sqrt(slip_ref2 + sx * sx + sl * sl)
+    k = limit / rho
+    return -k * sx, -k * sl
+
+
+@njit(cache=True)
+def tyre_force_and_stiffness(limit, slip_ref2, sx, sl):
+    """The force ``F = -limit s / rho`` and its Jacobian ``K = dF/ds = -limit (I / rho - s s^T /
+    rho^3)`` (symmetric: ``kxx, kxy, kyy``), at slip ``(sx, sl)``."""
+    rho2 = slip_ref2 + sx * sx + sl * sl
+    rho = math.sqrt(rho2)
+    k = limit / rho
+    k3 = limit / (rho2 * rho)
+    return -k * sx, -k * sl, -k + k3 * sx * sx, k3 * sx * sl, -k + k3 * sl * sl
+
+
+@njit(cache=True)
+def tyre_rolling_slip(share, slip_ref2, sl):
+    """The rolling slip at which the tyre's rolling force is ``-share * limit`` (``|share| < 1``)
+    at lateral slip ``sl``: the inverse of :func:`tyre_force` along the rolling direction."""
+    return share * math.sqrt(slip_ref2 + sl * sl) / math.sqrt(1.0 - share * share)
+
+
 # --- pieces of the contact solve --------------------------------------------------------
 @njit(cache=True)
 def _slip_jacobians(yaw, wheel, scratch):
@@ -229,7 +291,7 @@ def _potential(vx, vy, w, step, wheel, ws, veh, scratch, cy, sy, vx0, vy0, w0, d
         sx, sl = _slips(sc, wp.radius, om, vx, vy, w)
         d = om - ws[i].spin
         e += 0.5 * wp.spin_inertia * d * d - dt * ws[i].torque * om
-        e += dt * wp.grip * wp.mu_n * math.sqrt(veh.slip_ref2 + sx * sx + sl * sl)
+        e += tyre_potential(dt * wp.grip * wp.mu_n, veh.slip_ref2, sx, sl)
         ug = wp.radius * om
         e += dt * (wp.rolling_torque / wp.radius) * math.sqrt(ug * ug + veh.eps2)
     return e
@@ -266,17 +328,7 @@ def _newton_system(ux, uy, uw, vx, vy, w, wheel, ws, veh, scratch, cy, sy, dt):
         radius = wp.radius
         om = sc.spin_new
         sx, sl = _slips(sc, radius, om, ux, uy, uw)
-        # the tyre: F = -mu N s / rho, K = dF/ds = -mu N (I / rho - s s^T / rho^3)
-        rho2 = veh.slip_ref2 + sx * sx + sl * sl
-        rho = math.sqrt(rho2)
-        limit = wp.grip * wp.mu_n
-        k = limit / rho
-        fx = -k * sx
-        fy = -k * sl
-        k3 = limit / (rho2 * rho)
-        kxx = -k + k3 * sx * sx
-        kxy = k3 * sx * sl
-        kyy = -k + k3 * sl * sl
+        fx, fy, kxx, kxy, kyy = tyre_force_and_stiffness(wp.grip * wp.mu_n, veh.slip_ref2, sx, sl)
         # smooth Coulomb rolling resistance of the wheel
         ug = radius * om
         den = math.sqrt(ug * ug + veh.eps2)
@@ -378,8 +430,7 @@ def _quasi_static_spins(vx, vy, w, wheel, ws, veh, scratch):
         if abs(u) < QUASI_STATIC_BELOW:
             roll = sc.roll_x * vx + sc.roll_y * vy + sc.roll_w * w + sc.roll_bias
             lat = sc.lat_x * vx + sc.lat_y * vy + sc.lat_w * w
-            c = math.sqrt(veh.slip_ref2 + lat * lat)
-            spin = (roll - u * c / math.sqrt(1.0 - u * u)) / wp.radius
+            spin = (roll - tyre_rolling_slip(u, veh.slip_ref2, lat)) / wp.radius
         sc.spin_new = spin
 
 
@@ -397,10 +448,7 @@ def _apply_end_forces(ux, uy, uw, wheel, ws, veh, scratch, cy, sy, dt):
         om = sc.spin_new
         wp = wheel[i]
         sx, sl = _slips(sc, radius, om, ux, uy, uw)
-        rho = math.sqrt(veh.slip_ref2 + sx * sx + sl * sl)
-        k = wp.grip * wp.mu_n / rho
-        fx = -k * sx
-        fy = -k * sl  # conjugate to the scaled lateral slip
+        fx, fy = tyre_force(wp.grip * wp.mu_n, veh.slip_ref2, sx, sl)  # fy: conjugate to the scaled slip
         fwx += sc.roll_x * fx + sc.lat_x * fy
         fwy += sc.roll_y * fx + sc.lat_y * fy
         tq += sc.roll_w * fx + sc.lat_w * fy

@@ -1,13 +1,16 @@
-"""``M`` vehicles in one Pymunk space: their physical state as arrays with a leading ``M`` axis.
+"""``M`` vehicles, each in a Pymunk space of its own: their physical state as arrays with a leading ``M`` axis.
 
 A :class:`Fleet` holds, for ``M`` vehicles of ``N`` drive wheels and ``C``
 casters, the structured arrays of :mod:`hermies_env._kernels` (wheel and caster
-parameters, wheel states, vehicle constants) and one Pymunk body per chassis in
-one space (the bodies carry no shapes, so vehicles never collide). One control
-period of every vehicle is one compiled call (:func:`~hermies_env._kernels.control_period`)
-that, at each physics step, reads every body's state through Pymunk's batched
-getter, runs the contact solve of every vehicle, writes every body's force and
-torque through the batched setter and steps the space (:class:`SpaceIO`).
+parameters, wheel states, vehicle constants) and per vehicle a Pymunk space with
+its chassis body, its casters' fork and anchor bodies and their joints (the
+bodies carry no shapes). One control period of every vehicle is one compiled call
+(:func:`~hermies_env._kernels.physics_period`) that, at each physics step, reads
+every body's state through Pymunk's batched getter, runs the contact solve of
+every vehicle, writes every body's force and torque through the batched setter
+and steps each space (:class:`SpaceIO`). Its whole state, Chipmunk's joint
+impulses included, saves and restores through :mod:`hermies_env.state` (also
+what ``pickle`` and ``copy.deepcopy`` of a fleet use).
 
 A single vehicle is the fleet of one (:class:`hermies_env.plant.VehiclePlant`).
 """
@@ -51,6 +54,42 @@ def make_space() -> pymunk.Space:
     space.gravity = (0.0, 0.0)
     space.damping = 1.0
     return space
+
+
+def wheel_params(spec: VehicleSpec, i: int, load: float) -> np.void:
+    """Drive wheel ``i`` of ``spec`` under its static normal ``load`` (N) as a
+    ``WHEEL_PARAMS`` record: offsets from the centre of mass, the tyre's friction limit
+    and anisotropy, the motor, the encoder, the Motor Driver's gains."""
+    w = spec.wheels[i]
+    gx, gy = spec.center_of_mass
+    ratio = spec.tyre.lateral_stiffness_ratio
+    return K.record(
+        K.WHEEL_PARAMS,
+        offset_x=w.position[0] - gx,
+        offset_y=w.position[1] - gy,
+        radius=w.rolling_radius,
+        spin_inertia=w.spin_inertia,
+        mu_n=spec.tyre.mu * load,
+        rolling_torque=spec.tyre.rolling_resistance * load * w.rolling_radius,
+        torque_limit=w.torque_limit,
+        steering_offset=w.steering_offset,
+        motor_gain=1.0 + w.motor_gain_error,
+        normal_load=load,
+        clicks_per_rad=w.encoder_clicks_per_rev / (2.0 * math.pi),
+        metres_per_click=w.metres_per_click,
+        kp=w.gains.kp,
+        ki=w.gains.ki,
+        kff=w.gains.kff,
+        velocity_full_scale=w.gains.velocity_full_scale,
+        rate_full_scale=w.gains.rate_full_scale,
+        steering_scale=1.0 + w.steering_scale_error,
+        contact_offset=w.contact_offset,
+        steering_compliance=w.steering_compliance,
+        pneumatic_trail=w.pneumatic_trail,
+        no_load_speed=w.no_load_speed,
+        lateral_scale=math.sqrt(ratio),
+        grip=min(1.0, 1.0 / math.sqrt(ratio)),
+    )
 
 
 class SpaceIO:
@@ -203,7 +242,10 @@ class Fleet:
     ``wheel_state``   (M, N)  ``WHEEL_STATE``: spins, angles, servos, slips, forces
     ``caster``        (M, C)  ``CASTER_PARAMS``
     ``vehicle``       (M,)    ``VEHICLE_PARAMS``: mass, inertia, tyre, steering, centre of mass
-    ``body``          (M,)    ``VEHICLE_STATE``: reference-point ``pose``, ``twist``, ``time``
+    ``body``          (M,)    ``VEHICLE_STATE``: reference-point ``pose``, ``twist``, ``time``,
+                              the lagged estimate of the casters' joint force
+    ``scratch``       (M, N)  ``WHEEL_SCRATCH``: the Newton solve's values (the last steering
+                              angle carries over to the next step)
     ``caster_state``  (M, C)  ``CASTER_STATE``: each caster's heading, swivel angle, rolling speed
     ================  ======  ==========================================================
 
@@ -297,55 +339,30 @@ class Fleet:
             )
         gx, gy = spec.center_of_mass
         loads = spec.normal_loads_all()
-        n = self.n_wheels
-        for i, w in enumerate(spec.wheels):
-            self.wheel[m, i] = (
-                w.position[0] - gx,
-                w.position[1] - gy,
-                w.rolling_radius,
-                w.spin_inertia,
-                spec.tyre.mu * loads[i],
-                spec.tyre.rolling_resistance * loads[i] * w.rolling_radius,
-                w.torque_limit,
-                w.steering_offset,
-                1.0 + w.motor_gain_error,
-                loads[i],
-                w.encoder_clicks_per_rev / (2.0 * math.pi),
-                w.metres_per_click,
-                w.gains.kp,
-                w.gains.ki,
-                w.gains.kff,
-                w.gains.velocity_full_scale,
-                w.gains.rate_full_scale,
-                1.0 + w.steering_scale_error,
-                w.contact_offset,
-                w.steering_compliance,
-                w.pneumatic_trail,
-                w.no_load_speed,
-                math.sqrt(spec.tyre.lateral_stiffness_ratio),
-                min(1.0, 1.0 / math.sqrt(spec.tyre.lateral_stiffness_ratio)),
-            )
+        for i in range(self.n_wheels):
+            self.wheel[m, i] = wheel_params(spec, i, loads[i])
         for j, c in enumerate(spec.casters):
-            load = loads[n + j]
-            self.caster[m, j] = (
-                c.position[0] - gx,
-                c.position[1] - gy,
-                c.rolling_resistance * load,
-                load,
-                c.trail,
+            self.caster[m, j] = K.record(
+                K.CASTER_PARAMS,
+                offset_x=c.position[0] - gx,
+                offset_y=c.position[1] - gy,
+                drag=c.rolling_resistance * loads[self.n_wheels + j],
+                normal_load=loads[self.n_wheels + j],
+                trail=c.trail,
             )
             fork = self.forks[m][j]
             fork.mass = c.mass
             fork.moment = c.swivel_inertia
-        self.vehicle[m] = (
-            spec.mass,
-            spec.yaw_inertia,
-            spec.tyre.slip_velocity_ref**2,
-            ROLLING_RESISTANCE_SPEED**2,
-            spec.steering.resolution,
-            spec.steering.rate_limit,
-            gx,
-            gy,
+        self.vehicle[m] = K.record(
+            K.VEHICLE_PARAMS,
+            mass=spec.mass,
+            inertia=spec.yaw_inertia,
+            slip_ref2=spec.tyre.slip_velocity_ref**2,
+            eps2=ROLLING_RESISTANCE_SPEED**2,
+            steering_step=spec.steering.resolution,
+            steering_rate=spec.steering.rate_limit,
+            com_x=gx,
+            com_y=gy,
         )
         body = self.bodies[m]
         body.mass = spec.mass

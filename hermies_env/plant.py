@@ -1,25 +1,32 @@
-"""The plant: a Pymunk chassis on friction-limited, steerable drive wheels.
+"""The plant: a Pymunk chassis on friction-limited, steerable drive wheels and passive casters.
 
-One physics step of length ``dt`` (compiled, :mod:`hermies_env._kernels`):
+One physics step of length ``dt`` (compiled, :mod:`hermies_env._kernels`,
+:func:`~hermies_env._kernels.substep_one`):
 
 1. the steering servos move toward their targets, quantised to the steering
    encoder's resolution, at the rate limit; each wheel's true angle is its
-   servo angle plus its (unseen) misalignment;
-2. each motor delivers its torque command, saturated at the limit, times its
-   actual gain;
-3. the chassis twist and the wheel spins at the end of the step are found
-   **implicitly** (backward Euler) with every contact force evaluated at the
-   end of the step: the tyres' ``F = -mu N s / sqrt(s_ref^2 + |s|^2)`` of their
-   slip velocity ``s = (v_contact . e - R Omega, v_contact . n)`` (rolling
-   direction ``e``, lateral ``n``: a smooth slip curve whose magnitude never
-   reaches ``mu N``, the friction circle), the casters' and wheels' smooth
-   Coulomb rolling resistance. Each of these forces is minus the gradient of a
-   convex potential, so the step is the unique minimiser of a strictly convex
+   servo angle times its encoder's scale error, plus its (unseen) misalignment
+   and its compliant deflection under the tyre's aligning moment;
+2. each motor delivers its torque command, saturated at the limit (falling to
+   zero at the no-load speed when motoring), times its actual gain;
+3. the chassis twist and the drive wheels' spins at the end of the step are
+   found **implicitly** (backward Euler) with the drive wheels' contact forces
+   evaluated at the end of the step: the tyres' ``F = -c mu N s / sqrt(s_ref^2 +
+   |s|^2)`` of their slip velocity ``s = (v_contact . e - R Omega, k v_contact .
+   n)`` (rolling direction ``e``, lateral ``n``, lateral scale ``k`` and grip
+   factor ``c`` of an anisotropic tyre, 1 for a round one: a smooth slip curve
+   that never reaches the friction limit) and the wheels' smooth Coulomb rolling
+   resistance, with the casters' joint force on the chassis as a lagged external
+   force (its last estimate, corrected at every step by what Chipmunk's joints
+   did beyond it). Each contact force is minus the gradient of a convex
+   potential, so the step is the unique minimiser of a strictly convex
    incremental potential; Newton's method with a backtracking line search finds
    it, the spins eliminated so that each iteration is a 3x3 solve;
 4. the forces on the exact curves at that state update the wheel states, and
-   their resultant on the chassis goes to Pymunk, which integrates the body
-   (to the same twist).
+   their resultant on the chassis goes to Pymunk; the casters' rolling
+   resistance goes to their forks, and their contacts' anchors are placed;
+   Chipmunk then solves the casters' joints (pivot, swivel friction,
+   friction-limited groove) and integrates every body.
 
 Stiff tyre forces integrated explicitly chatter between +-mu N; this step is
 stable at any ``dt`` and converges as ``dt`` shrinks (``tests/test_plant.py``).
@@ -39,7 +46,7 @@ import pymunk
 
 from hermies_env import core
 from hermies_env._kernels import quantize_array
-from hermies_env.fleet import ROLLING_RESISTANCE_SPEED, Fleet, make_space
+from hermies_env.fleet import ROLLING_RESISTANCE_SPEED, Fleet
 from hermies_env.vehicle import VehicleSpec
 
 __all__ = ["ROLLING_RESISTANCE_SPEED", "ContactState", "VehiclePlant"]
@@ -52,6 +59,11 @@ class ContactState:
     slip: np.ndarray  # (N, 2) slip velocity in the wheel frame (rolling, lateral), m/s
     force: np.ndarray  # (N, 2) tyre force on the chassis in the wheel frame, N
     ground_speed: np.ndarray  # (N,) contact velocity along the rolling direction, m/s
+
+
+def _wheel_state(field: str, doc: str) -> property:
+    """A read-only view of the plant's wheel-state field ``field``."""
+    return property(lambda self: self.ws[field], doc=doc)
 
 
 class VehiclePlant:
@@ -78,8 +90,6 @@ class VehiclePlant:
         self.fleet = fleet
         self.index = int(index)
         self.n = fleet.n_wheels
-
-    make_space = staticmethod(make_space)
 
     @property
     def spec(self) -> VehicleSpec:
@@ -110,30 +120,14 @@ class VehiclePlant:
         """(N,) the wheel states (dtype ``hermies_env._kernels.WHEEL_STATE``), a view."""
         return self.fleet.wheel_state[self.index]
 
-    @property
-    def spin(self) -> np.ndarray:
-        """(N,) wheel spin rates, rad/s."""
-        return self.ws["spin"]
-
-    @property
-    def spin_angle(self) -> np.ndarray:
-        """(N,) cumulative wheel rotation, rad."""
-        return self.ws["angle"]
-
-    @property
-    def servo_angle(self) -> np.ndarray:
-        """(N,) steering servo angles (what the steering encoders track), rad."""
-        return self.ws["servo"]
-
-    @property
-    def motor_torque(self) -> np.ndarray:
-        """(N,) delivered motor torques (saturated, times the motor gain), N m."""
-        return self.ws["torque"]
-
-    @property
-    def peak_utilization(self) -> np.ndarray:
-        """(N,) running maximum of |F| / (mu N) since the last reset."""
-        return self.ws["peak_utilization"]
+    spin = _wheel_state("spin", "(N,) wheel spin rates, rad/s.")
+    servo_angle = _wheel_state("servo", "(N,) steering servo angles (what the steering encoders track), rad.")
+    motor_torque = _wheel_state(
+        "torque", "(N,) delivered motor torques (saturated, times the motor gain), N m."
+    )
+    peak_utilization = _wheel_state(
+        "peak_utilization", "(N,) running maximum of |F| / (mu N) since the last reset."
+    )
 
     @property
     def contact(self) -> ContactState:
@@ -179,19 +173,9 @@ class VehiclePlant:
         return self.fleet.caster_state[self.index]["angle"].copy()
 
     @property
-    def caster_swivel(self) -> np.ndarray:
-        """(C,) each caster fork's heading relative to the chassis, in (-pi, pi], rad."""
-        return self.fleet.caster_state[self.index]["swivel"].copy()
-
-    @property
     def wheel_loads(self) -> np.ndarray:
         """(N,) static normal loads of the drive wheels, N."""
         return self.fleet.wheel[self.index]["normal_load"].copy()
-
-    @property
-    def caster_loads(self) -> np.ndarray:
-        """(C,) static normal loads of the casters, N."""
-        return self.fleet.caster[self.index]["normal_load"].copy()
 
     # ------------------------------------------------------------------- step
     def run(self, torque: np.ndarray, steering_target: np.ndarray, dt: float, steps: int) -> None:

@@ -250,11 +250,6 @@ class Steering:
         """Smallest change of a steering reading, rad."""
         return (math.pi / 2) * self.reading_step / self.clicks_per_quarter_turn
 
-    def quantize(self, angle: float) -> float:
-        """The steering encoder's reading of ``angle`` (rad), rounded to the nearest step."""
-        q = self.resolution
-        return round(angle / q) * q
-
 
 @dataclass(frozen=True)
 class Caster:
@@ -517,10 +512,6 @@ class VehicleSpec:
     def wheel_loads(self) -> np.ndarray:
         """(N,) static normal loads of the drive wheels, N."""
         return self.normal_loads_all()[: self.n_wheels]
-
-    @property
-    def caster_loads(self) -> np.ndarray:
-        return self.normal_loads_all()[self.n_wheels :]
 
     # --- editing ------------------------------------------------------------
     def with_wheels(self, **changes: object) -> VehicleSpec:
