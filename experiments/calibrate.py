@@ -1,7 +1,7 @@
 """Calibration as model comparison: fit every hypothesis to the report's force-OFF cases only.
 
     python -m experiments.calibrate [--out results/calibration] [--jobs 2] [--max-evals 45]
-        [--hypotheses toe compliance ...] [--no-write-presets]
+        [--hypotheses toe compliance ...] [--write-preset]
 
 The report gives no motor-loop gain, tyre stiffness or alignment data. For each
 hypothesis of :data:`hermies_env.vehicle.HYPOTHESES` this fits its parameters,
@@ -17,16 +17,19 @@ friction use. The force-on cases are never fitted: they test the fits.
 
 Writes into ``--out``: ``calibration.json`` (every fit, its predictions, the bands
 across the equally good fits, the chosen default) and ``calibration.md`` (the table of
-the README); updates ``hermies_env/calibrations.json`` (the fitted presets,
-``"hermies_iii_{hypothesis}"``, and the default ``"hermies_iii"``) unless
-``--no-write-presets``. Every fit and prediction is cached in ``--out/tasks/``, so an
-interrupted run resumes where it stopped.
+the README). Only with ``--write-preset`` does it also rewrite the package's presets,
+``hermies_env/calibrations.json`` (the fitted presets, ``"hermies_iii_{hypothesis}"``,
+and the default ``"hermies_iii"``, which the package loads at import); by default the
+installed presets are left as they are (``--no-write-presets``, the former opt-out, is
+accepted and changes nothing). Every fit and prediction is cached in ``--out/tasks/``,
+so an interrupted run resumes where it stopped.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import sys
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
@@ -50,8 +53,8 @@ class Args:
     """Simulations per fit (four force-off episodes each)."""
     hypotheses: tuple[str, ...] = tuple(HYPOTHESES)
     """The hypotheses to fit."""
-    write_presets: bool = True
-    """Write the fits into hermies_env/calibrations.json (the presets)."""
+    write_preset: bool = False
+    """Also write the fits into hermies_env/calibrations.json, the presets the package loads (default: report only)."""
 
 
 @dataclass(frozen=True)
@@ -193,7 +196,9 @@ def write_presets(summary: Summary) -> None:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    args = tyro.cli(Args, args=argv, description=__doc__)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # the former opt-out flag: not writing the presets is the default now
+    args = tyro.cli(Args, args=[a for a in argv if a != "--no-write-presets"], description=__doc__)
     unknown = set(args.hypotheses) - set(HYPOTHESES)
     if unknown:
         raise SystemExit(f"--hypotheses must be among {sorted(HYPOTHESES)}, got {sorted(unknown)}")
@@ -219,9 +224,11 @@ def main(argv: list[str] | None = None) -> dict:
     }
     write_json_atomic(args.out / "calibration.json", result)
     write_text_atomic(args.out / "calibration.md", text)
-    if args.write_presets:
+    if args.write_preset:
         write_presets(summary)
         print(f"wrote the presets into {CALIBRATIONS_FILE}")
+    else:
+        print(f"presets left as they are (write them into {CALIBRATIONS_FILE} with --write-preset)")
     return result
 
 
