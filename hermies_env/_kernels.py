@@ -121,17 +121,15 @@ VEHICLE_STATE = np.dtype(
 )
 
 
-def record(dtype: np.dtype, **fields: float) -> np.void:
-    """One record of the structured ``dtype`` from its fields by name; ``ValueError`` naming any
-    field missing or unknown (no field is left at a silent default)."""
-    names = set(dtype.names)
-    missing, unknown = sorted(names - set(fields)), sorted(set(fields) - names)
-    if missing or unknown:
+def record(dtype: np.dtype, **fields: float) -> tuple:
+    """One record of the structured ``dtype`` from its fields by name, as the tuple (in the dtype's
+    field order) that assigning to an element takes; ``ValueError`` naming any field missing or
+    unknown (no field is left at a silent default)."""
+    if len(fields) != len(dtype.names) or not all(name in fields for name in dtype.names):
+        missing = [n for n in dtype.names if n not in fields]
+        unknown = [n for n in fields if n not in dtype.names]
         raise ValueError(f"a record of {dtype.names} needs every field: missing {missing}, unknown {unknown}")
-    out = np.zeros((), dtype)
-    for name, value in fields.items():
-        out[name] = value
-    return out[()]
+    return tuple(fields[name] for name in dtype.names)
 
 
 #: ``SpaceIO.handles``: Chipmunk entry points and pointers, and the batch buffers' layouts.

@@ -56,7 +56,7 @@ def make_space() -> pymunk.Space:
     return space
 
 
-def wheel_params(spec: VehicleSpec, i: int, load: float) -> np.void:
+def wheel_params(spec: VehicleSpec, i: int, load: float) -> tuple:
     """Drive wheel ``i`` of ``spec`` under its static normal ``load`` (N) as a
     ``WHEEL_PARAMS`` record: offsets from the centre of mass, the tyre's friction limit
     and anisotropy, the motor, the encoder, the Motor Driver's gains."""

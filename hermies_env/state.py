@@ -253,10 +253,21 @@ def restore_fleet(fleet: Fleet, state: FleetState) -> None:
 
 
 # --- the simulation ------------------------------------------------------------------
-#: Types of an object's settings: its attributes compared (not restored) by a restore.
+#: Types of an object's settings: its attributes compared (not restored) by a restore, with its
+#: frozen dataclasses (the vehicle preset, the sensors, the randomisation, the reward weights).
 _SETTING_TYPES = (bool, int, float, str, type(None))
-#: Scalars that change with the episode, not settings (Gymnasium's record of the last seed).
-_NOT_SETTINGS = ("_np_random_seed",)
+#: Attributes that change with the episode (restored as :class:`EpisodeState`), or that record
+#: how the env was made (Gymnasium's ``spec``), not settings.
+_NOT_SETTINGS = ("_np_random_seed", "vehicle", "plan", "spec")
+
+
+def _is_setting(name: str, value: Any) -> bool:
+    if name in _NOT_SETTINGS:
+        return False
+    if isinstance(value, _SETTING_TYPES):
+        return True
+    params = getattr(type(value), "__dataclass_params__", None)
+    return params is not None and params.frozen
 
 
 def _parts(obj: Any) -> tuple[dict[str, Any], dict[str, np.ndarray], dict[str, np.random.Generator]]:
@@ -267,13 +278,18 @@ def _parts(obj: Any) -> tuple[dict[str, Any], dict[str, np.ndarray], dict[str, n
             arrays[name] = value
         elif isinstance(value, np.random.Generator):
             generators[name] = value
-        elif isinstance(value, _SETTING_TYPES) and name not in _NOT_SETTINGS:
+        elif _is_setting(name, value):
             settings[name] = value
     return settings, arrays, generators
 
 
 def _same(a: Any, b: Any) -> bool:
-    return a == b or (isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b))
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    try:
+        return bool(a == b)
+    except (TypeError, ValueError):  # records holding arrays
+        return repr(a) == repr(b)
 
 
 def _check_parts(what: str, obj: Any, settings: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> None:
@@ -286,7 +302,9 @@ def _check_parts(what: str, obj: Any, settings: Mapping[str, Any], arrays: Mappi
     for name in sorted(set(here) | set(settings)):
         a, b = here.get(name, "<missing>"), settings.get(name, "<missing>")
         if not _same(a, b):
-            raise ValueError(f"the {what} has {name}={a!r}, the state {name}={b!r}: incompatible envs")
+            raise ValueError(
+                f"the {what}'s {name} differs from the state's: {a!r} here, {b!r} there (incompatible envs)"
+            )
     if set(here_arrays) != set(arrays):
         raise ValueError(f"the {what}'s arrays are {sorted(here_arrays)}, the state's {sorted(arrays)}")
     for name, value in arrays.items():

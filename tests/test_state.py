@@ -20,6 +20,8 @@ ALL_ON = {
     "steering_correction": 0.05,
     "wheel_driver_hz": 20,
 }
+#: And the rest: a Wheel Driver latency (the held action) and the ground-truth blocks.
+EVERYTHING = {**ALL_ON, "wheel_driver_latency": 0.02, "observe_ground_truth": True}
 STEPS = 1000
 
 
@@ -69,7 +71,7 @@ def assert_single_continues(env, clones, steps=STEPS, seed=5):
     return resets
 
 
-@pytest.mark.parametrize("options", [ALL_ON, {}], ids=["motor_driver", "torque"])
+@pytest.mark.parametrize("options", [ALL_ON, {}, EVERYTHING], ids=["motor_driver", "torque", "everything"])
 def test_single_env_copies_continue_bit_for_bit(options):
     env = single(**options)
     env.reset(seed=3)
@@ -143,6 +145,9 @@ def test_set_state_of_an_incompatible_env_names_the_difference():
     after = torque.unwrapped.get_state()
     for name, a in before.simulation.arrays.items():
         assert a.tobytes() == after.simulation.arrays[name].tobytes(), name
+    fewer = single(**{**ALL_ON, "sensors": ("gyro",)})
+    with pytest.raises(ValueError, match="sensors"):
+        fewer.unwrapped.set_state(state)
     with pytest.raises(ValueError, match="HermiesVectorEnv|HermiesRandomVectorEnv"):
         vector(2, **ALL_ON).unwrapped.set_state(state)
     v4 = vector(4, **ALL_ON)
@@ -185,3 +190,23 @@ def test_constraint_impulse_round_trips_through_chipmunk():
     assert pivot.impulse == pytest.approx(0.5, rel=1e-15)
     with pytest.raises(ValueError, match="DampedSpring"):
         constraint_impulse(pymunk.DampedSpring(space.static_body, body, (0, 0), (0, 0), 1.0, 1.0, 1.0))
+
+
+@pytest.mark.parametrize(
+    "clone", [copy.deepcopy, lambda s: pickle.loads(pickle.dumps(s))], ids=["deepcopy", "pickle"]
+)
+def test_simulation_copies_continue_bit_for_bit(clone):
+    env = vector(3, **ALL_ON)
+    env.reset(seed=2)
+    advance(env, np.random.default_rng(4), 10)
+    sim = env.unwrapped.simulation
+    copied = clone(sim)
+    rng = np.random.default_rng(6)
+    for _ in range(100):
+        a = rng.uniform(-1.0, 1.0, (3, sim.action_size))
+        active = sim.episode["k"] < sim.episode["n_steps"]
+        sim.step(a, active)
+        copied.step(a, active)
+        assert np.array_equal(copied.obs, sim.obs)
+        assert np.array_equal(copied.info_rows, sim.info_rows, equal_nan=True)
+        assert copied.fleet.body.tobytes() == sim.fleet.body.tobytes()
