@@ -158,6 +158,11 @@ class FleetState:
     :data:`BODY_STATE` of each chassis, its forks, then its anchors. ``impulses``: per vehicle,
     (3C, 2) the accumulated impulse of each of its constraints in the order the fleet made them.
     ``time_steps``, ``stamps``: (M,) each space's last time step, s, and its step counter.
+
+    Nothing else of Chipmunk's carries from one step to the next here: the spaces never put a
+    body to sleep (their sleep time threshold is infinite), the bodies have no shapes (no
+    contacts, no cached arbiters), a body's velocity bias is zero between steps, and every
+    other value of a joint is recomputed before each solve.
     """
 
     sizes: tuple[int, int, int]
@@ -243,8 +248,6 @@ def restore_fleet(fleet: Fleet, state: FleetState) -> None:
             b.force = tuple(s["force"].tolist())
             b.torque = float(s["torque"])
         joints = [j for group in fleet.joints[m] for j in group]
-        if len(joints) != len(state.impulses[m]):
-            raise ValueError(f"vehicle {m} has {len(joints)} joints, the state {len(state.impulses[m])}")
         for j, impulse in zip(joints, state.impulses[m], strict=True):
             set_constraint_impulse(j, impulse)
         space = fleet.spaces[m]._space

@@ -292,3 +292,24 @@ def test_motor_torque_falls_to_zero_at_the_no_load_speed():
         plant.step(np.full(2, 250.0), np.zeros(2), 0.01)
     assert np.all(plant.spin < 4.0) and np.all(plant.spin > 3.0)
     assert np.all(plant.motor_torque < 0.25 * 250.0)
+
+
+def test_the_python_io_steps_exactly_as_the_compiled_loop():
+    """Fleet(compiled_io=False) (Pymunk's Python batch functions and Space.step around the same
+    kernels) gives the compiled loop's numbers bit for bit, inactive vehicles included."""
+    from hermies_env.fleet import Fleet
+
+    fleets = [Fleet(2, 2, len(HERMIES_III.casters), compiled_io=c) for c in (True, False)]
+    assert [f.io.compiled for f in fleets] == [True, False]
+    for f in fleets:
+        for m in range(2):
+            f.load(m, HERMIES_III)
+    rng = np.random.default_rng(0)
+    for t in range(100):
+        torque, target = rng.uniform(-50.0, 50.0, (2, 2)), rng.uniform(-0.3, 0.3, (2, 2))
+        active = np.array([True, t % 3 != 0])
+        for f in fleets:
+            f.run(torque, target, 0.002, 5, active)
+        for name in ("body", "wheel_state", "caster_state"):
+            assert getattr(fleets[0], name).tobytes() == getattr(fleets[1], name).tobytes(), (t, name)
+    assert np.abs(fleets[0].body["joint_force"]).max() > 0.0  # the casters' joints took part
