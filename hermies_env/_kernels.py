@@ -209,14 +209,14 @@ def quantize_array(angle, step):
 # minimiser of a convex incremental potential (:func:`contact_step`). The four functions below
 # are the whole law: its potential, its force and stiffness, and its inverse along the rolling
 # direction; the contact solve calls nothing else of the tyre.
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def tyre_potential(scale, slip_ref2, sx, sl):
     """``scale * rho``: the tyre's potential (``scale = c mu N``, times the step ``dt`` when the
     caller integrates it)."""
     return scale * math.sqrt(slip_ref2 + sx * sx + sl * sl)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def tyre_force(limit, slip_ref2, sx, sl):
     """The force ``(F_x, F_y) = -limit s / rho`` at slip ``(sx, sl)`` (``limit = c mu N``)."""
     rho = math.sqrt(slip_ref2 + sx * sx + sl * sl)
@@ -224,7 +224,7 @@ def tyre_force(limit, slip_ref2, sx, sl):
     return -k * sx, -k * sl
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def tyre_force_and_stiffness(limit, slip_ref2, sx, sl):
     """The force ``F = -limit s / rho`` and its Jacobian ``K = dF/ds = -limit (I / rho - s s^T /
     rho^3)`` (symmetric: ``kxx, kxy, kyy``), at slip ``(sx, sl)``."""
@@ -235,7 +235,7 @@ def tyre_force_and_stiffness(limit, slip_ref2, sx, sl):
     return -k * sx, -k * sl, -k + k3 * sx * sx, k3 * sx * sl, -k + k3 * sl * sl
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def tyre_rolling_slip(share, slip_ref2, sl):
     """The rolling slip at which the tyre's rolling force is ``-share * limit`` (``|share| < 1``)
     at lateral slip ``sl``: the inverse of :func:`tyre_force` along the rolling direction."""
