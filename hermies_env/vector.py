@@ -35,6 +35,7 @@ from hermies_env.env import (
     deferred_simulation,
 )
 from hermies_env.simulation import Simulation
+from hermies_env.state import EnvState, capture_env, restore_env
 
 __all__ = [
     "BatchStep",
@@ -404,6 +405,18 @@ class HermiesVectorEnv(VectorEnv):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.env_cls.__name__}, num_envs={self.num_envs})"
+
+    # ------------------------------------------------------------------ state
+    def get_state(self) -> EnvState:
+        """Every sub-env's whole state in one record (:class:`hermies_env.state.EnvState`): the
+        shared simulation, each sub-env's generator, vehicle and plan, the autoreset flags.
+        ``set_state`` on a vector env built with the same arguments continues from it exactly."""
+        return capture_env(self)
+
+    def set_state(self, state: EnvState) -> None:
+        """Continue from ``state`` (from ``get_state`` of a vector env built like this one);
+        ``ValueError`` naming what differs, and nothing changed, otherwise."""
+        restore_env(self, state)
 
 
 class HermiesRotateVectorEnv(HermiesVectorEnv):
