@@ -20,6 +20,7 @@ INTERFACE_KWARGS = (
     "sensor_params",
     "steering_correction",
     "steering_correction_rate",
+    "observation_blocks",
 )
 
 

@@ -69,6 +69,7 @@ from agents.config import BUDGET_NOTE, VARIANTS, TrainConfig, hyperparams_for
 from agents.evaluation import run_episode
 from agents.io import save_figure_atomic, write_csv_atomic, write_json_atomic, write_text_atomic
 from agents.parallel import run_trials
+from agents.registry import policy_env_kwargs
 from controllers import controller_class, controller_info, controller_names
 
 TRAIN_ENV = "HermiesRandom-v0"
@@ -359,6 +360,13 @@ def _policy_factory(controller: str | None, model_dir: str | None):
     return make
 
 
+def _run_interface(e: Entry, model_dir: str | None) -> dict[str, Any]:
+    """The env kwargs ``e`` acts through: its interface, and for a trained model the registered
+    observation blocks it was trained on (``observation_blocks`` of its training env)."""
+    blocks = policy_env_kwargs(model_dir).get("observation_blocks") if model_dir else None
+    return {**e.interface, "observation_blocks": tuple(blocks)} if blocks else e.interface
+
+
 def _evaluate_one(
     task: tuple[str, str | None, int, str | None, dict[str, Any], EvalSet, int, bool | None],
 ) -> tuple[str, int, str, list | None]:
@@ -383,7 +391,8 @@ def evaluate_all(
                 tasks.append((e.name, e.controller, 0, None, e.interface, s, cfg.eval_envs, native))
         for r in runs:
             e = by_name[r["policy"]]
-            tasks.append((e.name, None, r["seed"], r["model_dir"], e.interface, s, cfg.eval_envs, native))
+            interface = _run_interface(e, r["model_dir"])
+            tasks.append((e.name, None, r["seed"], r["model_dir"], interface, s, cfg.eval_envs, native))
     if cfg.jobs <= 1 and cfg.ray_address is None:
         results = []
         for t in tasks:
@@ -571,11 +580,11 @@ def figure_trajectories(cfg: CompareConfig, runs, path: Path) -> None:
         ax.set_visible(False)
     for ax, e in zip(flat, listed, strict=False):
         name = e.name
-        env = gym.make("hermies_env:HermiesRotate-v0", direction=1, **e.interface)
         model_dir = next((r["model_dir"] for r in runs if r["policy"] == name and r["seed"] == 0), None)
         if e.learner and model_dir is None:
             ax.set_visible(False)
             continue
+        env = gym.make("hermies_env:HermiesRotate-v0", direction=1, **_run_interface(e, model_dir))
         policy = _policy_factory(e.controller, model_dir)(env)
         ep = run_episode(policy, env, seed=0, record=True)
         plan = env.unwrapped.plan.pose

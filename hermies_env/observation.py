@@ -289,7 +289,7 @@ class ObservationLayout:
             self.slices[b.name] = slice(self.size, self.size + w)
             self.size += w
         self.blocks: tuple[str, ...] = tuple(
-            b.name for b in present if b.switch not in ("always", "ground_truth")
+            b.name for b in present if b.switch not in ("always", "ground_truth", "requested")
         )
 
     def offset(self, name: str) -> int:
