@@ -300,6 +300,20 @@ def _steer_time(vehicle: VehicleSpec, steering: np.ndarray, minimum: float) -> f
     return max(minimum, math.ceil((needed + 0.5) * 10) / 10)
 
 
+def _steer_hold_stop(
+    vehicle: VehicleSpec, steering: np.ndarray, speeds, hold: float, stop: float, steer_time: float
+) -> tuple[Segment, Segment, Segment]:
+    """Table 1's three segments: steer to ``steering`` at rest (at least ``steer_time`` s), hold
+    the wheel ``speeds`` for ``hold`` s, then stop and settle for ``stop`` s."""
+    zeros = (0.0,) * len(speeds)
+    first = _steer_time(vehicle, steering, steer_time)
+    return (
+        Segment(first, zeros, tuple(steering)),
+        Segment(hold, tuple(speeds), tuple(steering)),
+        Segment(stop, zeros, tuple(steering)),
+    )
+
+
 def rotation(
     vehicle: VehicleSpec,
     angle: float = math.radians(120),
@@ -333,12 +347,7 @@ def rotation(
     sign = math.copysign(1.0, angle)
     v_fast, hold = _hold_time(radii.max() * abs(angle), speed, accel)
     speeds = sign * signed_r / radii.max() * v_fast
-    first = _steer_time(vehicle, steering, steer_time)
-    segs = (
-        Segment(first, (0.0,) * len(pos), tuple(steering)),
-        Segment(hold, tuple(speeds), tuple(steering)),
-        Segment(v_fast / accel + settle_time, (0.0,) * len(pos), tuple(steering)),
-    )
+    segs = _steer_hold_stop(vehicle, steering, speeds, hold, v_fast / accel + settle_time, steer_time)
     return from_segments(vehicle, segs, accel=accel, dt=dt, kind="rotation", icr=(float(P[0]), float(P[1])))
 
 
@@ -361,12 +370,8 @@ def translation(
     n = vehicle.n_wheels
     v, hold = _hold_time(abs(distance), speed, accel)
     steering = (heading,) * n
-    first = _steer_time(vehicle, np.array(steering), steer_time)
-    segs = (
-        Segment(first, (0.0,) * n, steering),
-        Segment(hold, (math.copysign(v, distance),) * n, steering),
-        Segment(v / accel + settle_time, (0.0,) * n, steering),
-    )
+    speeds = (math.copysign(v, distance),) * n
+    segs = _steer_hold_stop(vehicle, np.array(steering), speeds, hold, v / accel + settle_time, steer_time)
     return from_segments(vehicle, segs, accel=accel, dt=dt, kind="translation")
 
 
