@@ -59,6 +59,7 @@ from controllers.constraints import (
 )
 from controllers.motor_driver import TORQUE_FULL_SCALE, IntegerMotorDriver, MotorDriver
 from hermies_env import ACTION_MODES
+from hermies_env.config import action_size
 from hermies_env.observation import PER_WHEEL_BLOCKS, SCALAR_BLOCKS, Observation, ObservationLayout
 from hermies_env.vehicle import VehicleSpec
 
@@ -290,8 +291,8 @@ class WheelPolicy:
             raise ValueError(f"steering_correction must be > 0 rad or None, got {steering_correction!r}")
         self.steering_correction = None if steering_correction is None else float(steering_correction)
         #: the length of the Motor Driver part of an action (the steering corrections follow)
-        self.base_action_size = self.n_wheels if action_mode == "torque" else 2 * self.n_wheels
-        size = self.base_action_size + (0 if steering_correction is None else self.n_wheels)
+        self.base_action_size = action_size(self.n_wheels, action_mode, False)
+        size = action_size(self.n_wheels, action_mode, steering_correction is not None)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(size,), dtype=np.float32)
         self._states: Any = None  # the batch's integrators (the subclass's, see _batch)
         self.signals: Signals | tuple[Signals, ...] | None = None

@@ -133,9 +133,7 @@ class EnvConfig:
             correction is not None,
             tuple(observation_blocks),
         )
-        size = (n_wheels if action_mode == "torque" else 2 * n_wheels) + (
-            0 if correction is None else n_wheels
-        )
+        size = action_size(n_wheels, action_mode, correction is not None)
         return cls(
             n_wheels=int(n_wheels), n_casters=int(n_casters), control_hz=float(control_hz),
             physics_hz=float(physics_hz), wheel_driver_hz=float(wheel_driver_hz), dt=dt,
@@ -145,6 +143,12 @@ class EnvConfig:
             sensors=suite, observation_blocks=layout.extra, layout=layout, steering_correction=correction,
             steering_correction_rate=rate, reward_weights=RewardWeights.resolve(reward_weights),
         )  # fmt: skip
+
+
+def action_size(n_wheels: int, action_mode: str, steering_correction: bool) -> int:
+    """Length of an action: ``N`` torque fractions or ``2 N`` Motor Driver commands
+    (``action_mode``), then ``N`` steering corrections if ``steering_correction``."""
+    return (n_wheels if action_mode == "torque" else 2 * n_wheels) + (n_wheels if steering_correction else 0)
 
 
 def check_rate(name: str, value: Any) -> float:
