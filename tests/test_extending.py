@@ -2,8 +2,8 @@
 
 This module adds, without editing ``hermies_env``, ``controllers`` or ``agents``:
 
-* a reward term, ``yaw_error`` (privileged: the true yaw against the plan's);
-* an observation block, ``wheel_lag`` (each wheel's next planned minus its encoder distance);
+* a reward term, ``yaw_to_plan`` (privileged: the true yaw against the plan's);
+* an observation block, ``lag_to_plan`` (each wheel's next planned minus its encoder distance);
 * a classical controller, ``soft_force`` (the report's law at half its constraint bandwidth);
 * a learning algorithm, ``a2c_ext`` (stable-baselines3's A2C), whose tables train on the
   new term and observe the new block;
@@ -53,19 +53,19 @@ YAW_WEIGHT = 5.0
 EXTENDED = {
     "action_mode": "motor_driver",
     "wheel_driver_hz": 20.0,
-    "reward_weights": {"ratio": 0.2, "tracking": 10.0, "yaw_error": YAW_WEIGHT},
-    "observation_blocks": ("wheel_lag",),
+    "reward_weights": {"ratio": 0.2, "tracking": 10.0, "yaw_to_plan": YAW_WEIGHT},
+    "observation_blocks": ("lag_to_plan",),
 }
 
 
 # ----------------------------------------------------------------- the extensions
-def yaw_error(a: StepArrays) -> np.ndarray:
+def yaw_to_plan(a: StepArrays) -> np.ndarray:
     """Minus the true yaw's distance from the planned yaw, rad."""
     d = a.pose[:, 2] - a.plan_pose[:, 2]
     return -np.abs(np.arctan2(np.sin(d), np.cos(d)))
 
 
-def wheel_lag(a: StepArrays) -> np.ndarray:
+def lag_to_plan(a: StepArrays) -> np.ndarray:
     """Each wheel's planned distance for the end of the next step minus its encoder distance, m."""
     return a.plan_next["distance"] - a.readings["encoder"]
 
@@ -89,8 +89,10 @@ def _a2c_tables() -> dict:
 
 @pytest.fixture(scope="module")
 def extended():
-    register_reward_term("yaw_error", yaw_error, default_weight=1.0, privileged=True, doc="-|yaw - plan|")
-    register_observation_block("wheel_lag", "per_wheel", -1e4, 1e4, wheel_lag, unit="m", doc="plan - encoder")
+    register_reward_term("yaw_to_plan", yaw_to_plan, default_weight=1.0, privileged=True, doc="-|yaw - plan|")
+    register_observation_block(
+        "lag_to_plan", "per_wheel", -1e4, 1e4, lag_to_plan, unit="m", doc="plan - encoder"
+    )
     register_controller("soft_force", SoftForce, title="force/position, 10 rad/s")
     register_algorithm(
         AlgorithmSpec(
@@ -105,8 +107,8 @@ def extended():
     yield
     unregister_controller("soft_force")
     del ALGORITHMS["a2c_ext"]
-    del REWARD_TABLE["yaw_error"]
-    del OBSERVATION_TABLE["wheel_lag"]
+    del REWARD_TABLE["yaw_to_plan"]
+    del OBSERVATION_TABLE["lag_to_plan"]
 
 
 def _episode(env: gym.Env, policy, seed: int = 0):
@@ -130,14 +132,14 @@ def test_the_term_and_the_block_in_an_episode_of_the_new_controller(extended):
     s = layout.slices
     rows, last = _episode(env, SoftForce.from_env(env))
     terms = [k for k in last if k.startswith("reward_")]
-    assert terms == ["reward_ratio", "reward_tracking", "reward_effort", "reward_slip", "reward_yaw_error"]
+    assert terms == ["reward_ratio", "reward_tracking", "reward_effort", "reward_slip", "reward_yaw_to_plan"]
     yaw_terms = []
     for obs, reward, info in rows:
         assert reward == pytest.approx(sum(info[k] for k in terms), abs=1e-9)
         # the block is the observation's own plan and encoder blocks, differenced (float32)
         lag = obs[s["plan_distance"]].astype(np.float64) - obs[s["encoder_distance"]]
-        np.testing.assert_allclose(obs[s["wheel_lag"]], lag, atol=1e-5)
-        yaw_terms.append(info["reward_yaw_error"])
+        np.testing.assert_allclose(obs[s["lag_to_plan"]], lag, atol=1e-5)
+        yaw_terms.append(info["reward_yaw_to_plan"])
     assert max(yaw_terms) <= 0.0 and min(yaw_terms) < -1e-4  # the misaligned wheels turn it off the plan
     soft = last["episode_metrics"]
     _, force = _episode(gym.make(ROTATE, **SHORT, **EXTENDED), ForcePositionController.from_env(env))
@@ -157,7 +159,7 @@ def test_the_vector_env_computes_them_as_the_single_env(extended):
         obs_v, r_v, _, _, info_v = venv.step(a)
         obs_s, r_s, _, _, info_s = env.step(a[0])
         assert np.array_equal(obs_v[0], obs_s) and r_v[0] == r_s
-        assert info_v["reward_yaw_error"][0] == info_s["reward_yaw_error"]
+        assert info_v["reward_yaw_to_plan"][0] == info_s["reward_yaw_to_plan"]
 
 
 # ---------------------------------------------------------- train, evaluate, compare
@@ -170,8 +172,8 @@ def test_the_new_algorithm_trains_on_them_and_evaluate_loads_it(extended, tmp_pa
     result = train(config)
     record = json.loads((result.model_dir / "config.json").read_text())
     assert record["algo"] == "a2c_ext"
-    assert record["env_kwargs"]["observation_blocks"] == ["wheel_lag"]
-    assert record["env_kwargs"]["reward_weights"]["yaw_error"] == YAW_WEIGHT
+    assert record["env_kwargs"]["observation_blocks"] == ["lag_to_plan"]
+    assert record["env_kwargs"]["reward_weights"]["yaw_to_plan"] == YAW_WEIGHT
     env = gym.make(ROTATE, **SHORT, **EXTENDED)
     policy = load_policy(result.model_dir, env)
     assert isinstance(policy.model, A2C)
@@ -202,5 +204,5 @@ def test_the_comparison_runs_the_new_controller_and_algorithm(extended, tmp_path
     assert soft and indep and all(r["iqm"] is not None and np.isfinite(r["iqm"]) for r in soft)
     assert {r["iqm"] for r in soft} != {r["iqm"] for r in indep}
     run_config = next(out.rglob("config.json"))
-    assert json.loads(run_config.read_text())["env_kwargs"]["observation_blocks"] == ["wheel_lag"]
+    assert json.loads(run_config.read_text())["env_kwargs"]["observation_blocks"] == ["lag_to_plan"]
     assert "soft_force" in CONTROLLERS
