@@ -7,8 +7,15 @@ public building blocks (``reset_env``, ``check_actions``, ``step_envs``):
 * a finished sub-env is reset in the same step; its last observation is
   ``infos[m]["terminal_observation"]`` and ``infos[m]["TimeLimit.truncated"]``
   tells a time-limit truncation;
-* ``infos`` is a list of the single env's info dicts; rewards are float32;
-* ``seed(s)`` seeds sub-env ``m`` with ``s + m`` at the next ``reset()``.
+* ``infos`` is a list of lean dicts by default: what SB3 and the project's wrappers read.
+  A sub-env whose episode ended this step has ``TimeLimit.truncated``,
+  ``terminal_observation`` and, if its plan terminated, ``episode_metrics`` (VecMonitor
+  adds ``episode``); the others ``{}``. ``info_keys`` asks for more: a tuple of the
+  single env's per-step info keys (e.g. ``("ratio_error_pct",)``) in every dict at every
+  step, or ``"all"`` for the single env's whole info dicts (plus ``TimeLimit.truncated``
+  at every step), as before the lean default. Building 256 full dicts per step cost about
+  a tenth of a PPO run's time at 256 sub-envs;
+* rewards are float32; ``seed(s)`` seeds sub-env ``m`` with ``s + m`` at the next ``reset()``.
 
 :func:`make_vec_env` builds either it (``native=True``) or SB3's own
 ``DummyVecEnv`` / ``SubprocVecEnv`` over the registered single env.
@@ -23,16 +30,21 @@ import numpy as np
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecMonitor
 
 from hermies_env import full_env_id
-from hermies_env.vector import HermiesVectorEnv
+from hermies_env.core import build_infos, info_spec
+from hermies_env.vector import BatchStep, HermiesVectorEnv
 
 __all__ = ["HermiesSB3VecEnv", "make_vec_env", "to_sb3"]
 
 
 class HermiesSB3VecEnv(VecEnv):
     """A :class:`~hermies_env.vector.HermiesVectorEnv` as a stable-baselines3 ``VecEnv``
-    (see the module docstring). The vector env's own autoreset mode is not used."""
+    (see the module docstring). The vector env's own autoreset mode is not used.
 
-    def __init__(self, venv: gym.vector.VectorEnv) -> None:
+    ``info_keys``: ``()`` (lean infos, the default), a tuple of per-step info keys of the
+    single env to add to every info, or ``"all"`` (the single env's whole infos).
+    """
+
+    def __init__(self, venv: gym.vector.VectorEnv, info_keys: tuple[str, ...] | str = ()) -> None:
         venv = venv.unwrapped
         if not isinstance(venv, HermiesVectorEnv):
             raise TypeError(f"venv must be a HermiesVectorEnv, got {type(venv).__name__}")
@@ -40,6 +52,20 @@ class HermiesSB3VecEnv(VecEnv):
         super().__init__(venv.num_envs, venv.single_observation_space, venv.single_action_space)
         self._actions: np.ndarray | None = None
         self._index = np.arange(venv.num_envs)
+        self.info_keys = info_keys
+        self._spec = self._info_spec(info_keys)
+
+    def _info_spec(self, info_keys: tuple[str, ...] | str) -> tuple | None:
+        """The :func:`~hermies_env.core.info_spec` entries of ``info_keys`` (``None`` for ``"all"``)."""
+        slices = self.venv.simulation.info_slices
+        if info_keys == "all":
+            return None
+        if isinstance(info_keys, str) or not all(isinstance(k, str) for k in info_keys):
+            raise ValueError(f"info_keys must be 'all' or a tuple of info keys, got {info_keys!r}")
+        unknown = [k for k in info_keys if k not in slices]
+        if unknown:
+            raise ValueError(f"info_keys holds {unknown}, not info keys; allowed: {list(slices)}")
+        return tuple(entry for entry in info_spec(slices) if entry[0] in info_keys)
 
     def reset(self) -> np.ndarray:
         v = self.venv
@@ -57,13 +83,25 @@ class HermiesSB3VecEnv(VecEnv):
         r = v.step_envs(v.check_actions(self._actions), self._index)
         obs = r.obs
         dones = r.terminated | r.truncated
-        infos = r.env_infos()
-        for info, term, trunc in zip(infos, r.terminated.tolist(), r.truncated.tolist(), strict=True):
-            info["TimeLimit.truncated"] = trunc and not term
+        infos = self._infos(r)
         for m in np.flatnonzero(dones).tolist():
+            infos[m]["TimeLimit.truncated"] = bool(r.truncated[m] and not r.terminated[m])
             infos[m]["terminal_observation"] = obs[m].copy()
+            if m in r.metrics:
+                infos[m]["episode_metrics"] = r.metrics[m]
             obs[m], self.reset_infos[m] = v.reset_env(m)
         return obs, r.reward.astype(np.float32), dones, infos
+
+    def _infos(self, r: BatchStep) -> list[dict[str, Any]]:
+        """The step's per-env infos before the episode ends are added (see ``info_keys``)."""
+        if self._spec is None:
+            infos = r.env_infos()
+            for info, term, trunc in zip(infos, r.terminated.tolist(), r.truncated.tolist(), strict=True):
+                info["TimeLimit.truncated"] = trunc and not term
+            return infos
+        if self._spec:
+            return build_infos(r.rows, self._spec)
+        return [{} for _ in range(self.num_envs)]
 
     def close(self) -> None:
         self.venv.close()
@@ -88,9 +126,10 @@ class HermiesSB3VecEnv(VecEnv):
         return list(self.venv.render() or [None] * self.num_envs)
 
 
-def to_sb3(venv: gym.vector.VectorEnv) -> HermiesSB3VecEnv:
-    """``venv`` (e.g. from ``gym.make_vec(..., vectorization_mode="vector_entry_point")``) as an SB3 ``VecEnv``."""
-    return HermiesSB3VecEnv(venv)
+def to_sb3(venv: gym.vector.VectorEnv, info_keys: tuple[str, ...] | str = ()) -> HermiesSB3VecEnv:
+    """``venv`` (e.g. from ``gym.make_vec(..., vectorization_mode="vector_entry_point")``) as an SB3
+    ``VecEnv``; ``info_keys`` as :class:`HermiesSB3VecEnv`'s."""
+    return HermiesSB3VecEnv(venv, info_keys)
 
 
 def make_vec_env(
@@ -100,6 +139,7 @@ def make_vec_env(
     native: bool = True,
     *,
     subprocess: bool = False,
+    info_keys: tuple[str, ...] | str = (),
     **env_kwargs: Any,
 ) -> VecEnv:
     """``n_envs`` copies of a registered env as a stable-baselines3 ``VecEnv``, episode statistics logged.
@@ -119,6 +159,9 @@ def make_vec_env(
         sub-env) with ``DummyVecEnv``, or ``SubprocVecEnv`` if ``subprocess``.
     subprocess:
         Only with ``native=False``: one process per sub-env.
+    info_keys:
+        Only with ``native=True``: the per-step infos asked for (:class:`HermiesSB3VecEnv`;
+        ``"all"``: the single env's). SB3's own vector envs always pass the whole infos.
     **env_kwargs:
         Passed to every sub-env.
     """
@@ -129,7 +172,7 @@ def make_vec_env(
     env_id = full_env_id(env_id)  # so that subprocesses register the envs too
     if native:
         venv = gym.make_vec(env_id, num_envs=n_envs, vectorization_mode="vector_entry_point", **env_kwargs)
-        vec_env = VecMonitor(to_sb3(venv))
+        vec_env = VecMonitor(to_sb3(venv, info_keys))
         if seed is not None:
             vec_env.seed(seed)
         return vec_env

@@ -291,7 +291,7 @@ def test_sb3_adapter_matches_dummy_vec_env():
     """SB3 semantics (same-step reset, terminal_observation, TimeLimit.truncated) against DummyVecEnv."""
     vec_env = pytest.importorskip("stable_baselines3.common.vec_env")
     m, limit = 3, 40
-    ours = to_sb3(HermiesVectorEnv(m, env_cls=HermiesEnv, max_episode_steps=limit, **QUICK))
+    ours = to_sb3(HermiesVectorEnv(m, env_cls=HermiesEnv, max_episode_steps=limit, **QUICK), info_keys="all")
     ref = vec_env.DummyVecEnv(
         [lambda: TimeLimit(HermiesEnv(**QUICK), max_episode_steps=limit) for _ in range(m)]
     )

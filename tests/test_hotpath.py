@@ -1,0 +1,149 @@
+"""The training hot path: lean SB3 infos, the episode draw, batched validation (issue 17, item 2)."""
+
+from __future__ import annotations
+
+import hashlib
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import hermies_env  # noqa: F401  (registers the envs)
+from agents.vec_env import make_vec_env, to_sb3
+from hermies_env.env import HermiesEnv
+from hermies_env.randomization import Randomization
+from hermies_env.tasks import rotation
+from hermies_env.vector import HermiesVectorEnv
+
+pytest.importorskip("stable_baselines3")
+
+
+def random_rotation(vehicle, rng, dt):
+    return rotation(vehicle, float(rng.uniform(0.3, 0.8)), dt=dt)
+
+
+QUICK = {"task": random_rotation, "randomization": Randomization(), "control_hz": 20.0, "physics_hz": 200.0}
+#: What SB3 (on- and off-policy), VecMonitor, VecNormalize and agents.features / agents.residual
+#: read of a step's infos: at an episode's end only.
+END_KEYS = {"TimeLimit.truncated", "terminal_observation", "episode_metrics"}
+
+
+def _equal(a, b) -> bool:
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(_equal(a[k], b[k]) for k in a)
+    return np.array_equal(np.asarray(a), np.asarray(b))
+
+
+def _run_pair(info_keys, steps=480, m=3, limit=230):
+    """Lean (``info_keys``) and full infos of two identical adapters stepped alike."""
+    lean = to_sb3(HermiesVectorEnv(m, env_cls=HermiesEnv, max_episode_steps=limit, **QUICK), info_keys)
+    full = to_sb3(HermiesVectorEnv(m, env_cls=HermiesEnv, max_episode_steps=limit, **QUICK), "all")
+    for env in (lean, full):
+        env.seed(5)
+    np.testing.assert_array_equal(lean.reset(), full.reset())
+    rng = np.random.default_rng(1)
+    ends = {"terminated": 0, "truncated": 0}
+    for _ in range(steps):
+        a = rng.uniform(-1, 1, (m, 2)).astype(np.float32)
+        obs, rew, done, infos = lean.step(a)
+        obs_f, rew_f, done_f, infos_f = full.step(a)
+        np.testing.assert_array_equal(obs, obs_f)
+        np.testing.assert_array_equal(rew, rew_f)
+        np.testing.assert_array_equal(done, done_f)
+        yield infos, infos_f, done, ends
+    assert ends["terminated"] > 0 and ends["truncated"] > 0, ends
+
+
+def test_lean_infos_hold_what_sb3_reads_with_the_full_values():
+    for infos, infos_f, done, ends in _run_pair(()):
+        for info, info_f, d in zip(infos, infos_f, done.tolist(), strict=True):
+            if not d:
+                assert info == {}
+                continue
+            assert {"TimeLimit.truncated", "terminal_observation"} <= info.keys() <= END_KEYS
+            assert set(info_f) >= END_KEYS & set(info)
+            assert all(_equal(info[k], info_f[k]) for k in info)
+            assert ("episode_metrics" in info) == ("episode_metrics" in info_f)
+            ends["truncated" if info["TimeLimit.truncated"] else "terminated"] += 1
+
+
+def test_info_keys_adds_the_keys_asked_for_at_every_step():
+    keys = ("ratio_error_pct", "reward_tracking")
+    for infos, infos_f, done, ends in _run_pair(keys):
+        for info, info_f, d in zip(infos, infos_f, done.tolist(), strict=True):
+            assert info.keys() == set(keys) | (END_KEYS & set(info_f) if d else set())
+            assert all(_equal(info[k], info_f[k]) for k in info)
+            if d:
+                ends["truncated" if info["TimeLimit.truncated"] else "terminated"] += 1
+
+
+def test_info_keys_are_checked():
+    venv = HermiesVectorEnv(1, env_cls=HermiesEnv, **QUICK)
+    with pytest.raises(ValueError, match="info_keys holds \\['nope'\\]"):
+        to_sb3(venv, ("nope",))
+    with pytest.raises(ValueError, match="info_keys must be 'all'"):
+        to_sb3(venv, "ratio_error_pct")
+
+
+def test_vec_monitor_episodes_are_the_same_with_lean_infos():
+    kw = {"control_hz": 20.0, "physics_hz": 200.0}
+    a = make_vec_env("HermiesRandom-v0", n_envs=2, seed=3, **kw)
+    b = make_vec_env("HermiesRandom-v0", n_envs=2, seed=3, info_keys="all", **kw)
+    a.reset(), b.reset()
+    rng = np.random.default_rng(0)
+    seen = 0
+    while seen < 3:
+        act = rng.uniform(-1, 1, (2, 2)).astype(np.float32)
+        _, _, done, ia = a.step(act)
+        _, _, _, ib = b.step(act)
+        for m in np.flatnonzero(done):
+            assert ia[m]["episode"]["r"] == ib[m]["episode"]["r"]
+            assert ia[m]["episode"]["l"] == ib[m]["episode"]["l"]
+            assert _equal(ia[m]["episode_metrics"], ib[m]["episode_metrics"])
+            seen += 1
+
+
+# ------------------------------------------------------------------ the draw
+def episodes_digest(kwargs, seeds, steps):
+    """SHA-256 over seeds' episodes of HermiesRandom-v0 through the Motor Driver at 20 Hz: the
+    vehicle (its repr), the plan's arrays and fields, the reset's observation and info, ``steps``
+    steps' observations and rewards under seeded random actions, and the metrics at an end."""
+    env = gym.make(
+        "hermies_env:HermiesRandom-v0", action_mode="motor_driver", wheel_driver_hz=20.0, **kwargs
+    ).unwrapped
+    h = hashlib.sha256()
+    for s in seeds:
+        obs, info = env.reset(seed=s)
+        h.update(repr(env.vehicle).encode())
+        p = env.plan
+        for a in (p.velocity, p.distance, p.acceleration, p.steering, p.steering_rate, p.pose):
+            h.update(np.ascontiguousarray(a).tobytes())
+        h.update(repr((p.kind, p.icr, p.dt, p.segments)).encode())
+        h.update(obs.tobytes())
+        h.update(repr(sorted(info.items())).encode())
+        rng = np.random.default_rng(s)
+        n = 0
+        while True:
+            action = rng.uniform(-1, 1, env.action_space.shape).astype(np.float32)
+            obs, r, term, trunc, info = env.step(action)
+            h.update(obs.tobytes())
+            h.update(np.float64(r).tobytes())
+            n += 1
+            if term or trunc or (steps and n >= steps):
+                break
+        h.update(repr(sorted(info.get("episode_metrics", {}).items())).encode())
+    return h.hexdigest()
+
+
+#: Recorded from the tree before the draw was made faster (main at 7bd0fd5).
+RECORDED = {
+    "plain": "a9407a00609012651fa58edb98c8b1be83d95678d16898d0d66ad5e1c91c41cd",
+    "sensors": "63c4f13003d73eb4b2e9c9abf1504e3573d476a7c23dc3a6b9141b7069d69e7a",
+    "full3": "5b65bb556cf83e16398f4b4abc98ac999d1507d324c9de5d98af47354c42ef2d",
+}
+
+
+def test_episodes_drawn_are_the_recorded_ones_bit_for_bit():
+    assert episodes_digest({}, range(20), 40) == RECORDED["plain"]
+    assert episodes_digest({"sensors": ("gyro", "pose_fix")}, range(5), 40) == RECORDED["sensors"]
+    assert episodes_digest({}, range(3), None) == RECORDED["full3"]
