@@ -19,6 +19,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from hermies_env import _plan_kernels as PK
 from hermies_env.vehicle import VehicleSpec
 
 #: The report's drive parameters (Section 6).
@@ -164,10 +165,27 @@ def twist_map(positions: np.ndarray) -> np.ndarray:
     body twist of the reference point.
 
     Wheel i moves at ``(vx - w * y_i, vy + w * x_i)`` for a body twist
-    ``(vx, vy, w)`` of the reference point.
+    ``(vx, vy, w)`` of the reference point. The array is read-only and shared between calls
+    with the same positions.
     """
-    n = len(positions)
     positions = np.asarray(positions, dtype=float)
+    key = (positions.shape, positions.tobytes())
+    cached = _TWIST_MAPS.get(key)
+    if cached is None:
+        if len(_TWIST_MAPS) >= 64:  # a handful of layouts in practice
+            _TWIST_MAPS.clear()
+        cached = _TWIST_MAPS[key] = _twist_map(positions)
+        cached.setflags(write=False)
+    return cached
+
+
+#: twist_map's results by layout: the randomisation never moves the wheels, so each episode
+#: of a vehicle reuses its pseudo-inverse (the same array, bit for bit).
+_TWIST_MAPS: dict[tuple, np.ndarray] = {}
+
+
+def _twist_map(positions: np.ndarray) -> np.ndarray:
+    n = len(positions)
     G = np.zeros((2 * n, 3))
     G[0::2, 0] = 1.0
     G[1::2, 1] = 1.0
@@ -184,21 +202,10 @@ def wheel_velocities(positions: np.ndarray, twist: np.ndarray) -> np.ndarray:
 
 
 def _integrate_pose(twists: np.ndarray, dt: float) -> np.ndarray:
-    """Integrate body twists held over each interval (exact SE(2) arcs)."""
-    vx, vy, w = twists[:, 0], twists[:, 1], twists[:, 2]
-    th = w * dt
-    small = np.abs(th) < 1e-12
-    safe_w = np.where(small, 1.0, w)
-    sa, ca = np.sin(th), np.cos(th)
-    # body-frame displacement over each interval: an arc, or a line when w = 0
-    dx = np.where(small, vx * dt, (sa * vx - (1 - ca) * vy) / safe_w)
-    dy = np.where(small, vy * dt, ((1 - ca) * vx + sa * vy) / safe_w)
+    """Integrate body twists held over each interval (exact SE(2) arcs; compiled:
+    :func:`hermies_env._plan_kernels.integrate_pose`)."""
     pose = np.zeros((len(twists) + 1, 3))
-    pose[1:, 2] = np.cumsum(th)
-    yaw = pose[:-1, 2]
-    c, s = np.cos(yaw), np.sin(yaw)
-    pose[1:, 0] = np.cumsum(c * dx - s * dy)
-    pose[1:, 1] = np.cumsum(s * dx + c * dy)
+    PK.integrate_pose(np.ascontiguousarray(twists, dtype=float), float(dt), pose)
     return pose
 
 
@@ -221,16 +228,14 @@ def _finish(
     icr: tuple[float, float] | None = None,
     segments: tuple[Segment, ...] = (),
 ) -> Plan:
+    velocity = np.ascontiguousarray(velocity, dtype=float)
+    steering = np.ascontiguousarray(steering, dtype=float)
     distance = np.zeros_like(velocity)
-    distance[1:] = np.cumsum(0.5 * (velocity[1:] + velocity[:-1]) * dt, axis=0)
     acceleration = np.zeros_like(velocity)
-    acceleration[:-1] = np.diff(velocity, axis=0) / dt
     steering_rate = np.zeros_like(steering)
-    steering_rate[:-1] = np.diff(steering, axis=0) / dt
-    # body twist over each interval from the mean wheel velocity vectors
-    ang = 0.5 * (steering[1:] + steering[:-1])
-    v = 0.5 * (velocity[1:] + velocity[:-1])
-    vec = np.stack([v * np.cos(ang), v * np.sin(ang)], axis=-1).reshape(len(v), -1)
+    # and the body twist over each interval from the mean wheel velocity vectors
+    vec = np.empty((len(velocity) - 1, 2 * velocity.shape[1]))
+    PK.plan_rates(velocity, steering, float(dt), distance, acceleration, steering_rate, vec)
     twists = vec @ twist_map(vehicle.wheel_positions).T
     pose = _integrate_pose(twists, dt)
     for a in (velocity, distance, acceleration, steering, steering_rate, pose):
@@ -265,23 +270,17 @@ def from_segments(
     for j, seg in enumerate(segments):
         if len(seg.speeds) != n:
             raise ValueError(f"segments[{j}] has {len(seg.speeds)} wheel values, the vehicle has {n}")
-    rate = vehicle.steering.rate_limit
-    v = np.zeros(n)
     th = np.zeros(n) if initial_steering is None else np.asarray(initial_steering, dtype=float)
-    vel_rows, steer_rows = [v[None, :]], [th[None, :]]
-    for seg in segments:
-        target_v = np.asarray(seg.speeds)
-        target_th = np.asarray(seg.steering)
-        dv = np.abs(target_v - v)
-        a = accel * dv / dv.max() if dv.max() > 0 else np.full(n, accel)
-        k = np.arange(1, round(seg.duration / dt) + 1)[:, None]
-        # rate-limited approach to the segment's targets, tick by tick
-        vel = v + np.clip(target_v - v, -a * dt * k, a * dt * k)
-        steer = th + np.clip(target_th - th, -rate * dt * k, rate * dt * k)
-        vel_rows.append(vel)
-        steer_rows.append(steer)
-        v, th = vel[-1], steer[-1]
-    return _finish(vehicle, np.vstack(vel_rows), np.vstack(steer_rows), dt, kind, icr, tuple(segments))
+    counts = np.array([max(round(seg.duration / dt), 0) for seg in segments], dtype=np.int64)
+    vel = np.empty((1 + int(counts.sum()), n))
+    steer = np.empty_like(vel)
+    # rate-limited approach to each segment's targets, tick by tick (compiled)
+    PK.ramp_segments(
+        np.zeros(n), np.array(th, dtype=float).reshape(n), np.array([seg.speeds for seg in segments]),
+        np.array([seg.steering for seg in segments]), counts, float(accel),
+        float(vehicle.steering.rate_limit), float(dt), vel, steer,
+    )  # fmt: skip
+    return _finish(vehicle, vel, steer, dt, kind, icr, tuple(segments))
 
 
 def _hold_time(distance: float, speed: float, accel: float) -> tuple[float, float]:
@@ -404,12 +403,15 @@ def moving_icr_path(
         raise ValueError(f"crab must lie in (-pi/2, pi/2) rad, got {crab!r}")
     pos = vehicle.wheel_positions
 
-    def wheel_dirs(kappa: float) -> np.ndarray:
-        twist = np.array([math.cos(crab), math.sin(crab), kappa])  # per unit reference speed
+    def wheel_dirs(kappa: np.ndarray | float) -> np.ndarray:
+        """(..., N, 2) wheel directions per unit reference speed at curvatures ``kappa`` (...)."""
+        kappa = np.asarray(kappa, dtype=float)
+        twist = np.empty((*kappa.shape, 3))
+        twist[..., 0], twist[..., 1], twist[..., 2] = math.cos(crab), math.sin(crab), kappa
         return wheel_velocities(pos, twist)
 
     # the reference speed is set so the fastest wheel never exceeds ``speed``
-    gain = max(np.hypot(*wheel_dirs(k).T).max() for k in np.linspace(k0, k1, 21))
+    gain = float(np.hypot(*np.moveaxis(wheel_dirs(np.linspace(k0, k1, 21)), -1, 0)).max())
     v_ref = speed / gain
     a_ref = accel / gain
     v_ref, _ = _hold_time(length, v_ref, a_ref)
@@ -418,7 +420,7 @@ def moving_icr_path(
     # slow the curvature change if the servos could not follow it
     rate = vehicle.steering.rate_limit
     probe = np.linspace(k0, k1, 41)
-    ang = np.unwrap(np.array([_steering_from_velocity(wheel_dirs(k))[0] for k in probe]), axis=0)
+    ang = np.unwrap(_steering_from_velocity(wheel_dirs(probe))[0], axis=0)
     if k1 != k0:
         dang_dk = np.abs(np.diff(ang, axis=0)).max() / abs(probe[1] - probe[0])
         min_cruise = dang_dk * abs(k1 - k0) / (0.8 * rate)

@@ -1,0 +1,120 @@
+"""Compiled expansion of planned motions: the loops behind :mod:`hermies_env.tasks`.
+
+An episode's plan is a few thousand samples; expanded with NumPy, a random task cost about a
+millisecond at every reset, most of it in the many array operations of short arrays. These
+loops do the same arithmetic, operation for operation and in the same order (the same
+``sin``/``cos`` of the C library NumPy calls, once per distinct angle of a run of equal ones;
+the running sums of ``numpy.cumsum``), so the plans are the ones the NumPy expressions in
+their docstrings give, bit for bit (``tests/test_hotpath.py`` holds the recorded plans' hashes).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, inline="always")
+def _clip(x, lo, hi):
+    """``numpy.clip(x, lo, hi)`` of one number: ``min(max(x, lo), hi)`` taking the second of two
+    equal values, as NumPy's does (so the signs of zeros are NumPy's)."""
+    x = x if x > lo else lo
+    return x if x < hi else hi
+
+
+@njit(cache=True, inline="always")
+def _same(a, b):
+    """``a`` and ``b`` the same number, sign of zero included (so a function of them is too)."""
+    return a == b and math.copysign(1.0, a) == math.copysign(1.0, b)
+
+
+@njit(cache=True)
+def ramp_segments(v0, th0, speeds, steering, counts, accel, rate, dt, vel, steer):
+    """Fill ``vel`` and ``steer`` (1 + sum(counts), N) with the rate-limited approach to each
+    segment's targets (:func:`hermies_env.tasks.from_segments`). Row 0 is ``v0``, ``th0``;
+    segment ``j`` (``speeds[j]``, ``steering[j]``, ``counts[j]`` ticks) then holds per tick
+    ``k = 1..counts[j]``::
+
+        a = accel * dv / dv.max()   (dv = |target_v - v|; accel everywhere if dv is 0)
+        vel = v + clip(target_v - v, -a * dt * k, a * dt * k)
+        steer = th + clip(target_th - th, -rate * dt * k, rate * dt * k)
+    """
+    n = v0.shape[0]
+    v = v0.copy()
+    th = th0.copy()
+    a = np.empty(n)
+    vel[0] = v
+    steer[0] = th
+    row = 1
+    for j in range(counts.shape[0]):
+        dv_max = 0.0
+        for i in range(n):
+            dv_max = max(dv_max, abs(speeds[j, i] - v[i]))
+        for i in range(n):
+            a[i] = accel * abs(speeds[j, i] - v[i]) / dv_max if dv_max > 0 else accel
+        lo_rate = -rate * dt
+        hi_rate = rate * dt
+        for k in range(1, counts[j] + 1):
+            fk = float(k)
+            for i in range(n):
+                vel[row, i] = v[i] + _clip(speeds[j, i] - v[i], -a[i] * dt * fk, a[i] * dt * fk)
+                steer[row, i] = th[i] + _clip(steering[j, i] - th[i], lo_rate * fk, hi_rate * fk)
+            row += 1
+        if counts[j] > 0:
+            v[:] = vel[row - 1]
+            th[:] = steer[row - 1]
+
+
+@njit(cache=True)
+def plan_rates(velocity, steering, dt, distance, acceleration, steering_rate, vec):
+    """The integrals, rates and interval-mean wheel velocity vectors of a plan
+    (:func:`hermies_env.tasks._finish`), into the zeroed ``distance``, ``acceleration``,
+    ``steering_rate`` (T+1, N) and ``vec`` (T, 2N)::
+
+        distance[1:] = cumsum(0.5 * (velocity[1:] + velocity[:-1]) * dt, axis=0)
+        acceleration[:-1] = diff(velocity, axis=0) / dt   (steering_rate likewise)
+        ang, v = 0.5 * (steering[1:] + steering[:-1]), 0.5 * (velocity[1:] + velocity[:-1])
+        vec = stack([v * cos(ang), v * sin(ang)], axis=-1).reshape(T, 2N)
+    """
+    t, n = velocity.shape[0] - 1, velocity.shape[1]
+    for i in range(n):
+        total = 0.0
+        last, cos_a, sin_a = math.nan, 1.0, 0.0  # a held steering angle's cos and sin, once
+        for k in range(t):
+            mean_v = 0.5 * (velocity[k + 1, i] + velocity[k, i])
+            total = mean_v * dt if k == 0 else total + mean_v * dt
+            distance[k + 1, i] = total
+            acceleration[k, i] = (velocity[k + 1, i] - velocity[k, i]) / dt
+            steering_rate[k, i] = (steering[k + 1, i] - steering[k, i]) / dt
+            ang = 0.5 * (steering[k + 1, i] + steering[k, i])
+            if not _same(ang, last):
+                last, cos_a, sin_a = ang, math.cos(ang), math.sin(ang)
+            vec[k, 2 * i] = mean_v * cos_a
+            vec[k, 2 * i + 1] = mean_v * sin_a
+
+
+@njit(cache=True)
+def integrate_pose(twists, dt, pose):
+    """Integrate body twists (T, 3) held over each interval into the zeroed ``pose`` (T+1, 3)
+    (exact SE(2) arcs: :func:`hermies_env.tasks._integrate_pose`)."""
+    x = y = yaw = 0.0
+    last, sa, ca = math.nan, 0.0, 1.0  # a held turn rate's sin and cos, once
+    for k in range(twists.shape[0]):
+        vx, vy, w = twists[k, 0], twists[k, 1], twists[k, 2]
+        th = w * dt
+        if abs(th) < 1e-12:
+            dx, dy = vx * dt, vy * dt
+        else:
+            if not _same(th, last):
+                last, sa, ca = th, math.sin(th), math.cos(th)
+            dx = (sa * vx - (1 - ca) * vy) / w
+            dy = ((1 - ca) * vx + sa * vy) / w
+        c, s = math.cos(yaw), math.sin(yaw)
+        x = c * dx - s * dy if k == 0 else x + (c * dx - s * dy)
+        y = s * dx + c * dy if k == 0 else y + (s * dx + c * dy)
+        yaw = th if k == 0 else yaw + th
+        pose[k + 1, 0] = x
+        pose[k + 1, 1] = y
+        pose[k + 1, 2] = yaw
