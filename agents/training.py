@@ -806,16 +806,14 @@ class _RunClock:
 def _eval_callback(
     run: _Run, model: BaseAlgorithm, obs_dim: int, clock: _RunClock, done_steps: int
 ) -> HeldOutEvalCallback | None:
-    """The evaluation on the validation seeds (None with ``n_eval_episodes=0``); on resume it
-    keeps the evaluations up to the checkpoint."""
+    """The evaluation on the validation seeds (None with ``n_eval_episodes=0``), all episodes as
+    one batch (one sub-env per seed, whatever the training's sub-env count); on resume it keeps
+    the evaluations up to the checkpoint."""
     config = run.config
     if config.n_eval_episodes <= 0:
         return None
     eval_env = make_eval_vec_env(
-        config.env_id,
-        min(config.n_eval_episodes, run.n_envs),
-        native=(run.vec == "native"),
-        **config.env_kwargs,
+        config.env_id, config.n_eval_episodes, native=(run.vec == "native"), **config.env_kwargs
     )
     vehicle, dt = eval_env.unwrapped.get_attr("base_vehicle")[0], eval_env.unwrapped.get_attr("step_dt")[0]
     mode = eval_env.unwrapped.get_attr("action_mode")[0]

@@ -147,3 +147,37 @@ def test_episodes_drawn_are_the_recorded_ones_bit_for_bit():
     assert episodes_digest({}, range(20), 40) == RECORDED["plain"]
     assert episodes_digest({"sensors": ("gyro", "pose_fix")}, range(5), 40) == RECORDED["sensors"]
     assert episodes_digest({}, range(3), None) == RECORDED["full3"]
+
+
+# ------------------------------------------------------------- validation
+def test_the_validation_batch_records_what_one_episode_at_a_time_gives(tmp_path):
+    """A tiny pure run through the Motor Driver (the table's features and VecNormalize) on one
+    sub-env: the callback's batch of all validation episodes records, seed for seed, the
+    numbers of each episode run alone on the single env with the saved policy."""
+    from agents.config import VALIDATION_SEED_BASE, TrainConfig
+    from agents.evaluation import run_episode
+    from agents.training import load_policy, train
+
+    short = {"angle_deg": 10.0, "wheel_driver_hz": 20.0, "reward_weights": {"tracking": 10.0}}
+    short["randomization"] = Randomization()  # a different vehicle per seed
+    cfg = TrainConfig(
+        variant="pure", env="HermiesRotate-v0", timesteps=512, seed=0, out=tmp_path / "run",
+        n_envs=1, env_kwargs=short, action_mode="motor_driver", n_eval_episodes=3, eval_freq=512,
+        hyperparams=("n_steps:256", "batch_size:128", "n_epochs:2"), checkpoint_freq=512,
+        progress_bar=False,
+    )  # fmt: skip
+    result = train(cfg)
+    with np.load(result.model_dir / "evaluations.npz") as ev:
+        assert list(ev["timesteps"]) == [0, 512]
+        results, lengths = ev["results"][-1], ev["ep_lengths"][-1]
+        ratio = ev["metric_ratio_error_pct"][-1]
+    env = gym.make("hermies_env:HermiesRotate-v0", action_mode="motor_driver", **short)
+    policy = load_policy(result.model_dir, env)
+    assert policy.normalizer is not None and policy.features is not None
+    alone = [run_episode(policy, env, seed=VALIDATION_SEED_BASE + k) for k in range(3)]
+    # the same episodes; the network's float32 products in a batch of 3 differ from a batch of
+    # 1 in their last bits (torch's GEMM kernels), so the sums agree to ~1e-12, not bit for bit
+    np.testing.assert_array_equal(lengths, [e.steps for e in alone])
+    np.testing.assert_allclose(results, [e.total_reward for e in alone], rtol=1e-9, atol=0)
+    np.testing.assert_allclose(ratio, [e.metrics["ratio_error_pct"] for e in alone], rtol=1e-6, atol=1e-9)
+    assert len(set(results.tolist())) == 3  # three different episodes
