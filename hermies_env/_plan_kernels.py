@@ -118,3 +118,32 @@ def integrate_pose(twists, dt, pose):
         pose[k + 1, 0] = x
         pose[k + 1, 1] = y
         pose[k + 1, 2] = yaw
+
+
+@njit(cache=True)
+def load_plan(velocity, distance, steering, acceleration, steering_rate, pose, samples, poses):
+    """Write a plan's (T+1, N) tables and (T+1, 3) poses into one vehicle's padded tables
+    ``samples`` (R, N) :data:`~hermies_env.core.PLAN_SAMPLE` and ``poses`` (R,)
+    :data:`~hermies_env.core.PLAN_POSE` (:func:`hermies_env.core.load_plan`, compiled): rows
+    past its end repeat its last sample; ``path`` is
+    ``cumsum(hypot(*diff(pose[:, :2], axis=0).T))`` after a 0."""
+    t = velocity.shape[0]
+    for k in range(samples.shape[0]):
+        src = min(k, t - 1)
+        for i in range(samples.shape[1]):
+            s = samples[k, i]
+            s.velocity = velocity[src, i]
+            s.distance = distance[src, i]
+            s.steering = steering[src, i]
+            s.acceleration = acceleration[src, i]
+            s.steering_rate = steering_rate[src, i]
+    path = 0.0
+    for k in range(poses.shape[0]):
+        src = min(k, t - 1)
+        p = poses[k]
+        for j in range(3):
+            p.pose[j] = pose[src, j]
+        if 0 < k < t:
+            step = math.hypot(pose[k, 0] - pose[k - 1, 0], pose[k, 1] - pose[k - 1, 1])
+            path = step if k == 1 else path + step
+        p.path = path if k > 0 else 0.0

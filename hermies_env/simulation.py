@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from hermies_env import _plan_kernels as PK
 from hermies_env import core
 from hermies_env.config import EnvConfig
 from hermies_env.fleet import Fleet
@@ -148,7 +149,11 @@ class Simulation:
         rows = plan.n_steps + 1
         if rows > self.plan.shape[1]:
             self._grow(rows)
-        core.load_plan(plan, self.plan[m], self.plan_pose[m])
+        tables = (plan.velocity, plan.distance, plan.steering, plan.acceleration, plan.steering_rate)
+        # core.load_plan, compiled
+        PK.load_plan(
+            *(np.asarray(a, dtype=float) for a in (*tables, plan.pose)), self.plan[m], self.plan_pose[m]
+        )
         self.plans[m] = plan
         pose = self.fleet.pose[m]
         ep = self.episode[m : m + 1]  # a view: field assignments write through
