@@ -147,3 +147,75 @@ def load_plan(velocity, distance, steering, acceleration, steering_rate, pose, s
             step = math.hypot(pose[k, 0] - pose[k - 1, 0], pose[k, 1] - pose[k - 1, 1])
             path = step if k == 1 else path + step
         p.path = path if k > 0 else 0.0
+
+
+@njit(cache=True, inline="always")
+def _sign(x):
+    """``numpy.sign`` of one number (0.0 for either zero)."""
+    if x > 0:
+        return 1.0
+    if x < 0:
+        return -1.0
+    return 0.0 if x == 0 else x
+
+
+@njit(cache=True, inline="always")
+def _steering_of(vx, vy):
+    """:func:`hermies_env.tasks._steering_from_velocity` of one wheel velocity vector."""
+    ang = math.atan2(vy, vx)
+    speed = math.hypot(vx, vy)
+    flip = (ang > math.pi / 2 + 1e-12) or (ang <= -math.pi / 2 + 1e-12)
+    if flip:
+        ang = ang - _sign(ang) * math.pi
+    if ang <= -math.pi / 2 + 1e-12:
+        ang = ang + math.pi
+    return ang, (-speed if flip else speed)
+
+
+@njit(cache=True)
+def path_samples(times, speed_profile, curvature, crab, pos, steer0, rate, dt, velocity, steering):
+    """The samples of :func:`hermies_env.tasks.moving_icr_path` into ``velocity`` and ``steering``
+    (T+1, N); returns the largest steering change between samples before the servos' initial
+    ramp is written. ``times`` = (t_steer, t_ramp, t_cruise), ``speed_profile`` = (v_ref,
+    a_ref), ``curvature`` = (k0, k1, denominator of the curvature's fraction), ``crab`` =
+    (cos, sin) of the crab angle. With ``t = k dt``, ``tm = t - t_steer``::
+
+        s = clip(minimum(tm, t_ramp), 0, None) * a_ref, or after the cruise
+            clip(v_ref - (tm - t_ramp - t_cruise) * a_ref, 0, None)
+        kappa = k0 + (k1 - k0) * clip((tm - t_ramp) / denominator, 0, 1)
+        steering, sign = steering of the wheel directions of the twist (cos, sin, kappa)
+        velocity = sign(sign) * |wheel velocity of the twist s * (cos, sin, kappa)|
+        before the motion (tm < 0): steering = sign(steer0) * minimum(|steer0|, t * rate)
+    """
+    t_steer, t_ramp, t_cruise = times[0], times[1], times[2]
+    v_ref, a_ref = speed_profile[0], speed_profile[1]
+    k0, k1, denom = curvature[0], curvature[1], curvature[2]
+    c, sn = crab[0], crab[1]
+    end = t_ramp + t_cruise
+    dk = k1 - k0
+    jump = 0.0
+    for k in range(velocity.shape[0]):
+        t = float(k) * dt
+        tm = t - t_steer
+        lo = tm if tm <= t_ramp else t_ramp  # numpy.minimum
+        s = (lo if lo >= 0 else 0.0) * a_ref
+        if tm > end:
+            after = v_ref - (tm - t_ramp - t_cruise) * a_ref
+            s = after if after >= 0 else 0.0
+        kappa = k0 + dk * _clip((tm - t_ramp) / denom, 0.0, 1.0)
+        vx, vy, w = s * c, s * sn, s * kappa
+        for i in range(pos.shape[0]):
+            ang, sgn = _steering_of(c - kappa * pos[i, 1], sn + kappa * pos[i, 0])
+            steering[k, i] = ang
+            if k > 0:
+                jump = max(jump, abs(ang - steering[k - 1, i]))
+            velocity[k, i] = _sign(sgn) * math.hypot(vx - w * pos[i, 1], vy + w * pos[i, 0])
+    for k in range(velocity.shape[0]):
+        t = float(k) * dt
+        if t - t_steer < 0:
+            ramp = t * rate
+            ramp = ramp if ramp >= 0 else 0.0
+            for i in range(pos.shape[0]):
+                a = abs(steer0[i])
+                steering[k, i] = _sign(steer0[i]) * (a if a <= ramp else ramp)
+    return jump

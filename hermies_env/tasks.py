@@ -433,29 +433,16 @@ def moving_icr_path(
     t_steer = _steer_time(vehicle, steer0, steer_time)
     t_total = t_steer + 2 * t_ramp + t_cruise + settle_time
     T = round(t_total / dt)
-    t = np.arange(T + 1) * dt
-    # reference speed profile and curvature
-    tm = t - t_steer
-    s = np.clip(np.minimum(tm, t_ramp), 0, None) * a_ref
-    s = np.where(tm > t_ramp + t_cruise, np.clip(v_ref - (tm - t_ramp - t_cruise) * a_ref, 0, None), s)
-    frac = np.clip((tm - t_ramp) / max(t_cruise, 1e-9), 0.0, 1.0)
-    kappa = k0 + (k1 - k0) * frac
-    twist = np.stack([s * math.cos(crab), s * math.sin(crab), s * kappa], axis=-1)
-    vec = wheel_velocities(pos, twist)
-    dirs = wheel_velocities(
-        pos, np.stack([np.full_like(s, math.cos(crab)), np.full_like(s, math.sin(crab)), kappa], axis=-1)
-    )
-    steering, sgn = _steering_from_velocity(dirs)
-    if np.abs(np.diff(steering, axis=0)).max() > 1.5 * rate * dt:
+    velocity, steering = np.empty((T + 1, len(pos))), np.empty((T + 1, len(pos)))
+    # speed profile, curvature, steering and wheel speeds per sample (compiled)
+    jump = PK.path_samples(
+        np.array([t_steer, t_ramp, t_cruise]), np.array([v_ref, a_ref]),
+        np.array([k0, k1, max(t_cruise, 1e-9)]), np.array([math.cos(crab), math.sin(crab)]),
+        pos, steer0, float(rate), float(dt), velocity, steering,
+    )  # fmt: skip
+    if jump > 1.5 * rate * dt:
         raise ValueError(
             f"curvature {k0} -> {k1} with crab {crab} turns a wheel through 90 deg "
             "(its steering would jump): choose a smaller curvature change"
         )
-    velocity = np.sign(sgn) * np.hypot(vec[..., 0], vec[..., 1])
-    # at rest before the motion the servos steer from 0 at their rate limit
-    pre = tm < 0
-    if pre.any():
-        k_pre = np.nonzero(pre)[0]
-        ramp = np.clip(t[k_pre, None] * rate, 0, None)
-        steering[k_pre] = np.sign(steer0) * np.minimum(np.abs(steer0), ramp)
     return _finish(vehicle, velocity, steering, dt, "path")

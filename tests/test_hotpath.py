@@ -149,6 +149,48 @@ def test_episodes_drawn_are_the_recorded_ones_bit_for_bit():
     assert episodes_digest({}, range(3), None) == RECORDED["full3"]
 
 
+def builders_digest(n=200):
+    """SHA-256 over ``n`` draws of each builder's plan arrays (or its error message) for seeded
+    random arguments at three control periods, on the default vehicle."""
+    from hermies_env import tasks
+
+    v = gym.make("hermies_env:HermiesRandom-v0").unwrapped.base_vehicle
+    rng = np.random.default_rng(0)
+    h = hashlib.sha256()
+    for j in range(n):
+        dt = (0.01, 0.05, 0.002)[j % 3]
+        length, k0, k1, crab = (
+            rng.uniform(0.5, 6),
+            rng.uniform(-0.8, 0.8),
+            rng.uniform(-0.8, 0.8),
+            rng.uniform(-1.3, 1.3),
+        )
+        ang, c, d, hd = (
+            rng.uniform(-3, 3),
+            tuple(rng.uniform(-5, 5, 2)),
+            rng.uniform(-5, 5),
+            rng.uniform(-1.5, 1.5),
+        )
+        builds = (
+            (tasks.moving_icr_path, (v, length, (k0, k1), crab)),
+            (tasks.rotation, (v, ang, c)),
+            (tasks.translation, (v, d, hd)),
+        )
+        for build, args in builds:
+            try:
+                p = build(*args, dt=dt)
+            except ValueError as e:
+                h.update(str(e).encode())
+                continue
+            for a in (p.velocity, p.distance, p.acceleration, p.steering, p.steering_rate, p.pose):
+                h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def test_the_builders_give_the_recorded_plans_bit_for_bit():
+    assert builders_digest() == "a6bcb12c1edb1b452666d177875393032e4beb66b36a647fabbe94c2538271f8"
+
+
 # ------------------------------------------------------------- validation
 def test_the_validation_batch_records_what_one_episode_at_a_time_gives(tmp_path):
     """A tiny pure run through the Motor Driver (the table's features and VecNormalize) on one
