@@ -10,6 +10,10 @@ integrators, and a recurrent model those envs' hidden state) and the ``state`` t
 returned at the previous step (a recurrent model's hidden state, one row per sub-env). The vector env is the native one of :mod:`hermies_env.vector`
 when it is available, else Gymnasium's ``SyncVectorEnv``; both with autoreset
 disabled, so every episode starts from the seed given.
+
+:class:`DeterministicActor` is a stable-baselines3 model's deterministic ``predict`` without
+SB3's per-call overhead (for the MLP actor-critics of PPO and A2C), which the validation
+during training runs at every step of its batch.
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ from gymnasium.vector import AutoresetMode
 from agents.evaluation import Episode, Policy
 from hermies_env import full_env_id
 
-__all__ = ["evaluate_batch", "make_eval_vec_env", "native_available"]
+__all__ = ["DeterministicActor", "evaluate_batch", "make_eval_vec_env", "native_available"]
 
 
 def native_available() -> bool:
@@ -125,3 +129,60 @@ def evaluate_batch(policy: Policy, venv: gym.vector.VectorEnv, seeds: Sequence[i
         obs, _ = venv.reset(seed=new_seeds, options={"reset_mask": done.copy()})
         starts |= done
     return [done_eps[k] for k in range(len(seeds))]
+
+
+class DeterministicActor:
+    """``model.predict(obs, deterministic=True)`` of a stable-baselines3 model, for a batch.
+
+    For an MLP actor-critic (``ActorCriticPolicy`` exactly, of PPO and A2C: a diagonal Gaussian
+    on Box spaces, no squashing) it runs what SB3's ``predict`` runs to the action, on the same
+    tensors (features, the actor's latent, ``action_net``: the Gaussian's mean, clipped to the
+    action space), and skips the rest (the training-mode switch of every module at every call,
+    the distribution object), so the actions are SB3's, bit for bit. Anything else (another
+    policy class, stochastic actions, a hidden state, an unbatched observation) goes to
+    ``model.predict``.
+    """
+
+    def __init__(self, model: Any) -> None:
+        self.model = model
+        self._direct = _direct_actor(model.policy)
+        if self._direct:
+            model.policy.set_training_mode(False)
+
+    def predict(self, observation, state=None, episode_start=None, deterministic: bool = False):
+        obs = np.asarray(observation)
+        policy = self.model.policy
+        if not (self._direct and deterministic and state is None and obs.ndim == 2):
+            return self.model.predict(
+                observation, state=state, episode_start=episode_start, deterministic=deterministic
+            )
+        import torch as th
+        from stable_baselines3.common.policies import BasePolicy
+        from stable_baselines3.common.utils import obs_as_tensor
+
+        with th.no_grad():
+            tensor = obs_as_tensor(np.array(obs), policy.device)
+            features = BasePolicy.extract_features(policy, tensor, policy.pi_features_extractor)
+            mean = policy.action_net(policy.mlp_extractor.forward_actor(features))
+        space = policy.action_space
+        actions = mean.cpu().numpy().reshape((-1, *space.shape))
+        return np.clip(actions, space.low, space.high), None
+
+
+def _direct_actor(policy: Any) -> bool:
+    """Whether :class:`DeterministicActor` may run ``policy``'s actor itself."""
+    try:
+        from gymnasium import spaces
+        from stable_baselines3.common.distributions import DiagGaussianDistribution
+        from stable_baselines3.common.policies import ActorCriticPolicy
+        from stable_baselines3.common.preprocessing import is_image_space
+    except ImportError:
+        return False
+    return (
+        type(policy) is ActorCriticPolicy
+        and type(policy.action_dist) is DiagGaussianDistribution
+        and isinstance(policy.action_space, spaces.Box)
+        and type(policy.observation_space) is spaces.Box
+        and not is_image_space(policy.observation_space)
+        and not policy.squash_output
+    )

@@ -58,7 +58,7 @@ from agents.config import (
 from agents.features import FeaturesWrapper, ObservationFeatures, VecFeatures, features_spec
 from agents.io import atomic_path, write_json_atomic
 from agents.residual import ResidualAction, ResidualWrapper, VecResidual
-from agents.rollouts import evaluate_batch, make_eval_vec_env, native_available
+from agents.rollouts import DeterministicActor, evaluate_batch, make_eval_vec_env, native_available
 from hermies_env import full_env_id
 
 __all__ = [
@@ -821,7 +821,8 @@ def _eval_callback(
 
     def current_policy() -> TrainedPolicy:
         res = None if run.residual is None else ResidualAction.from_spec(run.residual, vehicle, dt, mode)
-        return TrainedPolicy(model, model.get_vec_normalize_env(), res, obs_dim, features)
+        actor = DeterministicActor(model)  # model.predict's actions, without its overhead
+        return TrainedPolicy(actor, model.get_vec_normalize_env(), res, obs_dim, features)
 
     callback = HeldOutEvalCallback(
         eval_env,

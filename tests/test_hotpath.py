@@ -223,3 +223,34 @@ def test_the_validation_batch_records_what_one_episode_at_a_time_gives(tmp_path)
     np.testing.assert_allclose(results, [e.total_reward for e in alone], rtol=1e-9, atol=0)
     np.testing.assert_allclose(ratio, [e.metrics["ratio_error_pct"] for e in alone], rtol=1e-6, atol=1e-9)
     assert len(set(results.tolist())) == 3  # three different episodes
+
+
+def test_the_direct_actor_gives_sb3s_deterministic_actions_bit_for_bit():
+    import stable_baselines3 as sb3
+    import torch
+
+    from agents.rollouts import DeterministicActor
+
+    env = make_vec_env("HermiesRandom-v0", n_envs=2, seed=0, action_mode="motor_driver")
+    rng = np.random.default_rng(0)
+    for model in (
+        sb3.PPO("MlpPolicy", env, seed=0, device="cpu", policy_kwargs={"net_arch": [32, 32]}),
+        sb3.A2C("MlpPolicy", env, seed=1, device="cpu", policy_kwargs={"log_std_init": -1.0}),
+    ):
+        with torch.no_grad():  # means beyond the action bounds too
+            model.policy.action_net.weight.mul_(300.0)
+        actor = DeterministicActor(model)
+        assert actor._direct
+        for n in (1, 3, 5, 16):
+            obs = rng.normal(0, 3, (n, env.observation_space.shape[0])).astype(np.float32)
+            a, state = actor.predict(obs, deterministic=True)
+            b, _ = model.predict(obs, deterministic=True)
+            assert state is None and a.dtype == b.dtype
+            np.testing.assert_array_equal(a, b)
+        assert np.abs(b).max() == 1.0  # some actions clipped
+    sde = sb3.PPO("MlpPolicy", env, use_sde=True, seed=0, device="cpu")
+    assert not DeterministicActor(sde)._direct  # another distribution: model.predict
+    obs = rng.normal(0, 1, (2, env.observation_space.shape[0])).astype(np.float32)
+    np.testing.assert_array_equal(
+        DeterministicActor(sde).predict(obs, deterministic=True)[0], sde.predict(obs, deterministic=True)[0]
+    )
