@@ -147,8 +147,10 @@ class Simulation:
         self._check_episode(plan, weights)
         self.fleet.load(m, vehicle)
         rows = plan.n_steps + 1
-        if rows > self.plan.shape[1]:
-            self._grow(rows)
+        if (
+            rows > self.plan.shape[1]
+        ):  # by half at least: a first reset of M vehicles copies them once or twice
+            self._grow(max(rows, self.plan.shape[1] * 3 // 2))
         tables = (plan.velocity, plan.distance, plan.steering, plan.acceleration, plan.steering_rate)
         # core.load_plan, compiled
         PK.load_plan(
