@@ -49,14 +49,23 @@ from typing import NamedTuple
 
 import numpy as np
 from rliable import metrics
+from scipy import stats as sps
 
 __all__ = [
+    "STATISTICS",
+    "Band",
     "IntervalEstimate",
     "PerformanceProfile",
+    "adjusted_confidence",
+    "cvar",
     "finite_columns",
+    "hierarchical_bootstrap_ci",
     "iqm",
+    "mean_band",
     "nan_estimate",
+    "paired_difference_ci",
     "performance_profile",
+    "probability_of_improvement",
     "stratified_bootstrap_ci",
 ]
 
@@ -229,3 +238,232 @@ def performance_profile(
 def nan_estimate() -> IntervalEstimate:
     """The estimate of an empty set (an unsupported policy): NaN with ``n = 0``."""
     return IntervalEstimate(math.nan, math.nan, math.nan, 0)
+
+
+# ------------------------------------------------------------ intervals over what varies
+#: The share of the worst episodes that :func:`cvar` averages (CVaR at 10 %).
+CVAR_ALPHA = 0.1
+
+
+def _iqm_last(x: np.ndarray) -> np.ndarray:
+    return np.asarray(sps.trim_mean(x, 0.25, axis=-1))
+
+
+def _mean_last(x: np.ndarray) -> np.ndarray:
+    return np.asarray(np.mean(x, axis=-1))
+
+
+def _cvar_last(x: np.ndarray, alpha: float = CVAR_ALPHA) -> np.ndarray:
+    n = x.shape[-1]
+    k = max(1, math.ceil(alpha * n - 1e-9))
+    return np.asarray(np.mean(np.partition(x, n - k, axis=-1)[..., n - k :], axis=-1))
+
+
+#: The aggregates, each over the last axis (all scores of one resample): the IQM (rliable's
+#: ``aggregate_iqm``), the mean and ``cvar10``, the mean of the largest ``ceil(0.1 n)`` scores
+#: (the worst 10 % of a lower-is-better score such as an absolute error).
+STATISTICS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
+    "iqm": _iqm_last,
+    "mean": _mean_last,
+    "cvar10": _cvar_last,
+}
+
+
+def cvar(scores: np.ndarray, alpha: float = CVAR_ALPHA) -> float:
+    """Mean of the largest ``ceil(alpha * n)`` values of ``scores`` (any shape, finite, non-empty):
+    the conditional value at risk of a lower-is-better score over its worst ``alpha`` share."""
+    x = np.asarray(scores, dtype=float).ravel()
+    if x.size == 0 or not np.all(np.isfinite(x)):
+        raise ValueError(f"cvar needs finite, non-empty scores, got {x.size} values")
+    if not 0 < alpha <= 1:
+        raise ValueError(f"alpha must lie in (0, 1], got {alpha}")
+    return float(_cvar_last(x, alpha))
+
+
+def _statistic(name: str) -> Callable[[np.ndarray], np.ndarray]:
+    if name not in STATISTICS:
+        raise ValueError(f"statistic must be one of {sorted(STATISTICS)}, got {name!r}")
+    return STATISTICS[name]
+
+
+def _chunks(reps: int, cells: int, budget: int = 2_000_000) -> Iterator[tuple[int, int]]:
+    step = max(1, budget // max(cells, 1))
+    for start in range(0, reps, step):
+        yield start, min(step, reps - start)
+
+
+def _resample(s: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """``s[rows_k][:, cols_k]`` for every replicate ``k``, flattened: ``(reps, n_rows * n_cols)``."""
+    return s[rows[:, :, None], cols[:, None, :]].reshape(len(rows), -1)
+
+
+def _row_draws(rng: np.random.Generator, k: int, n: int, resample: bool) -> np.ndarray:
+    return rng.integers(0, n, size=(k, n)) if resample else np.broadcast_to(np.arange(n), (k, n))
+
+
+def _percentile_interval(point: float, reps: np.ndarray, confidence: float, n: int) -> IntervalEstimate:
+    low, high = np.percentile(reps, [50 * (1 - confidence), 50 * (1 + confidence)])
+    return IntervalEstimate(float(point), float(low), float(high), int(n))
+
+
+def hierarchical_bootstrap_ci(
+    scores: np.ndarray,
+    statistic: str = "iqm",
+    reps: int = 10_000,
+    confidence: float = 0.95,
+    seed: int = 0,
+    resample_runs: bool = True,
+    resample_tasks: bool = True,
+) -> IntervalEstimate:
+    """Point estimate and percentile interval of an aggregate of ``(n_runs, n_tasks)`` scores from a
+    two-stage bootstrap that resamples **whole runs** (rows) and **whole conditions** (columns).
+
+    Each replicate draws ``n_runs`` row indices and ``n_tasks`` column indices with replacement
+    and computes the statistic over all cells of ``scores[rows][:, cols]``: a bad training seed
+    enters a replicate with all its conditions, or not at all, so the interval carries the
+    seed-to-seed spread as well as the spread over conditions (rliable's stratified bootstrap,
+    :func:`stratified_bootstrap_ci`, redraws the run per cell and averages a bad seed away). One
+    run (a deterministic controller) leaves only the conditions to resample: the interval of
+    rliable's ``task_bootstrap``.
+
+    Parameters
+    ----------
+    scores:
+        ``(n_runs, n_tasks)``, finite (see :func:`finite_columns`).
+    statistic:
+        A key of :data:`STATISTICS`: ``iqm``, ``mean`` or ``cvar10``.
+    reps, confidence, seed:
+        Replicates (>= 1), interval size in (0, 1) and the seed of the draws (a
+        ``numpy.random.Generator`` of its own: the global generator is not touched).
+    resample_runs, resample_tasks:
+        Which of the two stages to draw (both by default).
+    """
+    s = _scores_matrix(scores)
+    _check_bootstrap(reps, confidence)
+    stat = _statistic(statistic)
+    rng = np.random.default_rng(seed)
+    n_runs, n_tasks = s.shape
+    out = np.empty(reps)
+    for start, k in _chunks(reps, s.size):
+        rows = _row_draws(rng, k, n_runs, resample_runs)
+        cols = _row_draws(rng, k, n_tasks, resample_tasks)
+        out[start : start + k] = stat(_resample(s, rows, cols))
+    return _percentile_interval(float(stat(s.ravel())), out, confidence, s.size)
+
+
+def _paired_matrices(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    x, y = _scores_matrix(a), _scores_matrix(b)
+    if x.shape[1] != y.shape[1]:
+        raise ValueError(
+            f"paired scores must share their conditions (columns), got {x.shape[1]} and {y.shape[1]}"
+        )
+    return x, y
+
+
+def _paired_replicates(
+    x: np.ndarray,
+    y: np.ndarray,
+    reps: int,
+    seed: int,
+    combine: Callable[[np.ndarray, np.ndarray], np.ndarray],
+) -> np.ndarray:
+    """``combine(x_resampled, y_resampled)`` per replicate, each ``(k, runs, tasks)``: the
+    conditions drawn once for both, the runs of each drawn within it."""
+    rng = np.random.default_rng(seed)
+    (rx, n_tasks), ry = x.shape, y.shape[0]
+    out = np.empty(reps)
+    for start, k in _chunks(reps, max(x.size, y.size) * max(rx, ry)):
+        cols = rng.integers(0, n_tasks, size=(k, n_tasks))
+        xs = _resample(x, rng.integers(0, rx, size=(k, rx)), cols).reshape(k, rx, n_tasks)
+        ys = _resample(y, rng.integers(0, ry, size=(k, ry)), cols).reshape(k, ry, n_tasks)
+        out[start : start + k] = combine(xs, ys)
+    return out
+
+
+def paired_difference_ci(
+    a: np.ndarray,
+    b: np.ndarray,
+    statistic: str = "iqm",
+    reps: int = 10_000,
+    confidence: float = 0.95,
+    seed: int = 0,
+) -> IntervalEstimate:
+    """The aggregate of ``a`` minus that of ``b``, two policies' ``(n_runs, n_tasks)`` scores on the
+    **same** conditions (column ``j`` of both is condition ``j``), with a percentile interval
+    from a paired two-stage bootstrap: each replicate draws the conditions once, for both
+    policies, and each policy's runs within it (independently: the policies' runs are not
+    paired). ``n`` is the number of shared conditions. Arguments as in
+    :func:`hierarchical_bootstrap_ci`.
+    """
+    x, y = _paired_matrices(a, b)
+    _check_bootstrap(reps, confidence)
+    stat = _statistic(statistic)
+
+    def diff(xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+        return stat(xs.reshape(len(xs), -1)) - stat(ys.reshape(len(ys), -1))
+
+    point = float(stat(x.ravel()) - stat(y.ravel()))
+    return _percentile_interval(point, _paired_replicates(x, y, reps, seed, diff), confidence, x.shape[1])
+
+
+def _improvement(xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """rliable's probability of improvement of ``(k, runs_x, tasks)`` over ``(k, runs_y, tasks)``:
+    per task ``P(X > Y) + P(X = Y) / 2`` over all pairs of runs, averaged over the tasks."""
+    gt = (xs[:, :, None, :] > ys[:, None, :, :]).mean(axis=(1, 2))
+    eq = (xs[:, :, None, :] == ys[:, None, :, :]).mean(axis=(1, 2))
+    return np.mean(gt + 0.5 * eq, axis=-1)
+
+
+def probability_of_improvement(
+    a: np.ndarray,
+    b: np.ndarray,
+    lower_is_better: bool = True,
+    reps: int = 10_000,
+    confidence: float = 0.95,
+    seed: int = 0,
+) -> IntervalEstimate:
+    """rliable's probability of improvement (``rliable.metrics.probability_of_improvement``): the
+    chance that a run of ``a`` beats a run of ``b`` on a condition, averaged over the shared
+    conditions (ties count half), with the percentile interval of the paired two-stage
+    bootstrap of :func:`paired_difference_ci`. ``lower_is_better`` (an error): beating is
+    scoring lower (rliable's function is called on the negated scores)."""
+    x, y = _paired_matrices(a, b)
+    _check_bootstrap(reps, confidence)
+    if lower_is_better:
+        x, y = -x, -y
+    point = float(metrics.probability_of_improvement(x, y))
+    return _percentile_interval(
+        point, _paired_replicates(x, y, reps, seed, _improvement), confidence, x.shape[1]
+    )
+
+
+def adjusted_confidence(confidence: float, n_comparisons: int) -> float:
+    """Bonferroni: the confidence level of each of ``n_comparisons`` intervals so that all of them
+    hold together with probability at least ``confidence``."""
+    if n_comparisons < 1:
+        raise ValueError(f"n_comparisons must be >= 1, got {n_comparisons}")
+    if not 0 < confidence < 1:
+        raise ValueError(f"confidence must lie in (0, 1), got {confidence}")
+    return 1.0 - (1.0 - confidence) / n_comparisons
+
+
+class Band(NamedTuple):
+    """Per point of a curve: the mean over runs and its bootstrap interval over runs."""
+
+    mean: np.ndarray
+    low: np.ndarray
+    high: np.ndarray
+    n: int
+
+
+def mean_band(curves: np.ndarray, reps: int = 2_000, confidence: float = 0.95, seed: int = 0) -> Band:
+    """The mean of ``(n_runs, n_points)`` curves (e.g. a validation reward per training seed and
+    evaluation step) and, at every point, the percentile interval of that mean over the runs
+    resampled with replacement (the whole curve of a run is drawn: the points share the draws)."""
+    c = _scores_matrix(curves)
+    _check_bootstrap(reps, confidence)
+    rng = np.random.default_rng(seed)
+    rows = rng.integers(0, c.shape[0], size=(reps, c.shape[0]))
+    reps_mean = c[rows].mean(axis=1)  # (reps, n_points)
+    low, high = np.percentile(reps_mean, [50 * (1 - confidence), 50 * (1 + confidence)], axis=0)
+    return Band(c.mean(axis=0), low, high, c.shape[0])
