@@ -40,9 +40,13 @@ from agents.rollouts import evaluate_batch, make_eval_vec_env
 from agents.stats import (
     IntervalEstimate,
     PerformanceProfile,
+    adjusted_confidence,
     finite_columns,
+    hierarchical_bootstrap_ci,
     nan_estimate,
+    paired_difference_intervals,
     performance_profile,
+    probability_of_improvement,
     stratified_bootstrap_ci,
 )
 from controllers import controller_class, controller_names
@@ -53,8 +57,10 @@ from hermies_env.vehicle import FOUR_WHEEL
 __all__ = [
     "EFFORT_METRICS",
     "EFFORT_TASK_LIMIT_PCT",
+    "EXTRA_STATISTICS",
     "METRICS",
     "PROFILE_METRICS",
+    "REFERENCES",
     "EvalSet",
     "Group",
     "Metric",
@@ -62,12 +68,15 @@ __all__ = [
     "aggregate",
     "classical_validation_rewards",
     "comparison_rows",
+    "condition_rows",
     "episode_rows",
     "error_profile",
     "evaluate_on_set",
     "evaluation_sets",
     "format_cell",
     "markdown_report",
+    "paired_row",
+    "paired_rows",
     "profile_thresholds",
     "verdict",
     "winners",
@@ -242,14 +251,19 @@ class Scores:
         return bool(self.runs)
 
 
-def aggregate(scores: Scores, metric: str, reps: int = 10_000, seed: int = 0) -> IntervalEstimate:
-    """IQM and 95 % stratified-bootstrap CI of one metric (conditions with a missing run dropped)."""
+def aggregate(
+    scores: Scores, metric: str, reps: int = 10_000, seed: int = 0, statistic: str = "iqm"
+) -> IntervalEstimate:
+    """An aggregate of one metric (``statistic``: ``iqm``, ``mean`` or ``cvar10``, see
+    :data:`agents.stats.STATISTICS`) with its 95 % two-stage bootstrap CI: whole training runs
+    and whole conditions resampled (:func:`agents.stats.hierarchical_bootstrap_ci`; a classical
+    controller's one run leaves the conditions). Conditions with a missing run are dropped."""
     if not scores.supported:
         return nan_estimate()
     s = finite_columns(scores.values[metric])
     if s.size == 0:
         return nan_estimate()
-    return stratified_bootstrap_ci(s, reps=reps, task_bootstrap=True, seed=seed)
+    return hierarchical_bootstrap_ci(s, statistic, reps=reps, seed=seed)
 
 
 #: The errors drawn as performance profiles. The effort metrics are left out: a policy that does
@@ -311,18 +325,38 @@ def classical_validation_rewards(
 # ------------------------------------------------------------------ result rows
 Row = dict[str, Any]
 """One aggregate (a line of ``comparison.json``/``.csv``): ``policy``, ``set``, ``metric``,
-``iqm``, ``ci_low``, ``ci_high`` (None where not finite) and ``n`` (scores behind it, 0: unsupported)."""
+``iqm``, ``ci_low``, ``ci_high`` (None where not finite) and ``n`` (scores behind it, 0: unsupported);
+then the mean and the tail with their CIs (:data:`EXTRA_STATISTICS`): ``mean``, ``mean_ci_low``,
+``mean_ci_high``, ``cvar10``, ``cvar10_ci_low``, ``cvar10_ci_high``."""
+
+#: The aggregates beside the IQM in every row: the mean, and the mean of the worst 10 % of the
+#: episodes (the largest absolute errors), each with its interval.
+EXTRA_STATISTICS = ("mean", "cvar10")
 
 #: Training statistics of :func:`comparison_rows`: the ``set`` ``"training"``, metric ``training_{key}``.
 TRAINING_KEYS = ("timesteps", "wall_clock_s", "steps_per_s")
 
 
-def result_row(policy: str, set_name: str, metric: str, est: IntervalEstimate) -> Row:
-    def finite(x: float) -> float | None:
-        return float(x) if math.isfinite(x) else None
+def _finite(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
 
-    return {"policy": policy, "set": set_name, "metric": metric, "iqm": finite(est.point),
-            "ci_low": finite(est.low), "ci_high": finite(est.high), "n": int(est.n)}  # fmt: skip
+
+def result_row(
+    policy: str,
+    set_name: str,
+    metric: str,
+    est: IntervalEstimate,
+    extra: dict[str, IntervalEstimate] | None = None,
+) -> Row:
+    """A :data:`Row`; ``extra``: the estimates of :data:`EXTRA_STATISTICS` (missing ones: None)."""
+    row = {"policy": policy, "set": set_name, "metric": metric, "iqm": _finite(est.point),
+           "ci_low": _finite(est.low), "ci_high": _finite(est.high), "n": int(est.n)}  # fmt: skip
+    for name in EXTRA_STATISTICS:
+        e = (extra or {}).get(name, nan_estimate())
+        row.update(
+            {name: _finite(e.point), f"{name}_ci_low": _finite(e.low), f"{name}_ci_high": _finite(e.high)}
+        )
+    return row
 
 
 def comparison_rows(
@@ -336,25 +370,25 @@ def comparison_rows(
 
     ``scores[(policy, set_name)]`` holds every policy on every set; ``runs`` are the
     training runs (``policy``, else ``variant``, and the :data:`TRAINING_KEYS`), whose
-    statistics are the IQM and interval over the runs of that policy (none for a classical
-    controller).
+    statistics are the IQM and interval over the runs of that policy (rliable's bootstrap of
+    the runs; none for a classical controller). Every row also has the mean and ``cvar10``
+    with their intervals (:data:`EXTRA_STATISTICS`, the same bootstrap as the IQM's).
     """
     rows = []
     for policy in policies:
         for s in sets:
+            sc = scores[(policy, s.name)]
             for m in METRICS:
-                rows.append(
-                    result_row(policy, s.name, m.key, aggregate(scores[(policy, s.name)], m.key, reps))
-                )
+                extra = {name: aggregate(sc, m.key, reps, statistic=name) for name in EXTRA_STATISTICS}
+                rows.append(result_row(policy, s.name, m.key, aggregate(sc, m.key, reps), extra))
         mine = [r for r in runs if r.get("policy", r["variant"]) == policy]
         for key in TRAINING_KEYS:
             vals = np.array([[r[key]] for r in mine], dtype=float)  # (runs, 1)
-            est = (
-                stratified_bootstrap_ci(vals, reps=reps, task_bootstrap=False)
-                if vals.size
-                else nan_estimate()
-            )
-            rows.append(result_row(policy, "training", f"training_{key}", est))
+            est, extra = nan_estimate(), {}
+            if vals.size:
+                est = stratified_bootstrap_ci(vals, reps=reps, task_bootstrap=False)
+                extra = {name: hierarchical_bootstrap_ci(vals, name, reps=reps) for name in EXTRA_STATISTICS}
+            rows.append(result_row(policy, "training", f"training_{key}", est, extra))
     return rows
 
 
@@ -372,6 +406,27 @@ def episode_rows(scores: dict[tuple[str, str], Scores], sets: Sequence[EvalSet])
     return rows
 
 
+def condition_rows(
+    scores: dict[tuple[str, str], Scores], eval_set: EvalSet, reps: int = 10_000
+) -> list[dict[str, Any]]:
+    """Each condition of ``eval_set`` on its own (``conditions.json``; Table 3's four): per policy and
+    metric the mean over the training runs with its 95 % bootstrap CI over the runs (one run, a
+    classical controller: its value)."""
+    out = []
+    for (policy, set_name), sc in sorted(scores.items()):
+        if set_name != eval_set.name or not sc.supported:
+            continue
+        for j, label in enumerate(eval_set.labels):
+            for m in METRICS:
+                col = sc.values[m.key][:, [j]]
+                col = col[np.isfinite(col[:, 0])]
+                est = hierarchical_bootstrap_ci(col, "mean", reps=reps) if col.size else nan_estimate()
+                out.append({"policy": policy, "set": set_name, "condition": label, "metric": m.key,
+                            "mean": _finite(est.point), "ci_low": _finite(est.low),
+                            "ci_high": _finite(est.high), "n": int(est.n)})  # fmt: skip
+    return out
+
+
 def format_value(x: float | None, metric: str) -> str:
     """``x`` with the digits its metric deserves (``-`` for None)."""
     if x is None:
@@ -385,14 +440,15 @@ def format_value(x: float | None, metric: str) -> str:
     return f"{x:.2f}"
 
 
-def format_cell(row: Row) -> str:
-    """``IQM [low, high]``, or ``unsupported`` for a row without scores."""
+def format_cell(row: Row, statistic: str = "iqm") -> str:
+    """``IQM [low, high]`` (``statistic``: ``iqm``, ``mean`` or ``cvar10``, the keys of a
+    :data:`Row`), or ``unsupported`` for a row without scores."""
     if row["n"] == 0:
         return "unsupported"
     m = row["metric"]
-    return (
-        f"{format_value(row['iqm'], m)} [{format_value(row['ci_low'], m)}, {format_value(row['ci_high'], m)}]"
-    )
+    point, low, high = (("iqm", "ci_low", "ci_high") if statistic == "iqm"
+                        else (statistic, f"{statistic}_ci_low", f"{statistic}_ci_high"))  # fmt: skip
+    return f"{format_value(row[point], m)} [{format_value(row[low], m)}, {format_value(row[high], m)}]"
 
 
 # --------------------------------------------------------------------- verdicts
@@ -417,48 +473,153 @@ def _policy_list(policies: Sequence[str]) -> str:
     return ", ".join(f"`{p}`" for p in policies)
 
 
-def verdict(rows: Sequence[Row], set_name: str, metric: Metric, moving: set[str]) -> str | None:
-    """One Markdown bullet: the lowest IQM of ``metric`` on ``set_name``, and whether its CI
-    separates it from the next; None if no policy has a score there.
+#: The references every policy is paired against in the report: the report's controller through
+#: the learners' interface and the best classical controller (the sensor group's).
+REFERENCES = ("force-md", "force_heading-md-s")
+
+PairRow = dict[str, Any]
+"""One paired comparison (a line of ``paired.json``): ``set``, ``metric``, ``policy``,
+``baseline``; ``diff``, ``diff_ci_low``, ``diff_ci_high``: IQM of ``policy`` minus IQM of
+``baseline`` on their shared conditions, 95 % paired two-stage bootstrap CI;
+``adjusted_confidence``, ``diff_adj_ci_low``, ``diff_adj_ci_high``: the same at the Bonferroni
+level over the ``n_pairs`` pairs of that set and metric; ``p_lower``, ``p_lower_ci_low``,
+``p_lower_ci_high``: rliable's probability of improvement (here: that a run of ``policy`` has a
+lower error than one of ``baseline`` on a condition) with its 95 % CI; ``n``: shared conditions."""
+
+
+def _candidates(rows: Sequence[Row], set_name: str, metric: str, moving: set[str] | None) -> list[Row]:
+    """The rows with a score of ``metric`` on ``set_name``, lowest IQM first (for the
+    :data:`EFFORT_METRICS`, only the ``moving`` policies)."""
+    cand = [
+        r for r in rows
+        if r["set"] == set_name and r["metric"] == metric and r["n"] > 0 and r["iqm"] is not None
+        and (metric not in EFFORT_METRICS or moving is None or r["policy"] in moving)
+    ]  # fmt: skip
+    return sorted(cand, key=lambda r: r["iqm"])
+
+
+def _pairs(cand: Sequence[Row], references: Sequence[str]) -> list[tuple[str, str]]:
+    """The lowest against each other candidate, and every candidate against each reference."""
+    names = [r["policy"] for r in cand]
+    pairs = [(names[0], other) for other in names[1:]]
+    pairs += [(p, ref) for ref in references if ref in names for p in names if p != ref]
+    seen: set[frozenset[str]] = set()
+    return [pr for pr in pairs if not (frozenset(pr) in seen or seen.add(frozenset(pr)))]
+
+
+def paired_row(a: Scores, b: Scores, metric: str, n_pairs: int, reps: int = 10_000, seed: int = 0) -> PairRow:
+    """A :data:`PairRow` of ``a`` against ``b`` on the conditions where every run of both has a value."""
+    va, vb = a.values[metric], b.values[metric]
+    shared = np.all(np.isfinite(va), axis=0) & np.all(np.isfinite(vb), axis=0)
+    x, y = va[:, shared], vb[:, shared]
+    level = adjusted_confidence(0.95, n_pairs)
+    diff, adj = paired_difference_intervals(x, y, (0.95, level), "iqm", reps, seed)
+    poi = probability_of_improvement(x, y, lower_is_better=True, reps=reps, seed=seed)
+    return {"set": a.set, "metric": metric, "policy": a.policy, "baseline": b.policy,
+            "diff": diff.point, "diff_ci_low": diff.low, "diff_ci_high": diff.high,
+            "adjusted_confidence": level, "diff_adj_ci_low": adj.low, "diff_adj_ci_high": adj.high,
+            "p_lower": poi.point, "p_lower_ci_low": poi.low, "p_lower_ci_high": poi.high,
+            "n": int(shared.sum()), "n_pairs": n_pairs}  # fmt: skip
+
+
+def paired_rows(
+    rows: Sequence[Row],
+    scores: dict[tuple[str, str], Scores],
+    sets: Sequence[EvalSet],
+    references: Sequence[str] = REFERENCES,
+    reps: int = 10_000,
+) -> list[PairRow]:
+    """Per set and metric, the paired comparisons the report states (``paired.json``): the policy
+    with the lowest IQM against every other, and every policy against each of ``references``
+    (those compared). Their CIs are also given at the Bonferroni level over that set's and
+    metric's pairs."""
+    out = []
+    for s in sets:
+        moving = moving_policies(rows, s.name)
+        for m in METRICS:
+            cand = _candidates(rows, s.name, m.key, moving)
+            pairs = _pairs(cand, references) if cand else []
+            for a, b in pairs:
+                out.append(paired_row(scores[(a, s.name)], scores[(b, s.name)], m.key, len(pairs), reps))
+    return out
+
+
+def _pair_index(paired: Sequence[PairRow]) -> dict[tuple[str, str, str, str], PairRow]:
+    """Each pair under both orders (the reversed one with the difference negated)."""
+    index = {}
+    for p in paired:
+        index[(p["set"], p["metric"], p["policy"], p["baseline"])] = p
+        index[(p["set"], p["metric"], p["baseline"], p["policy"])] = _reversed(p)
+    return index
+
+
+def _reversed(p: PairRow) -> PairRow:
+    return {**p, "policy": p["baseline"], "baseline": p["policy"], "diff": -p["diff"],
+            "diff_ci_low": -p["diff_ci_high"], "diff_ci_high": -p["diff_ci_low"],
+            "diff_adj_ci_low": -p["diff_adj_ci_high"], "diff_adj_ci_high": -p["diff_adj_ci_low"],
+            "p_lower": 1.0 - p["p_lower"], "p_lower_ci_low": 1.0 - p["p_lower_ci_high"],
+            "p_lower_ci_high": 1.0 - p["p_lower_ci_low"]}  # fmt: skip
+
+
+def format_pair(p: PairRow, metric: str) -> str:
+    """``diff [low, high], P(lower) p [low, high]`` of a :data:`PairRow`."""
+    f = lambda x: format_value(x, metric)  # noqa: E731
+    return (
+        f"{f(p['diff'])} [{f(p['diff_ci_low'])}, {f(p['diff_ci_high'])}], "
+        f"P(lower) {p['p_lower']:.2f} [{p['p_lower_ci_low']:.2f}, {p['p_lower_ci_high']:.2f}]"
+    )
+
+
+def verdict(
+    rows: Sequence[Row], set_name: str, metric: Metric, moving: set[str], paired: Sequence[PairRow] = ()
+) -> str | None:
+    """One Markdown bullet: the lowest IQM of ``metric`` on ``set_name``, and against each other
+    policy whether the paired IQM difference's 95 % CI (``paired``, :func:`paired_rows`)
+    excludes zero (ahead) or not (tied), and whether it still does at the Bonferroni level;
+    None if no policy has a score there.
 
     For the :data:`EFFORT_METRICS` only the ``moving`` policies count (the others are named).
     """
-    cand = [
-        r for r in rows
-        if r["set"] == set_name and r["metric"] == metric.key and r["n"] > 0 and r["iqm"] is not None
-    ]  # fmt: skip
+    every = _candidates(rows, set_name, metric.key, None)
+    cand = _candidates(rows, set_name, metric.key, moving)
     note = ""
-    if metric.key in EFFORT_METRICS:
-        dropped = sorted({r["policy"] for r in cand} - moving)
-        cand = [r for r in cand if r["policy"] in moving]
-        if dropped:
-            note = (
-                f" (not counted: {_policy_list(dropped)}, which miss the motion by more than "
-                f"{EFFORT_TASK_LIMIT_PCT:.0f} %)"
-            )
+    dropped = sorted({r["policy"] for r in every} - {r["policy"] for r in cand})
+    if dropped:
+        note = (
+            f" (not counted: {_policy_list(dropped)}, which miss the motion by more than "
+            f"{EFFORT_TASK_LIMIT_PCT:.0f} %)"
+        )
     if not cand:
         return None
-    cand.sort(key=lambda r: r["iqm"])
     best, rest = cand[0], cand[1:]
     head = f"- **{set_name}**, {metric.label}:"
     if not rest:
         return f"{head} only `{best['policy']}` counts here ({format_cell(best)}){note}."
-    tied = [r["policy"] for r in rest if r["ci_low"] is not None and r["ci_low"] <= best["ci_high"]]
-    ranking = (
-        f"tied within the 95 % CIs with {_policy_list(tied)}"
-        if tied
-        else f"ahead of `{rest[0]['policy']}` ({format_cell(rest[0])}) with separated CIs"
-    )
-    return f"{head} `{best['policy']}` lowest ({format_cell(best)}), {ranking}{note}."
+    index = _pair_index(paired)
+    ahead, held, tied, m = [], [], [], 0
+    for r in rest:
+        p = index.get((set_name, metric.key, best["policy"], r["policy"]))
+        if p is None or not p["diff_ci_high"] < 0:
+            tied.append(r["policy"])
+            continue
+        ahead.append(f"`{r['policy']}` ({format_pair(p, metric.key)})")
+        held += [r["policy"]] if p["diff_adj_ci_high"] < 0 else []
+        m = p["n_pairs"]
+    parts = [f"ahead of {', '.join(ahead)}"] if ahead else []
+    if tied:
+        parts.append(f"not separated from {_policy_list(tied)} (paired 95 % CI of the difference holds 0)")
+    if ahead:
+        parts.append(f"at the Bonferroni level over {m} pairs still ahead of {_policy_list(held) or 'none'}")
+    return f"{head} `{best['policy']}` lowest ({format_cell(best)}); {'; '.join(parts)}{note}."
 
 
-def winners(rows: Sequence[Row], sets: Sequence[EvalSet]) -> list[str]:
-    """Who wins where: a :func:`verdict` per set and metric."""
+def winners(rows: Sequence[Row], sets: Sequence[EvalSet], paired: Sequence[PairRow] = ()) -> list[str]:
+    """Who wins where: a :func:`verdict` per set and metric, decided by the paired differences."""
     lines = []
     for s in sets:
         moving = moving_policies(rows, s.name)
         for m in METRICS:
-            line = verdict(rows, s.name, m, moving)
+            line = verdict(rows, s.name, m, moving, paired)
             if line is not None:
                 lines.append(line)
     return lines
@@ -480,7 +641,74 @@ def _set_table(policies: Sequence[str], index: dict[tuple[str, str, str], Row], 
         lines.append(
             f"| `{p}` | " + " | ".join(format_cell(index[(p, s.name, m.key)]) for m in METRICS) + " |"
         )
+    lines += ["", "Mean / mean of the worst 10 % of runs x conditions (CVaR), each [95 % CI]:", "",
+              lines[2], lines[3]]  # fmt: skip
+    for p in policies:
+        cells = [index[(p, s.name, m.key)] for m in METRICS]
+        lines.append(
+            f"| `{p}` | " + " | ".join(f"{format_cell(c, 'mean')} / {format_cell(c, 'cvar10')}"
+                                       if c["n"] else "unsupported" for c in cells) + " |"
+        )  # fmt: skip
     return [*lines, ""]
+
+
+def _condition_tables(policies: Sequence[str], conditions: Sequence[dict[str, Any]], s: EvalSet) -> list[str]:
+    """``s``'s conditions one by one (Table 3's): the mean over the training runs [95 % CI over runs]."""
+    index = {(c["policy"], c["condition"], c["metric"]): c for c in conditions if c["set"] == s.name}
+    out = [f"## {s.name}: {s.description}, each condition over the training runs", "",
+           "Mean over the runs [95 % bootstrap CI over the runs]; a classical controller: its one run.", ""]  # fmt: skip
+    for label in s.labels:
+        out += [f"### {label}", "", "| policy | " + " | ".join(_metric_header(m) for m in METRICS) + " |",
+                "|---" * (len(METRICS) + 1) + "|"]  # fmt: skip
+        for p in policies:
+            cells = [index.get((p, label, m.key)) for m in METRICS]
+            out.append(f"| `{p}` | " + " | ".join(
+                "unsupported" if c is None or c["n"] == 0 else
+                f"{format_value(c['mean'], c['metric'])} [{format_value(c['ci_low'], c['metric'])}, "
+                f"{format_value(c['ci_high'], c['metric'])}]" for c in cells) + " |")  # fmt: skip
+        out.append("")
+    return out
+
+
+def _paired_section(
+    policies: Sequence[str], paired: Sequence[PairRow], sets: Sequence[EvalSet], references: Sequence[str]
+) -> list[str]:
+    """Per set and metric, every policy against each reference: the paired IQM difference (policy
+    minus reference, on the shared conditions) and the probability of a lower error."""
+    index = _pair_index(paired)
+    out = ["## Paired against the references", "",
+           "IQM of the policy minus the reference's on the shared conditions [95 % paired two-stage "
+           "bootstrap CI: conditions drawn once for both, runs within each], and P(lower): rliable's "
+           "probability of improvement (that a run of the policy has the lower error on a condition) "
+           "[95 % CI]. A difference whose CI excludes 0 is marked *; ** if it also excludes 0 at the "
+           "Bonferroni level over that table's pairs (given in its heading).", ""]  # fmt: skip
+    for s in sets:
+        for m in METRICS:
+            here = [p for p in paired if p["set"] == s.name and p["metric"] == m.key]
+            refs = [r for r in references if any(r in (p["policy"], p["baseline"]) for p in here)]
+            if not refs:
+                continue
+            involved = {x for p in here for x in (p["policy"], p["baseline"])}
+            names = [p for p in policies if p in involved]
+            out += [f"### {s.name}, {m.label} ({here[0]['n_pairs']} pairs: Bonferroni level "
+                    f"{100 * here[0]['adjusted_confidence']:.2f} %)", "",
+                    "| policy | " + " | ".join(f"minus `{r}`" for r in refs) + " |",
+                    "|---" * (len(refs) + 1) + "|"]  # fmt: skip
+            for name in names:
+                cells = []
+                for r in refs:
+                    p = index.get((s.name, m.key, name, r)) if name != r else None
+                    cells.append("-" if p is None else format_pair(p, m.key) + _stars(p))
+                out.append(f"| `{name}` | " + " | ".join(cells) + " |")
+            out.append("")
+    return out
+
+
+def _stars(p: PairRow) -> str:
+    excludes = lambda lo, hi: lo > 0 or hi < 0  # noqa: E731
+    if excludes(p["diff_adj_ci_low"], p["diff_adj_ci_high"]):
+        return " **"
+    return " *" if excludes(p["diff_ci_low"], p["diff_ci_high"]) else ""
 
 
 def _training_section(
@@ -518,19 +746,33 @@ def markdown_report(
     n_seeds: int,
     wall_s: float,
     budget: str,
+    paired: Sequence[PairRow] = (),
+    conditions: Sequence[dict[str, Any]] = (),
+    references: Sequence[str] = REFERENCES,
 ) -> str:
-    """``comparison.md``: a table per set, the training table, who wins where and the ``budget`` text."""
+    """``comparison.md``: a table per set (``table3``: a table per condition from ``conditions``,
+    :func:`condition_rows`, when given), the training table, who wins where (decided by the
+    ``paired`` differences, :func:`paired_rows`), the paired tables against ``references`` and
+    the ``budget`` text."""
     index = {(r["policy"], r["set"], r["metric"]): r for r in rows}
     out = [
         "# PPO against the report's controller",
         "",
-        f"IQM [95 % stratified-bootstrap CI] over {n_seeds} training seeds x the conditions of each set "
-        "(a classical controller is one deterministic run). Signed errors are taken as absolute values; "
-        "lower is better everywhere.",
+        f"IQM [95 % CI] over {n_seeds} training seeds x the conditions of each set (a classical "
+        "controller is one deterministic run). The CI is a two-stage bootstrap: whole training runs "
+        "and whole conditions resampled. Signed errors are taken as absolute values; lower is better "
+        "everywhere.",
         "",
     ]
     for s in sets:
-        out += _set_table(policies, index, s)
+        by_condition = s.name == "table3" and any(c["set"] == s.name for c in conditions)
+        out += _condition_tables(policies, conditions, s) if by_condition else _set_table(policies, index, s)
     out += _training_section(policies, index, runs, wall_s)
-    out += ["## Who wins where", "", *winners(rows, sets), "", "## Budget", "", budget, ""]
+    out += ["## Who wins where", "",
+            "The lowest IQM, and against each other policy the paired IQM difference on the shared "
+            "conditions [95 % CI], P(lower) [95 % CI]: ahead where the difference's CI excludes 0.", "",
+            *winners(rows, sets, paired), ""]  # fmt: skip
+    if paired:
+        out += _paired_section(policies, paired, sets, references)
+    out += ["## Budget", "", budget, ""]
     return "\n".join(out)

@@ -43,7 +43,7 @@ are left).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from typing import NamedTuple
 
@@ -64,6 +64,7 @@ __all__ = [
     "mean_band",
     "nan_estimate",
     "paired_difference_ci",
+    "paired_difference_intervals",
     "performance_profile",
     "probability_of_improvement",
     "stratified_bootstrap_ci",
@@ -380,6 +381,29 @@ def _paired_replicates(
     return out
 
 
+def paired_difference_intervals(
+    a: np.ndarray,
+    b: np.ndarray,
+    confidences: Sequence[float],
+    statistic: str = "iqm",
+    reps: int = 10_000,
+    seed: int = 0,
+) -> list[IntervalEstimate]:
+    """:func:`paired_difference_ci` at several confidence levels from the same replicates (e.g.
+    95 % and a Bonferroni-adjusted level, :func:`adjusted_confidence`)."""
+    x, y = _paired_matrices(a, b)
+    for c in confidences:
+        _check_bootstrap(reps, c)
+    stat = _statistic(statistic)
+
+    def diff(xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+        return stat(xs.reshape(len(xs), -1)) - stat(ys.reshape(len(ys), -1))
+
+    point = float(stat(x.ravel()) - stat(y.ravel()))
+    replicates = _paired_replicates(x, y, reps, seed, diff)
+    return [_percentile_interval(point, replicates, c, x.shape[1]) for c in confidences]
+
+
 def paired_difference_ci(
     a: np.ndarray,
     b: np.ndarray,
@@ -395,15 +419,7 @@ def paired_difference_ci(
     paired). ``n`` is the number of shared conditions. Arguments as in
     :func:`hierarchical_bootstrap_ci`.
     """
-    x, y = _paired_matrices(a, b)
-    _check_bootstrap(reps, confidence)
-    stat = _statistic(statistic)
-
-    def diff(xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
-        return stat(xs.reshape(len(xs), -1)) - stat(ys.reshape(len(ys), -1))
-
-    point = float(stat(x.ravel()) - stat(y.ravel()))
-    return _percentile_interval(point, _paired_replicates(x, y, reps, seed, diff), confidence, x.shape[1])
+    return paired_difference_intervals(a, b, (confidence,), statistic, reps, seed)[0]
 
 
 def _improvement(xs: np.ndarray, ys: np.ndarray) -> np.ndarray:

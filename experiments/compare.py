@@ -58,11 +58,13 @@ from agents.comparison import (
     Scores,
     classical_validation_rewards,
     comparison_rows,
+    condition_rows,
     episode_rows,
     error_profile,
     evaluate_on_set,
     evaluation_sets,
     markdown_report,
+    paired_rows,
     profile_thresholds,
 )
 from agents.config import BUDGET_NOTE, VARIANTS, TrainConfig, hyperparams_for
@@ -410,7 +412,18 @@ def evaluate_all(
 
 
 # ------------------------------------------------------------------------- figures
-def figure_iqm(cfg: CompareConfig, rows, sets, path: Path) -> None:
+#: The figures of the aggregates: file stem, row keys (point, low, high) and the title's name.
+AGGREGATE_FIGURES = {
+    "iqm": (("iqm", "ci_low", "ci_high"), "IQM"),
+    "mean": (("mean", "mean_ci_low", "mean_ci_high"), "Mean"),
+    "cvar10": (("cvar10", "cvar10_ci_low", "cvar10_ci_high"), "Mean of the worst 10 % (CVaR)"),
+}
+
+
+def figure_iqm(cfg: CompareConfig, rows, sets, path: Path, statistic: str = "iqm") -> None:
+    """Bars of one aggregate (:data:`AGGREGATE_FIGURES`: ``iqm``, ``mean``, ``cvar10``) per metric,
+    set and policy, with its 95 % two-stage bootstrap CI."""
+    (key, low_key, high_key), title = AGGREGATE_FIGURES[statistic]
     import matplotlib
 
     matplotlib.use("Agg")
@@ -424,9 +437,9 @@ def figure_iqm(cfg: CompareConfig, rows, sets, path: Path) -> None:
     for ax, m in zip(axes, METRICS, strict=True):
         for k, p in enumerate(policies):
             vals = [idx[(p, s.name, m.key)] for s in sets]
-            y = np.array([v["iqm"] if v["iqm"] is not None else np.nan for v in vals])
-            lo = np.array([v["ci_low"] if v["ci_low"] is not None else np.nan for v in vals])
-            hi = np.array([v["ci_high"] if v["ci_high"] is not None else np.nan for v in vals])
+            y, lo, hi = (
+                np.array([np.nan if v[k] is None else v[k] for v in vals]) for k in (key, low_key, high_key)
+            )
             ax.bar(x + (k - (len(policies) - 1) / 2) * width, y, width, label=p,
                    yerr=np.vstack([y - lo, hi - y]), capsize=2)  # fmt: skip
         ax.set_xticks(x, [s.name for s in sets])
@@ -435,7 +448,9 @@ def figure_iqm(cfg: CompareConfig, rows, sets, path: Path) -> None:
             ax.set_yscale("symlog", linthresh=0.1 if m.absolute else 0.01)
         ax.grid(axis="y", alpha=0.3)
     axes[0].legend(ncol=len(policies), fontsize=8, loc="upper left")
-    axes[0].set_title("IQM with 95 % stratified-bootstrap CI (missing bar: unsupported)")
+    axes[0].set_title(
+        f"{title} with 95 % CI, training runs and conditions resampled (missing bar: unsupported)"
+    )
     save_figure_atomic(fig, path, dpi=120)
     plt.close(fig)
 
@@ -514,11 +529,48 @@ def validation_references(cfg: CompareConfig) -> dict[str, dict[str, float]]:
 _REFERENCE_STYLES = (":", "--", "-.", (0, (1, 4)), (0, (5, 2, 1, 2, 1, 2)), (0, (8, 3)))
 
 
+def _seed_curves(runs, name: str) -> list[dict[str, Any]]:
+    """Each training run's validation curve of learner ``name``: steps, wall-clock (s) and reward."""
+    out = []
+    for r in (r for r in runs if r["policy"] == name):
+        with np.load(Path(r["model_dir"]) / "evaluations.npz") as ev:
+            t, y = ev["timesteps"], ev["results"].mean(axis=1)
+            wall = ev["wall_clock"] if "wall_clock" in ev.files else np.full(len(t), np.nan)
+        out.append({"seed": r["seed"], "timesteps": t.tolist(), "wall_clock_s": wall.tolist(),
+                    "mean_reward": y.tolist()})  # fmt: skip
+    return out
+
+
+def _draw_band(ax, curves: list[dict[str, Any]], x_key: str) -> None:
+    """The mean over the seeds and its 95 % bootstrap band (agents.stats.mean_band), against
+    ``x_key``: on the shared evaluation steps, or on a common grid of wall-clock times (each
+    seed's curve interpolated; up to the shortest run)."""
+    from agents.stats import mean_band
+
+    n = min(len(c["mean_reward"]) for c in curves)
+    ys = np.array([c["mean_reward"][:n] for c in curves], dtype=float)
+    xs = np.array([c[x_key][:n] for c in curves], dtype=float)
+    if x_key == "wall_clock_s":
+        if not np.all(np.isfinite(xs)):
+            return
+        grid = np.linspace(xs[:, 0].max(), xs[:, -1].min(), 50) if n > 1 else xs[:1, 0]
+        ys = np.array([np.interp(grid, x, y) for x, y in zip(xs, ys, strict=True)])
+        x = grid
+    else:
+        x = xs[0]
+    for xi, yi in zip(xs, np.array([c["mean_reward"][:n] for c in curves]), strict=True):
+        ax.plot(xi, yi, lw=0.6, alpha=0.35, color="C0")
+    band = mean_band(ys)
+    ax.fill_between(x, band.low, band.high, color="C0", alpha=0.25, lw=0, label="95 % band over seeds")
+    ax.plot(x, band.mean, color="C0", lw=1.8, label=f"mean of {band.n} seeds")
+
+
 def figure_learning_curves(
     cfg: CompareConfig, runs, references: dict[str, dict[str, float]], path: Path
 ) -> dict[str, Any]:
-    """Top: validation reward (log-like scale) with the classical controllers' on the same seeds
-    and reward. Bottom: its change since the untrained policy (linear), where flattening shows."""
+    """Validation reward (log-like scale) over the training seeds: the mean and its 95 % bootstrap
+    band over seeds (faint: each seed), against environment steps (top) and against training
+    wall-clock time (bottom), with the classical controllers' on the same seeds and reward."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -534,25 +586,20 @@ def figure_learning_curves(
     curves: dict[str, Any] = {}
     for k, name in enumerate(learners):
         top, bottom = axes[2 * (k // cols)][k % cols], axes[2 * (k // cols) + 1][k % cols]
-        curves[name] = []
-        for r in (r for r in runs if r["policy"] == name):
-            with np.load(Path(r["model_dir"]) / "evaluations.npz") as ev:
-                t, y = ev["timesteps"], ev["results"].mean(axis=1)
-            top.plot(t, y, lw=1, alpha=0.8, label=f"seed {r['seed']}")
-            bottom.plot(t, y - y[0], lw=1, alpha=0.8)
-            curves[name].append({"seed": r["seed"], "timesteps": t.tolist(), "mean_reward": y.tolist()})
-        for j, ref in enumerate(references.get(name, {})):
-            style = _REFERENCE_STYLES[j % len(_REFERENCE_STYLES)]
-            top.axhline(references[name][ref], color="k", ls=style, lw=1, label=ref)
-        top.set_title(name)
-        top.set_yscale("symlog", linthresh=10)
-        top.set_ylabel("validation reward (episode mean)")
-        bottom.axhline(0.0, color="k", lw=0.8)
-        bottom.set_ylabel("change since step 0")
-        bottom.set_xlabel("environment steps")
-        for ax in (top, bottom):
+        curves[name] = _seed_curves(runs, name)
+        for ax, x_key in ((top, "timesteps"), (bottom, "wall_clock_s")):
+            if curves[name]:
+                _draw_band(ax, curves[name], x_key)
+            for j, ref in enumerate(references.get(name, {})):
+                style = _REFERENCE_STYLES[j % len(_REFERENCE_STYLES)]
+                ax.axhline(references[name][ref], color="k", ls=style, lw=1, label=ref)
+            ax.set_yscale("symlog", linthresh=10)
+            ax.set_ylabel("validation reward (episode mean)")
             ax.grid(alpha=0.3)
-            ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x / 1000:.0f}k"))
+        top.set_title(name)
+        top.set_xlabel("environment steps")
+        top.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x / 1000:.0f}k"))
+        bottom.set_xlabel("training wall-clock (s)")
         top.legend(fontsize=7)
     for k in range(n, rows * cols):
         axes[2 * (k // cols)][k % cols].set_visible(False)
@@ -625,9 +672,15 @@ def run(cfg: CompareConfig) -> dict[str, Any]:
     write_json_atomic(out / "comparison.json", rows)
     write_csv_atomic(out / "comparison.csv", rows)
     write_csv_atomic(out / "episodes.csv", episode_rows(scores, sets))
+    paired = paired_rows(rows, scores, sets, reps=cfg.bootstrap_reps)
+    write_json_atomic(out / "paired.json", paired)
+    table3 = [s for s in sets if s.name == "table3"]
+    conditions = condition_rows(scores, table3[0], reps=cfg.bootstrap_reps) if table3 else []
+    write_json_atomic(out / "conditions.json", conditions)
 
     references = validation_references(cfg)
-    figure_iqm(cfg, rows, sets, out / "iqm.png")
+    for statistic in AGGREGATE_FIGURES:  # iqm.png, mean.png, cvar10.png
+        figure_iqm(cfg, rows, sets, out / f"{statistic}.png", statistic)
     figure_performance_profiles(cfg, scores, sets, out / "performance_profiles.png")
     curves = figure_learning_curves(cfg, runs, references, out / "learning_curves.png")
     figure_trajectories(cfg, runs, out / "trajectories.png")
@@ -647,10 +700,11 @@ def run(cfg: CompareConfig) -> dict[str, Any]:
     }
     write_json_atomic(out / "training.json", training)
     budget = QUICK_BUDGET_NOTE if cfg.quick else BUDGET_NOTE.strip()
-    md = markdown_report(policies, rows, sets, runs, cfg.seeds, wall, budget)
+    md = markdown_report(policies, rows, sets, runs, cfg.seeds, wall, budget, paired, conditions)
     write_text_atomic(out / "comparison.md", md)
     print(md)
-    print(f"wrote {out}/comparison.{{json,csv,md}}, episodes.csv, training.json, iqm.png, "
+    print(f"wrote {out}/comparison.{{json,csv,md}}, paired.json, conditions.json, episodes.csv, training.json, "
+          f"{{iqm,mean,cvar10}}.png, "
           f"performance_profiles.png, learning_curves.png, trajectories.png in {wall:.0f} s "
           f"(training {train_wall:.0f} s, evaluation {eval_wall:.0f} s)")  # fmt: skip
     return training

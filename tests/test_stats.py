@@ -143,23 +143,36 @@ FIXED = np.array(
 )
 
 
-def test_table_equals_rliable_on_a_fixed_case():
-    """The comparison's table (comparison_rows -> aggregate -> stratified_bootstrap_ci) gives
-    rliable's IQM and interval to the last digit, and the IQM equals its hand value."""
+def test_table_gives_the_two_stage_interval_and_rliables_iqm_on_a_fixed_case():
+    """The comparison's table (comparison_rows -> aggregate): rliable's IQM to the last digit (and
+    its hand value), with the two-stage interval over runs and conditions
+    (agents.stats.hierarchical_bootstrap_ci), and the mean and CVaR beside it. (Before issue 18 the
+    interval was rliable's stratified bootstrap, which under-covers when training seeds differ:
+    tests/test_intervals.py.)"""
+    from agents.stats import cvar, hierarchical_bootstrap_ci
+
     sc = Scores("p", "s", runs=[0, 1, 2], values={m.key: FIXED for m in METRICS})
     rows = comparison_rows(["p"], {("p", "s"): sc}, [EvalSet("s", "fixed", ())], runs=[], reps=2_000)
     finite = FIXED[:, [0, 1, 3, 4]]
     # 12 sorted scores: 0.1 0.3 0.4 | 0.5 0.8 1.2 2.0 2.5 3.0 | 3.5 4.0 9.5 -> drop 3 from each end
     hand = (0.5 + 0.8 + 1.2 + 2.0 + 2.5 + 3.0) / 6
-    point, low, high = _rliable_iqm_ci(finite, reps=2_000, task_bootstrap=True, seed=0)
+    point, _, _ = _rliable_iqm_ci(finite, reps=2_000, task_bootstrap=True, seed=0)
     assert point == pytest.approx(hand, rel=1e-15)
+    est = hierarchical_bootstrap_ci(finite, "iqm", reps=2_000, seed=0)
+    assert est.point == pytest.approx(point, rel=1e-15)
     for m in METRICS:
         row = next(r for r in rows if r["metric"] == m.key)
-        assert (row["iqm"], row["ci_low"], row["ci_high"], row["n"]) == (point, low, high, 12)
-    assert aggregate(sc, "rms_torque", reps=2_000, seed=4) == (
-        *_rliable_iqm_ci(finite, reps=2_000, task_bootstrap=True, seed=4),
-        12,
+        assert (row["iqm"], row["ci_low"], row["ci_high"], row["n"]) == tuple(est)
+        assert row["mean"] == pytest.approx(finite.mean()) and row["cvar10"] == cvar(finite)
+        assert row["cvar10"] == pytest.approx((9.5 + 4.0) / 2)  # ceil(0.1 * 12) = 2 worst values
+        assert row["mean_ci_low"] < row["mean"] < row["mean_ci_high"]
+    assert aggregate(sc, "rms_torque", reps=2_000, seed=4) == hierarchical_bootstrap_ci(
+        finite, reps=2_000, seed=4
     )
+    # one run (a classical controller): the conditions are resampled, rliable's task bootstrap's role
+    one = Scores("c", "s", runs=[0], values={m.key: FIXED[:1] for m in METRICS})
+    single = aggregate(one, "rms_torque", reps=2_000)
+    assert single.n == 4 and single.low < single.point < single.high
 
 
 def test_training_rows_use_rliable_over_runs():
