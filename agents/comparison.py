@@ -16,9 +16,12 @@ absolute true rotation (or distance) error, in percent of the plan; the final
 position error (m); the peak friction utilisation; the RMS torque (N*m). Signed
 errors enter the statistics as absolute values, so lower is better for all five.
 
-Results: :func:`comparison_rows` (the IQM and CI of every policy, set and metric, and of
-the training runs), :func:`episode_rows`, :func:`winners` (a :func:`verdict` per set and
-metric: the lowest IQM and whether its CI separates it from the next),
+Results: :func:`comparison_rows` (the IQM, mean and CVaR10 with their CIs, two-stage bootstrap
+over training runs and conditions, of every policy, set and metric, and of the training runs),
+:func:`paired_rows` (paired differences and probabilities of improvement), :func:`condition_rows`
+(Table 3 condition by condition over the runs), :func:`episode_rows`, :func:`winners` (a
+:func:`verdict` per set and metric: the lowest IQM and, against each other policy, whether the
+paired difference's CI excludes zero),
 :func:`markdown_report` (``comparison.md``) and :func:`error_profile` (rliable's performance
 profile of an error, :data:`PROFILE_METRICS`: the fraction of runs x conditions with an
 absolute error at most ``tau``, on the thresholds of :func:`profile_thresholds`).
@@ -288,7 +291,7 @@ def error_profile(
     scores: Scores, metric: str, tau: np.ndarray, reps: int = 2_000, seed: int = 0
 ) -> PerformanceProfile | None:
     """Fraction of runs x conditions whose absolute ``metric`` is at most each ``tau``, with its 95 %
-    stratified-bootstrap band (conditions resampled too, as in :func:`aggregate`; conditions with
+    stratified-bootstrap band (rliable's, conditions resampled too; conditions with
     a missing run dropped); None for an unsupported policy or no finite score."""
     if not scores.supported:
         return None

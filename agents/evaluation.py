@@ -15,7 +15,6 @@ from typing import Any, Protocol
 
 import gymnasium as gym
 import numpy as np
-from scipy import stats
 
 
 class Policy(Protocol):
@@ -81,19 +80,24 @@ def run_episode(
     return Episode(seed, {k: float(v) for k, v in metrics.items()}, total, steps, trace)
 
 
-def mean_ci(values: Iterable[float], confidence: float = 0.95) -> tuple[float, float, float]:
-    """(mean, low, high): Student-t confidence interval of the mean; NaNs are dropped.
+#: Bootstrap replicates of :func:`mean_ci`.
+MEAN_CI_REPS = 10_000
+
+
+def mean_ci(values: Iterable[float], confidence: float = 0.95, seed: int = 0) -> tuple[float, float, float]:
+    """(mean, low, high): the mean and its percentile bootstrap interval over the episodes
+    (``agents.stats.hierarchical_bootstrap_ci`` of one run, the episodes as its conditions,
+    :data:`MEAN_CI_REPS` replicates, reproducible with ``seed``); NaNs (and infinities) are dropped.
 
     One value gives a degenerate interval (low = high = mean).
     """
+    from agents.stats import hierarchical_bootstrap_ci
+
     x = np.asarray([v for v in values if math.isfinite(v)], dtype=float)
     if x.size == 0:
         return math.nan, math.nan, math.nan
-    m = float(x.mean())
-    if x.size == 1:
-        return m, m, m
-    half = float(stats.t.ppf(0.5 + confidence / 2, x.size - 1) * x.std(ddof=1) / math.sqrt(x.size))
-    return m, m - half, m + half
+    est = hierarchical_bootstrap_ci(x[None, :], "mean", reps=MEAN_CI_REPS, confidence=confidence, seed=seed)
+    return est.point, est.low, est.high
 
 
 def summarize(episodes: list[Episode], confidence: float = 0.95) -> dict[str, dict[str, float]]:

@@ -1,5 +1,21 @@
-"""Aggregate scores over runs and conditions with rliable: the interquartile mean, its
-stratified-bootstrap CI and performance profiles.
+"""The project's one statistics module: aggregates of scores over training runs and conditions
+(IQM, mean, CVaR), their intervals, paired comparisons, performance profiles and bands over seeds.
+
+Intervals over what varies (issue 18). A learner's aggregate takes
+:func:`hierarchical_bootstrap_ci`, a two-stage bootstrap that resamples whole training runs
+(rows) and whole conditions (columns): a training seed's spread enters the interval. On a
+simulated benchmark (``tests/test_intervals.py``: mu + seed effect + condition effect + noise,
+10 seeds x 50 conditions) its 95 % interval of the IQM holds the population IQM in 91-95 % of
+150 benchmarks at seed spreads from 0 to twice the condition spread; rliable's stratified
+interval below (:func:`stratified_bootstrap_ci`, which redraws the run per cell) held it in
+42 % at 3 seeds and 60 % at 10 seeds with equal spreads. Two policies are compared on their
+shared conditions by :func:`paired_difference_ci` (conditions drawn once for both) and
+:func:`probability_of_improvement` (rliable's, with the same paired interval), at a
+Bonferroni level (:func:`adjusted_confidence`) when several pairs are reported. :func:`mean_band`
+gives curves over seeds their band. The two-stage functions draw from a
+``numpy.random.Generator`` of their own.
+
+The rliable conventions below hold for the IQM, the stratified bootstrap and the profiles.
 
 rliable (Agarwal et al., "Deep Reinforcement Learning at the Edge of the Statistical
 Precipice", NeurIPS 2021) does the computing; this module fixes its conventions for the

@@ -23,17 +23,22 @@ another algorithm carries its name after the variant (``pure-sac``, ``pure-sac-m
    in the sensor group, ``force_heading``); a controller registered from outside the package
    runs when named there (from a script that registers it, then calls :func:`main`).
 3. Writes into ``DIR``: ``comparison.json`` (one object per policy, set and metric:
-   ``policy``, ``set``, ``metric``, ``iqm``, ``ci_low``, ``ci_high``, ``n``), ``comparison.csv``,
-   ``comparison.md`` (tables and who wins where, README-ready), ``episodes.csv``
-   (every episode's metrics), ``training.json``, and the figures ``iqm.png`` (IQM bars with
-   95 % CIs per metric), ``performance_profiles.png`` (per error and set, the fraction of
+   ``policy``, ``set``, ``metric``, ``iqm``, ``ci_low``, ``ci_high``, ``n``, and ``mean``,
+   ``cvar10`` with their ``_ci_low``/``_ci_high``), ``comparison.csv``, ``paired.json`` (the paired
+   comparisons behind the verdicts and against ``force-md`` and ``force_heading-md-s``:
+   ``agents.comparison.paired_rows``), ``conditions.json`` (Table 3 condition by condition over
+   the runs), ``comparison.md`` (tables, who wins where and the paired tables, README-ready),
+   ``episodes.csv`` (every episode's metrics), ``training.json``, and the figures ``iqm.png``,
+   ``mean.png`` and ``cvar10.png`` (bars with 95 % CIs per metric), ``performance_profiles.png`` (per error and set, the fraction of
    runs x conditions with an absolute error at most tau, with 95 % bands),
-   ``learning_curves.png`` (validation reward across seeds, with the classical controllers'
-   on the same seeds) and ``trajectories.png`` (one example path per policy).
+   ``learning_curves.png`` (validation reward: the mean over seeds with a 95 % bootstrap band,
+   against steps and against wall-clock time, with the classical controllers' on the same seeds) and ``trajectories.png`` (one example path per policy).
 
-Statistics: the interquartile mean over seeds x conditions with a 95 % stratified-bootstrap
-interval (``agents.stats``: rliable's, conditions also resampled), and rliable's performance
-profiles of the errors. Signed errors enter as absolute values. ``--quick`` (2 seeds, a few
+Statistics (``agents.stats``): the interquartile mean, the mean and the mean of the worst 10 %
+over seeds x conditions, each with a 95 % two-stage bootstrap interval (whole training runs and
+whole conditions resampled); verdicts from paired differences on the shared conditions with
+rliable's probability of improvement and a Bonferroni level; rliable's performance profiles of
+the errors. Signed errors enter as absolute values. ``--quick`` (2 seeds, a few
 thousand steps, small sets) finishes within 10 minutes and writes every file; its numbers
 only show that the pipeline works.
 """

@@ -27,6 +27,7 @@ import tyro
 
 from agents.io import write_json_atomic, write_text_atomic
 from agents.rollouts import evaluate_batch, make_eval_vec_env
+from agents.stats import hierarchical_bootstrap_ci
 from controllers import CONTROLLERS
 from controllers.heading import HeadingGains
 
@@ -93,19 +94,38 @@ def run(
         venv.close()
 
 
-def summary(episodes: list[dict[str, float]]) -> dict[str, float]:
+#: The means of :func:`summary`, each also given with its 95 % bootstrap CI over the episodes.
+MEAN_KEYS = ("abs_rotation_error_pct", "final_position_error_m", "rms_torque")
+CI_REPS = 2_000
+
+
+def summary(episodes: list[dict[str, float]]) -> dict[str, Any]:
     """Mean |rotation error|, mean final position error, largest |ratio error| and mean RMS torque of
-    some episodes."""
+    some episodes; each mean also as ``{key}_ci``: ``[low, high]``, its 95 % percentile bootstrap
+    interval over the episodes (``agents.stats.hierarchical_bootstrap_ci``, the episodes as the
+    conditions of one run)."""
     rot = np.abs([e["rotation_error_pct"] for e in episodes])
     pos = np.array([e["final_position_error_m"] for e in episodes])
     ratio = np.abs([e["ratio_error_pct"] for e in episodes])
-    return {
+    torque = np.array([e["rms_torque"] for e in episodes])
+    out: dict[str, Any] = {
         "abs_rotation_error_pct": float(rot.mean()),
         "final_position_error_m": float(pos.mean()),
         "max_abs_ratio_error_pct": float(np.nanmax(ratio)),
-        "rms_torque": float(np.mean([e["rms_torque"] for e in episodes])),
+        "rms_torque": float(torque.mean()),
         "n": len(episodes),
     }
+    for key, values in zip(MEAN_KEYS, (rot, pos, torque), strict=True):
+        x = np.asarray(values, dtype=float)
+        x = x[np.isfinite(x)]
+        est = hierarchical_bootstrap_ci(x[None, :], "mean", reps=CI_REPS) if x.size else None
+        out[f"{key}_ci"] = [est.low, est.high] if est else [math.nan, math.nan]
+    return out
+
+
+def _with_ci(s: dict[str, Any], key: str, digits: int) -> str:
+    low, high = s.get(f"{key}_ci", (math.nan, math.nan))
+    return f"{fmt(s[key], digits)} [{fmt(low, digits)}, {fmt(high, digits)}]"
 
 
 def score(s: dict[str, float]) -> float:
@@ -168,13 +188,14 @@ def markdown(results: dict[str, Any], search_rows: list[dict[str, Any]]) -> str:
         for label, res in by_variant.items():
             s = res["summary"]
             lines.append(
-                f"| {cond} | {label} | {fmt(s['abs_rotation_error_pct'], 2)} | "
-                f"{fmt(s['final_position_error_m'], 3)} | {fmt(s['max_abs_ratio_error_pct'], 3)} | "
-                f"{fmt(s['rms_torque'], 0)} |"
+                f"| {cond} | {label} | {_with_ci(s, 'abs_rotation_error_pct', 2)} | "
+                f"{_with_ci(s, 'final_position_error_m', 3)} | {fmt(s['max_abs_ratio_error_pct'], 3)} | "
+                f"{_with_ci(s, 'rms_torque', 0)} |"
             )
     text = (
         "Mean over the seeds of |rotation error| (the distance error for a plan measured by its "
-        "distance), final position error and RMS torque; the largest |ratio error|.\n\n" + "\n".join(lines)
+        "distance), final position error and RMS torque [95 % bootstrap CI over the seeds]; the "
+        "largest |ratio error|.\n\n" + "\n".join(lines)
     )
     if search_rows:
         head = "| stage | frequency (1/m) | abs. rotation error (%) | final position error (m) | abs. ratio error (%) | score |"

@@ -180,3 +180,23 @@ def test_mean_band_over_seeds():
     np.testing.assert_array_equal(band.low, curves[0])
     np.testing.assert_array_equal(band.high, curves[1])
     assert band.n == 2
+
+
+def test_evaluate_and_the_sensor_table_take_their_intervals_from_the_module():
+    """experiments.evaluate's mean_ci and the sensor-controller table: the mean with the
+    bootstrap interval of agents.stats (episodes resampled)."""
+    from agents.evaluation import MEAN_CI_REPS, mean_ci
+    from experiments.sensor_controller import CI_REPS, markdown, summary
+
+    x = [1.0, 2.0, 4.0, 8.0, float("nan")]
+    m, lo, hi = mean_ci(x)
+    est = hierarchical_bootstrap_ci(np.array([[1.0, 2.0, 4.0, 8.0]]), "mean", reps=MEAN_CI_REPS)
+    assert (m, lo, hi) == (3.75, est.low, est.high) and 1.0 < lo < m < hi < 8.0
+    assert mean_ci([2.0]) == (2.0, 2.0, 2.0)
+    eps = [{"rotation_error_pct": -v, "final_position_error_m": v / 10, "ratio_error_pct": 0.01, "rms_torque": v}
+           for v in (1.0, 2.0, 4.0, 8.0)]  # fmt: skip
+    s = summary(eps)
+    ci = hierarchical_bootstrap_ci(np.array([[1.0, 2.0, 4.0, 8.0]]), "mean", reps=CI_REPS)
+    assert s["abs_rotation_error_pct"] == 3.75 and s["abs_rotation_error_pct_ci"] == [ci.low, ci.high]
+    assert s["rms_torque_ci"] == [ci.low, ci.high]
+    assert f"3.75 [{ci.low:.2f}, {ci.high:.2f}]" in markdown({"c": {"v": {"summary": s}}}, [])
