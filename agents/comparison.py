@@ -599,20 +599,24 @@ def verdict(
     if not rest:
         return f"{head} only `{best['policy']}` counts here ({format_cell(best)}){note}."
     index = _pair_index(paired)
-    ahead, held, tied, m = [], [], [], 0
+    ahead, lost, tied, m, evidence = [], [], [], 0, ""
     for r in rest:
         p = index.get((set_name, metric.key, best["policy"], r["policy"]))
         if p is None or not p["diff_ci_high"] < 0:
             tied.append(r["policy"])
             continue
-        ahead.append(f"`{r['policy']}` ({format_pair(p, metric.key)})")
-        held += [r["policy"]] if p["diff_adj_ci_high"] < 0 else []
+        evidence = evidence or f" (the nearest, `{r['policy']}`: {format_pair(p, metric.key)})"
+        ahead.append(r["policy"])
+        lost += [] if p["diff_adj_ci_high"] < 0 else [r["policy"]]
         m = p["n_pairs"]
-    parts = [f"ahead of {', '.join(ahead)}"] if ahead else []
+    parts = [f"ahead of {_policy_list(ahead)}{evidence}"] if ahead else []
     if tied:
         parts.append(f"not separated from {_policy_list(tied)} (paired 95 % CI of the difference holds 0)")
     if ahead:
-        parts.append(f"at the Bonferroni level over {m} pairs still ahead of {_policy_list(held) or 'none'}")
+        parts.append(
+            f"at the Bonferroni level over {m} pairs "
+            + (f"not ahead of {_policy_list(lost)}" if lost else "all of these hold")
+        )
     return f"{head} `{best['policy']}` lowest ({format_cell(best)}); {'; '.join(parts)}{note}."
 
 

@@ -70,10 +70,9 @@ def test_verdict_is_decided_by_the_paired_difference(case):
     _, sets, rows, paired = case
     line = next(w for w in winners(rows, sets, paired) if "rotation-ratio" in w)
     assert line.startswith("- **s**, abs. rotation-ratio error: `force_heading-md-s` lowest")
-    assert "ahead of `force-md` (-0.50 [-0.50, -0.50], P(lower) 1.00 [1.00, 1.00])" in line
-    assert (
-        "`pure-md`" in line and "Bonferroni level over 3 pairs still ahead of `force-md`, `pure-md`" in line
-    )
+    nearest = "(the nearest, `force-md`: -0.50 [-0.50, -0.50], P(lower) 1.00 [1.00, 1.00])"
+    assert f"ahead of `force-md`, `pure-md` {nearest}" in line
+    assert line.endswith("at the Bonferroni level over 3 pairs all of these hold.")
     # without the paired evidence nothing is called ahead
     assert "not separated from `force-md`, `pure-md`" in next(
         w for w in winners(rows, sets) if "rotation-ratio" in w
