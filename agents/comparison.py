@@ -669,12 +669,17 @@ def _condition_tables(policies: Sequence[str], conditions: Sequence[dict[str, An
                 "|---" * (len(METRICS) + 1) + "|"]  # fmt: skip
         for p in policies:
             cells = [index.get((p, label, m.key)) for m in METRICS]
-            out.append(f"| `{p}` | " + " | ".join(
-                "unsupported" if c is None or c["n"] == 0 else
-                f"{format_value(c['mean'], c['metric'])} [{format_value(c['ci_low'], c['metric'])}, "
-                f"{format_value(c['ci_high'], c['metric'])}]" for c in cells) + " |")  # fmt: skip
+            out.append(f"| `{p}` | " + " | ".join(_condition_cell(c) for c in cells) + " |")
         out.append("")
     return out
+
+
+def _condition_cell(c: dict[str, Any] | None) -> str:
+    """``mean [low, high]`` over the runs; one run: its value; ``unsupported`` without one."""
+    if c is None or c["n"] == 0:
+        return "unsupported"
+    f = lambda x: format_value(x, c["metric"])  # noqa: E731
+    return f(c["mean"]) if c["n"] == 1 else f"{f(c['mean'])} [{f(c['ci_low'])}, {f(c['ci_high'])}]"
 
 
 def _paired_section(

@@ -93,12 +93,24 @@ def test_table3_reports_each_condition_over_the_runs():
         "table3", "Table 3", (Group("HermiesRotate-v0", {}, (0, 0), ("exp1 positive", "exp1 negative")),)
     )
     values = np.array([[1.0, 10.0], [3.0, 10.0]])
-    scores = {("pure-md", "table3"): _scores("pure-md", values, "table3")}
+    scores = {
+        ("pure-md", "table3"): _scores("pure-md", values, "table3"),
+        ("force-md", "table3"): _scores("force-md", np.array([[5.0, 6.0]]), "table3"),
+    }
     cond = condition_rows(scores, table3, reps=500)
-    first = next(c for c in cond if c["condition"] == "exp1 positive" and c["metric"] == "rms_torque")
+    first = next(
+        c
+        for c in cond
+        if c["condition"] == "exp1 positive" and c["metric"] == "rms_torque" and c["policy"] == "pure-md"
+    )
     assert (first["mean"], first["ci_low"], first["ci_high"], first["n"]) == (2.0, 1.0, 3.0, 2)
-    second = next(c for c in cond if c["condition"] == "exp1 negative" and c["metric"] == "rms_torque")
+    second = next(
+        c
+        for c in cond
+        if c["condition"] == "exp1 negative" and c["metric"] == "rms_torque" and c["policy"] == "pure-md"
+    )
     assert (second["mean"], second["ci_low"], second["ci_high"]) == (10.0, 10.0, 10.0)
-    rows = comparison_rows(["pure-md"], scores, [table3], runs=[], reps=200)
-    md = markdown_report(["pure-md"], rows, [table3], [], 2, 1.0, "b", (), cond)
-    assert "### exp1 positive" in md and "2.00 [1.00, 3.00]" in md
+    rows = comparison_rows(["pure-md", "force-md"], scores, [table3], runs=[], reps=200)
+    md = markdown_report(["pure-md", "force-md"], rows, [table3], [], 2, 1.0, "b", (), cond)
+    assert "### exp1 positive" in md and "| `pure-md` | 2.00 [1.00, 3.00] |" in md
+    assert "| `force-md` | 5.00 | 5.00 | 5.000 | 5.000 | 5.00 |" in md  # one run: its value
