@@ -732,6 +732,30 @@ def body_state(m, state, h, records, veh, caster, out, caster_out):
 
 
 @njit(cache=True)
+def physics_vehicle(
+    m, h, pointers, counts, state, out, records,
+    torque, target, wheel, caster, ws, veh, scratch, body, caster_state, dt, steps,
+):  # fmt: skip
+    """``steps`` physics steps of vehicle ``m``, then its chassis and caster states (one vehicle of
+    :func:`physics_period`; it touches row ``m`` of every array and vehicle ``m``'s space only, so
+    vehicles may run on different threads). Returns False if Pymunk changed one of its buffers'
+    capacity."""
+    p = pointers[m]
+    for _ in range(steps):
+        counts[m, 0, 0] = 0
+        _call_each_body(h[H_EACH_BODY], p[P_SPACE], h[H_GET_FUNC], p[P_GET_DATA])
+        substep_one(m, state[m], h, records[m], torque, target, wheel, caster, ws, veh, scratch, body, dt, out[m])
+        counts[m, 1, 0] = 0
+        _call_each_body(h[H_EACH_BODY], p[P_SPACE], h[H_SET_FUNC], p[P_SET_DATA])
+        _call_space_step(h[H_SPACE_STEP], p[P_SPACE], dt)
+    counts[m, 0, 0] = 0
+    _call_each_body(h[H_EACH_BODY], p[P_SPACE], h[H_GET_FUNC], p[P_GET_DATA])
+    body_state(m, state[m], h, records[m], veh, caster, body, caster_state)
+    body[m].time += steps * dt
+    return counts[m, 0, 1] == h[H_GET_MAX] and counts[m, 1, 1] == h[H_SET_MAX]
+
+
+@njit(cache=True)
 def physics_period(
     h, pointers, counts, state, out, records, active,
     torque, target, wheel, caster, ws, veh, scratch, body, caster_state, dt, steps,
@@ -739,37 +763,39 @@ def physics_period(
     """``steps`` physics steps of every active vehicle, then its chassis and caster states, in one
     call; the other vehicles' spaces are not stepped.
 
-    Each step of vehicle ``m``: its bodies' states in one pass (``cpSpaceEachBody`` with
-    Pymunk's batched getter, into ``state[m]``), :func:`substep_one`, its bodies' forces,
-    torques and states in one pass (the batched setter, from ``out[m]``), one
-    ``cpSpaceStep`` of its space (which also solves its casters' joints). ``h``: entry
-    points and layouts (``H_*``); ``pointers[m]``: its space and buffer descriptors
-    (``P_*``); ``counts[m]``: int32 views of its two buffers' (element count, capacity),
-    the count reset before each pass (the getter appends, the setter reads from the
-    start), :class:`hermies_env.fleet.SpaceIO`. Returns False if Pymunk changed a
-    buffer's capacity (it reallocated it, and no longer writes into ``state``): the
-    caller must raise.
+    Each step of vehicle ``m`` (:func:`physics_vehicle`): its bodies' states in one pass
+    (``cpSpaceEachBody`` with Pymunk's batched getter, into ``state[m]``),
+    :func:`substep_one`, its bodies' forces, torques and states in one pass (the batched
+    setter, from ``out[m]``), one ``cpSpaceStep`` of its space (which also solves its
+    casters' joints). ``h``: entry points and layouts (``H_*``); ``pointers[m]``: its space
+    and buffer descriptors (``P_*``); ``counts[m]``: int32 views of its two buffers'
+    (element count, capacity), the count reset before each pass (the getter appends, the
+    setter reads from the start), :class:`hermies_env.fleet.SpaceIO`. Returns False if
+    Pymunk changed a buffer's capacity (it reallocated it, and no longer writes into
+    ``state``): the caller must raise.
     """
     ok = True
     for m in range(active.shape[0]):
-        if not active[m]:
-            continue
-        p = pointers[m]
-        for _ in range(steps):
-            counts[m, 0, 0] = 0
-            _call_each_body(h[H_EACH_BODY], p[P_SPACE], h[H_GET_FUNC], p[P_GET_DATA])
-            substep_one(
-                m, state[m], h, records[m], torque, target, wheel, caster, ws, veh, scratch, body, dt, out[m]
-            )
-            counts[m, 1, 0] = 0
-            _call_each_body(h[H_EACH_BODY], p[P_SPACE], h[H_SET_FUNC], p[P_SET_DATA])
-            _call_space_step(h[H_SPACE_STEP], p[P_SPACE], dt)
-        counts[m, 0, 0] = 0
-        _call_each_body(h[H_EACH_BODY], p[P_SPACE], h[H_GET_FUNC], p[P_GET_DATA])
-        body_state(m, state[m], h, records[m], veh, caster, body, caster_state)
-        body[m].time += steps * dt
-        ok = ok and counts[m, 0, 1] == h[H_GET_MAX] and counts[m, 1, 1] == h[H_SET_MAX]
+        if active[m]:
+            ok &= physics_vehicle(
+                m, h, pointers, counts, state, out, records,
+                torque, target, wheel, caster, ws, veh, scratch, body, caster_state, dt, steps,
+            )  # fmt: skip
     return ok
+
+
+@intrinsic
+def claim(typingctx, counter, size):
+    """Atomically add ``size`` to ``counter[0]`` (an int64 array) and return its previous value:
+    threads sharing the counter each take a different range ``[value, value + size)``."""
+    sig = types.int64(counter, size)
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, args[0])
+        ptr = builder.bitcast(ary.data, ir.IntType(64).as_pointer())
+        return builder.atomic_rmw("add", ptr, args[1], "seq_cst")
+
+    return sig, codegen
 
 
 @njit(cache=True)

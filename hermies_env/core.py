@@ -33,7 +33,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numba import njit
 
-from hermies_env._kernels import physics_period, quantize
+from hermies_env._kernels import claim, physics_vehicle, quantize
 from hermies_env.config import ACTION_MODES, EnvConfig
 from hermies_env.motor_driver import motor_torque, setpoint_step
 from hermies_env.observation import BUILTIN_BLOCKS
@@ -457,10 +457,11 @@ def motor_driver_tick(wp, r, sp, rate, dt):
 
 
 @njit(cache=True)
-def command(action, active, wheel, e, opts):
-    """The commands of one control tick: the motor torques ``e.torque`` (M, N), their fractions of
-    the limits (``e.readings.action``) and the servos' targets ``e.target`` (M, N): each vehicle's
-    plan steering at the end of the tick, plus its steering correction (``e``: :class:`Episodes`).
+def command(action, m, wheel, e, opts):
+    """Vehicle ``m``'s commands of one control tick: its motor torques ``e.torque[m]`` (N,), their
+    fractions of the limits (``e.readings[m].action``) and its servos' targets ``e.target[m]``
+    (N,): its plan's steering at the end of the tick, plus its steering correction (``e``:
+    :class:`Episodes`).
 
     ``opts.mode`` :data:`TORQUE`: ``action`` (M, N) are torque fractions, clipped to [-1, 1] (the
     motor saturates). :data:`MOTOR_DRIVER`: ``action`` (M, 2N), clipped to [-1, 1], holds per
@@ -473,33 +474,30 @@ def command(action, active, wheel, e, opts):
     added to its planned angle; the servo then aims at that sum (quantised, at its rate limit).
     """
     mode, dt = opts.mode, opts.dt
-    episode, plan, readings, torque, target = e.episode, e.plan, e.readings, e.torque, e.target
+    plan, readings, torque, target = e.plan, e.readings, e.torque, e.target
     last = plan.shape[1] - 1
     n = readings.shape[1]
     base = n if mode == TORQUE else 2 * n
     c_max = opts.correction_max
     c_step = opts.correction_rate * dt
-    for m in range(readings.shape[0]):
-        if not active[m]:
-            continue
-        row = min(episode[m].k + 1, last)
-        for i in range(n):
-            wp = wheel[m, i]
-            r = readings[m, i]
-            if mode == TORQUE:
-                a = _clip1(action[m, i])
-                tq = a * wp.torque_limit
-            else:
-                sp = _clip1(action[m, i]) * wp.velocity_full_scale
-                rate = 0.5 * (_clip1(action[m, n + i]) + 1.0) * wp.rate_full_scale
-                tq = motor_driver_tick(wp, r, sp, rate, dt)
-                a = tq / wp.torque_limit
-            r.action = a
-            torque[m, i] = tq
-            if c_max > 0.0:
-                d = _clip1(action[m, base + i]) * c_max - r.correction
-                r.correction += c_step if d > c_step else (-c_step if d < -c_step else d)
-            target[m, i] = plan[m, row, i].steering + r.correction
+    row = min(e.episode[m].k + 1, last)
+    for i in range(n):
+        wp = wheel[m, i]
+        r = readings[m, i]
+        if mode == TORQUE:
+            a = _clip1(action[m, i])
+            tq = a * wp.torque_limit
+        else:
+            sp = _clip1(action[m, i]) * wp.velocity_full_scale
+            rate = 0.5 * (_clip1(action[m, n + i]) + 1.0) * wp.rate_full_scale
+            tq = motor_driver_tick(wp, r, sp, rate, dt)
+            a = tq / wp.torque_limit
+        r.action = a
+        torque[m, i] = tq
+        if c_max > 0.0:
+            d = _clip1(action[m, base + i]) * c_max - r.correction
+            r.correction += c_step if d > c_step else (-c_step if d < -c_step else d)
+        target[m, i] = plan[m, row, i].steering + r.correction
 
 
 @njit(cache=True)
@@ -617,10 +615,38 @@ def reset_vehicle(p, e, m, options, gyro):
 
 
 @njit(cache=True)
+def vehicle_step(action, m, p, e, opts):
+    """One env step of vehicle ``m``: ``hold`` Motor Driver ticks, each :func:`command`,
+    ``substeps`` physics steps (:func:`~hermies_env._kernels.physics_vehicle`) and
+    :func:`finish_tick`; then :func:`finish_step`.
+
+    It reads and writes row ``m`` of every array and vehicle ``m``'s Chipmunk space only (the
+    handles and ``opts`` are read-only), so different vehicles may step on different threads
+    and give the numbers they give one after another, bit for bit. Returns False if the
+    physics' buffers went wrong.
+    """
+    ok = True
+    substeps = opts.substeps
+    held = e.held
+    for t in range(opts.hold):
+        command(held if t < opts.latency else action, m, p.wheel, e, opts)
+        ok &= physics_vehicle(
+            m, p.handles, p.pointers, p.counts, p.state, p.out, p.records, e.torque, e.target,
+            p.wheel, p.caster, p.wheel_state, p.vehicle, p.scratch, p.body, p.caster_state,
+            opts.dt / substeps, substeps,
+        )  # fmt: skip
+        finish_tick(
+            p.wheel_state[m], p.wheel[m], p.body[m], e.episode[m], e.readings[m], e.torque[m],
+            e.plan[m], e.history[m], e.info[m], t == 0, opts, e.noise[m],
+        )  # fmt: skip
+    finish_step(p, e, m, opts)
+    held[m, :] = action[m, :]
+    return ok
+
+
+@njit(cache=True)
 def control_step(action, active, p, e, options):
-    """One env step of every active vehicle, in one call: ``hold`` Motor Driver ticks, each
-    :func:`command`, ``substeps`` physics steps (:func:`~hermies_env._kernels.physics_period`)
-    and :func:`finish_tick`; then :func:`finish_step`.
+    """One env step of every active vehicle, in one call: :func:`vehicle_step` of each in turn.
 
     ``p``: :class:`Physics`; ``e``: :class:`Episodes`; ``options``: the (1,)
     :data:`STEP_OPTIONS` record. ``action``: see :func:`command` (finite values; clipped
@@ -631,26 +657,30 @@ def control_step(action, active, p, e, options):
     """
     ok = True
     opts = options[0]
-    substeps = opts.substeps
-    held = e.held
-    for t in range(opts.hold):
-        command(held if t < opts.latency else action, active, p.wheel, e, opts)
-        ok &= physics_period(
-            p.handles, p.pointers, p.counts, p.state, p.out, p.records, active, e.torque, e.target,
-            p.wheel, p.caster, p.wheel_state, p.vehicle, p.scratch, p.body, p.caster_state,
-            opts.dt / substeps, substeps,
-        )  # fmt: skip
-        for m in range(active.shape[0]):
-            if active[m]:
-                finish_tick(
-                    p.wheel_state[m], p.wheel[m], p.body[m], e.episode[m], e.readings[m], e.torque[m],
-                    e.plan[m], e.history[m], e.info[m], t == 0, opts, e.noise[m],
-                )  # fmt: skip
     for m in range(active.shape[0]):
         if active[m]:
-            finish_step(p, e, m, opts)
-            held[m, :] = action[m, :]
+            ok &= vehicle_step(action, m, p, e, opts)
     return ok
+
+
+@njit(cache=True, nogil=True)
+def control_chunks(action, active, p, e, options, counter, chunk):
+    """:func:`control_step` of the vehicles this thread claims, without the GIL: it takes ranges
+    of ``chunk`` vehicles from the shared ``counter`` (an int64 array, its first element 0 when
+    the threads start: :func:`~hermies_env._kernels.claim`) until none is left. Threads that
+    share a counter step every active vehicle once between them, each vehicle on one thread
+    (:func:`vehicle_step`), so the results are those of :func:`control_step` whatever thread
+    takes which range. Returns False if the physics' buffers went wrong."""
+    ok = True
+    opts = options[0]
+    n = active.shape[0]
+    while True:
+        lo = claim(counter, chunk)
+        if lo >= n:
+            return ok
+        for m in range(lo, min(lo + chunk, n)):
+            if active[m]:
+                ok &= vehicle_step(action, m, p, e, opts)
 
 
 def episode_metrics(

@@ -26,25 +26,29 @@ from hermies_env.observation import OBSERVATION_TABLE
 from hermies_env.rewards import REWARD_TABLE, RewardWeights
 from hermies_env.sensors import SENSOR_NOISE, draw_noise
 from hermies_env.tasks import Plan
+from hermies_env.threads import VehicleThreads
 from hermies_env.vehicle import VehicleSpec
 from hermies_env.views import StepArrays, frozen
 
-_KERNEL: list[Any] = []
+_ENTRY_POINTS: dict[Any, Any] = {}
+#: The fewest vehicles a simulation steps on more than one thread: below, the threads' hand-off
+#: costs more than the second core gives.
+MIN_PARALLEL_VEHICLES = 8
 
 
-def _control_step(*args: Any) -> bool:
-    """:func:`hermies_env.core.control_step`, called through its compiled entry point.
+def _entry_point(kernel: Any, args: tuple) -> Any:
+    """The compiled entry point of ``kernel`` (:func:`hermies_env.core.control_step` or
+    :func:`~hermies_env.core.control_chunks`) for ``args``.
 
-    Its arguments always have the same types (C-contiguous, writeable arrays of fixed dtypes and
-    dimensions, the records of :mod:`hermies_env.core`), so the first call resolves them through
-    the dispatcher and later calls skip Numba's type resolution of the records (a few
-    microseconds of every step)."""
-    if _KERNEL:
-        return _KERNEL[0](*args)
-    ok = core.control_step(*args)
-    types = tuple(core.control_step.typeof_pyval(a) for a in args)
-    _KERNEL.append(core.control_step.overloads[types].entry_point)
-    return ok
+    Their arguments always have the same types (C-contiguous, writeable arrays of fixed dtypes
+    and dimensions, the records of :mod:`hermies_env.core`), so the types are resolved (and
+    the kernel compiled, or loaded from Numba's cache) once, and later calls skip Numba's type
+    resolution of the records (a few microseconds of every step)."""
+    entry = _ENTRY_POINTS.get(kernel)
+    if entry is None:
+        entry = kernel.compile(tuple(kernel.typeof_pyval(a) for a in args))
+        _ENTRY_POINTS[kernel] = entry
+    return entry
 
 
 class Simulation:
@@ -89,7 +93,7 @@ class Simulation:
         The :class:`~hermies_env.tasks.Plan` objects loaded.
     """
 
-    def __init__(self, config: EnvConfig, num_vehicles: int) -> None:
+    def __init__(self, config: EnvConfig, num_vehicles: int, num_threads: int | None = 1) -> None:
         if not isinstance(config, EnvConfig):
             raise ValueError(f"config must be an EnvConfig, got {type(config).__name__}")
         self.config = config
@@ -120,6 +124,7 @@ class Simulation:
         self.info_spec = core.info_spec(self.info_slices)
         self.plans: list[Plan | None] = [None] * m
         self._all = np.ones(m, dtype=bool)
+        self.threads = VehicleThreads(num_threads)
 
     @property
     def dt(self) -> float:
@@ -241,7 +246,13 @@ class Simulation:
         active = self._all if active is None else active
         if not (action.flags.c_contiguous and action.dtype == np.float64 and active.flags.c_contiguous):
             action, active = np.ascontiguousarray(action, np.float64), np.ascontiguousarray(active, np.bool_)
-        if not _control_step(action, active, self.physics(), self.episodes(), self.options):
+        args = (action, active, self.physics(), self.episodes(), self.options)
+        if self.threads.num_threads > 1 and self.num_vehicles >= MIN_PARALLEL_VEHICLES:
+            threads = self.threads
+            ok = threads.run(_entry_point(core.control_chunks, (*args, threads.counter, 1)), args, self.num_vehicles)
+        else:
+            ok = _entry_point(core.control_step, args)(*args)
+        if not ok:
             raise RuntimeError(
                 "a Pymunk batch buffer was reallocated: the space holds more bodies than expected"
             )

@@ -36,6 +36,7 @@ from hermies_env.env import (
 )
 from hermies_env.simulation import Simulation
 from hermies_env.state import EnvState, capture_env, restore_env
+from hermies_env.threads import resolve_num_threads
 
 __all__ = [
     "BatchStep",
@@ -134,9 +135,20 @@ class HermiesVectorEnv(VectorEnv):
     | ``env_cls`` | ``HermiesEnv`` | the sub-env class (registered ids use their own) |
     | ``max_episode_steps`` | ``None`` | TimeLimit of each sub-env; ``None``: none |
     | ``autoreset_mode`` | ``NEXT_STEP`` | an ``AutoresetMode`` or its value |
+    | ``num_threads`` | ``None`` | threads stepping the vehicles, an integer >= 1 (1: the serial loop); ``None``: the environment variable ``HERMIES_NUM_THREADS`` if set, else every core the process may use |
     | ``**env_kwargs`` | | passed to every sub-env (``render_mode``: ``None`` or ``"rgb_array"``) |
 
     Attribute changes of a sub-env (``set_attr``) take effect at its next reset.
+
+    ## Threads
+
+    Each vehicle has its own Chipmunk space and its own rows of the arrays, so the
+    vehicles of a step are shared among ``num_threads`` threads
+    (:mod:`hermies_env.threads`; from 8 vehicles on, below that one thread steps them). The
+    results are bit for bit those of one thread whatever the count, and a state saved
+    (``get_state``, ``pickle``) with one count restores into an env with another.
+    ``num_threads`` (the count in use) is an attribute; anything but None or an integer
+    >= 1, here or in ``HERMIES_NUM_THREADS``, raises ``ValueError``.
 
     ## Version History
 
@@ -151,6 +163,7 @@ class HermiesVectorEnv(VectorEnv):
         env_cls: type[HermiesEnv] = HermiesEnv,
         max_episode_steps: int | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        num_threads: int | None = None,
         **env_kwargs: Any,
     ) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or num_envs < 1:
@@ -176,6 +189,7 @@ class HermiesVectorEnv(VectorEnv):
         except ValueError as e:
             modes = [m.value for m in AutoresetMode]
             raise ValueError(f"autoreset_mode must be one of {modes}, got {autoreset_mode!r}") from e
+        num_threads = resolve_num_threads(num_threads)
         render_mode = env_kwargs.get("render_mode")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array' for a vector env, got {render_mode!r}")
@@ -184,7 +198,7 @@ class HermiesVectorEnv(VectorEnv):
         with deferred_simulation():  # the sub-envs are views on one simulation of M: they build none
             self.envs: list[HermiesEnv] = [env_cls(**env_kwargs) for _ in range(self.num_envs)]
         first = self.envs[0]
-        self.simulation = Simulation(first.config, self.num_envs)
+        self.simulation = Simulation(first.config, self.num_envs, num_threads)
         for m, env in enumerate(self.envs):
             env.attach(self.simulation, m)
         self.env_cls = env_cls
@@ -206,6 +220,11 @@ class HermiesVectorEnv(VectorEnv):
         self._ready = np.zeros(self.num_envs, dtype=bool)  # reset at least once
         self._all = np.arange(self.num_envs)
         self._everyone = np.ones(self.num_envs, dtype=bool)
+
+    @property
+    def num_threads(self) -> int:
+        """The threads stepping the vehicles (the ``num_threads`` setting, resolved)."""
+        return self.simulation.threads.num_threads
 
     # ------------------------------------------------------------ building blocks
     def observations(self) -> np.ndarray:
