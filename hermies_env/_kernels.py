@@ -744,7 +744,9 @@ def physics_vehicle(
     for _ in range(steps):
         counts[m, 0, 0] = 0
         _call_each_body(h[H_EACH_BODY], p[P_SPACE], h[H_GET_FUNC], p[P_GET_DATA])
-        substep_one(m, state[m], h, records[m], torque, target, wheel, caster, ws, veh, scratch, body, dt, out[m])
+        substep_one(
+            m, state[m], h, records[m], torque, target, wheel, caster, ws, veh, scratch, body, dt, out[m]
+        )
         counts[m, 1, 0] = 0
         _call_each_body(h[H_EACH_BODY], p[P_SPACE], h[H_SET_FUNC], p[P_SET_DATA])
         _call_space_step(h[H_SPACE_STEP], p[P_SPACE], dt)

@@ -31,9 +31,11 @@ from hermies_env.vehicle import VehicleSpec
 from hermies_env.views import StepArrays, frozen
 
 _ENTRY_POINTS: dict[Any, Any] = {}
-#: The fewest vehicles a simulation steps on more than one thread: below, the threads' hand-off
-#: costs more than the second core gives.
-MIN_PARALLEL_VEHICLES = 8
+#: The least work of a step that goes to more than one thread, in vehicle physics steps (vehicles
+#: times physics steps per env step, about 6 us each on one core here): below it the threads'
+#: hand-off (tens of microseconds, more when other processes hold the cores) costs about what
+#: the second core gives. The single env (one vehicle) is always stepped on the calling thread.
+MIN_PARALLEL_WORK = 64
 
 
 def _entry_point(kernel: Any, args: tuple) -> Any:
@@ -247,9 +249,13 @@ class Simulation:
         if not (action.flags.c_contiguous and action.dtype == np.float64 and active.flags.c_contiguous):
             action, active = np.ascontiguousarray(action, np.float64), np.ascontiguousarray(active, np.bool_)
         args = (action, active, self.physics(), self.episodes(), self.options)
-        if self.threads.num_threads > 1 and self.num_vehicles >= MIN_PARALLEL_VEHICLES:
+        config = self.config
+        work = self.num_vehicles * config.hold * config.substeps
+        if self.threads.num_threads > 1 and self.num_vehicles > 1 and work >= MIN_PARALLEL_WORK:
             threads = self.threads
-            ok = threads.run(_entry_point(core.control_chunks, (*args, threads.counter, 1)), args, self.num_vehicles)
+            ok = threads.run(
+                _entry_point(core.control_chunks, (*args, threads.counter, 1)), args, self.num_vehicles
+            )
         else:
             ok = _entry_point(core.control_step, args)(*args)
         if not ok:

@@ -64,35 +64,50 @@ def resolve_num_threads(num_threads: Any) -> int:
     return int(num_threads)
 
 
-class _Worker:
-    """One helper thread's mailbox: the job to run, its result, and the two semaphores."""
+class _Board:
+    """What the threads share: the step's job, who took part in it, their results, two semaphores.
 
-    def __init__(self) -> None:
+    A helper that wakes takes part in the step's job only if the calling thread has not
+    finished it yet (``closed``): one that the operating system schedules late (the
+    other cores busy) is not waited for; the calling thread then steps what it left.
+    """
+
+    def __init__(self, counter: np.ndarray) -> None:
+        self.lock = threading.Lock()
         self.go = threading.Semaphore(0)
         self.done = threading.Semaphore(0)
-        self.job: tuple | None = None  # (entry point, arguments), or None: stop
-        self.ok = True
-        self.error: BaseException | None = None
+        self.counter = counter
+        self.job: tuple | None = None  # (entry point, arguments)
+        self.closed = True
+        self.stop = False
+        self.entered = 0
+        self.failed: list[BaseException | bool] = []  # a helper's exception, or False if its kernel was
 
 
-def _serve(worker: _Worker) -> None:
+def _serve(board: _Board) -> None:
     while True:
-        worker.go.acquire()
-        job = worker.job
-        if job is None:
-            return
+        board.go.acquire()
+        with board.lock:
+            if board.stop:
+                return
+            if board.closed:
+                continue
+            board.entered += 1
+            entry, args = board.job
         try:
-            worker.ok = bool(job[0](*job[1]))
+            if not entry(*args):
+                board.failed.append(False)
         except BaseException as e:  # handed to the calling thread
-            worker.error = e
-        worker.job = None
-        worker.done.release()
+            board.failed.append(e)
+        board.done.release()
 
 
-def _stop(workers: list[_Worker]) -> None:
-    for w in workers:
-        w.job = None
-        w.go.release()
+def _stop(board: _Board, helpers: int) -> None:
+    with board.lock:
+        board.stop = True
+        board.job = None
+    for _ in range(helpers):
+        board.go.release()
 
 
 class VehicleThreads:
@@ -106,7 +121,7 @@ class VehicleThreads:
     def __init__(self, num_threads: int) -> None:
         self.num_threads = resolve_num_threads(num_threads)
         self.counter = np.zeros(1, dtype=np.int64)
-        self._workers: list[_Worker] = []
+        self._board: _Board | None = None
         self._pid: int | None = None
 
     def __getstate__(self) -> dict:
@@ -116,32 +131,36 @@ class VehicleThreads:
         self.__init__(state["num_threads"])
 
     def _start(self) -> None:
-        self._workers = [_Worker() for _ in range(self.num_threads - 1)]
-        for w in self._workers:
-            threading.Thread(target=_serve, args=(w,), name="hermies-vehicles", daemon=True).start()
-        weakref.finalize(self, _stop, self._workers)
-        self._pid = os.getpid()
+        board = _Board(self.counter)
+        for _ in range(self.num_threads - 1):
+            threading.Thread(target=_serve, args=(board,), name="hermies-vehicles", daemon=True).start()
+        weakref.finalize(self, _stop, board, self.num_threads - 1)
+        self._board, self._pid = board, os.getpid()
 
     def run(self, entry: Any, args: tuple, num_vehicles: int) -> bool:
         """``entry(*args, counter, chunk)`` on every thread at once (``entry``: the compiled entry
-        point of :func:`hermies_env.core.control_chunks`); returns whether all returned True,
-        and raises what any raised."""
+        point of :func:`hermies_env.core.control_chunks`); returns whether every call returned
+        True, and raises what any raised."""
         if self._pid != os.getpid():
             self._start()
+        board = self._board
         self.counter[0] = 0
         chunk = max(1, num_vehicles // (CHUNKS_PER_THREAD * self.num_threads))
-        job = (entry, (*args, self.counter, chunk))
-        for w in self._workers:
-            w.job = job
-            w.go.release()
+        job_args = (*args, self.counter, chunk)
+        with board.lock:
+            board.job, board.closed, board.entered = (entry, job_args), False, 0
+        for _ in range(self.num_threads - 1):
+            board.go.release()
         try:
-            ok = bool(entry(*job[1]))
-        finally:  # the helpers are done with the arrays before anything else touches them
-            for w in self._workers:
-                w.done.acquire()
-        error = next((w.error for w in self._workers if w.error is not None), None)
-        for w in self._workers:
-            ok, w.error = ok and w.ok, None
-        if error is not None:
-            raise error
-        return ok
+            ok = bool(entry(*job_args))
+        finally:  # the helpers that took part are done with the arrays before anything else touches them
+            with board.lock:
+                board.closed, board.job = True, None
+                entered = board.entered
+            for _ in range(entered):
+                board.done.acquire()
+        failed, board.failed = board.failed, []
+        for f in failed:
+            if isinstance(f, BaseException):
+                raise f
+        return ok and not failed

@@ -144,7 +144,8 @@ class HermiesVectorEnv(VectorEnv):
 
     Each vehicle has its own Chipmunk space and its own rows of the arrays, so the
     vehicles of a step are shared among ``num_threads`` threads
-    (:mod:`hermies_env.threads`; from 8 vehicles on, below that one thread steps them). The
+    (:mod:`hermies_env.threads`; a step of little work, below
+    ``hermies_env.simulation.MIN_PARALLEL_WORK`` vehicle physics steps, stays on one thread). The
     results are bit for bit those of one thread whatever the count, and a state saved
     (``get_state``, ``pickle``) with one count restores into an env with another.
     ``num_threads`` (the count in use) is an attribute; anything but None or an integer

@@ -66,8 +66,8 @@ def state_arrays(venv):
 
 @pytest.fixture
 def parallel_from_one(monkeypatch):
-    """Threads for any number of vehicles (the simulation keeps small batches on one thread)."""
-    monkeypatch.setattr(simulation, "MIN_PARALLEL_VEHICLES", 1)
+    """Threads for any batch of two vehicles or more (the simulation keeps small steps on one thread)."""
+    monkeypatch.setattr(simulation, "MIN_PARALLEL_WORK", 1)
 
 
 @pytest.mark.parametrize("mode", sorted(MODES))
