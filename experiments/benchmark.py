@@ -12,8 +12,10 @@ of wall time after a warm-up:
    in Chipmunk and in Python (:func:`step_costs`);
 2. vehicle-steps per second of the native vector env
    (``gym.make_vec(..., vectorization_mode="vector_entry_point")``, one process,
-   one core) at each ``--num-envs`` M, against Gymnasium's ``SyncVectorEnv`` and
-   ``AsyncVectorEnv`` over the single env and against the single env itself.
+   one core: ``num_threads=1``) at each ``--num-envs`` M, against Gymnasium's
+   ``SyncVectorEnv`` and ``AsyncVectorEnv`` over the single env and against the
+   single env itself, and the native vector env on every core (``num_threads=None``,
+   ``native_all_cores``, and its ratio to one core, ``all_cores_speedup``).
    ``AsyncVectorEnv`` starts one process per sub-env, so it is only measured up
    to ``--async-max`` sub-envs;
 3. PPO's end-to-end training steps per second (rollouts and updates,
@@ -37,6 +39,7 @@ import numpy as np
 import hermies_env
 from agents.io import write_json_atomic
 from hermies_env.env import DEFAULT_PHYSICS_HZ
+from hermies_env.threads import available_cores
 
 
 def steps_per_second(env: gym.Env, seconds: float, seed: int = 0) -> float:
@@ -265,29 +268,43 @@ def main(argv: list[str] | None = None) -> dict:
     # 2. vector envs
     vid = hermies_env.full_env_id(args.vector_env)
     single = results[args.vector_env]
-    print(f"\n{args.vector_env}: vehicle-steps/s (one process unless async)")
-    print(f"{'M':>5s} {'native':>9s} {'sync':>9s} {'async':>9s}   native / single, sync, async")
+    cores = available_cores()
+    print(
+        f"\n{args.vector_env}: vehicle-steps/s (one process unless async; native on one core and on {cores})"
+    )
+    print(
+        f"{'M':>5s} {'native':>9s} {'sync':>9s} {'async':>9s} {'all cores':>9s}"
+        "   native / single, sync, async; all cores / native"
+    )
     rows = []
+    # native: num_threads=1 (one core, as the other columns); native_all_cores: every core
+    columns = (("native", "vector_entry_point", 1), ("sync", "sync", None), ("async", "async", None))
     for m in args.num_envs:
         row: dict = {"num_envs": m}
-        for mode in ("vector_entry_point", "sync", "async"):
-            name = "native" if mode == "vector_entry_point" else mode
+        for name, mode, threads in (*columns, ("native_all_cores", "vector_entry_point", None)):
             if mode == "async" and m > args.async_max:
                 row[name] = None
                 continue
-            venv = gym.make_vec(vid, num_envs=m, vectorization_mode=mode)
+            kw = {"num_threads": threads} if mode == "vector_entry_point" else {}
+            venv = gym.make_vec(vid, num_envs=m, vectorization_mode=mode, **kw)
             try:
                 row[name] = vehicle_steps_per_second(venv, args.seconds)
             finally:
                 venv.close()
         ratios = [row["native"] / x if x else float("nan") for x in (single, row["sync"], row["async"])]
         row.update(speedup_vs_single=ratios[0], speedup_vs_sync=ratios[1], speedup_vs_async=ratios[2])
+        row["all_cores_speedup"] = row["native_all_cores"] / row["native"]
         rows.append(row)
         cells = " ".join(
-            f"{row[k]:9.0f}" if row[k] is not None else f"{'-':>9s}" for k in ("native", "sync", "async")
+            f"{row[k]:9.0f}" if row[k] is not None else f"{'-':>9s}"
+            for k in ("native", "sync", "async", "native_all_cores")
         )
-        print(f"{m:5d} {cells}   " + ", ".join(f"{r:5.1f}x" if r == r else "   - " for r in ratios))
-    out["vector"] = {"env_id": args.vector_env, "single_steps_per_s": single, "rows": rows}
+        print(
+            f"{m:5d} {cells}   "
+            + ", ".join(f"{r:5.1f}x" if r == r else "   - " for r in ratios)
+            + f"; {row['all_cores_speedup']:4.2f}x"
+        )
+    out["vector"] = {"env_id": args.vector_env, "single_steps_per_s": single, "rows": rows, "cores": cores}
 
     # 3. PPO end to end
     if not args.skip_ppo:

@@ -2,8 +2,10 @@
 
 Pure functions on arrays with a leading ``M`` axis (compiled by Numba). The
 single env is the batch of one and the vector env the batch of many; both run
-:func:`control_step` and build their infos from the arrays it writes
-(:func:`build_infos`). The functions per vehicle are the definitions:
+:func:`control_step` (or :func:`control_chunks`, the same :func:`vehicle_step` of
+each vehicle shared among threads: :mod:`hermies_env.threads`) and build their infos
+from the arrays it writes (:func:`build_infos`). The functions per vehicle are the
+definitions:
 
 * :func:`read_encoders`: whole encoder clicks times the *nominal* metres per click;
 * :func:`observe` and :func:`observe_options`: the built-in blocks of
@@ -41,7 +43,16 @@ from hermies_env.rewards import BUILTIN_TERMS, RATIO_DISTANCE_FLOOR, REWARD_TABL
 from hermies_env.sensors import gyro_sample, wrap_angle
 from hermies_env.tasks import Plan
 
-__all__ = ["ACTION_MODES", "MOTOR_DRIVER", "TORQUE", "Episodes", "Physics", "control_step"]
+__all__ = [
+    "ACTION_MODES",
+    "MOTOR_DRIVER",
+    "TORQUE",
+    "Episodes",
+    "Physics",
+    "control_chunks",
+    "control_step",
+    "vehicle_step",
+]
 
 TORQUE, MOTOR_DRIVER = range(len(ACTION_MODES))
 #: The built-in reward terms' info keys, in the order of ``EPISODE["weights"]``.
@@ -653,7 +664,7 @@ def control_step(action, active, p, e, options):
     there). The first ``latency`` ticks of the step still apply the previous step's action,
     ``e.held``, which then becomes ``action`` (a command takes ``latency`` ticks to arrive).
     The caller makes sure no active vehicle's plan ends within the step. Returns False if
-    the physics' buffers went wrong (see ``physics_period``).
+    the physics' buffers went wrong (see :func:`~hermies_env._kernels.physics_vehicle`).
     """
     ok = True
     opts = options[0]

@@ -4,7 +4,8 @@
 the episode arrays of :mod:`hermies_env.core` (episode state, wheel readings,
 padded plan tables, pose history, observations, info rows, rewards, end flags). One
 :meth:`Simulation.step` is the whole control step of every active vehicle in one
-compiled call (:func:`hermies_env.core.control_step`), followed, when the
+compiled call (:func:`hermies_env.core.control_step`; for a batch, its vehicles shared
+among ``num_threads`` threads, :mod:`hermies_env.threads`), followed, when the
 configuration switches any on, by the registered reward terms and observation
 blocks (:mod:`hermies_env.rewards`, :mod:`hermies_env.observation`), computed with
 numpy over the stepped vehicles. :class:`~hermies_env.env.HermiesEnv` is a view on
@@ -55,7 +56,9 @@ def _entry_point(kernel: Any, args: tuple) -> Any:
 
 class Simulation:
     """``num_vehicles`` vehicles of the kind ``config`` describes (its wheels, casters, rates,
-    action mode, sensors, observation layout and reward terms).
+    action mode, sensors, observation layout and reward terms), stepped on ``num_threads``
+    threads (:func:`hermies_env.threads.resolve_num_threads`; 1, the default: the calling
+    thread; the results do not depend on it).
 
     Attributes
     ----------
@@ -93,6 +96,9 @@ class Simulation:
         (M, E) each vehicle's weights of the registered reward terms switched on.
     plans:
         The :class:`~hermies_env.tasks.Plan` objects loaded.
+    threads:
+        The :class:`~hermies_env.threads.VehicleThreads` that step a batch (not part of the
+        simulation's state).
     """
 
     def __init__(self, config: EnvConfig, num_vehicles: int, num_threads: int | None = 1) -> None:

@@ -30,7 +30,7 @@ __all__ = ["ENV_VAR", "VehicleThreads", "available_cores", "resolve_num_threads"
 ENV_VAR = "HERMIES_NUM_THREADS"
 #: Ranges claimed per thread and step, on average: small enough that a thread slowed by another
 #: process leaves its share to the others, large enough that the claims cost nothing.
-CHUNKS_PER_THREAD = 4
+CHUNKS_PER_THREAD = 16
 
 
 def available_cores() -> int:
