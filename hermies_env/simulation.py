@@ -56,9 +56,7 @@ def _entry_point(kernel: Any, args: tuple) -> Any:
 
 class Simulation:
     """``num_vehicles`` vehicles of the kind ``config`` describes (its wheels, casters, rates,
-    action mode, sensors, observation layout and reward terms), stepped on ``num_threads``
-    threads (:func:`hermies_env.threads.resolve_num_threads`; 1, the default: the calling
-    thread; the results do not depend on it).
+    action mode, sensors, observation layout and reward terms).
 
     Attributes
     ----------
@@ -97,11 +95,12 @@ class Simulation:
     plans:
         The :class:`~hermies_env.tasks.Plan` objects loaded.
     threads:
-        The :class:`~hermies_env.threads.VehicleThreads` that step a batch (not part of the
-        simulation's state).
+        The :class:`~hermies_env.threads.VehicleThreads` that step a batch: one thread, the
+        caller's, unless replaced (the vector env puts its ``num_threads`` there). The
+        results do not depend on it, and it is not part of the simulation's state.
     """
 
-    def __init__(self, config: EnvConfig, num_vehicles: int, num_threads: int | None = 1) -> None:
+    def __init__(self, config: EnvConfig, num_vehicles: int) -> None:
         if not isinstance(config, EnvConfig):
             raise ValueError(f"config must be an EnvConfig, got {type(config).__name__}")
         self.config = config
@@ -132,7 +131,7 @@ class Simulation:
         self.info_spec = core.info_spec(self.info_slices)
         self.plans: list[Plan | None] = [None] * m
         self._all = np.ones(m, dtype=bool)
-        self.threads = VehicleThreads(num_threads)
+        self.threads = VehicleThreads(1)
 
     @property
     def dt(self) -> float:

@@ -36,7 +36,7 @@ from hermies_env.env import (
 )
 from hermies_env.simulation import Simulation
 from hermies_env.state import EnvState, capture_env, restore_env
-from hermies_env.threads import resolve_num_threads
+from hermies_env.threads import VehicleThreads, resolve_num_threads
 
 __all__ = [
     "BatchStep",
@@ -199,7 +199,8 @@ class HermiesVectorEnv(VectorEnv):
         with deferred_simulation():  # the sub-envs are views on one simulation of M: they build none
             self.envs: list[HermiesEnv] = [env_cls(**env_kwargs) for _ in range(self.num_envs)]
         first = self.envs[0]
-        self.simulation = Simulation(first.config, self.num_envs, num_threads)
+        self.simulation = Simulation(first.config, self.num_envs)
+        self.simulation.threads = VehicleThreads(num_threads)
         for m, env in enumerate(self.envs):
             env.attach(self.simulation, m)
         self.env_cls = env_cls
