@@ -36,6 +36,9 @@ _ENTRY_POINTS: dict[Any, Any] = {}
 #: times physics steps per env step, about 6 us each on one core here): below it the threads'
 #: hand-off (tens of microseconds, more when other processes hold the cores) costs about what
 #: the second core gives. The single env (one vehicle) is always stepped on the calling thread.
+#: Measured on this 2-core machine, idle, the step alone on two threads against one: Motor
+#: Driver at 20 Hz (5 ticks a step) 1.38x at 16 vehicles, 1.79x at 64, 1.93x at 256; torque at
+#: 100 Hz (1 tick) 1.11x at 16, 1.48x at 64, 1.60x at 256.
 MIN_PARALLEL_WORK = 64
 
 
