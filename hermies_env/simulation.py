@@ -4,7 +4,8 @@
 the episode arrays of :mod:`hermies_env.core` (episode state, wheel readings,
 padded plan tables, pose history, observations, info rows, rewards, end flags). One
 :meth:`Simulation.step` is the whole control step of every active vehicle in one
-compiled call (:func:`hermies_env.core.control_step`), followed, when the
+compiled call (:func:`hermies_env.core.control_step`; for a batch, its vehicles shared
+among ``num_threads`` threads, :mod:`hermies_env.threads`), followed, when the
 configuration switches any on, by the registered reward terms and observation
 blocks (:mod:`hermies_env.rewards`, :mod:`hermies_env.observation`), computed with
 numpy over the stepped vehicles. :class:`~hermies_env.env.HermiesEnv` is a view on
@@ -27,25 +28,34 @@ from hermies_env.observation import OBSERVATION_TABLE
 from hermies_env.rewards import REWARD_TABLE, RewardWeights
 from hermies_env.sensors import SENSOR_NOISE, draw_noise
 from hermies_env.tasks import Plan
+from hermies_env.threads import VehicleThreads
 from hermies_env.vehicle import VehicleSpec
 from hermies_env.views import StepArrays, frozen
 
-_KERNEL: list[Any] = []
+_ENTRY_POINTS: dict[Any, Any] = {}
+#: The least work of a step that goes to more than one thread, in vehicle physics steps (vehicles
+#: times physics steps per env step, about 6 us each on one core here): below it the threads'
+#: hand-off (tens of microseconds, more when other processes hold the cores) costs about what
+#: the second core gives. The single env (one vehicle) is always stepped on the calling thread.
+#: Measured on this 2-core machine, idle, the step alone on two threads against one: Motor
+#: Driver at 20 Hz (5 ticks a step) 1.38x at 16 vehicles, 1.79x at 64, 1.93x at 256; torque at
+#: 100 Hz (1 tick) 1.11x at 16, 1.48x at 64, 1.60x at 256.
+MIN_PARALLEL_WORK = 64
 
 
-def _control_step(*args: Any) -> bool:
-    """:func:`hermies_env.core.control_step`, called through its compiled entry point.
+def _entry_point(kernel: Any, args: tuple) -> Any:
+    """The compiled entry point of ``kernel`` (:func:`hermies_env.core.control_step` or
+    :func:`~hermies_env.core.control_chunks`) for ``args``.
 
-    Its arguments always have the same types (C-contiguous, writeable arrays of fixed dtypes and
-    dimensions, the records of :mod:`hermies_env.core`), so the first call resolves them through
-    the dispatcher and later calls skip Numba's type resolution of the records (a few
-    microseconds of every step)."""
-    if _KERNEL:
-        return _KERNEL[0](*args)
-    ok = core.control_step(*args)
-    types = tuple(core.control_step.typeof_pyval(a) for a in args)
-    _KERNEL.append(core.control_step.overloads[types].entry_point)
-    return ok
+    Their arguments always have the same types (C-contiguous, writeable arrays of fixed dtypes
+    and dimensions, the records of :mod:`hermies_env.core`), so the types are resolved (and
+    the kernel compiled, or loaded from Numba's cache) once, and later calls skip Numba's type
+    resolution of the records (a few microseconds of every step)."""
+    entry = _ENTRY_POINTS.get(kernel)
+    if entry is None:
+        entry = kernel.compile(tuple(kernel.typeof_pyval(a) for a in args))
+        _ENTRY_POINTS[kernel] = entry
+    return entry
 
 
 class Simulation:
@@ -88,6 +98,10 @@ class Simulation:
         (M, E) each vehicle's weights of the registered reward terms switched on.
     plans:
         The :class:`~hermies_env.tasks.Plan` objects loaded.
+    threads:
+        The :class:`~hermies_env.threads.VehicleThreads` that step a batch: one thread, the
+        caller's, unless replaced (the vector env puts its ``num_threads`` there). The
+        results do not depend on it, and it is not part of the simulation's state.
     """
 
     def __init__(self, config: EnvConfig, num_vehicles: int) -> None:
@@ -121,6 +135,7 @@ class Simulation:
         self.info_spec = core.info_spec(self.info_slices)
         self.plans: list[Plan | None] = [None] * m
         self._all = np.ones(m, dtype=bool)
+        self.threads = VehicleThreads(1)
 
     @property
     def dt(self) -> float:
@@ -248,7 +263,17 @@ class Simulation:
         active = self._all if active is None else active
         if not (action.flags.c_contiguous and action.dtype == np.float64 and active.flags.c_contiguous):
             action, active = np.ascontiguousarray(action, np.float64), np.ascontiguousarray(active, np.bool_)
-        if not _control_step(action, active, self.physics(), self.episodes(), self.options):
+        args = (action, active, self.physics(), self.episodes(), self.options)
+        config = self.config
+        work = self.num_vehicles * config.hold * config.substeps
+        if self.threads.num_threads > 1 and self.num_vehicles > 1 and work >= MIN_PARALLEL_WORK:
+            threads = self.threads
+            ok = threads.run(
+                _entry_point(core.control_chunks, (*args, threads.counter, 1)), args, self.num_vehicles
+            )
+        else:
+            ok = _entry_point(core.control_step, args)(*args)
+        if not ok:
             raise RuntimeError(
                 "a Pymunk batch buffer was reallocated: the space holds more bodies than expected"
             )
