@@ -77,6 +77,14 @@ def init_ray(ray_address: str | None = None, num_cpus: int | None = None) -> Non
         ray.init(address=ray_address, logging_level=logging.WARNING, log_to_driver=True)
 
 
+def task_env_vars(cpus_per_task: float) -> dict[str, str]:
+    """The environment of a Ray task that reserves ``cpus_per_task`` CPUs: its native vector
+    envs step on that many threads (``HERMIES_NUM_THREADS``, at least 1), so that tasks run side
+    by side do not each start a thread per core; a ``HERMIES_NUM_THREADS`` set here is kept."""
+    threads = os.environ.get("HERMIES_NUM_THREADS") or str(max(1, int(cpus_per_task)))
+    return {"HERMIES_NUM_THREADS": threads}
+
+
 def run_trials(
     fn: Callable[[T], R],
     items: Iterable[T],
@@ -123,7 +131,7 @@ def run_trials(
         return []
     ray = _ray()
     init_ray(ray_address, num_cpus)
-    task = ray.remote(num_cpus=cpus_per_task)(fn)
+    task = ray.remote(num_cpus=cpus_per_task, runtime_env={"env_vars": task_env_vars(cpus_per_task)})(fn)
     window = jobs or max(1, int(ray.cluster_resources().get("CPU", 1) // cpus_per_task))
     done: dict[int, R] = {}
     in_flight: dict[Any, int] = {}

@@ -201,6 +201,17 @@ def test_run_trials_serially_returns_results_in_input_order():
         run_trials(abs, [1], jobs=0)
 
 
+def test_ray_tasks_step_their_vector_envs_on_the_cpus_they_reserve(monkeypatch):
+    from agents.parallel import task_env_vars
+
+    monkeypatch.delenv("HERMIES_NUM_THREADS", raising=False)
+    assert task_env_vars(1.0) == {"HERMIES_NUM_THREADS": "1"}
+    assert task_env_vars(0.5) == {"HERMIES_NUM_THREADS": "1"}
+    assert task_env_vars(4) == {"HERMIES_NUM_THREADS": "4"}
+    monkeypatch.setenv("HERMIES_NUM_THREADS", "3")
+    assert task_env_vars(1.0) == {"HERMIES_NUM_THREADS": "3"}
+
+
 # ------------------------------------------------------------------------ trials
 def test_a_pruned_trial_stops_training_at_its_first_report(tmp_path):
     """A pruner that prunes every value stops the run after the untrained evaluation: nothing
