@@ -124,7 +124,7 @@ def integrate_pose(twists, dt, pose):
 def load_plan(velocity, distance, steering, acceleration, steering_rate, pose, samples, poses):
     """Write a plan's (T+1, N) tables and (T+1, 3) poses into one vehicle's padded tables
     ``samples`` (R, N) :data:`~hermies_env.core.PLAN_SAMPLE` and ``poses`` (R,)
-    :data:`~hermies_env.core.PLAN_POSE` (:func:`hermies_env.core.load_plan`, compiled): rows
+    :data:`~hermies_env.core.PLAN_POSE`: rows
     past its end repeat its last sample; ``path`` is
     ``cumsum(hypot(*diff(pose[:, :2], axis=0).T))`` after a 0."""
     t = velocity.shape[0]

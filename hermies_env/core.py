@@ -41,7 +41,6 @@ from hermies_env.motor_driver import motor_torque, setpoint_step
 from hermies_env.observation import BUILTIN_BLOCKS
 from hermies_env.rewards import BUILTIN_TERMS, RATIO_DISTANCE_FLOOR, REWARD_TABLE
 from hermies_env.sensors import gyro_sample, wrap_angle
-from hermies_env.tasks import Plan
 
 __all__ = [
     "ACTION_MODES",
@@ -264,21 +263,6 @@ PLAN_POSE = np.dtype(
     ],
     align=True,
 )
-
-
-def load_plan(plan: Plan, samples: np.ndarray, poses: np.ndarray) -> None:
-    """Write ``plan`` into one vehicle's padded tables (``samples`` (R, N), ``poses`` (R,));
-    rows past its end repeat its last sample."""
-    t = plan.n_steps + 1
-    for name in PLAN_SAMPLE.names:
-        samples[name][:t] = getattr(plan, name)
-        samples[name][t:] = samples[name][t - 1]
-    poses["pose"][:t] = plan.pose
-    poses["pose"][t:] = plan.pose[-1]
-    path = poses["path"]
-    path[0] = 0.0
-    path[1:t] = np.cumsum(np.hypot(*np.diff(plan.pose[:, :2], axis=0).T))
-    path[t:] = path[t - 1]
 
 
 # ------------------------------------------------------------------------ readings

@@ -167,7 +167,7 @@ class Simulation:
         ):  # by half at least: a first reset of M vehicles copies them once or twice
             self._grow(max(rows, self.plan.shape[1] * 3 // 2))
         tables = (plan.velocity, plan.distance, plan.steering, plan.acceleration, plan.steering_rate)
-        # core.load_plan, compiled
+        # the padded tables: rows past the plan's end repeat its last sample
         PK.load_plan(
             *(np.asarray(a, dtype=float) for a in (*tables, plan.pose)), self.plan[m], self.plan_pose[m]
         )
