@@ -470,6 +470,11 @@ class TrainConfig:
     algo: str = "ppo"
     """The learning algorithm, a name of :data:`agents.algorithms.ALGORITHMS` (ppo, sac, td3,
     recurrent_ppo, tqc, or one registered with ``agents.algorithms.register_algorithm``)."""
+    robot_rewards: bool = False
+    """Train on the reward terms the robot could compute only: every privileged term of
+    ``hermies_env.REWARD_TABLE`` (``slip``: the true contact slip) weighted 0, in training and
+    validation alike (:func:`robot_reward_weights`; recorded in ``config.json``). Naming a
+    privileged term's weight in ``env_kwargs`` then raises ``ValueError``."""
 
     def __post_init__(self) -> None:
         from agents.algorithms import get_algorithm
@@ -507,6 +512,11 @@ class TrainConfig:
             raise ValueError(f"env_kwarg action_mode={mode!r} contradicts action_mode={self.action_mode!r}")
         if self.action_mode != "torque":  # the envs' default stays implicit
             self.env_kwargs["action_mode"] = self.action_mode
+        if self.robot_rewards:
+            named = privileged_terms(self.env_kwargs.get("reward_weights"), named_only=True)
+            if named:
+                raise ValueError(f"robot_rewards=True trains without the privileged reward terms, but "
+                                 f"env_kwargs reward_weights names {named}; drop them or robot_rewards")  # fmt: skip
 
     @property
     def env_id(self) -> str:
@@ -522,3 +532,25 @@ class TrainConfig:
         if self.algo != "ppo":
             variant = f"{variant}-{self.algo}"
         return Path("results") / "train" / variant / self.env_id / f"seed{self.seed}"
+
+
+def privileged_terms(weights: Any = None, named_only: bool = False) -> list[str]:
+    """The privileged terms (``hermies_env.REWARD_TABLE``: the robot cannot compute them) on with
+    ``weights`` (a ``reward_weights`` value; None: the defaults), weight > 0; ``named_only``:
+    those ``weights`` names explicitly (a dict's keys) with a weight > 0."""
+    from hermies_env.rewards import REWARD_TABLE, RewardWeights
+
+    if named_only:
+        named = weights if isinstance(weights, dict) else {}
+        return [n for n, w in named.items() if n in REWARD_TABLE and REWARD_TABLE[n].privileged and w > 0]
+    on = RewardWeights.resolve(weights).by_name()
+    return [n for n, w in on.items() if REWARD_TABLE[n].privileged and w > 0]
+
+
+def robot_reward_weights(weights: Any = None) -> dict[str, float]:
+    """``weights`` (a ``reward_weights`` value; None: the defaults) by term name, with every
+    privileged term of ``hermies_env.REWARD_TABLE`` at 0: the robot-computable reward."""
+    from hermies_env.rewards import REWARD_TABLE, RewardWeights
+
+    out = RewardWeights.resolve(weights).by_name()
+    return {n: (0.0 if REWARD_TABLE[n].privileged else w) for n, w in out.items()}

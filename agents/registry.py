@@ -43,7 +43,8 @@ def policy_env_kwargs(spec: str | Path) -> dict[str, Any]:
 
 
 def make_policy(spec: str | Path, env: gym.Env, **kwargs: Any):
-    """``"independent"``, ``"force"`` (for ``env``'s nominal vehicle), or a path to a trained model.
+    """A registered controller's name (for ``env``'s nominal vehicle), a path to a trained model,
+    or ``"pkg.module:factory"`` (:func:`policy_from_import`).
 
     ``kwargs`` go to the controller (e.g. ``integer=True``). Raises ``ValueError``
     for anything else, naming what is allowed.
@@ -56,6 +57,50 @@ def make_policy(spec: str | Path, env: gym.Env, **kwargs: Any):
         from agents.training import load_policy
 
         return load_policy(path, env)
+    if is_import_spec(name):
+        return policy_from_import(name, env)
     raise ValueError(
-        f"policy must be one of {sorted(CONTROLLERS)} or the path of a trained model, got {name!r}"
+        f"policy must be one of {sorted(CONTROLLERS)}, the path of a trained model or "
+        f"'pkg.module:factory', got {name!r}"
     )
+
+
+def is_import_spec(spec: str | Path) -> bool:
+    """``pkg.module:attr`` (dotted identifiers on both sides of one colon), not an existing path."""
+    module, sep, attr = str(spec).partition(":")
+    names = module.split(".") + attr.split(".")
+    return bool(sep) and all(n.isidentifier() for n in names) and not Path(str(spec)).exists()
+
+
+def import_factory(spec: str):
+    """The callable ``factory`` named by ``spec = "pkg.module:factory"`` (``ValueError`` when the
+    module does not import or has no such callable)."""
+    import importlib
+
+    module_name, _, attr = spec.partition(":")
+    try:
+        obj: Any = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise ValueError(f"policy {spec!r}: cannot import module {module_name!r} ({exc})") from exc
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise ValueError(f"policy {spec!r}: module {module_name!r} has no attribute {attr!r}")
+        obj = getattr(obj, part)
+    if not callable(obj):
+        raise ValueError(f"policy {spec!r}: {attr!r} must be callable as factory(env), got {obj!r}")
+    return obj
+
+
+def policy_from_import(spec: str, env: gym.Env):
+    """The policy ``factory(env)`` of ``spec = "pkg.module:factory"`` returns (a function or a
+    class; the module importable from ``sys.path``): any object with SB3's
+    ``predict(obs, state, episode_start, deterministic) -> (actions, state)`` on a batch of
+    observations, its recurrent ``state`` carried from step to step. ``ValueError`` otherwise."""
+    obj = import_factory(spec)
+    policy = obj(env)
+    if not callable(getattr(policy, "predict", None)):
+        raise ValueError(
+            f"policy {spec!r}: factory(env) returned {type(policy).__name__}, which has no "
+            "predict(obs, state, episode_start, deterministic) method"
+        )
+    return policy

@@ -53,6 +53,7 @@ from agents.config import (
     hyperparams_for,
     parse_overrides,
     residual_spec,
+    robot_reward_weights,
     train_env_seed,
 )
 from agents.features import FeaturesWrapper, ObservationFeatures, VecFeatures, features_spec
@@ -559,6 +560,8 @@ def train(config: TrainConfig, verbose: int = 0, callbacks: Sequence[BaseCallbac
         return _result_from_config(out, skipped=True)
     for key, value in hp.get("env_kwargs", {}).items():  # the zoo's env_kwargs; the config's win
         config.env_kwargs.setdefault(key, value)
+    if config.robot_rewards:  # the privileged terms off, the table's other weights kept
+        config.env_kwargs["reward_weights"] = robot_reward_weights(config.env_kwargs.get("reward_weights"))
     run = _resolve_run(config, out, hp, timesteps)
     torch.set_num_threads(config.torch_threads)
     if not run.envs_restored:
@@ -928,4 +931,17 @@ def _versions() -> dict[str, str]:
         out["sb3_contrib"] = sb3_contrib.__version__
     except ImportError:
         pass
+    import platform
+    from importlib import metadata
+
+    out["python"] = platform.python_version()
+    for dist in _SIMULATOR_DISTRIBUTIONS:  # what the simulator's numbers depend on
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            pass
     return out
+
+
+#: The distributions beside the learning libraries whose versions ``config.json`` records.
+_SIMULATOR_DISTRIBUTIONS = ("numba", "pymunk", "scipy")

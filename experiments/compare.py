@@ -49,7 +49,7 @@ import json
 import os
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Literal
 
@@ -72,11 +72,12 @@ from agents.comparison import (
     paired_rows,
     profile_thresholds,
 )
-from agents.config import BUDGET_NOTE, VARIANTS, TrainConfig, hyperparams_for
+from agents.config import BUDGET_NOTE, VARIANTS, TrainConfig, hyperparams_for, privileged_terms
 from agents.evaluation import run_episode
 from agents.io import save_figure_atomic, write_csv_atomic, write_json_atomic, write_text_atomic
 from agents.parallel import run_trials
 from agents.registry import policy_env_kwargs
+from agents.results import load_results, publish, write_lockfile
 from controllers import controller_class, controller_info, controller_names
 
 TRAIN_ENV = "HermiesRandom-v0"
@@ -171,6 +172,11 @@ def entries(cfg: CompareConfig) -> list[Entry]:
     return out
 
 
+#: Training seeds per learner by default (safe-control-gym's figure scripts use 10): the
+#: two-stage bootstrap's intervals need the seed-to-seed spread (``agents.stats``).
+DEFAULT_SEEDS = 10
+
+
 @dataclass
 class CompareConfig:
     """Settings of ``python -m experiments.compare`` (defaults: the full, 2-hour run)."""
@@ -180,8 +186,7 @@ class CompareConfig:
     out: Path | None = None
     """Output directory; default results/compare (results/compare_quick with --quick)."""
     seeds: int | None = None
-    """Training seeds per variant (0 .. N-1); default 3 (2 with --quick): with the sensor group
-    the default run takes about 1.5 hours on 2 cores (5 seeds: about 2.3 hours)."""
+    """Training seeds per variant (0 .. N-1); default 10 (:data:`DEFAULT_SEEDS`; 2 with --quick)."""
     variants: tuple[Literal["pure", "residual-independent", "residual-force"], ...] = VARIANTS  # type: ignore[assignment]
     """PPO variants to train and compare."""
     action_modes: tuple[Literal["torque", "motor_driver"], ...] = ("torque", "motor_driver")
@@ -218,6 +223,19 @@ class CompareConfig:
     """(library use) extra TrainConfig fields for every run."""
     algo: str = "ppo"
     """The learners' algorithm (``agents.algorithms``: ppo, sac, td3, recurrent_ppo, tqc)."""
+    robot_rewards: bool = False
+    """Train every learner on the robot-computable reward terms only (``TrainConfig.robot_rewards``:
+    the privileged terms of ``hermies_env.REWARD_TABLE`` weighted 0); comparison.md/training.json
+    name the reward used."""
+    from_results: Path | None = None
+    """Rebuild comparison.md, comparison.csv and every figure from the results recorded in this
+    directory (a run's ``--out``, or ``docs/results``), into ``--out`` (default: that directory);
+    no episode is run, no bootstrap redrawn."""
+    publish: Path | None = None
+    """After the run, copy its results, figures, run records, lockfile and the models that fit
+    ``--model-cap-mb`` into this directory (``agents.results.publish``; e.g. docs/results)."""
+    model_cap_mb: float = 5.0
+    """``--publish``: the cap on the copied models' total size, MB (seed 0 of every learner first)."""
 
     def resolved(self) -> CompareConfig:
         q = self.quick
@@ -225,7 +243,7 @@ class CompareConfig:
         return CompareConfig(
             quick=q,
             out=self.out or Path("results") / ("compare_quick" if q else "compare"),
-            seeds=self.seeds or (2 if q else 3),
+            seeds=self.seeds or (2 if q else DEFAULT_SEEDS),
             variants=tuple(self.variants),
             action_modes=tuple(self.action_modes),
             sensor_group=self.sensor_group,
@@ -241,6 +259,9 @@ class CompareConfig:
             progress_bar=self.progress_bar,
             train_overrides=dict(self.train_overrides),
             algo=self.algo,
+            robot_rewards=self.robot_rewards,
+            publish=self.publish,
+            model_cap_mb=self.model_cap_mb,
         )
 
 
@@ -290,6 +311,8 @@ def train_configs(cfg: CompareConfig) -> list[tuple[Entry, TrainConfig]]:
                 )
             if e.sensing:
                 extra["env_kwargs"] = e.sensor_kwargs
+            if cfg.robot_rewards:
+                extra["robot_rewards"] = True
             extra.update(cfg.train_overrides)
             out.append((e, TrainConfig(
                 variant=e.variant, action_mode=e.action_mode, env=TRAIN_ENV, timesteps=budget, seed=seed, algo=e.algo,
@@ -297,6 +320,35 @@ def train_configs(cfg: CompareConfig) -> list[tuple[Entry, TrainConfig]]:
                 progress_bar=cfg.progress_bar and cfg.jobs == 1, **extra,
             )))  # fmt: skip
     return out
+
+
+def reward_record(cfg: CompareConfig) -> dict[str, Any]:
+    """Which reward the learners trained on (``training.json``'s ``reward``): ``robot_rewards`` and,
+    per learner, the privileged reward terms that were on (none with ``--robot-rewards``)."""
+    on: dict[str, list[str]] = {}
+    for e, tc in train_configs(cfg)[:: max(cfg.seeds, 1)]:
+        hp = hyperparams_for(e.variant, TRAIN_ENV, action_mode=e.action_mode, algo=e.algo)
+        weights = tc.env_kwargs.get("reward_weights", hp.get("env_kwargs", {}).get("reward_weights"))
+        on[e.name] = [] if tc.robot_rewards else privileged_terms(weights)
+    return {"robot_rewards": cfg.robot_rewards, "privileged_terms_on": on}
+
+
+def reward_markdown(record: dict[str, Any] | None) -> str:
+    """The ``## Reward`` section of comparison.md from :func:`reward_record` ('' for an older run)."""
+    if record is None:
+        return ""
+    if record["robot_rewards"]:
+        text = ("The learners trained on the robot-computable reward terms only (`--robot-rewards`: "
+                "every privileged term of `hermies_env.REWARD_TABLE` weighted 0).")  # fmt: skip
+    else:
+        used = sorted({t for terms in record["privileged_terms_on"].values() for t in terms})
+        text = ("The learners trained on the full reward, privileged terms included (the robot cannot "
+                f"compute them): {', '.join(f'`{t}`' for t in used) or 'none'}; "
+                "`--robot-rewards` trains without them.")  # fmt: skip
+        text += "".join(
+            f"\n- `{p}`: {', '.join(t) or 'none'}" for p, t in record["privileged_terms_on"].items()
+        )
+    return "\n## Reward\n\n" + text + "\n"
 
 
 def _check_existing(tc: TrainConfig) -> None:
@@ -465,12 +517,36 @@ def figure_iqm(cfg: CompareConfig, rows, sets, path: Path, statistic: str = "iqm
 PROFILE_REPS = 2_000
 
 
-def figure_performance_profiles(
-    cfg: CompareConfig, scores: dict[tuple[str, str], Scores], sets, path: Path
-) -> None:
-    """rliable's performance profiles of the errors (:data:`PROFILE_METRICS`), a row per error and a
-    column per set: the fraction of runs x conditions with an absolute error at most tau (higher
-    is better), with 95 % stratified-bootstrap bands; tau on one log axis per error."""
+def profile_records(cfg: CompareConfig, scores: dict[tuple[str, str], Scores], sets) -> list[dict[str, Any]]:
+    """rliable's performance profiles of the errors (:data:`PROFILE_METRICS`) per error, set and
+    policy (``profiles.json``): the thresholds tau (one log axis per error), the fraction of runs x
+    conditions with an absolute error at most tau and its 95 % stratified-bootstrap band."""
+    reps = min(cfg.bootstrap_reps, PROFILE_REPS)
+    out = []
+    for key in PROFILE_METRICS:
+        tau = profile_thresholds(scores.values(), key)
+        for s in sets:
+            for p in _policy_names(cfg):
+                prof = error_profile(scores[(p, s.name)], key, tau, reps=reps)
+                if prof is not None:
+                    out.append({"metric": key, "set": s.name, "policy": p, "tau": tau.tolist(),
+                                "fraction": _rounded(prof.fraction), "low": _rounded(prof.low),
+                                "high": _rounded(prof.high)})  # fmt: skip
+    return out
+
+
+def _rounded(x: np.ndarray) -> list[float]:
+    """``x`` to :data:`PROFILE_DECIMALS` decimals, as a list (``profiles.json`` stays small)."""
+    return np.round(np.asarray(x, dtype=float), PROFILE_DECIMALS).tolist()
+
+
+#: Decimals of the profiles' fractions kept in ``profiles.json`` (the figure cannot show more).
+PROFILE_DECIMALS = 4
+
+
+def figure_performance_profiles(cfg: CompareConfig, profiles: list[dict[str, Any]], sets, path: Path) -> None:
+    """The performance profiles of :func:`profile_records`, a row per error and a column per set
+    (higher is better), with their 95 % bands; tau on one log axis per error."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -481,21 +557,17 @@ def figure_performance_profiles(
     policies = _policy_names(cfg)
     colors = {p: f"C{k}" for k, p in enumerate(policies)}  # the colours of iqm.png
     styles = {e.name: "--" if e.learner else "-" for e in entries(cfg)}
-    reps = min(cfg.bootstrap_reps, PROFILE_REPS)
     errors = [m for m in METRICS if m.key in PROFILE_METRICS]
+    by_key = {(d["metric"], d["set"], d["policy"]): d for d in profiles}
     fig, axes = plt.subplots(len(errors), len(sets), figsize=(3.2 * len(sets), 2.8 * len(errors) + 0.8),
                              squeeze=False, sharey=True, constrained_layout=True)  # fmt: skip
     for row, m in zip(axes, errors, strict=True):
-        tau = profile_thresholds(scores.values(), m.key)
         for k, (ax, s) in enumerate(zip(row, sets, strict=True)):
-            drawn = {}
-            for p in policies:
-                prof = error_profile(scores[(p, s.name)], m.key, tau, reps=reps)
-                if prof is not None:
-                    drawn[p] = prof
+            drawn = {p: by_key[(m.key, s.name, p)] for p in policies if (m.key, s.name, p) in by_key}
+            tau = np.array(next(iter(drawn.values()))["tau"]) if drawn else np.linspace(0.0, 1.0, 2)
             plot_utils.plot_performance_profiles(
-                {p: d.fraction for p, d in drawn.items()}, tau,
-                performance_profile_cis={p: (d.low, d.high) for p, d in drawn.items()},
+                {p: np.array(d["fraction"]) for p, d in drawn.items()}, tau,
+                performance_profile_cis={p: (np.array(d["low"]), np.array(d["high"])) for p, d in drawn.items()},
                 ax=ax, colors=colors, linestyles=styles, alpha=0.15,
                 xlabel=f"tau: {m.label} ({m.unit})", ylabel="fraction with |error| <= tau" if k == 0 else "",
                 labelsize="small", ticklabelsize="small", wrect=2, hrect=2,
@@ -570,9 +642,17 @@ def _draw_band(ax, curves: list[dict[str, Any]], x_key: str) -> None:
     ax.plot(x, band.mean, color="C0", lw=1.8, label=f"mean of {band.n} seeds")
 
 
+def learning_curve_records(cfg: CompareConfig, runs) -> dict[str, list[dict[str, Any]]]:
+    """Per learner, each training run's validation curve (``training.json``'s ``learning_curves``)."""
+    return {e.name: _seed_curves(runs, e.name) for e in entries(cfg) if e.learner}
+
+
 def figure_learning_curves(
-    cfg: CompareConfig, runs, references: dict[str, dict[str, float]], path: Path
-) -> dict[str, Any]:
+    cfg: CompareConfig,
+    curves: dict[str, list[dict[str, Any]]],
+    references: dict[str, dict[str, float]],
+    path: Path,
+) -> None:
     """Validation reward (log-like scale) over the training seeds: the mean and its 95 % bootstrap
     band over seeds (faint: each seed), against environment steps (top) and against training
     wall-clock time (bottom), with the classical controllers' on the same seeds and reward."""
@@ -588,12 +668,10 @@ def figure_learning_curves(
     rows = -(-n // cols)
     fig, axes = plt.subplots(2 * rows, cols, figsize=(4.6 * cols, 6.4 * rows), squeeze=False,
                              constrained_layout=True)  # fmt: skip
-    curves: dict[str, Any] = {}
     for k, name in enumerate(learners):
         top, bottom = axes[2 * (k // cols)][k % cols], axes[2 * (k // cols) + 1][k % cols]
-        curves[name] = _seed_curves(runs, name)
         for ax, x_key in ((top, "timesteps"), (bottom, "wall_clock_s")):
-            if curves[name]:
+            if curves.get(name):
                 _draw_band(ax, curves[name], x_key)
             for j, ref in enumerate(references.get(name, {})):
                 style = _REFERENCE_STYLES[j % len(_REFERENCE_STYLES)]
@@ -611,44 +689,61 @@ def figure_learning_curves(
         axes[2 * (k // cols) + 1][k % cols].set_visible(False)
     save_figure_atomic(fig, path, dpi=120)
     plt.close(fig)
-    return curves
 
 
-def figure_trajectories(cfg: CompareConfig, runs, path: Path) -> None:
-    """Each policy on experiment 1 (120 deg about (2 m, 2 m), positive): planned and driven path."""
+#: Decimals of the paths kept in ``trajectories.json`` (1 mm).
+PATH_DECIMALS = 3
+
+
+def trajectory_records(cfg: CompareConfig, runs) -> list[dict[str, Any]]:
+    """Each policy on experiment 1 (120 deg about (2 m, 2 m), positive), a learner's seed 0
+    (``trajectories.json``): planned and driven path (x, y in m) and the episode's errors."""
     import gymnasium as gym
+
+    out = []
+    for e in entries(cfg):
+        model_dir = next((r["model_dir"] for r in runs if r["policy"] == e.name and r["seed"] == 0), None)
+        if e.learner and model_dir is None:
+            continue
+        env = gym.make("hermies_env:HermiesRotate-v0", direction=1, **_run_interface(e, model_dir))
+        policy = _policy_factory(e.controller, model_dir)(env)
+        ep = run_episode(policy, env, seed=0, record=True)
+        m = ep.metrics
+        out.append({"policy": e.name, "seed0": model_dir is not None,
+                    "plan": np.round(env.unwrapped.plan.pose[:, :2], PATH_DECIMALS).tolist(),
+                    "pose": np.round(ep.trace["pose"][:, :2], PATH_DECIMALS).tolist(),
+                    "ratio_error_pct": float(m["ratio_error_pct"]),
+                    "rotation_error_pct": float(m["rotation_error_pct"])})  # fmt: skip
+        env.close()
+    return out
+
+
+def figure_trajectories(cfg: CompareConfig, trajectories: list[dict[str, Any]], path: Path) -> None:
+    """The paths of :func:`trajectory_records`, a panel per policy."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    listed = entries(cfg)
-    cols = min(len(listed), 5)
-    n_rows = -(-len(listed) // cols)
+    listed = {t["policy"]: t for t in trajectories}
+    names = [e.name for e in entries(cfg) if e.name in listed]
+    cols = min(max(len(names), 1), 5)
+    n_rows = -(-max(len(names), 1) // cols)
     fig, axes = plt.subplots(n_rows, cols, figsize=(3.4 * cols, 3.6 * n_rows), squeeze=False,
                              constrained_layout=True)  # fmt: skip
     flat = [ax for row in axes for ax in row]
-    for ax in flat[len(listed) :]:
+    for ax in flat[len(names) :]:
         ax.set_visible(False)
-    for ax, e in zip(flat, listed, strict=False):
-        name = e.name
-        model_dir = next((r["model_dir"] for r in runs if r["policy"] == name and r["seed"] == 0), None)
-        if e.learner and model_dir is None:
-            ax.set_visible(False)
-            continue
-        env = gym.make("hermies_env:HermiesRotate-v0", direction=1, **_run_interface(e, model_dir))
-        policy = _policy_factory(e.controller, model_dir)(env)
-        ep = run_episode(policy, env, seed=0, record=True)
-        plan = env.unwrapped.plan.pose
-        pose = ep.trace["pose"]
+    for ax, name in zip(flat, names, strict=False):
+        t = listed[name]
+        plan, pose = np.array(t["plan"]), np.array(t["pose"])
         ax.plot(plan[:, 0], plan[:, 1], "k--", lw=1, label="plan")
         ax.plot(pose[:, 0], pose[:, 1], lw=1.5, label="driven")
         ax.plot(*plan[-1, :2], "kx")
         ax.plot(*pose[-1, :2], "o", ms=4)
         ax.set_aspect("equal")
-        m = ep.metrics
-        ax.set_title(f"{name}{' (seed 0)' if model_dir else ''}\nratio err {m['ratio_error_pct']:.2f} %, "
-                     f"rot. err {m['rotation_error_pct']:.1f} %", fontsize=8)  # fmt: skip
+        ax.set_title(f"{name}{' (seed 0)' if t['seed0'] else ''}\nratio err {t['ratio_error_pct']:.2f} %, "
+                     f"rot. err {t['rotation_error_pct']:.1f} %", fontsize=8)  # fmt: skip
         ax.set_xlabel("x (m)")
         ax.grid(alpha=0.3)
     for row in axes:
@@ -660,6 +755,8 @@ def figure_trajectories(cfg: CompareConfig, runs, path: Path) -> None:
 
 # ---------------------------------------------------------------------------- main
 def run(cfg: CompareConfig) -> dict[str, Any]:
+    if cfg.from_results is not None:
+        return from_results(cfg.from_results, cfg.out)
     cfg = cfg.resolved()
     out = Path(cfg.out)
     t0 = time.perf_counter()
@@ -672,24 +769,19 @@ def run(cfg: CompareConfig) -> dict[str, Any]:
     scores = evaluate_all(cfg, runs, sets)
     eval_wall = time.perf_counter() - t_eval
 
-    policies = _policy_names(cfg)
-    rows = comparison_rows(policies, scores, sets, runs, reps=cfg.bootstrap_reps)
+    rows = comparison_rows(_policy_names(cfg), scores, sets, runs, reps=cfg.bootstrap_reps)
     write_json_atomic(out / "comparison.json", rows)
-    write_csv_atomic(out / "comparison.csv", rows)
     write_csv_atomic(out / "episodes.csv", episode_rows(scores, sets))
     paired = paired_rows(rows, scores, sets, reps=cfg.bootstrap_reps)
     write_json_atomic(out / "paired.json", paired)
     table3 = [s for s in sets if s.name == "table3"]
     conditions = condition_rows(scores, table3[0], reps=cfg.bootstrap_reps) if table3 else []
     write_json_atomic(out / "conditions.json", conditions)
+    write_json_atomic(out / "profiles.json", profile_records(cfg, scores, sets))
+    write_json_atomic(out / "trajectories.json", trajectory_records(cfg, runs))
+    write_lockfile(out / "requirements-lock.txt")
 
     references = validation_references(cfg)
-    for statistic in AGGREGATE_FIGURES:  # iqm.png, mean.png, cvar10.png
-        figure_iqm(cfg, rows, sets, out / f"{statistic}.png", statistic)
-    figure_performance_profiles(cfg, scores, sets, out / "performance_profiles.png")
-    curves = figure_learning_curves(cfg, runs, references, out / "learning_curves.png")
-    figure_trajectories(cfg, runs, out / "trajectories.png")
-    wall = time.perf_counter() - t0
     total_steps = sum(r["timesteps"] for r in runs)
     total_run_wall = sum(r["wall_clock_s"] for r in runs)
     training = {
@@ -697,22 +789,63 @@ def run(cfg: CompareConfig) -> dict[str, Any]:
         "steps_per_s_end_to_end": total_steps / max(total_run_wall, 1e-9),
         "training_phase_wall_s": train_wall,
         "evaluation_phase_wall_s": eval_wall,
-        "total_wall_s": wall,
+        "total_wall_s": time.perf_counter() - t0,
         "validation_reference_rewards": references,
-        "learning_curves": curves,
+        "learning_curves": learning_curve_records(cfg, runs),
+        "reward": reward_record(cfg),
         "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(cfg).items()},
         "argv": sys.argv[1:],
     }
     write_json_atomic(out / "training.json", training)
+    render(cfg, out, load_results(out))
+    print(f"wrote {out}/comparison.{{json,csv,md}}, paired.json, conditions.json, episodes.csv, training.json, "
+          f"profiles.json, trajectories.json, requirements-lock.txt, {{iqm,mean,cvar10}}.png, "
+          f"performance_profiles.png, learning_curves.png, trajectories.png in {training['total_wall_s']:.0f} s "
+          f"(training {train_wall:.0f} s, evaluation {eval_wall:.0f} s)")  # fmt: skip
+    if cfg.publish is not None:
+        manifest = publish(out, cfg.publish, int(cfg.model_cap_mb * 1e6))
+        print(f"published into {cfg.publish}: {len(manifest['files'])} files, {len(manifest['models'])} models "
+              f"({manifest['models_bytes'] / 1e6:.2f} MB), {len(manifest['models_left_out'])} left out")  # fmt: skip
+    return training
+
+
+def render(cfg: CompareConfig, out: Path, results: dict[str, Any]) -> str:
+    """``comparison.md``, ``comparison.csv`` and every figure from a comparison's recorded results
+    (:func:`agents.results.load_results`), into ``out``; returns the Markdown (also printed)."""
+    sets = evaluation_sets(cfg.held_out, cfg.stress)
+    rows, training = results["comparison"], results["training"]
+    write_csv_atomic(out / "comparison.csv", rows)
+    for statistic in AGGREGATE_FIGURES:  # iqm.png, mean.png, cvar10.png
+        figure_iqm(cfg, rows, sets, out / f"{statistic}.png", statistic)
+    figure_performance_profiles(cfg, results["profiles"], sets, out / "performance_profiles.png")
+    figure_learning_curves(cfg, training["learning_curves"], training["validation_reference_rewards"],
+                           out / "learning_curves.png")  # fmt: skip
+    figure_trajectories(cfg, results["trajectories"], out / "trajectories.png")
     budget = QUICK_BUDGET_NOTE if cfg.quick else BUDGET_NOTE.strip()
-    md = markdown_report(policies, rows, sets, runs, cfg.seeds, wall, budget, paired, conditions)
+    md = markdown_report(_policy_names(cfg), rows, sets, training["runs"], cfg.seeds, training["total_wall_s"],
+                         budget, results["paired"], results["conditions"])  # fmt: skip
+    md += reward_markdown(training.get("reward"))
     write_text_atomic(out / "comparison.md", md)
     print(md)
-    print(f"wrote {out}/comparison.{{json,csv,md}}, paired.json, conditions.json, episodes.csv, training.json, "
-          f"{{iqm,mean,cvar10}}.png, "
-          f"performance_profiles.png, learning_curves.png, trajectories.png in {wall:.0f} s "
-          f"(training {train_wall:.0f} s, evaluation {eval_wall:.0f} s)")  # fmt: skip
-    return training
+    return md
+
+
+def config_from_results(training: dict[str, Any]) -> CompareConfig:
+    """The resolved :class:`CompareConfig` a comparison ran with (``training.json``'s ``config``)."""
+    names = {f.name for f in fields(CompareConfig)} - {"from_results", "publish"}
+    saved = {k: tuple(v) if isinstance(v, list) else v for k, v in training["config"].items() if k in names}
+    return CompareConfig(**saved)
+
+
+def from_results(directory: str | Path, out: str | Path | None = None) -> dict[str, Any]:
+    """Rebuild ``comparison.md``, ``comparison.csv`` and the figures of the comparison recorded in
+    ``directory`` (into ``out``, default ``directory``), running no episode and no bootstrap."""
+    results = load_results(directory)
+    cfg = config_from_results(results["training"])
+    target = Path(out) if out is not None else Path(directory)
+    render(cfg, target, results)
+    print(f"rebuilt {target}/comparison.{{md,csv}} and the figures from {directory}")
+    return results["training"]
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:

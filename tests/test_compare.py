@@ -61,3 +61,161 @@ def test_compare_trains_and_evaluates_through_the_motor_driver(tiny):
     for name in ("iqm.png", "performance_profiles.png", "learning_curves.png", "trajectories.png"):
         assert (out / name).stat().st_size > 0
     assert "pure-md" in training["learning_curves"]
+
+
+# ----------------------------------------------------------------- artefacts (issue 18 item 6)
+def test_from_results_rebuilds_comparison_md_byte_for_byte(tiny, tmp_path):
+    out, _ = tiny
+    rebuilt = tmp_path / "rebuilt"
+    compare.main(["--from-results", str(out), "--out", str(rebuilt)])
+    assert (rebuilt / "comparison.md").read_bytes() == (out / "comparison.md").read_bytes()
+    assert (rebuilt / "comparison.csv").read_bytes() == (out / "comparison.csv").read_bytes()
+    for name in ("iqm.png", "mean.png", "cvar10.png", "performance_profiles.png", "learning_curves.png",
+                 "trajectories.png"):  # fmt: skip
+        assert (rebuilt / name).stat().st_size > 10_000
+    training = json.loads((out / "training.json").read_text())
+    assert compare.config_from_results(training) == compare.CompareConfig(
+        **{k: tuple(v) if isinstance(v, list) else v for k, v in training["config"].items()}
+    )
+    with pytest.raises(ValueError, match="profiles.json"):
+        compare.from_results(tmp_path / "rebuilt")  # has only the rebuilt files
+
+
+def test_publish_copies_the_records_and_the_models_under_the_cap(tiny, tmp_path):
+    from agents.results import MODEL_FILES, publish
+
+    out, training = tiny
+    full = publish(out, tmp_path / "all")
+    sizes = [m["bytes"] for m in full["models"]]
+    assert len(sizes) == 2 and full["models_left_out"] == [] and full["models_bytes"] == sum(sizes)
+    for run in training["runs"]:
+        d = tmp_path / "all" / "runs" / run["policy"] / f"seed{run['seed']}"
+        cfg = json.loads((d / "config.json").read_text())
+        assert {"numpy", "torch", "gymnasium", "stable_baselines3", "numba", "python"} <= set(cfg["versions"])
+        assert all((d / n).is_file() for n in MODEL_FILES)
+    lock = (tmp_path / "all" / "requirements-lock.txt").read_text().splitlines()
+    assert any(line.startswith("numpy==") for line in lock) and any(
+        line.startswith("torch==") for line in lock
+    )
+    capped = publish(out, tmp_path / "capped", model_cap_bytes=min(sizes))
+    assert len(capped["models"]) == 1 and len(capped["models_left_out"]) == 1
+    left = capped["models_left_out"][0]
+    assert not (tmp_path / "capped" / left["dir"] / "model.zip").exists()
+    assert (tmp_path / "capped" / left["dir"] / "config.json").is_file()
+    # the published directory rebuilds the same comparison.md
+    compare.from_results(tmp_path / "capped", tmp_path / "re")
+    assert (tmp_path / "re" / "comparison.md").read_bytes() == (out / "comparison.md").read_bytes()
+
+
+def test_default_seeds_are_ten():
+    assert compare.CompareConfig().resolved().seeds == 10
+    assert compare.CompareConfig(quick=True).resolved().seeds == 2
+    assert compare.CompareConfig(seeds=4).resolved().seeds == 4
+
+
+# ------------------------------------------------------------ robot rewards (issue 18 item 5)
+def test_robot_rewards_zero_the_privileged_terms_and_are_named():
+    from agents.config import TrainConfig, privileged_terms, robot_reward_weights
+    from hermies_env import REWARD_TABLE
+
+    assert [n for n, t in REWARD_TABLE.items() if t.privileged and t.builtin] == ["slip"]
+    assert privileged_terms(None) == ["slip"]
+    w = robot_reward_weights({"tracking": 10.0, "ratio": 0.2})
+    assert w == {"ratio": 0.2, "tracking": 10.0, "effort": REWARD_TABLE["effort"].default_weight, "slip": 0.0}
+    assert privileged_terms(w) == []
+    with pytest.raises(ValueError, match=r"robot_rewards=True .* \['slip'\]"):
+        TrainConfig(robot_rewards=True, env_kwargs={"reward_weights": {"slip": 0.5}})
+    TrainConfig(robot_rewards=True, env_kwargs={"reward_weights": {"slip": 0.0, "ratio": 1.0}})  # allowed
+    cfg = compare.CompareConfig(quick=True, variants=("pure",), action_modes=("motor_driver",))
+    full = compare.reward_record(cfg.resolved())
+    assert full == {
+        "robot_rewards": False,
+        "privileged_terms_on": {"pure-md": ["slip"], "pure-md-s": ["slip"]},
+    }
+    assert "`slip`" in compare.reward_markdown(full)
+    cfg.robot_rewards = True
+    robot = compare.reward_record(cfg.resolved())
+    assert robot["robot_rewards"] and robot["privileged_terms_on"] == {"pure-md": [], "pure-md-s": []}
+    assert all(tc.robot_rewards for _, tc in compare.train_configs(cfg.resolved()))
+
+
+def test_robot_rewards_train_without_slip(tmp_path):
+    from agents.config import TrainConfig
+    from agents.training import train
+
+    tc = TrainConfig(variant="pure", action_mode="motor_driver", timesteps=256, n_envs=2, robot_rewards=True,
+                     hyperparams=("n_steps:128", "batch_size:64", "n_epochs:1"), n_eval_episodes=0,
+                     out=tmp_path / "run", progress_bar=False)  # fmt: skip
+    train(tc)
+    cfg = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert cfg["config"]["robot_rewards"] is True
+    assert cfg["env_kwargs"]["reward_weights"] == {
+        "ratio": 0.2,
+        "tracking": 10.0,
+        "effort": 0.05,
+        "slip": 0.0,
+    }
+
+
+# ------------------------------------------- a benchmark anyone can score (issue 18 item 7)
+POLICY_FILE = '''
+from controllers import controller_class
+
+
+class Wrapped:
+    """The report's force controller behind a user-written predict, with a recurrent counter."""
+
+    def __init__(self, env):
+        self.base = controller_class("force").from_env(env)
+        self.calls = 0
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        actions, _ = self.base.predict(obs, None, episode_start, deterministic)
+        state = (0 if state is None else state) + 1
+        Wrapped.last_state = state
+        return actions, state
+'''
+
+
+def test_suite_scores_a_policy_from_outside_the_package(tiny, tmp_path, monkeypatch, capsys):
+    from experiments import evaluate
+
+    out, _ = tiny
+    (tmp_path / "outside_policy.py").write_text(POLICY_FILE)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    result = evaluate.main(["--suite", "held_out", "--policy", "outside_policy:Wrapped", "--results", str(out),
+                            "--bootstrap-reps", "200"])  # fmt: skip
+    import outside_policy
+
+    assert outside_policy.Wrapped.last_state > 10  # its state was handed back every step
+    committed = {(r["policy"], r["metric"]): r for r in json.loads((out / "comparison.json").read_text())
+                 if r["set"] == "held_out"}  # fmt: skip
+    for row in result["rows"]:  # the force controller through force-md's interface: force-md's row
+        assert row["iqm"] == pytest.approx(committed[("force-md", row["metric"])]["iqm"], abs=1e-12)
+    baselines = {(p["baseline"], p["metric"]) for p in result["paired"]}
+    assert {b for b, _ in baselines} == {"force-md", "force_heading-md-s"}
+    assert all(
+        p["diff"] == pytest.approx(0.0, abs=1e-12) for p in result["paired"] if p["baseline"] == "force-md"
+    )
+    printed = capsys.readouterr().out
+    assert "**outside_policy:Wrapped** (this policy)" in printed and "vs `force_heading-md-s`" in printed
+    with pytest.raises(ValueError, match="no attribute"):
+        evaluate.evaluate_suite("outside_policy:Missing", "table3", results=out)
+    nothing = evaluate.evaluate_suite("outside_policy:Wrapped", "table3", results=tmp_path / "none", reps=100)
+    assert "No committed results" in nothing["markdown"] and nothing["paired"] == []
+
+
+def test_evaluate_loads_a_sensor_group_model(tiny):
+    from experiments import evaluate
+
+    out, _ = tiny
+    model = out / "runs" / "pure-md-s" / "seed0"
+    result = evaluate.main(["--policy", str(model), "--env", "HermiesRotate-v0", "--episodes", "1"])
+    assert result["env_kwargs"]["sensors"] == repr(["gyro", "pose_fix"])
+    assert result["env_kwargs"]["steering_correction"] == "0.05"
+    suite = evaluate.evaluate_suite(str(model), "table3", results=out, reps=100)
+    committed = {r["metric"]: r for r in json.loads((out / "comparison.json").read_text())
+                 if r["policy"] == "pure-md-s" and r["set"] == "table3"}  # fmt: skip
+    # one run of the committed two... here one seed: the same four episodes, the same IQM
+    for row in suite["rows"]:
+        assert row["iqm"] == pytest.approx(committed[row["metric"]]["iqm"], rel=1e-9, abs=1e-12)
