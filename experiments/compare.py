@@ -2,13 +2,15 @@
 
     python -m experiments.compare [--quick] [--out DIR] [--seeds N] [--jobs J] [--ray-address ADDR]
         [--variants V ...] [--action-modes M ...] [--algo {ppo,sac,td3,recurrent_ppo,tqc}]
+        [--robot-rewards] [--publish DIR [--model-cap-mb MB]]
+    python -m experiments.compare --from-results DIR [--out DIR2]
 
 ``--algo`` picks the learners' algorithm (``agents.algorithms``; default ``ppo``). A learner of
 another algorithm carries its name after the variant (``pure-sac``, ``pure-sac-md``,
 ``pure-sac-md-s``); PPO's names are as below.
 
 1. Trains (or loads, or resumes) every PPO variant through every action mode for ``--seeds``
-   training seeds on ``HermiesRandom-v0`` (``agents.config``: the tables per action mode,
+   training seeds (default 10; ``--quick``: 2) on ``HermiesRandom-v0`` (``agents.config``: the tables per action mode,
    budget per variant), into ``DIR/runs/{name}/seed{S}``; a finished run there is loaded, not
    retrained. A learner's name is its variant (``pure``, ``residual-independent``,
    ``residual-force``) for torque actions and the variant with ``-md`` for
@@ -28,7 +30,10 @@ another algorithm carries its name after the variant (``pure-sac``, ``pure-sac-m
    comparisons behind the verdicts and against ``force-md`` and ``force_heading-md-s``:
    ``agents.comparison.paired_rows``), ``conditions.json`` (Table 3 condition by condition over
    the runs), ``comparison.md`` (tables, who wins where and the paired tables, README-ready),
-   ``episodes.csv`` (every episode's metrics), ``training.json``, and the figures ``iqm.png``,
+   ``episodes.csv`` (every episode's metrics), ``training.json`` (the runs, their validation
+   curves, the reward used: ``reward``), ``profiles.json`` (the performance profiles with their
+   bands), ``trajectories.json`` (the example paths), ``requirements-lock.txt`` (the installed
+   distributions, ``pip install -r``), and the figures ``iqm.png``,
    ``mean.png`` and ``cvar10.png`` (bars with 95 % CIs per metric), ``performance_profiles.png`` (per error and set, the fraction of
    runs x conditions with an absolute error at most tau, with 95 % bands),
    ``learning_curves.png`` (validation reward: the mean over seeds with a 95 % bootstrap band,
@@ -41,6 +46,16 @@ rliable's probability of improvement and a Bonferroni level; rliable's performan
 the errors. Signed errors enter as absolute values. ``--quick`` (2 seeds, a few
 thousand steps, small sets) finishes within 10 minutes and writes every file; its numbers
 only show that the pipeline works.
+
+``--robot-rewards`` trains every learner on the reward terms the robot could compute (the
+privileged terms of ``hermies_env.REWARD_TABLE``, ``slip``, weighted 0); ``comparison.md``'s
+``Reward`` section and ``training.json`` say which reward was used and which privileged terms
+were on. ``--publish DIR`` copies a finished run's files (``agents.results.publish``: the data
+files and figures above, each run's ``config.json`` with its library versions and
+``evaluations.npz``, and the models up to ``--model-cap-mb``; ``manifest.json`` lists what was
+copied and left out), e.g. into ``docs/results``. ``--from-results DIR`` rebuilds
+``comparison.md``, ``comparison.csv`` and every figure from those files alone, without running
+an episode or redrawing a bootstrap: the same ``comparison.md`` byte for byte.
 """
 
 from __future__ import annotations
@@ -179,7 +194,7 @@ DEFAULT_SEEDS = 10
 
 @dataclass
 class CompareConfig:
-    """Settings of ``python -m experiments.compare`` (defaults: the full, 2-hour run)."""
+    """Settings of ``python -m experiments.compare`` (defaults: the full run, 10 training seeds)."""
 
     quick: bool = False
     """Smoke-test size: 2 seeds, a few thousand steps per run, small sets (< 10 min)."""
