@@ -318,6 +318,44 @@ def _row_draws(rng: np.random.Generator, k: int, n: int, resample: bool) -> np.n
     return rng.integers(0, n, size=(k, n)) if resample else np.broadcast_to(np.arange(n), (k, n))
 
 
+def _counts(draws: np.ndarray, n: int) -> np.ndarray:
+    """How often each of ``0 .. n-1`` occurs in each row of ``draws`` (k, m): ``(k, n)`` floats."""
+    k = len(draws)
+    flat = (np.asarray(draws) + n * np.arange(k)[:, None]).ravel()
+    return np.bincount(flat, minlength=k * n).reshape(k, n).astype(float)
+
+
+def _window(statistic: str, n: int) -> tuple[int, int] | None:
+    """The sorted positions ``[lo, hi)`` a built-in statistic of ``n`` scores averages (the IQM:
+    scipy's ``trim_mean(x, 0.25)``; ``cvar10``: the largest ``ceil(0.1 n)``); None for others."""
+    if statistic == "mean":
+        return 0, n
+    if statistic == "iqm":
+        cut = int(0.25 * n)
+        return cut, n - cut
+    if statistic == "cvar10":
+        return n - max(1, math.ceil(CVAR_ALPHA * n - 1e-9)), n
+    return None
+
+
+def _weighted_replicates(
+    s: np.ndarray, row_counts: np.ndarray, col_counts: np.ndarray, window: tuple[int, int]
+) -> np.ndarray:
+    """The statistic of ``window`` over each replicate ``s[rows_k][:, cols_k]``, from how often each
+    row and column was drawn: cell ``(i, j)`` occurs ``row_counts[k, i] * col_counts[k, j]`` times,
+    so with the cells sorted once the statistic is a weighted sum of the sorted values (each
+    cell's share of the positions ``[lo, hi)`` of the replicate's sorted scores). The same value
+    as sorting every replicate, without the sort."""
+    lo, hi = window
+    order = np.argsort(s.ravel(), kind="stable")
+    values = s.ravel()[order]
+    rows, cols = np.divmod(order, s.shape[1])
+    w = row_counts[:, rows] * col_counts[:, cols]
+    upper = np.cumsum(w, axis=1)
+    share = np.clip(upper, lo, hi) - np.clip(upper - w, lo, hi)
+    return share @ values / (hi - lo)
+
+
 def _percentile_interval(point: float, reps: np.ndarray, confidence: float, n: int) -> IntervalEstimate:
     low, high = np.percentile(reps, [50 * (1 - confidence), 50 * (1 + confidence)])
     return IntervalEstimate(float(point), float(low), float(high), int(n))
@@ -382,18 +420,19 @@ def _paired_replicates(
     y: np.ndarray,
     reps: int,
     seed: int,
-    combine: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    combine: Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray],
 ) -> np.ndarray:
-    """``combine(x_resampled, y_resampled)`` per replicate, each ``(k, runs, tasks)``: the
-    conditions drawn once for both, the runs of each drawn within it."""
+    """``combine(x_row_counts, y_row_counts, col_counts, cols)`` per chunk of replicates: the
+    conditions drawn once for both (``cols``, and how often each was drawn), the runs of each
+    drawn within it (how often each run was drawn)."""
     rng = np.random.default_rng(seed)
     (rx, n_tasks), ry = x.shape, y.shape[0]
     out = np.empty(reps)
     for start, k in _chunks(reps, max(x.size, y.size) * max(rx, ry)):
         cols = rng.integers(0, n_tasks, size=(k, n_tasks))
-        xs = _resample(x, rng.integers(0, rx, size=(k, rx)), cols).reshape(k, rx, n_tasks)
-        ys = _resample(y, rng.integers(0, ry, size=(k, ry)), cols).reshape(k, ry, n_tasks)
-        out[start : start + k] = combine(xs, ys)
+        cx = _counts(rng.integers(0, rx, size=(k, rx)), rx)
+        cy = _counts(rng.integers(0, ry, size=(k, ry)), ry)
+        out[start : start + k] = combine(cx, cy, _counts(cols, n_tasks), cols)
     return out
 
 
@@ -411,9 +450,13 @@ def paired_difference_intervals(
     for c in confidences:
         _check_bootstrap(reps, c)
     stat = _statistic(statistic)
+    wx, wy = _window(statistic, x.size), _window(statistic, y.size)
 
-    def diff(xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
-        return stat(xs.reshape(len(xs), -1)) - stat(ys.reshape(len(ys), -1))
+    def diff(cx: np.ndarray, cy: np.ndarray, cc: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        if wx is not None and wy is not None:
+            return _weighted_replicates(x, cx, cc, wx) - _weighted_replicates(y, cy, cc, wy)
+        xs, ys = (_resample(m, _draws_of(c), cols) for m, c in ((x, cx), (y, cy)))
+        return stat(xs) - stat(ys)
 
     point = float(stat(x.ravel()) - stat(y.ravel()))
     replicates = _paired_replicates(x, y, reps, seed, diff)
@@ -436,6 +479,25 @@ def paired_difference_ci(
     :func:`hierarchical_bootstrap_ci`.
     """
     return paired_difference_intervals(a, b, (confidence,), statistic, reps, seed)[0]
+
+
+def _draws_of(counts: np.ndarray) -> np.ndarray:
+    """Row draws with these ``counts`` (k, n), in index order (a statistic ignores the order)."""
+    return np.array([np.repeat(np.arange(counts.shape[1]), c.astype(int)) for c in counts])
+
+
+def _improvement_from_counts(x: np.ndarray, y: np.ndarray):
+    """The replicates of :func:`_improvement` from draw counts: per condition, the half-credit
+    win table of every run of ``x`` against every run of ``y`` is computed once, and each replicate
+    weighs it by how often each run and condition was drawn."""
+    table = (x[:, None, :] > y[None, :, :]) + 0.5 * (x[:, None, :] == y[None, :, :])  # (rx, ry, tasks)
+    total = x.shape[0] * y.shape[0] * x.shape[1]
+
+    def combine(cx: np.ndarray, cy: np.ndarray, cc: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        per_y = np.einsum("ki,ilj->klj", cx, table)
+        return np.einsum("klj,kl,kj->k", per_y, cy, cc) / total
+
+    return combine
 
 
 def _improvement(xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
@@ -465,7 +527,7 @@ def probability_of_improvement(
         x, y = -x, -y
     point = float(metrics.probability_of_improvement(x, y))
     return _percentile_interval(
-        point, _paired_replicates(x, y, reps, seed, _improvement), confidence, x.shape[1]
+        point, _paired_replicates(x, y, reps, seed, _improvement_from_counts(x, y)), confidence, x.shape[1]
     )
 
 
