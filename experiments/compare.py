@@ -247,7 +247,8 @@ class CompareConfig:
     directory (a run's ``--out``, or ``docs/results``), into ``--out`` (default: that directory);
     no episode is run, no bootstrap redrawn."""
     publish: Path | None = None
-    """After the run, copy its results, figures, run records, lockfile and the models that fit
+    """After the run (or with ``--from-results DIR``: of that finished run, without running it
+    again), copy its results, figures, run records, lockfile and the models that fit
     ``--model-cap-mb`` into this directory (``agents.results.publish``; e.g. docs/results)."""
     model_cap_mb: float = 5.0
     """``--publish``: the cap on the copied models' total size, MB (seed 0 of every learner first)."""
@@ -771,7 +772,10 @@ def figure_trajectories(cfg: CompareConfig, trajectories: list[dict[str, Any]], 
 # ---------------------------------------------------------------------------- main
 def run(cfg: CompareConfig) -> dict[str, Any]:
     if cfg.from_results is not None:
-        return from_results(cfg.from_results, cfg.out)
+        training = from_results(cfg.from_results, cfg.out)
+        if cfg.publish is not None:
+            _publish(Path(cfg.out or cfg.from_results), cfg.publish, cfg.model_cap_mb)
+        return training
     cfg = cfg.resolved()
     out = Path(cfg.out)
     t0 = time.perf_counter()
@@ -818,10 +822,14 @@ def run(cfg: CompareConfig) -> dict[str, Any]:
           f"performance_profiles.png, learning_curves.png, trajectories.png in {training['total_wall_s']:.0f} s "
           f"(training {train_wall:.0f} s, evaluation {eval_wall:.0f} s)")  # fmt: skip
     if cfg.publish is not None:
-        manifest = publish(out, cfg.publish, int(cfg.model_cap_mb * 1e6))
-        print(f"published into {cfg.publish}: {len(manifest['files'])} files, {len(manifest['models'])} models "
-              f"({manifest['models_bytes'] / 1e6:.2f} MB), {len(manifest['models_left_out'])} left out")  # fmt: skip
+        _publish(out, cfg.publish, cfg.model_cap_mb)
     return training
+
+
+def _publish(source: Path, dest: Path, cap_mb: float) -> None:
+    manifest = publish(source, dest, int(cap_mb * 1e6))
+    print(f"published into {dest}: {len(manifest['files'])} files, {len(manifest['models'])} models "
+          f"({manifest['models_bytes'] / 1e6:.2f} MB), {len(manifest['models_left_out'])} left out")  # fmt: skip
 
 
 def render(cfg: CompareConfig, out: Path, results: dict[str, Any]) -> str:

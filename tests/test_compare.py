@@ -219,3 +219,20 @@ def test_evaluate_loads_a_sensor_group_model(tiny):
     # one run of the committed two... here one seed: the same four episodes, the same IQM
     for row in suite["rows"]:
         assert row["iqm"] == pytest.approx(committed[row["metric"]]["iqm"], rel=1e-9, abs=1e-12)
+
+
+def test_the_example_policy_file_scores_as_force_md(tiny, monkeypatch):
+    from pathlib import Path
+
+    from experiments import evaluate
+
+    out, _ = tiny
+    monkeypatch.syspath_prepend(str(Path(__file__).parents[1] / "docs" / "examples"))
+    assert (
+        len(Path(__file__).parents[1].joinpath("docs/examples/my_policy.py").read_text().splitlines()) <= 20
+    )
+    result = evaluate.evaluate_suite("my_policy:make", "table3", results=out, reps=100)
+    committed = {r["metric"]: r for r in json.loads((out / "comparison.json").read_text())
+                 if r["policy"] == "force-md" and r["set"] == "table3"}  # fmt: skip
+    for row in result["rows"]:
+        assert row["iqm"] == pytest.approx(committed[row["metric"]]["iqm"], abs=1e-12)
