@@ -80,6 +80,9 @@ CASTER_PARAMS = np.dtype(
         ("drag", np.float64),  # rolling-resistance force c_rr N, N
         ("normal_load", np.float64),  # static normal load, N
         ("trail", np.float64),  # contact behind the swivel axis, m
+        ("swivel_friction", np.float64),  # the swivel bearing's friction torque, N m
+        # the regularised friction's slip speed, rad/s; 0: Coulomb friction, Chipmunk's motor
+        ("swivel_slip", np.float64),
     ],
     align=True,
 )
@@ -574,6 +577,14 @@ def _copy_record(state, h, r_in, out, r_out):
 
 
 @njit(cache=True)
+def swivel_torque(rate, friction, slip):
+    """The regularised swivel friction on the fork turning at ``rate`` relative to the chassis,
+    N m: ``-friction * rate / sqrt(rate^2 + slip^2)``, Coulomb's ``-friction * sign(rate)``
+    above the slip speed ``slip`` (rad/s), viscous below it."""
+    return -friction * rate / math.sqrt(rate * rate + slip * slip)
+
+
+@njit(cache=True)
 def caster_contacts(state, h, caster, records, veh, out):
     """Each caster's rolling resistance, and its contact's anchor for Chipmunk.
 
@@ -587,6 +598,7 @@ def caster_contacts(state, h, caster, records, veh, out):
     wheel rolls freely and slides sideways only beyond its friction limit.
     """
     nc = caster.shape[0]
+    wc = state[records[0] * h[H_STATE_STRIDE] + h[H_ANGULAR_VELOCITY]]
     for j in range(nc):
         rf = records[1 + j]
         ra = records[1 + nc + j]
@@ -606,6 +618,10 @@ def caster_contacts(state, h, caster, records, veh, out):
         out[o + h[H_FORCE]] = f * c
         out[o + h[H_FORCE] + 1] = f * sn
         out[o + h[H_TORQUE]] = rx * f * sn - ry * f * c
+        if caster[j].swivel_slip > 0.0:
+            tau = swivel_torque(w - wc, caster[j].swivel_friction, caster[j].swivel_slip)
+            out[o + h[H_TORQUE]] += tau
+            out[records[0] * h[H_FORCE_STRIDE] + h[H_TORQUE]] -= tau
         # the anchor: at the contact, at rest
         o = ra * h[H_FORCE_STRIDE]
         out[o + h[H_OUT_ANGLE]] = 0.0

@@ -28,6 +28,13 @@ DEFAULT_PHYSICS_HZ = 100.0
 DEFAULT_STEERING_CORRECTION_RATE = 0.1
 #: The largest steering correction allowed, rad (11.5 deg).
 MAX_STEERING_CORRECTION = 0.2
+#: How the casters' swivel bearings resist turning (``HermiesEnv(swivel_model=...)``):
+#: ``"coulomb"``, Coulomb friction (Chipmunk's rate-0 motor with the friction torque as its
+#: largest: it sticks and slips at the physics step's resolution); ``"regularised"``, the same
+#: torque above :data:`SWIVEL_SLIP_SPEED` and viscous below it, which converges with the rate.
+SWIVEL_MODELS = ("coulomb", "regularised")
+#: The regularised swivel friction's slip speed, rad/s (:func:`hermies_env._kernels.swivel_torque`).
+SWIVEL_SLIP_SPEED = 0.5
 
 
 @dataclass(frozen=True)
@@ -54,6 +61,9 @@ class EnvConfig:
         blocks switched on, and the :class:`~hermies_env.observation.ObservationLayout`.
     steering_correction, steering_correction_rate:
         Largest steering correction, rad (``None``: none), and its rate limit, rad/s.
+    swivel_model, swivel_slip:
+        The casters' swivel friction (:data:`SWIVEL_MODELS`) and its slip speed, rad/s (0 for
+        Coulomb friction).
     reward_weights:
         The :class:`~hermies_env.rewards.RewardWeights` (registered terms switched on included):
         the env's ``reward_weights`` at construction. An env may take others for its next
@@ -85,6 +95,12 @@ class EnvConfig:
     steering_correction: float | None
     steering_correction_rate: float
     reward_weights: RewardWeights
+    swivel_model: str = "coulomb"
+
+    @property
+    def swivel_slip(self) -> float:
+        """The swivel friction's slip speed, rad/s: 0 for ``"coulomb"``."""
+        return SWIVEL_SLIP_SPEED if self.swivel_model == "regularised" else 0.0
 
     @property
     def mode(self) -> int:
@@ -109,12 +125,15 @@ class EnvConfig:
         steering_correction: float | None,
         steering_correction_rate: float,
         observation_blocks: tuple[str, ...],
+        swivel_model: str = "coulomb",
     ) -> EnvConfig:
         """Check the env's kwargs (:class:`~hermies_env.env.HermiesEnv`'s, which gives their
         defaults and meaning; ``ValueError`` naming the argument, its value and what is
         allowed) and derive the periods, the action size and the observation layout."""
         if action_mode not in ACTION_MODES:
             raise ValueError(f"action_mode must be one of {list(ACTION_MODES)}, got {action_mode!r}")
+        if swivel_model not in SWIVEL_MODELS:
+            raise ValueError(f"swivel_model must be one of {list(SWIVEL_MODELS)}, got {swivel_model!r}")
         dt, substeps = _periods(control_hz, physics_hz)
         if wheel_driver_hz is None:
             wheel_driver_hz = control_hz
@@ -142,6 +161,7 @@ class EnvConfig:
             action_mode=action_mode, action_size=size, observe_ground_truth=bool(observe_ground_truth),
             sensors=suite, observation_blocks=layout.extra, layout=layout, steering_correction=correction,
             steering_correction_rate=rate, reward_weights=RewardWeights.resolve(reward_weights),
+            swivel_model=swivel_model,
         )  # fmt: skip
 
 

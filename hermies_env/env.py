@@ -162,6 +162,7 @@ class HermiesEnv(gym.Env):
     | ``steering_correction`` | ``None`` | largest steering correction, rad, in (0, 0.2]: N more action values (see Action Space) |
     | ``steering_correction_rate`` | 0.1 | the correction's rate limit, rad/s, > 0 |
     | ``observation_blocks`` | ``()`` | registered blocks to append (:func:`~hermies_env.observation.register_observation_block`) |
+    | ``swivel_model`` | ``"coulomb"`` | the casters' swivel friction: ``"coulomb"`` or ``"regularised"`` (:data:`~hermies_env.config.SWIVEL_MODELS`) |
 
     ## Version History
 
@@ -193,6 +194,7 @@ class HermiesEnv(gym.Env):
         steering_correction: float | None = None,
         steering_correction_rate: float = DEFAULT_STEERING_CORRECTION_RATE,
         observation_blocks: tuple[str, ...] = (),
+        swivel_model: str = "coulomb",
     ) -> None:
         self.base_vehicle = resolve_vehicle(vehicle)
         self.config = EnvConfig.from_kwargs(
@@ -201,6 +203,7 @@ class HermiesEnv(gym.Env):
             action_mode=action_mode, wheel_driver_hz=wheel_driver_hz, wheel_driver_latency=wheel_driver_latency,
             sensors=sensors, sensor_params=sensor_params, steering_correction=steering_correction,
             steering_correction_rate=steering_correction_rate, observation_blocks=observation_blocks,
+            swivel_model=swivel_model,
         )  # fmt: skip
         self.task = self._check_task(task)
         if randomization is not None and not isinstance(randomization, Randomization):

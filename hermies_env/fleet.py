@@ -266,7 +266,12 @@ class Fleet:
     STATE_ARRAYS = ("wheel", "wheel_state", "scratch", "caster", "vehicle", "body", "caster_state")
 
     def __init__(
-        self, num_vehicles: int, n_wheels: int, n_casters: int, compiled_io: bool | None = None
+        self,
+        num_vehicles: int,
+        n_wheels: int,
+        n_casters: int,
+        compiled_io: bool | None = None,
+        swivel_slip: float = 0.0,
     ) -> None:
         for name, value, least in (
             ("num_vehicles", num_vehicles, 1),
@@ -275,6 +280,10 @@ class Fleet:
         ):
             if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < least:
                 raise ValueError(f"{name} must be an integer >= {least}, got {value!r}")
+        if not isinstance(swivel_slip, float | int) or not swivel_slip >= 0.0:
+            raise ValueError(f"swivel_slip must be a number >= 0 rad/s, got {swivel_slip!r}")
+        #: the swivel friction's slip speed, rad/s: 0 Coulomb (Chipmunk's motor), > 0 regularised
+        self.swivel_slip = float(swivel_slip)
         m, n, c = int(num_vehicles), int(n_wheels), int(n_casters)
         self.num_vehicles, self.n_wheels, self.n_casters = m, n, c
         self.wheel = np.zeros((m, n), K.WHEEL_PARAMS)
@@ -311,10 +320,15 @@ class Fleet:
     # drops the impulses Chipmunk's solver warm-starts from
     def __getstate__(self) -> dict:
         sizes = (self.num_vehicles, self.n_wheels, self.n_casters)
-        return {"sizes": sizes, "compiled_io": self._compiled_io, "state": capture_fleet(self)}
+        return {
+            "sizes": sizes,
+            "compiled_io": self._compiled_io,
+            "swivel_slip": self.swivel_slip,
+            "state": capture_fleet(self),
+        }
 
     def __setstate__(self, state: dict) -> None:
-        self.__init__(*state["sizes"], state["compiled_io"])
+        self.__init__(*state["sizes"], state["compiled_io"], state.get("swivel_slip", 0.0))
         restore_fleet(self, state["state"])
 
     @property
@@ -349,6 +363,8 @@ class Fleet:
                 drag=c.rolling_resistance * loads[self.n_wheels + j],
                 normal_load=loads[self.n_wheels + j],
                 trail=c.trail,
+                swivel_friction=c.swivel_friction,
+                swivel_slip=self.swivel_slip,
             )
             fork = self.forks[m][j]
             fork.mass = c.mass
@@ -428,7 +444,8 @@ class Fleet:
             offset = (float(self.caster[m, j]["offset_x"]), float(self.caster[m, j]["offset_y"]))
             pivot = pymunk.PivotJoint(chassis, fork, offset, (0.0, 0.0))
             swivel = pymunk.SimpleMotor(chassis, fork, 0.0)
-            swivel.max_force = c.swivel_friction
+            # Coulomb friction: the motor's largest torque; regularised: a torque of caster_contacts
+            swivel.max_force = c.swivel_friction if self.caster[m, j]["swivel_slip"] == 0.0 else 0.0
             groove = pymunk.GrooveJoint(
                 fork,
                 anchor,
