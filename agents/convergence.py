@@ -40,23 +40,25 @@ class Run:
     seed: int
 
 
-def table3_runs() -> list[Run]:
-    """The report's eight cases (Table 3)."""
+def table3_runs(env_kwargs: tuple[tuple[str, object], ...] = ()) -> list[Run]:
+    """The report's eight cases (Table 3); ``env_kwargs`` added to every env's (e.g.
+    ``(("swivel_model", "regularised"),)``)."""
     runs = []
     for experiment, env_id in ((1, "hermies_env:HermiesRotate-v0"), (2, "hermies_env:HermiesTranslate-v0")):
         for force in (False, True):
             for direction in (1, -1):
                 case = 4 * (experiment - 1) + 2 * force + (1 if direction > 0 else 2)
                 controller = report_controller(force)
-                runs.append(Run(f"case {case}", env_id, (("direction", direction),), controller, 0))
+                kwargs = (("direction", direction), *env_kwargs)
+                runs.append(Run(f"case {case}", env_id, kwargs, controller, 0))
     return runs
 
 
-def random_runs(n: int, seed: int = 0) -> list[Run]:
+def random_runs(n: int, seed: int = 0, env_kwargs: tuple[tuple[str, object], ...] = ()) -> list[Run]:
     """``n`` randomised tasks (seeds ``seed .. seed + n - 1``), each with the report's two
-    controllers (force control off, then on)."""
+    controllers (force control off, then on); ``env_kwargs`` added to the env's."""
     return [
-        Run(f"random {s} {c}", "hermies_env:HermiesRandom-v0", (), c, s)
+        Run(f"random {s} {c}", "hermies_env:HermiesRandom-v0", tuple(env_kwargs), c, s)
         for s in range(seed, seed + n)
         for c in (report_controller(False), report_controller(True))
     ]
@@ -138,3 +140,30 @@ def _fmt(x: float) -> str:
     if not np.isfinite(x):
         return "-"
     return f"{x:.2g}" if x < 0.01 else f"{x:.3f}"
+
+
+def step_cost(
+    models: Sequence[str], episodes: int = 4, repeats: int = 3, physics_hz: float = 100.0
+) -> dict[str, list[float]]:
+    """Seconds per env step of each swivel model (``HermiesRandom-v0``, the force controller,
+    seeds ``0 .. episodes - 1``), measured ``repeats`` times with the models alternated (compare
+    ratios of one call: the machine's load moves absolute times). The envs are built and run once
+    before timing (compilation)."""
+    import time
+
+    envs = {
+        m: gym.make("hermies_env:HermiesRandom-v0", physics_hz=physics_hz, swivel_model=m) for m in models
+    }
+    policies = {m: controller_class(report_controller(True)).from_env(env) for m, env in envs.items()}
+    for m in models:
+        run_episode(policies[m], envs[m], seed=0)
+    out: dict[str, list[float]] = {m: [] for m in models}
+    for _ in range(repeats):
+        for m in models:
+            steps, t0 = 0, time.perf_counter()
+            for seed in range(episodes):
+                steps += run_episode(policies[m], envs[m], seed=seed).steps
+            out[m].append((time.perf_counter() - t0) / steps)
+    for env in envs.values():
+        env.close()
+    return out

@@ -1,22 +1,26 @@
 """The episode metrics against the physics rate (the evidence for the default ``physics_hz``).
 
-    python -m experiments.convergence [--rates 100 200 500 1000 4000] [--random 10] [--out results/convergence]
+    python -m experiments.convergence [--rates 100 200 500 1000 4000] [--random 10] [--swivel-model coulomb]
+        [--out results/convergence]
 
 Runs Table 3's eight cases and ``--random`` randomised tasks (with both
 classical controllers) at every rate, prints the largest deviation of each
 metric from the finest rate, and writes ``convergence.json`` and
-``convergence.md`` into ``--out``.
+``convergence.md`` into ``--out``. ``--swivel-model`` picks the casters' swivel friction
+(``HermiesEnv(swivel_model=...)``: ``coulomb``, v0's, or ``regularised``).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import tyro
 
-from agents.convergence import convergence_study, markdown, random_runs, table3_runs
+from agents.convergence import convergence_study, markdown, random_runs, step_cost, table3_runs
 from agents.io import write_json_atomic, write_text_atomic
+from hermies_env.config import SWIVEL_MODELS
 
 
 @dataclass
@@ -25,6 +29,10 @@ class Args:
     """Physics rates, Hz, each a multiple of the 100 Hz control rate; the finest is the reference."""
     random: int = 10
     """Randomised tasks (``HermiesRandom-v0`` seeds 0 .. N-1), each run with both controllers."""
+    swivel_model: Literal["coulomb", "regularised"] = "coulomb"
+    """The casters' swivel friction model of every env (``HermiesEnv(swivel_model=...)``)."""
+    step_cost: bool = False
+    """Instead of the study: the env step's cost with each swivel model at 100 Hz, alternated."""
     out: Path = Path("results/convergence")
     """Output directory."""
 
@@ -33,7 +41,14 @@ def main(argv: list[str] | None = None) -> dict:
     args = tyro.cli(Args, args=argv, description=__doc__)
     if args.random < 0:
         raise SystemExit(f"--random must be >= 0, got {args.random}")
-    runs = table3_runs() + random_runs(args.random)
+    if args.step_cost:
+        cost = step_cost(SWIVEL_MODELS)
+        for model, times in cost.items():
+            ratio = min(times) / min(cost["coulomb"])
+            print(f"{model}: {' '.join(f'{1e6 * t:.1f}' for t in times)} us/step, best {ratio:.3f}x coulomb")
+        return cost
+    kwargs = () if args.swivel_model == "coulomb" else (("swivel_model", args.swivel_model),)
+    runs = table3_runs(kwargs) + random_runs(args.random, env_kwargs=kwargs)
     done = []
 
     def progress(name: str) -> None:
@@ -41,7 +56,8 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"[{len(done)}/{len(runs)}] {name}", flush=True)
 
     study = convergence_study(args.rates, runs, progress)
-    text = markdown(study)
+    study["swivel_model"] = args.swivel_model
+    text = f"Swivel friction: {args.swivel_model}.\n\n" + markdown(study)
     print(text)
     write_json_atomic(args.out / "convergence.json", study)
     write_text_atomic(args.out / "convergence.md", text)

@@ -33,8 +33,14 @@ MAX_STEERING_CORRECTION = 0.2
 #: largest: it sticks and slips at the physics step's resolution); ``"regularised"``, the same
 #: torque above :data:`SWIVEL_SLIP_SPEED` and viscous below it, which converges with the rate.
 SWIVEL_MODELS = ("coulomb", "regularised")
-#: The regularised swivel friction's slip speed, rad/s (:func:`hermies_env._kernels.swivel_torque`).
-SWIVEL_SLIP_SPEED = 0.5
+#: The regularised swivel friction's slip speed, rad/s (:func:`hermies_env._kernels.swivel_torque`):
+#: a tenth of the casters' swing rates (speed / trail, 9 rad/s at experiment 1's 0.45 m/s and
+#: 5 cm), so a swinging caster feels the full friction torque; below the vehicle's 0.145 rad/s yaw
+#: rate of experiment 1, so the bearing creeps (viscous) where Coulomb friction would stick. The
+#: smaller the slip speed the closer to Coulomb (and the finer the step it needs); 0.1 keeps
+#: random tasks' true rotation within 0.17 points of 4 kHz physics at 100 Hz (0.05: 0.33,
+#: 0.02: 0.73; Coulomb: 1.30).
+SWIVEL_SLIP_SPEED = 0.1
 
 
 @dataclass(frozen=True)
