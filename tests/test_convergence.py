@@ -41,3 +41,45 @@ def test_regularised_swivel_converges_at_the_default_rate(model, within):
     default = run_metrics(run, DEFAULT_PHYSICS_HZ)["rotation_error_pct"]
     fine = run_metrics(run, 4000.0)["rotation_error_pct"]
     assert (abs(default - fine) <= 0.3) is within, (model, default, fine)
+
+
+def test_regularised_swivel_saves_restores_and_batches_bit_for_bit():
+    """With the regularised swivel: a copy of an env (pickle, a new env given its state) continues
+    as the env does, and vehicle k of the vector env is the single env with the same seed."""
+    import pickle
+
+    import gymnasium as gym
+    import numpy as np
+
+    kw = {"swivel_model": "regularised"}
+    env = gym.make("HermiesRandom-v0", **kw)
+    env.reset(seed=2)
+    rng = np.random.default_rng(0)
+    for _ in range(150):
+        env.step(rng.uniform(-1.0, 1.0, env.action_space.shape))
+    fresh = gym.make("HermiesRandom-v0", **kw)
+    fresh.reset(seed=9)
+    fresh.unwrapped.set_state(env.unwrapped.get_state())
+    clones = [pickle.loads(pickle.dumps(env)), fresh]
+    assert env.unwrapped.config.swivel_slip > 0 and clones[0].unwrapped.simulation.fleet.swivel_slip > 0
+    for _ in range(150):
+        a = rng.uniform(-1.0, 1.0, env.action_space.shape)
+        obs, *_ = env.step(a)
+        for c in clones:
+            assert np.array_equal(c.step(a)[0], obs)
+    venv = gym.make_vec("HermiesRandom-v0", num_envs=2, vectorization_mode="vector_entry_point", **kw)
+    vobs, _ = venv.reset(seed=[4, 2])
+    obs, _ = env.reset(seed=2)
+    assert np.array_equal(vobs[1], obs)
+    for _ in range(200):
+        a = rng.uniform(-1.0, 1.0, env.action_space.shape)
+        obs, *_ = env.step(a)
+        vobs, *_ = venv.step(np.stack([a, a]))
+        assert np.array_equal(vobs[1], obs)
+    ends = []
+    for e in (gym.make("HermiesRandom-v0", observe_ground_truth=True, **m) for m in ({}, kw)):
+        e.reset(seed=2)
+        for _ in range(200):
+            obs, *_ = e.step(np.ones(e.action_space.shape))
+        ends.append(obs)
+    assert not np.array_equal(ends[0], ends[1])  # the model is in effect
