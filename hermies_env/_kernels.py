@@ -52,6 +52,12 @@ WHEEL_PARAMS = np.dtype(
         ("no_load_speed", np.float64),  # rad/s: motoring torque falls to 0 there (inf: none)
         ("lateral_scale", np.float64),  # 1 / rho: lateral slip scale of an anisotropic tyre
         ("grip", np.float64),  # c: the friction-ellipse factor of an anisotropic tyre (1: circle)
+        # terms that are off at 0 (hermies_env.vehicle: Tyre.bore_radius, VehicleSpec.com_height)
+        ("mu", np.float64),  # friction coefficient (mu_n / normal_load)
+        ("bore_moment", np.float64),  # turn-slip moment limit (2/3) mu N a at the static load, N m (0: off)
+        ("bore_rate_ref2", np.float64),  # (s_ref / a)^2, (rad/s)^2: the bore moment's reference rate
+        ("transfer_x", np.float64),  # normal-load change per m/s^2 of forward acceleration, N s^2/m
+        ("transfer_y", np.float64),  # per m/s^2 of leftward acceleration, N s^2/m
     ],
     align=True,
 )
@@ -69,6 +75,7 @@ WHEEL_STATE = np.dtype(
         ("peak_utilization", np.float64),  # running max of |F| / (mu N)
         ("torque", np.float64),  # delivered motor torque, N m
         ("compliance", np.float64),  # steering deflection under the aligning moment, rad
+        ("bore", np.float64),  # turn-slip (bore) moment on the chassis, N m
     ],
     align=True,
 )
@@ -103,6 +110,7 @@ VEHICLE_PARAMS = np.dtype(
         ("steering_rate", np.float64),  # servo rate limit, rad/s
         ("com_x", np.float64),  # centre of mass in vehicle coordinates, m
         ("com_y", np.float64),
+        ("com_height", np.float64),  # centre of mass above the floor, m (0: no load transfer)
     ],
     align=True,
 )
@@ -116,6 +124,7 @@ VEHICLE_STATE = np.dtype(
         # the coupling with Chipmunk's joints (the casters), centre of mass, world frame:
         ("predicted", np.float64, (3,)),  # the chassis (vx, vy, w) the contact solve predicted
         ("joint_force", np.float64, (3,)),  # the joints' force and torque on the chassis, estimated
+        ("accel", np.float64, (2,)),  # the last physics step's centre-of-mass acceleration, vehicle frame
     ],
     align=True,
 )
@@ -162,6 +171,10 @@ WHEEL_SCRATCH = np.dtype(
         ("couple_y", np.float64),
         ("couple_w", np.float64),
         ("spin_step", np.float64),  # the spin part of the Newton step
+        ("limit", np.float64),  # c mu N of this step (N: the static load plus its transfer), N
+        ("rolling", np.float64),  # rolling-resistance torque scale of this step, N m
+        ("bore", np.float64),  # the bore moment's limit of this step, N m (0: off)
+        ("steer_rate", np.float64),  # the true steering angle's rate of this step, rad/s
     ],
     align=True,
 )
@@ -289,9 +302,10 @@ def _potential(vx, vy, w, step, wheel, ws, veh, scratch, cy, sy, vx0, vy0, w0, d
         sx, sl = _slips(sc, wp.radius, om, vx, vy, w)
         d = om - ws[i].spin
         e += 0.5 * wp.spin_inertia * d * d - dt * ws[i].torque * om
-        e += tyre_potential(dt * wp.grip * wp.mu_n, veh.slip_ref2, sx, sl)
+        e += tyre_potential(dt * sc.limit, veh.slip_ref2, sx, sl)
         ug = wp.radius * om
-        e += dt * (wp.rolling_torque / wp.radius) * math.sqrt(ug * ug + veh.eps2)
+        e += dt * (sc.rolling / wp.radius) * math.sqrt(ug * ug + veh.eps2)
+    e += _bore_potential(w, wheel, scratch, dt)
     return e
 
 
@@ -326,12 +340,12 @@ def _newton_system(ux, uy, uw, vx, vy, w, wheel, ws, veh, scratch, cy, sy, dt):
         radius = wp.radius
         om = sc.spin_new
         sx, sl = _slips(sc, radius, om, ux, uy, uw)
-        fx, fy, kxx, kxy, kyy = tyre_force_and_stiffness(wp.grip * wp.mu_n, veh.slip_ref2, sx, sl)
+        fx, fy, kxx, kxy, kyy = tyre_force_and_stiffness(sc.limit, veh.slip_ref2, sx, sl)
         # smooth Coulomb rolling resistance of the wheel
         ug = radius * om
         den = math.sqrt(ug * ug + veh.eps2)
-        t_rr = -wp.rolling_torque * ug / den
-        d_rr = -wp.rolling_torque * radius * veh.eps2 / (den * den * den)
+        t_rr = -sc.rolling * ug / den
+        d_rr = -sc.rolling * radius * veh.eps2 / (den * den * den)
         # the wheel's row: H_ww d_spin + H_wc . dU = -g_w
         h_ww = wp.spin_inertia - dt * (radius * radius * kxx + d_rr)
         g_w = wp.spin_inertia * (om - ws[i].spin) - dt * (ws[i].torque - radius * fx + t_rr)
@@ -371,6 +385,13 @@ def _newton_system(ux, uy, uw, vx, vy, w, wheel, ws, veh, scratch, cy, sy, dt):
         r0 += gx - hw0 * sc.free_step
         r1 += gy - hw1 * sc.free_step
         r2 += gw - hw2 * sc.free_step
+        if sc.bore > 0.0:  # the bore moment: convex in the yaw rate, -dt M z / rho
+            z = uw + sc.steer_rate
+            rho2 = wp.bore_rate_ref2 + z * z
+            rho = math.sqrt(rho2)
+            a22 += dt * sc.bore * wp.bore_rate_ref2 / (rho2 * rho)
+            q2 -= dt * sc.bore * z / rho
+            r2 -= dt * sc.bore * z / rho
     return a00, a01, a02, a10, a11, a12, a20, a21, a22, r0, r1, r2, q0, q1, q2
 
 
@@ -424,7 +445,7 @@ def _quasi_static_spins(vx, vy, w, wheel, ws, veh, scratch):
         sc = scratch[i]
         wp = wheel[i]
         spin = ws[i].spin
-        u = -ws[i].torque / (wp.radius * wp.grip * wp.mu_n)  # the rolling slip's share of the grip
+        u = -ws[i].torque / (wp.radius * sc.limit)  # the rolling slip's share of the grip
         if abs(u) < QUASI_STATIC_BELOW:
             roll = sc.roll_x * vx + sc.roll_y * vy + sc.roll_w * w + sc.roll_bias
             lat = sc.lat_x * vx + sc.lat_y * vy + sc.lat_w * w
@@ -446,14 +467,14 @@ def _apply_end_forces(ux, uy, uw, wheel, ws, veh, scratch, cy, sy, dt):
         om = sc.spin_new
         wp = wheel[i]
         sx, sl = _slips(sc, radius, om, ux, uy, uw)
-        fx, fy = tyre_force(wp.grip * wp.mu_n, veh.slip_ref2, sx, sl)  # fy: conjugate to the scaled slip
+        fx, fy = tyre_force(sc.limit, veh.slip_ref2, sx, sl)  # fy: conjugate to the scaled slip
         fwx += sc.roll_x * fx + sc.lat_x * fy
         fwy += sc.roll_y * fx + sc.lat_y * fy
         tq += sc.roll_w * fx + sc.lat_w * fy
         # the physical lateral slip and force
         sl /= wp.lateral_scale
         fy *= wp.lateral_scale
-        util = math.sqrt(fx * fx + fy * fy) / wp.mu_n
+        util = math.sqrt(fx * fx + fy * fy) * wp.grip / sc.limit
         if util > st.peak_utilization:
             st.peak_utilization = util
         st.spin = om
@@ -466,6 +487,10 @@ def _apply_end_forces(ux, uy, uw, wheel, ws, veh, scratch, cy, sy, dt):
         # the steering's deflection under the aligning moment -trail * F_y (relaxed toward it)
         target = -wp.steering_compliance * wp.pneumatic_trail * fy
         st.compliance += COMPLIANCE_RELAXATION * (target - st.compliance)
+        if sc.bore > 0.0:
+            z = uw + sc.steer_rate
+            st.bore = -sc.bore * z / math.sqrt(wp.bore_rate_ref2 + z * z)
+            tq += st.bore
     return fwx, fwy, tq
 
 
@@ -524,11 +549,56 @@ def contact_step(yaw, vx, vy, w, wheel, ws, veh, scratch, dt):
     return fx, fy, tq, ux, uy, uw
 
 
+#: The smallest normal load a wheel keeps under load transfer, relative to its static load (a wheel
+#: that would lift keeps this much: the tyre's law needs a positive limit).
+MIN_LOAD_SHARE = 1e-3
+
+
 @njit(cache=True)
-def servos_and_motors(torque, target, wheel, ws, veh, scratch, dt):
+def _normal_loads(wheel, ws, veh, scratch, accel):
+    """Each wheel's friction limit ``c mu N``, rolling-resistance scale and bore-moment limit for
+    this step, under its static load plus the transfer from ``accel`` (when ``com_height > 0``).
+
+    The bore moment shares the patch's friction with the force: its limit is scaled by
+    ``sqrt(1 - u^2)`` of the last step's utilisation ``u`` (a lagged, hence convex, coupling).
+    """
+    for i in range(wheel.shape[0]):
+        wp = wheel[i]
+        sc = scratch[i]
+        if veh.com_height > 0.0:
+            load = wp.normal_load + wp.transfer_x * accel[0] + wp.transfer_y * accel[1]
+            share = max(load / wp.normal_load, MIN_LOAD_SHARE)
+            sc.limit = wp.grip * wp.mu_n * share
+            sc.rolling = wp.rolling_torque * share
+        else:
+            share = 1.0
+            sc.limit = wp.grip * wp.mu_n
+            sc.rolling = wp.rolling_torque
+        if wp.bore_moment > 0.0:
+            st = ws[i]
+            u = math.sqrt(st.force_x * st.force_x + st.force_y * st.force_y) / (wp.mu_n * share)
+            sc.bore = wp.bore_moment * share * math.sqrt(max(0.0, 1.0 - u * u))
+
+
+@njit(cache=True)
+def _bore_potential(w, wheel, scratch, dt):
+    """The bore moments' incremental potential ``dt M sqrt(r_ref^2 + z^2)`` at chassis yaw rate ``w``
+    (``z = w + steering rate``: the wheel's yaw rate over the floor)."""
+    e = 0.0
+    for i in range(wheel.shape[0]):
+        sc = scratch[i]
+        if sc.bore > 0.0:
+            z = w + sc.steer_rate
+            e += dt * sc.bore * math.sqrt(wheel[i].bore_rate_ref2 + z * z)
+    return e
+
+
+@njit(cache=True)
+def servos_and_motors(torque, target, wheel, ws, veh, scratch, accel, dt):
     """Move each steering servo toward its quantised target at the rate limit; saturate the torque
     command at the limit and scale it by the motor's gain (into ``ws.torque``)."""
     max_turn = veh.steering_rate * dt
+    _normal_loads(wheel, ws, veh, scratch, accel)
     for i in range(wheel.shape[0]):
         st = ws[i]
         wp = wheel[i]
@@ -542,6 +612,8 @@ def servos_and_motors(torque, target, wheel, ws, veh, scratch, dt):
         sc = scratch[i]
         # an offset contact swings along the rolling direction as the wheel steers
         sc.roll_bias = -wp.contact_offset * (steer - sc.steer) / dt if dt > 0.0 else 0.0
+        if wp.bore_moment > 0.0:
+            sc.steer_rate = (steer - sc.steer) / dt if dt > 0.0 else 0.0
         sc.steer = steer
         t = torque[i]
         lim = wp.torque_limit
@@ -551,10 +623,11 @@ def servos_and_motors(torque, target, wheel, ws, veh, scratch, dt):
 
 
 @njit(cache=True)
-def physics_step(yaw, vx, vy, w, torque, target, wheel, ws, veh, scratch, dt):
+def physics_step(yaw, vx, vy, w, torque, target, wheel, ws, veh, scratch, accel, dt):
     """Servos, motors and contact solve of one physics step of one vehicle; returns the chassis'
-    world force and torque and its end-of-step twist."""
-    servos_and_motors(torque, target, wheel, ws, veh, scratch, dt)
+    world force and torque and its end-of-step twist. ``accel``: the last step's centre-of-mass
+    acceleration in the vehicle frame (for the load transfer)."""
+    servos_and_motors(torque, target, wheel, ws, veh, scratch, accel, dt)
     return contact_step(yaw, vx, vy, w, wheel, ws, veh, scratch, dt)
 
 
@@ -653,8 +726,14 @@ def substep_one(m, state, h, records, torque, target, wheel, caster, ws, veh, sc
     jf[2] += v.inertia * (w - b.predicted[2]) / dt
     fx, fy, tq, ux, uy, uw = physics_step(
         state[s + h[H_ANGLE]], vx + dt * jf[0] / v.mass, vy + dt * jf[1] / v.mass, w + dt * jf[2] / v.inertia,
-        torque[m], target[m], wheel[m], ws[m], v, scratch[m], dt,
+        torque[m], target[m], wheel[m], ws[m], v, scratch[m], b.accel, dt,
     )  # fmt: skip
+    if v.com_height > 0.0:  # the chassis' acceleration over this step, vehicle frame (lagged a step)
+        yaw = state[s + h[H_ANGLE]]
+        ax = (fx + jf[0]) / v.mass
+        ay = (fy + jf[1]) / v.mass
+        b.accel[0] = math.cos(yaw) * ax + math.sin(yaw) * ay
+        b.accel[1] = -math.sin(yaw) * ax + math.cos(yaw) * ay
     b.predicted[0] = ux
     b.predicted[1] = uy
     b.predicted[2] = uw

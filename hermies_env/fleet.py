@@ -56,10 +56,11 @@ def make_space() -> pymunk.Space:
     return space
 
 
-def wheel_params(spec: VehicleSpec, i: int, load: float) -> tuple:
+def wheel_params(spec: VehicleSpec, i: int, load: float, transfer: tuple[float, float] = (0.0, 0.0)) -> tuple:
     """Drive wheel ``i`` of ``spec`` under its static normal ``load`` (N) as a
     ``WHEEL_PARAMS`` record: offsets from the centre of mass, the tyre's friction limit
-    and anisotropy, the motor, the encoder, the Motor Driver's gains."""
+    and anisotropy, the motor, the encoder, the Motor Driver's gains; its bore moment and its
+    load ``transfer`` per m/s^2 of forward and leftward acceleration (N s^2/m)."""
     w = spec.wheels[i]
     gx, gy = spec.center_of_mass
     ratio = spec.tyre.lateral_stiffness_ratio
@@ -89,6 +90,13 @@ def wheel_params(spec: VehicleSpec, i: int, load: float) -> tuple:
         no_load_speed=w.no_load_speed,
         lateral_scale=math.sqrt(ratio),
         grip=min(1.0, 1.0 / math.sqrt(ratio)),
+        mu=spec.tyre.mu,
+        bore_moment=(2.0 / 3.0) * spec.tyre.mu * load * spec.tyre.bore_radius,
+        bore_rate_ref2=(spec.tyre.slip_velocity_ref / spec.tyre.bore_radius) ** 2
+        if spec.tyre.bore_radius
+        else 0.0,
+        transfer_x=transfer[0],
+        transfer_y=transfer[1],
     )
 
 
@@ -339,8 +347,9 @@ class Fleet:
             )
         gx, gy = spec.center_of_mass
         loads = spec.normal_loads_all()
+        transfer = spec.load_transfer()
         for i in range(self.n_wheels):
-            self.wheel[m, i] = wheel_params(spec, i, loads[i])
+            self.wheel[m, i] = wheel_params(spec, i, loads[i], (float(transfer[i, 0]), float(transfer[i, 1])))
         for j, c in enumerate(spec.casters):
             self.caster[m, j] = K.record(
                 K.CASTER_PARAMS,
@@ -363,6 +372,7 @@ class Fleet:
             steering_rate=spec.steering.rate_limit,
             com_x=gx,
             com_y=gy,
+            com_height=spec.com_height,
         )
         body = self.bodies[m]
         body.mass = spec.mass
@@ -409,7 +419,7 @@ class Fleet:
         w = self.wheel[m]
         self.scratch[m] = 0
         self.scratch[m]["steer"] = self.wheel_state[m]["servo"] * w["steering_scale"] + w["steering_offset"]
-        self.body[m] = ((x, y, yaw), (0.0, 0.0, 0.0), 0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        self.body[m] = ((x, y, yaw), (0.0, 0.0, 0.0), 0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0))
 
     def _make_joints(self, m: int) -> None:
         """Vehicle ``m``'s caster joints, new: a pivot at the swivel axis, the swivel bearing's

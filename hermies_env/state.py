@@ -143,9 +143,13 @@ def _check_layouts() -> None:
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
-    a = np.array(a, copy=True)
-    a.flags.writeable = False
-    return a
+    # a copy into zeros: numpy copies structured records field by field, so a plain copy leaves
+    # the aligned records' padding bytes as the allocator found them (and tobytes() differs)
+    a = np.asarray(a)
+    out = np.zeros_like(a)
+    out[...] = a
+    out.flags.writeable = False
+    return out
 
 
 # --- the fleet ---------------------------------------------------------------------

@@ -325,12 +325,25 @@ class Tyre:
         potential becomes ``c mu N sqrt(s_ref^2 + s_x^2 + kappa s_y^2)`` with ``c =
         min(1, 1 / sqrt(kappa))``, so the limits are ``c mu N`` along and ``c sqrt(kappa)
         mu N`` across: a friction ellipse inside the circle. Must lie in [0.1, 10].
+    bore_radius:
+        Effective radius ``a`` of a drive wheel's contact patch for its turn-slip (bore) moment,
+        m; 0 (the default): no bore moment. A patch turning at ``z`` rad/s over the floor (the
+        chassis' yaw rate plus the wheel's steering rate) feels ``M = -M_max z / sqrt(z_ref^2 +
+        z^2)``, with ``M_max = (2/3) mu N a`` (a circular Coulomb patch under uniform pressure:
+        Johnson, *Contact Mechanics*, 1985, Sec. 5.7, spin of a contact) times ``sqrt(1 - u^2)``
+        of the friction the force uses (``u = |F| / (mu N)``), and ``z_ref = slip_velocity_ref /
+        a`` (the patch's edge at the tyre's reference slip). The moment is convex in the yaw
+        rate, so it is part of the implicit contact solve. Plausible range 0.01-0.04 m: a solid
+        tyre of 0.2 m radius, 0.08-0.1 m wide, flattened 2-4 mm under 3,000 N has a patch about
+        0.05-0.07 m long, an equal-area circle of radius 0.03-0.045 m; issue 16's estimate of
+        10-20 N m per wheel in experiment 1 takes a 3 cm patch (a = 0.015 m). Must lie in [0, 0.1].
     """
 
     mu: float = 0.8  # assumption: rubber on a concrete lab floor, 0.5-1.0
     slip_velocity_ref: float = 0.01  # assumption (HERMIES_III: calibrated)
     rolling_resistance: float = 0.015  # assumption: 0.005-0.03
     lateral_stiffness_ratio: float = 1.0  # assumption: 0.5-2 for solid industrial tyres
+    bore_radius: float = 0.0  # off (v0); plausible 0.01-0.04 m (see above)
 
     def __post_init__(self) -> None:
         _check_positive("tyre.mu", self.mu)
@@ -341,6 +354,9 @@ class Tyre:
             raise ValueError(
                 f"tyre.lateral_stiffness_ratio must lie in [0.1, 10], got {self.lateral_stiffness_ratio!r}"
             )
+        _check_finite("tyre.bore_radius", self.bore_radius)
+        if not 0.0 <= self.bore_radius <= 0.1:
+            raise ValueError(f"tyre.bore_radius must lie in [0, 0.1] m, got {self.bore_radius!r}")
 
 
 @dataclass(frozen=True)
@@ -414,6 +430,18 @@ class VehicleSpec:
         For display.
     chassis, payload, wheels, casters, steering, tyre:
         The parts; ``wheels`` needs at least two drive wheels, none coincident.
+    com_height:
+        Height of the centre of mass (chassis and payload) above the floor, m; 0 (the default):
+        no load transfer, every support keeps its static load. Above 0 the chassis' horizontal
+        acceleration ``a`` (of the last physics step, in the vehicle frame) moves load between
+        the supports: ``sum dN = 0`` and ``sum dN (x, y) = -m h a``, shared by the supports'
+        springs as the static loads are (:meth:`load_transfer`). The drive wheels' friction
+        limits, rolling resistance and bore moments follow their loads (a wheel keeps at least
+        0.1 % of its static load); the casters' rolling drag and sideways grip keep their static
+        loads (Chipmunk's groove limit is set per episode). Plausible range for HERMIES-III
+        0.4-0.9 m: its chassis is 1.9 m tall (the report, Section 6) with the 160 kg manipulator
+        on top, and batteries and drives low in the base put a mobile base's centre of mass at
+        a quarter to half its height. Must lie in [0, 2].
     """
 
     name: str
@@ -423,8 +451,12 @@ class VehicleSpec:
     payload: Payload = field(default_factory=Payload)
     steering: Steering = field(default_factory=Steering)
     tyre: Tyre = field(default_factory=Tyre)
+    com_height: float = 0.0  # off (v0); plausible 0.4-0.9 m for HERMIES-III (see above)
 
     def __post_init__(self) -> None:
+        _check_finite("com_height", self.com_height)
+        if not 0.0 <= self.com_height <= 2.0:
+            raise ValueError(f"com_height must lie in [0, 2] m, got {self.com_height!r}")
         object.__setattr__(self, "wheels", tuple(self.wheels))
         object.__setattr__(self, "casters", tuple(self.casters))
         if len(self.wheels) < 2:
@@ -484,6 +516,28 @@ class VehicleSpec:
         """(N, 2) drive-wheel positions, m."""
         return np.array([w.position for w in self.wheels], dtype=float)
 
+    def _support_solve(self, rhs: np.ndarray) -> np.ndarray:
+        """``N_j = k_j (a + b x_j + c y_j)`` with ``(sum N, sum N x, sum N y) = rhs``."""
+        pts = [w.position for w in self.wheels] + [c.position for c in self.casters]
+        k = np.array([1.0] * len(self.wheels) + [c.support_stiffness for c in self.casters])
+        P = np.array(pts, dtype=float)
+        basis = np.column_stack([np.ones(len(P)), P[:, 0], P[:, 1]])  # (S, 3)
+        lhs = basis.T @ (k[:, None] * basis)
+        try:
+            coef = np.linalg.solve(lhs, rhs)
+        except np.linalg.LinAlgError:
+            coef = np.linalg.lstsq(lhs, rhs, rcond=None)[0]
+        return k * (basis @ coef)
+
+    def load_transfer(self) -> np.ndarray:
+        """(S, 2) normal-load change of every support (drive wheels first, then casters) per m/s^2
+        of the centre of mass's forward and leftward acceleration, N s^2/m (zero when
+        ``com_height`` is 0): ``sum dN = 0``, ``sum dN x = -m h a_x``, ``sum dN y = -m h a_y``."""
+        mh = self.mass * self.com_height
+        return np.column_stack(
+            [self._support_solve(np.array([0.0, -mh, 0.0])), self._support_solve(np.array([0.0, 0.0, -mh]))]
+        )
+
     def normal_loads_all(self) -> np.ndarray:
         """Static normal loads of all supports (drive wheels first, then casters), N.
 
@@ -492,21 +546,11 @@ class VehicleSpec:
         chassis: ``N_j = k_j (a + b x_j + c y_j)`` with ``a, b, c`` from the
         force and the two moment balances about the centre of mass.
         """
-        pts = [w.position for w in self.wheels] + [c.position for c in self.casters]
-        k = np.array([1.0] * len(self.wheels) + [c.support_stiffness for c in self.casters])
-        P = np.array(pts, dtype=float)
-        basis = np.column_stack([np.ones(len(P)), P[:, 0], P[:, 1]])  # (S, 3)
         gx, gy = self.center_of_mass
         W = self.mass * GRAVITY
-        # sum N = W, sum N x = W gx, sum N y = W gy
-        lhs = basis.T @ (k[:, None] * basis)
-        rhs = np.array([W, W * gx, W * gy])
-        try:
-            coef = np.linalg.solve(lhs, rhs)
-        except np.linalg.LinAlgError:
-            # collinear supports: least-norm solution (the vehicle balances on a line)
-            coef = np.linalg.lstsq(lhs, rhs, rcond=None)[0]
-        return k * (basis @ coef)
+        # sum N = W, sum N x = W gx, sum N y = W gy (collinear supports: the least-norm solution,
+        # the vehicle balances on a line)
+        return self._support_solve(np.array([W, W * gx, W * gy]))
 
     @property
     def wheel_loads(self) -> np.ndarray:
