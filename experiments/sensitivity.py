@@ -1,6 +1,6 @@
 """The comparison's metrics and verdicts over the simulator's unknowns (issue 16 items 3-4).
 
-    python -m experiments.sensitivity [--quick] [--draws 32] [--policy DIR ...] [--out results/sensitivity]
+    python -m experiments.sensitivity [--quick] [--draws 16] [--policy DIR ...] [--out results/sensitivity]
 
 Draws the unknowns of :data:`hermies_env.unknowns.UNKNOWNS` from their ranges (a scrambled
 Sobol sequence or a Latin hypercube), runs Table 3's four conditions and the held-out
@@ -31,11 +31,11 @@ from hermies_env.unknowns import UNKNOWNS
 @dataclass
 class Args:
     quick: bool = False
-    """Smoke-test size: 8 draws, 4 held-out tasks (under 10 minutes on 2 cores)."""
+    """Smoke-test size: 4 draws, 4 held-out tasks (about 5 minutes on 2 busy cores)."""
     draws: int | None = None
-    """Draws of the unknowns; default 32 (8 with --quick)."""
+    """Draws of the unknowns; default 16 (4 with --quick): about 1.5 minutes each on 2 busy cores."""
     held_out: int | None = None
-    """Held-out randomised tasks per draw; default 12 (4 with --quick)."""
+    """Held-out randomised tasks per draw; default 8 (4 with --quick)."""
     method: Literal["sobol", "lhs"] = "sobol"
     """The design: a scrambled Sobol sequence (powers of two balanced) or a Latin hypercube."""
     seed: int = 0
@@ -68,8 +68,8 @@ def arms(args: Args) -> list[Arm]:
 
 def main(argv: list[str] | None = None) -> dict:
     args = tyro.cli(Args, args=argv, description=__doc__)
-    n_draws = args.draws if args.draws is not None else (8 if args.quick else 32)
-    held_out = args.held_out if args.held_out is not None else (4 if args.quick else 12)
+    n_draws = args.draws if args.draws is not None else (4 if args.quick else 16)
+    held_out = args.held_out if args.held_out is not None else (4 if args.quick else 8)
     out = args.out or Path("results/sensitivity_quick" if args.quick else "results/sensitivity")
     names = args.unknowns if args.unknowns is not None else tuple(UNKNOWNS)
     missing = [n for n in names if n not in UNKNOWNS]
