@@ -41,6 +41,8 @@ VERDICT_METRICS = ("rotation_error_pct", "final_position_error_m")
 DESIGNS = ("sobol", "lhs")
 #: The sets every draw runs (:func:`agents.comparison.evaluation_sets`).
 SETS = ("table3", "held_out")
+#: The fewest draws for which :func:`sensitivity_rows` flags an unknown as significant.
+MIN_DRAWS = 10
 
 
 @dataclass(frozen=True)
@@ -233,7 +235,8 @@ def _arm_names(results: Sequence[Mapping[str, Any]]) -> list[str]:
 def sensitivity_rows(results: Sequence[Mapping[str, Any]], top: int = 3) -> list[dict[str, Any]]:
     """Per arm, set and metric: the band of the set's mean over the draws (min, 5 %, median,
     95 %, max), the number of draws, and the ``top`` unknowns by Spearman ``|rho|`` with their
-    rho and p-value (``sensitive_to``: those with p < 0.05 / the number of unknowns)."""
+    rho and p-value (``sensitive_to``: those with p < 0.05 / the number of unknowns, given at
+    least :data:`MIN_DRAWS` draws)."""
     x = _unknown_columns(results)
     rows = []
     for arm in _arm_names(results):
@@ -244,7 +247,8 @@ def sensitivity_rows(results: Sequence[Mapping[str, Any]], top: int = 3) -> list
                 if not ok.size:
                     continue
                 ranked = rank_unknowns(x, y)
-                alpha = 0.05 / max(1, len(x))
+                # a rank test's p-value needs a few draws: below MIN_DRAWS nothing is flagged
+                alpha = 0.05 / max(1, len(x)) if ok.size >= MIN_DRAWS else 0.0
                 row = {
                     "arm": arm, "set": set_name, "metric": m.key, "draws": int(ok.size),
                     "min": float(ok.min()), "p5": float(np.percentile(ok, 5)),
@@ -308,7 +312,8 @@ def markdown(sens: Sequence[Mapping[str, Any]], verdicts: Sequence[Mapping[str, 
     units = {m.key: m.unit for m in METRICS}
     lines = [
         f"Band over {n_draws} draws of the unknowns (set mean per draw: min / median / max, 5-95 %), "
-        "and the unknowns it moves with (Spearman rho, strongest first; * p < 0.05 / #unknowns):\n",
+        f"and the unknowns it moves with (Spearman rho, strongest first; * p < 0.05 / #unknowns, "
+        f"flagged from {MIN_DRAWS} draws):\n",
         "| set | metric | arm | min | median | max | 5-95 % | unknowns (rho) |",
         "|---|---|---|---|---|---|---|---|",
     ]
