@@ -358,7 +358,8 @@ def figure(results: Sequence[Mapping[str, Any]], sens: Sequence[Mapping[str, Any
     arms = _arm_names(results)
     unknowns = list(_unknown_columns(results))
     panels = [(s, m) for m in VERDICT_METRICS for s in SETS]
-    fig, axes = plt.subplots(2, len(panels), figsize=(4.2 * len(panels), 8), squeeze=False)
+    fig, axes = plt.subplots(2, len(panels), figsize=(4.2 * len(panels), 9), squeeze=False)
+    fig.subplots_adjust(hspace=0.45)
     x = _unknown_columns(results)
     for col, (set_name, metric) in enumerate(panels):
         data = [draw_means(results, a, set_name, metric) for a in arms]
@@ -371,7 +372,7 @@ def figure(results: Sequence[Mapping[str, Any]], sens: Sequence[Mapping[str, Any
         )
         ax = axes[1, col]
         im = ax.imshow(rho, cmap="RdBu_r", vmin=-1, vmax=1, aspect="auto")
-        ax.set_yticks(range(len(arms)), arms, fontsize=7)
+        ax.set_yticks(range(len(arms)), arms if col == 0 else [""] * len(arms), fontsize=7)
         ax.set_xticks(range(len(unknowns)), unknowns, rotation=60, ha="right", fontsize=7)
     fig.colorbar(im, ax=axes[1, :].tolist(), label="Spearman rho with the unknown", shrink=0.8)
     fig.suptitle(f"Metrics over {len(results)} draws of the simulator's unknowns")
