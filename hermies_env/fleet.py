@@ -92,9 +92,8 @@ def wheel_params(spec: VehicleSpec, i: int, load: float, transfer: tuple[float, 
         grip=min(1.0, 1.0 / math.sqrt(ratio)),
         mu=spec.tyre.mu,
         bore_moment=(2.0 / 3.0) * spec.tyre.mu * load * spec.tyre.bore_radius,
-        bore_rate_ref2=(spec.tyre.slip_velocity_ref / spec.tyre.bore_radius) ** 2
-        if spec.tyre.bore_radius
-        else 0.0,
+        # (s_ref / a)^2, a floored at 1 um so that it stays finite (the moment is then negligible)
+        bore_rate_ref2=(spec.tyre.slip_velocity_ref / max(spec.tyre.bore_radius, 1e-6)) ** 2,
         transfer_x=transfer[0],
         transfer_y=transfer[1],
     )

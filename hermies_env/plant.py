@@ -177,6 +177,21 @@ class VehiclePlant:
         """(N,) static normal loads of the drive wheels, N."""
         return self.fleet.wheel[self.index]["normal_load"].copy()
 
+    @property
+    def support_loads(self) -> np.ndarray:
+        """(N + C,) normal loads of every support (drive wheels, then casters) in the last physics
+        step: the static loads plus the load transfer of the chassis' acceleration (equal to the
+        static loads when ``spec.com_height`` is 0), N."""
+        spec = self.spec
+        return spec.normal_loads_all() + spec.load_transfer() @ self.fleet.body[self.index]["accel"]
+
+    @property
+    def step_friction_limit(self) -> np.ndarray:
+        """(N,) the friction limit ``mu N`` each drive wheel had in the last physics step (its
+        load transferred; :attr:`friction_limit` is the static one), N."""
+        w = self.fleet.wheel[self.index]
+        return self.fleet.scratch[self.index]["limit"] / w["grip"]
+
     # ------------------------------------------------------------------- step
     def run(self, torque: np.ndarray, steering_target: np.ndarray, dt: float, steps: int) -> None:
         """``steps`` physics steps of ``dt`` s with the same inputs (a zero-order hold over a control period).

@@ -127,6 +127,14 @@ def _speed_droop(vehicle: VehicleSpec, value: float) -> VehicleSpec:
     return vehicle.with_wheels(no_load_speed=math.inf if value == 0.0 else 1.0 / value)
 
 
+def _bore_radius(vehicle: VehicleSpec, value: float) -> VehicleSpec:
+    return replace(vehicle, tyre=replace(vehicle.tyre, bore_radius=value))
+
+
+def _com_height(vehicle: VehicleSpec, value: float) -> VehicleSpec:
+    return replace(vehicle, com_height=value)
+
+
 _H = HERMIES_III
 _CASTER = _H.casters[0]
 _WHEEL = _H.wheels[0]
@@ -219,6 +227,23 @@ def _table() -> dict[str, Unknown]:
             "1 / the wheel's no-load speed: the motoring torque limit falls linearly to zero "
             "there (DriveWheel.no_load_speed = 1 / value; 0: inf)",
             _speed_droop,
+        ),
+        Unknown(
+            "bore_radius", 0.0, 0.04, _H.tyre.bore_radius, "m",
+            "a solid 0.2 m tyre 0.08-0.1 m wide flattened 2-4 mm under 3,000 N: a 0.05-0.07 m long "
+            "patch, an equal-area circle of radius 0.03-0.045 m; issue 16's 10-20 N m estimate is a "
+            "3 cm patch (a = 0.015 m); the spin moment (2/3) mu N a of a Coulomb patch (Johnson, "
+            "Contact Mechanics, 1985, Sec. 5.7); 0: no bore moment (v0)",
+            "effective contact-patch radius of the drive wheels' turn-slip (bore) moment (Tyre.bore_radius)",
+            _bore_radius,
+        ),
+        Unknown(
+            "com_height", 0.0, 0.9, _H.com_height, "m",
+            "HERMIES-III's chassis is 1.9 m tall with the 160 kg manipulator on top (the report, "
+            "Section 6); a mobile base with batteries and drives low has its centre of mass at a "
+            "quarter to half its height, 0.4-0.9 m; 0: no load transfer (v0)",
+            "centre-of-mass height for the load transfer between the supports (VehicleSpec.com_height)",
+            _com_height,
         ),
     )  # fmt: skip
     return {u.name: u for u in rows}

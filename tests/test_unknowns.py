@@ -113,3 +113,155 @@ def test_toe_shifts_the_random_envs_draw():
     # on a fixed-task env the toe is the wheel's offset itself
     fixed = unknown_env_kwargs({"toe_1": 0.01}, env_id="HermiesRotate-v0")
     assert "randomization" not in fixed and fixed["vehicle"].wheels[0].steering_offset == 0.01
+
+
+# ------------------------------------------------------------------ the new force terms
+from dataclasses import replace  # noqa: E402
+
+from hypothesis import Phase, example, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from hermies_env.plant import VehiclePlant  # noqa: E402
+from hermies_env.vehicle import FOUR_WHEEL  # noqa: E402
+
+TANGENT = np.zeros(2)  # HERMIES-III's wheels (on the y axis) roll along the tangent of a turn in place
+
+
+def coast_in_place(spec, seconds=1.0, dt=0.01, w0=0.3):
+    """Spin the chassis at ``w0`` rad/s about the axle's middle, wheels steered for it, no torque."""
+    plant = VehiclePlant(spec)
+    plant.reset(steering=TANGENT)
+    plant.body.angular_velocity = w0
+    ts = [0.0] * spec.n_wheels
+    rates, bores = [], []
+    for _ in range(round(seconds / dt)):
+        plant.step(np.array(ts), TANGENT, dt)
+        rates.append(plant.twist[2])
+        bores.append(plant.ws["bore"].copy())
+    return np.array(rates), np.array(bores)
+
+
+def test_the_bore_moment_opposes_a_pure_rotation():
+    base = replace(HERMIES_III, casters=())
+    base = replace(
+        base,
+        chassis=replace(base.chassis, center=(0.0, 0.0)),
+        payload=replace(base.payload, offset=(0.0, 0.0)),
+    )
+    base = base.with_wheels(steering_offset=0.0)
+    off, bore_off = coast_in_place(base)
+    on, bore_on = coast_in_place(apply_unknowns(base, {"bore_radius": 0.015}))
+    assert np.all(bore_off == 0.0)
+    assert np.all(on < off) and on[50] < 0.9 * off[50]  # the rotation slows faster
+    w = on > 1e-3
+    assert np.all(bore_on[w] < 0.0)  # against the yaw rate
+    # at most the patch's Coulomb moment (2/3) mu N a
+    limit = (2.0 / 3.0) * base.tyre.mu * base.wheel_loads * 0.015
+    assert np.all(np.abs(bore_on) <= limit * (1 + 1e-12))
+    assert np.abs(bore_on).max() > 0.3 * limit.min()
+
+
+def drive(spec, torque, steps=150, dt=0.01, steer=None):
+    plant = VehiclePlant(spec)
+    target = np.zeros(spec.n_wheels) if steer is None else steer
+    loads, limits = [], []
+    for _ in range(steps):
+        plant.step(np.full(spec.n_wheels, torque), target, dt)
+        loads.append(plant.support_loads)
+        limits.append(plant.step_friction_limit)
+    return plant, np.array(loads), np.array(limits)
+
+
+def test_load_transfer_moves_load_backward_under_forward_acceleration():
+    """FOUR_WHEEL (wheels at x = +-0.6 m) accelerating forward: the rear wheels gain what the front ones
+    lose, the total stays the weight, and each tyre's friction limit follows its load."""
+    spec = replace(FOUR_WHEEL, com_height=0.6)
+    plant, loads, limits = drive(spec, 150.0, steps=60)
+    static = spec.normal_loads_all()
+    ax = plant.fleet.body[0]["accel"][0]
+    assert ax > 0.5
+    np.testing.assert_allclose(loads.sum(axis=1), spec.mass * 9.81, rtol=1e-12)
+    front, rear = loads[-1, :2] - static[:2], loads[-1, 2:] - static[2:]
+    assert np.all(front < 0) and np.all(rear > 0)
+    # the moment balance: sum dN x = -m h a_x
+    dn = loads[-1] - static
+    assert dn @ spec.wheel_positions[:, 0] == pytest.approx(-spec.mass * 0.6 * ax, rel=1e-9)
+    np.testing.assert_allclose(
+        limits[-1], spec.tyre.mu * loads[-2], rtol=1e-9
+    )  # the last step used the load before
+    # off: every support keeps its static load, bit for bit
+    _, loads0, limits0 = drive(FOUR_WHEEL, 150.0, steps=60)
+    assert np.array_equal(loads0[-1], FOUR_WHEEL.normal_loads_all())
+    assert np.array_equal(limits0[-1], FOUR_WHEEL.tyre.mu * FOUR_WHEEL.wheel_loads)
+
+
+def test_load_transfer_with_casters_conserves_the_weight():
+    spec = apply_unknowns(HERMIES_III, {"com_height": 0.7})
+    _, loads, _ = drive(spec, 200.0, steps=80)
+    np.testing.assert_allclose(loads.sum(axis=1), spec.mass * 9.81, rtol=1e-12)
+    dn = loads[40] - spec.normal_loads_all()
+    casters_x = np.array([c.position[0] for c in spec.casters])
+    assert np.all(dn[2:][casters_x < 0] > 0) and np.all(dn[2:][casters_x > 0] < 0)
+
+
+def kinetic_energy(plant):
+    """Chassis, caster forks and drive-wheel spins, J."""
+    e = 0.0
+    for b in [plant.body, *plant.fleet.forks[plant.index]]:
+        e += 0.5 * b.mass * b.velocity.dot(b.velocity) + 0.5 * b.moment * b.angular_velocity**2
+    spin_inertia = np.array([w.spin_inertia for w in plant.spec.wheels])
+    return e + float(0.5 * spin_inertia @ plant.ws["spin"] ** 2)
+
+
+def unit_strategy():
+    return st.fixed_dictionaries({name: st.floats(0.0, 1.0) for name in UNKNOWNS})
+
+
+@settings(max_examples=20, deadline=None, phases=(Phase.explicit, Phase.reuse, Phase.generate))
+@example(
+    u={
+        **{name: 0.5 for name in UNKNOWNS},
+        "caster_swivel_friction": 0.0,
+        "bore_radius": 1.0,
+        "com_height": 1.0,
+    },
+    torque=[0.8, -0.3],
+    steer=[0.4, -0.2],
+    mu=0.5,
+)
+@given(
+    u=unit_strategy(),
+    torque=st.lists(st.floats(-1.0, 1.0), min_size=2, max_size=2),
+    steer=st.lists(st.floats(-1.2, 1.2), min_size=2, max_size=2),
+    mu=st.floats(0.15, 1.0),
+)
+def test_every_unknown_in_its_range_keeps_the_friction_limit_and_the_energy_balance(u, torque, steer, mu):
+    """All unknowns drawn from their ranges: no tyre force above mu N of its step's load at any step of
+    a drive with a hard reversal; and coasting (zero torque, steering held) never gains kinetic energy."""
+    values = {n: UNKNOWNS[n].low + f * (UNKNOWNS[n].high - UNKNOWNS[n].low) for n, f in u.items()}
+    spec = apply_unknowns(HERMIES_III, values)
+    spec = replace(spec, tyre=replace(spec.tyre, mu=mu))
+    plant = VehiclePlant(spec)
+    tau = np.array(torque) * spec.wheels[0].torque_limit
+    target = np.array(steer)
+    loads = plant.support_loads[:2]
+    for k in range(200):
+        plant.step(tau if k < 100 else -tau, target, 0.01)
+        f = np.hypot(*plant.contact.force.T)
+        assert np.all(f <= plant.step_friction_limit * (1 + 1e-9))
+        # the step's limit is mu times the load of the acceleration before it (a wheel keeps 0.1 %)
+        np.testing.assert_allclose(
+            plant.step_friction_limit, mu * np.maximum(loads, 1e-3 * plant.wheel_loads), rtol=1e-9
+        )
+        loads = plant.support_loads[:2]
+    energy = [kinetic_energy(plant)]
+    for _ in range(150):
+        plant.step(np.zeros(2), target, 0.01)
+        energy.append(kinetic_energy(plant))
+    gained = np.diff(energy)
+    # Chipmunk's swivel friction (a motor constraint whose impulse is capped at the friction torque)
+    # hands back up to about 3e-4 of the kinetic energy in a step as a fork sticks; with the swivels
+    # frictionless every coasting step loses energy, the new terms (bore moment, load transfer) included
+    slack = 1e-3 if values["caster_swivel_friction"] > 0.0 else 1e-12
+    assert np.all(gained <= slack * energy[0] + 1e-12), (gained.max(), energy[0], values)
+    assert energy[-1] <= energy[0]
