@@ -140,117 +140,116 @@ _CASTER = _H.casters[0]
 _WHEEL = _H.wheels[0]
 
 
-def _table() -> dict[str, Unknown]:
-    kp_lo, kp_hi = CALIBRATION_RANGES["kp"]
-    toe_lo, toe_hi = CALIBRATION_RANGES["steering_offset_1"]
-    rows = (
-        Unknown(
-            "caster_swivel_friction", 0.0, 2.0, _CASTER.swivel_friction, "N m",
-            "a ball/roller swivel bearing's friction coefficient 0.001-0.005 (SKF rolling bearings "
-            "catalogue, 'Friction') under the caster's ~500 N load on a ~60 mm raceway gives "
-            "0.03-0.15 N m; worn or sealed industrial swivels (and their seals' drag) up to 2 N m "
-            "(issue 16 measured 0 / 0.5 / 2)",
-            "Coulomb friction torque of every caster's swivel bearing (Caster.swivel_friction)",
-            _casters("swivel_friction"),
-        ),
-        Unknown(
-            "caster_rolling_resistance", 0.01, 0.06, _CASTER.rolling_resistance, "1",
-            "rolling-resistance coefficients of hard polyurethane / nylon caster wheels on "
-            "concrete, 0.01-0.06 (caster makers' push-force tables, e.g. Colson/Hamilton 'rolling "
-            "resistance' charts; Gillespie, Fundamentals of Vehicle Dynamics, Table 4.1 for solid tyres)",
-            "drag over normal load of every caster wheel (Caster.rolling_resistance)",
-            _casters("rolling_resistance"),
-        ),
-        Unknown(
-            "caster_trail", 0.03, 0.08, _CASTER.trail, "m",
-            "swivel offset of 125-150 mm industrial casters, 30-80 mm (manufacturers' "
-            "dimension tables, e.g. Tente / Blickle series for 100-300 kg per caster)",
-            "distance of every caster wheel's contact behind its swivel axis (Caster.trail)",
-            _casters("trail"),
-        ),
-        Unknown(
-            "caster_support_stiffness", 0.1, 0.5, _CASTER.support_stiffness, "1",
-            "the report gives no load split; sprung casters carry 10-50 % of a drive wheel's "
-            "deflection load (Table 3 case 3 moves from -0.002 % to -0.45 % between 0.25 and "
-            "0.15, issue 16); a rigid caster would be 1",
-            "caster support stiffness relative to a drive wheel's: sets the static wheel/caster "
-            "load split (Caster.support_stiffness)",
-            _casters("support_stiffness"),
-        ),
-        Unknown(
-            "toe_1", toe_lo, toe_hi, _H.wheels[0].steering_offset, "rad",
-            "+-2 deg steering zero error of a hand-aligned servo (experiments.calibrate's range, "
-            "vehicle.CALIBRATION_RANGES; the toe fit sits on its -2 deg bound)",
-            "steering misalignment of the right drive wheel (DriveWheel.steering_offset of wheel 1)",
-            _toe(0), True,
-        ),
-        Unknown(
-            "toe_2", toe_lo, toe_hi, _H.wheels[1].steering_offset, "rad",
-            "as toe_1 (vehicle.CALIBRATION_RANGES)",
-            "steering misalignment of the left drive wheel (DriveWheel.steering_offset of wheel 2)",
-            _toe(1), True,
-        ),
-        Unknown(
-            "kp", kp_lo, kp_hi, _WHEEL.gains.kp, "N m s/m",
-            "experiments.calibrate's range (vehicle.CALIBRATION_RANGES): soft to stiff velocity "
-            "loops of a 40:1 geared DC drive; the fit is 1445",
-            "the Motor Driver's proportional velocity gain, every wheel (MotorDriverGains.kp)",
-            _gains("kp"),
-        ),
-        Unknown(
-            "ki", 0.0, 5000.0, _WHEEL.gains.ki, "N m/m",
-            "the report describes a velocity loop (Section 6) and does not give its structure; a "
-            "PI loop tuned by the usual rule Ti = kp/ki >= 0.3 s (about 25x the loop's "
-            "M r^2 / (N kp) = 11 ms time constant; Astrom & Hagglund, PID Controllers, ch. 4) "
-            "has ki <= 5000 at kp = 1445",
-            "the Motor Driver's integral gain on encoder distance error (MotorDriverGains.ki)",
-            _gains("ki"),
-        ),
-        Unknown(
-            "kff", 0.0, 80.0, _WHEEL.gains.kff, "N m s^2/m",
-            "0 (none) to the full inertial feed-forward (M / N) r = 400 kg x 0.2 m = 80",
-            "the Motor Driver's acceleration feed-forward (MotorDriverGains.kff)",
-            _gains("kff"),
-        ),
-        Unknown(
-            "torque_limit", 150.0, 500.0, _WHEEL.torque_limit, "N m",
-            "a 0.5-1 kW drive motor's peak (current-limited) torque through a ~40:1 gearbox, "
-            "150-500 N m at the wheel; 500 N m is the friction limit mu N r = 0.8 x 3000 N x 0.2 m",
-            "the motor's current (torque) limit at the wheel, every wheel (DriveWheel.torque_limit)",
-            _wheels("torque_limit"),
-        ),
-        Unknown(
-            "motor_speed_droop", 0.0, 0.2, 0.0, "s/rad",
-            "a 3000 rpm no-load DC motor through a 40:1 gearbox turns the wheel at 7.9 rad/s "
-            "(1.6 m/s at r = 0.2 m); 5-30 rad/s no-load speeds (droop 0.033-0.2) span 24-48 V "
-            "drives; 0: no torque-speed line (the v0 default, where the vehicle could reach 11 m/s)",
-            "1 / the wheel's no-load speed: the motoring torque limit falls linearly to zero "
-            "there (DriveWheel.no_load_speed = 1 / value; 0: inf)",
-            _speed_droop,
-        ),
-        Unknown(
-            "bore_radius", 0.0, 0.04, _H.tyre.bore_radius, "m",
-            "a solid 0.2 m tyre 0.08-0.1 m wide flattened 2-4 mm under 3,000 N: a 0.05-0.07 m long "
-            "patch, an equal-area circle of radius 0.03-0.045 m; issue 16's 10-20 N m estimate is a "
-            "3 cm patch (a = 0.015 m); the spin moment (2/3) mu N a of a Coulomb patch (Johnson, "
-            "Contact Mechanics, 1985, Sec. 5.7); 0: no bore moment (v0)",
-            "effective contact-patch radius of the drive wheels' turn-slip (bore) moment (Tyre.bore_radius)",
-            _bore_radius,
-        ),
-        Unknown(
-            "com_height", 0.0, 0.9, _H.com_height, "m",
-            "HERMIES-III's chassis is 1.9 m tall with the 160 kg manipulator on top (the report, "
-            "Section 6); a mobile base with batteries and drives low has its centre of mass at a "
-            "quarter to half its height, 0.4-0.9 m; 0: no load transfer (v0)",
-            "centre-of-mass height for the load transfer between the supports (VehicleSpec.com_height)",
-            _com_height,
-        ),
-    )  # fmt: skip
-    return {u.name: u for u in rows}
+_KP = CALIBRATION_RANGES["kp"]
+_TOE = CALIBRATION_RANGES["steering_offset_1"]
 
+#: The table's rows (a tuple, so that the order of application is the order written).
+_ROWS: tuple[Unknown, ...] = (
+    Unknown(
+        "caster_swivel_friction", 0.0, 2.0, _CASTER.swivel_friction, "N m",
+        "a ball/roller swivel bearing's friction coefficient 0.001-0.005 (SKF rolling bearings "
+        "catalogue, 'Friction') under the caster's ~500 N load on a ~60 mm raceway gives "
+        "0.03-0.15 N m; worn or sealed industrial swivels (and their seals' drag) up to 2 N m "
+        "(issue 16 measured 0 / 0.5 / 2)",
+        "Coulomb friction torque of every caster's swivel bearing (Caster.swivel_friction)",
+        _casters("swivel_friction"),
+    ),
+    Unknown(
+        "caster_rolling_resistance", 0.01, 0.06, _CASTER.rolling_resistance, "1",
+        "rolling-resistance coefficients of hard polyurethane / nylon caster wheels on "
+        "concrete, 0.01-0.06 (caster makers' push-force tables, e.g. Colson/Hamilton 'rolling "
+        "resistance' charts; Gillespie, Fundamentals of Vehicle Dynamics, Table 4.1 for solid tyres)",
+        "drag over normal load of every caster wheel (Caster.rolling_resistance)",
+        _casters("rolling_resistance"),
+    ),
+    Unknown(
+        "caster_trail", 0.03, 0.08, _CASTER.trail, "m",
+        "swivel offset of 125-150 mm industrial casters, 30-80 mm (manufacturers' "
+        "dimension tables, e.g. Tente / Blickle series for 100-300 kg per caster)",
+        "distance of every caster wheel's contact behind its swivel axis (Caster.trail)",
+        _casters("trail"),
+    ),
+    Unknown(
+        "caster_support_stiffness", 0.1, 0.5, _CASTER.support_stiffness, "1",
+        "the report gives no load split; sprung casters carry 10-50 % of a drive wheel's "
+        "deflection load (Table 3 case 3 moves from -0.002 % to -0.45 % between 0.25 and "
+        "0.15, issue 16); a rigid caster would be 1",
+        "caster support stiffness relative to a drive wheel's: sets the static wheel/caster "
+        "load split (Caster.support_stiffness)",
+        _casters("support_stiffness"),
+    ),
+    Unknown(
+        "toe_1", *_TOE, _H.wheels[0].steering_offset, "rad",
+        "+-2 deg steering zero error of a hand-aligned servo (experiments.calibrate's range, "
+        "vehicle.CALIBRATION_RANGES; the toe fit sits on its -2 deg bound)",
+        "steering misalignment of the right drive wheel (DriveWheel.steering_offset of wheel 1)",
+        _toe(0), True,
+    ),
+    Unknown(
+        "toe_2", *_TOE, _H.wheels[1].steering_offset, "rad",
+        "as toe_1 (vehicle.CALIBRATION_RANGES)",
+        "steering misalignment of the left drive wheel (DriveWheel.steering_offset of wheel 2)",
+        _toe(1), True,
+    ),
+    Unknown(
+        "kp", *_KP, _WHEEL.gains.kp, "N m s/m",
+        "experiments.calibrate's range (vehicle.CALIBRATION_RANGES): soft to stiff velocity "
+        "loops of a 40:1 geared DC drive; the fit is 1445",
+        "the Motor Driver's proportional velocity gain, every wheel (MotorDriverGains.kp)",
+        _gains("kp"),
+    ),
+    Unknown(
+        "ki", 0.0, 5000.0, _WHEEL.gains.ki, "N m/m",
+        "the report describes a velocity loop (Section 6) and does not give its structure; a "
+        "PI loop tuned by the usual rule Ti = kp/ki >= 0.3 s (about 25x the loop's "
+        "M r^2 / (N kp) = 11 ms time constant; Astrom & Hagglund, PID Controllers, ch. 4) "
+        "has ki <= 5000 at kp = 1445",
+        "the Motor Driver's integral gain on encoder distance error (MotorDriverGains.ki)",
+        _gains("ki"),
+    ),
+    Unknown(
+        "kff", 0.0, 80.0, _WHEEL.gains.kff, "N m s^2/m",
+        "0 (none) to the full inertial feed-forward (M / N) r = 400 kg x 0.2 m = 80",
+        "the Motor Driver's acceleration feed-forward (MotorDriverGains.kff)",
+        _gains("kff"),
+    ),
+    Unknown(
+        "torque_limit", 150.0, 500.0, _WHEEL.torque_limit, "N m",
+        "a 0.5-1 kW drive motor's peak (current-limited) torque through a ~40:1 gearbox, "
+        "150-500 N m at the wheel; 500 N m is the friction limit mu N r = 0.8 x 3000 N x 0.2 m",
+        "the motor's current (torque) limit at the wheel, every wheel (DriveWheel.torque_limit)",
+        _wheels("torque_limit"),
+    ),
+    Unknown(
+        "motor_speed_droop", 0.0, 0.2, 0.0, "s/rad",
+        "a 3000 rpm no-load DC motor through a 40:1 gearbox turns the wheel at 7.9 rad/s "
+        "(1.6 m/s at r = 0.2 m); 5-30 rad/s no-load speeds (droop 0.033-0.2) span 24-48 V "
+        "drives; 0: no torque-speed line (the v0 default, where the vehicle could reach 11 m/s)",
+        "1 / the wheel's no-load speed: the motoring torque limit falls linearly to zero "
+        "there (DriveWheel.no_load_speed = 1 / value; 0: inf)",
+        _speed_droop,
+    ),
+    Unknown(
+        "bore_radius", 0.0, 0.04, _H.tyre.bore_radius, "m",
+        "a solid 0.2 m tyre 0.08-0.1 m wide flattened 2-4 mm under 3,000 N: a 0.05-0.07 m long "
+        "patch, an equal-area circle of radius 0.03-0.045 m; issue 16's 10-20 N m estimate is a "
+        "3 cm patch (a = 0.015 m); the spin moment (2/3) mu N a of a Coulomb patch (Johnson, "
+        "Contact Mechanics, 1985, Sec. 5.7); 0: no bore moment (v0)",
+        "effective contact-patch radius of the drive wheels' turn-slip (bore) moment (Tyre.bore_radius)",
+        _bore_radius,
+    ),
+    Unknown(
+        "com_height", 0.0, 0.9, _H.com_height, "m",
+        "HERMIES-III's chassis is 1.9 m tall with the 160 kg manipulator on top (the report, "
+        "Section 6); a mobile base with batteries and drives low has its centre of mass at a "
+        "quarter to half its height, 0.4-0.9 m; 0: no load transfer (v0)",
+        "centre-of-mass height for the load transfer between the supports (VehicleSpec.com_height)",
+        _com_height,
+    ),
+)  # fmt: skip
 
 #: Every unmeasured parameter by name, in application order.
-UNKNOWNS: dict[str, Unknown] = _table()
+UNKNOWNS: dict[str, Unknown] = {u.name: u for u in _ROWS}
 
 
 def default_values() -> dict[str, float]:
