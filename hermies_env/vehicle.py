@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +40,17 @@ def _check_nonnegative(name: str, value: float) -> None:
     _check_finite(name, value)
     if value < 0:
         raise ValueError(f"{name} must be >= 0, got {value!r}")
+
+
+def _repr_omitting_off(obj: object, optional: tuple[str, ...]) -> str:
+    """The dataclass repr of ``obj`` without the ``optional`` fields that hold their default (the
+    terms that are off): a spec without them reads, and hashes by its repr, as before they existed."""
+    parts = [
+        f"{f.name}={getattr(obj, f.name)!r}"
+        for f in fields(obj)  # type: ignore[arg-type]
+        if f.repr and not (f.name in optional and getattr(obj, f.name) == f.default)
+    ]
+    return f"{type(obj).__qualname__}({', '.join(parts)})"
 
 
 def _check_point(name: str, value: tuple[float, float]) -> tuple[float, float]:
@@ -302,7 +313,7 @@ class Caster:
         _check_nonnegative("caster.swivel_friction", self.swivel_friction)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class Tyre:
     """Floor/tyre contact of the drive wheels.
 
@@ -357,6 +368,9 @@ class Tyre:
         _check_finite("tyre.bore_radius", self.bore_radius)
         if not 0.0 <= self.bore_radius <= 0.1:
             raise ValueError(f"tyre.bore_radius must lie in [0, 0.1] m, got {self.bore_radius!r}")
+
+    def __repr__(self) -> str:
+        return _repr_omitting_off(self, ("bore_radius",))
 
 
 @dataclass(frozen=True)
@@ -420,7 +434,7 @@ class Payload:
         _check_nonnegative("payload.yaw_inertia", self.yaw_inertia)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class VehicleSpec:
     """A whole vehicle. Validated on construction; derived quantities are properties.
 
@@ -481,6 +495,9 @@ class VehicleSpec:
                 "the centre of mass lies outside the support polygon: static normal loads "
                 f"{np.round(loads, 1).tolist()} N must all be > 0"
             )
+
+    def __repr__(self) -> str:
+        return _repr_omitting_off(self, ("com_height",))
 
     # --- derived quantities -------------------------------------------------
     @property
