@@ -262,7 +262,10 @@ class Fleet:
     contact, held by a friction-limited groove joint along the fork's heading
     (``anchors[m][j]``): three constraints per caster, solved by Chipmunk at every
     physics step. A vehicle that is not advanced (:meth:`run`'s ``active``) is not
-    stepped at all.
+    stepped at all. ``swivel_slip`` (rad/s) picks the swivel bearing's friction: 0, Coulomb
+    friction (the motor's largest torque, as v0); > 0, the regularised friction of
+    :func:`hermies_env._kernels.swivel_torque` applied by the compiled step (the motor then
+    holds nothing).
 
     ``body`` and ``caster_state`` are current after every :meth:`run` and :meth:`reset`.
     Vehicle ``m`` is loaded with :meth:`load` (a spec) and put at rest with
