@@ -331,7 +331,9 @@ def markdown(sens: Sequence[Mapping[str, Any]], verdicts: Sequence[Mapping[str, 
         )
     lines += [
         "",
-        "Verdicts across the band (a wins a draw when its set mean is lower):\n",
+        "Verdicts across the band (a wins a draw when its set mean is lower; a verdict that depends "
+        "names the unknown most rank-correlated with a - b, ties of |rho| common below "
+        f"{MIN_DRAWS} draws):\n",
         "| set | metric | a vs b | a wins | a - b: min / median / max | verdict |",
         "|---|---|---|---|---|---|",
     ]
