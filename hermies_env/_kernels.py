@@ -58,6 +58,8 @@ WHEEL_PARAMS = np.dtype(
         ("bore_rate_ref2", np.float64),  # (s_ref / a)^2, (rad/s)^2: the bore moment's reference rate
         ("transfer_x", np.float64),  # normal-load change per m/s^2 of forward acceleration, N s^2/m
         ("transfer_y", np.float64),  # per m/s^2 of leftward acceleration, N s^2/m
+        ("relaxation_length", np.float64),  # m rolled over which the tyre's slip relaxes (0: off)
+        ("relaxation_speed", np.float64),  # m/s: the contact speed's floor in the relaxation
     ],
     align=True,
 )
@@ -76,6 +78,8 @@ WHEEL_STATE = np.dtype(
         ("torque", np.float64),  # delivered motor torque, N m
         ("compliance", np.float64),  # steering deflection under the aligning moment, rad
         ("bore", np.float64),  # turn-slip (bore) moment on the chassis, N m
+        ("relaxed_x", np.float64),  # the relaxed (effective) slip the force follows, m/s (scaled lateral)
+        ("relaxed_y", np.float64),
     ],
     align=True,
 )
@@ -175,6 +179,9 @@ WHEEL_SCRATCH = np.dtype(
         ("rolling", np.float64),  # rolling-resistance torque scale of this step, N m
         ("bore", np.float64),  # the bore moment's limit of this step, N m (0: off)
         ("steer_rate", np.float64),  # the true steering angle's rate of this step, rad/s
+        ("lam", np.float64),  # the relaxation's weight of this step's slip (1: off)
+        ("relax_x", np.float64),  # its weight times the last relaxed slip, m/s
+        ("relax_y", np.float64),
     ],
     align=True,
 )
@@ -302,7 +309,12 @@ def _potential(vx, vy, w, step, wheel, ws, veh, scratch, cy, sy, vx0, vy0, w0, d
         sx, sl = _slips(sc, wp.radius, om, vx, vy, w)
         d = om - ws[i].spin
         e += 0.5 * wp.spin_inertia * d * d - dt * ws[i].torque * om
-        e += tyre_potential(dt * sc.limit, veh.slip_ref2, sx, sl)
+        if wp.relaxation_length > 0.0:  # F(lam s + b) is minus the gradient of P(lam s + b) / lam
+            e += tyre_potential(
+                dt * sc.limit / sc.lam, veh.slip_ref2, sc.lam * sx + sc.relax_x, sc.lam * sl + sc.relax_y
+            )
+        else:
+            e += tyre_potential(dt * sc.limit, veh.slip_ref2, sx, sl)
         ug = wp.radius * om
         e += dt * (sc.rolling / wp.radius) * math.sqrt(ug * ug + veh.eps2)
     e += _bore_potential(w, wheel, scratch, dt)
@@ -340,7 +352,15 @@ def _newton_system(ux, uy, uw, vx, vy, w, wheel, ws, veh, scratch, cy, sy, dt):
         radius = wp.radius
         om = sc.spin_new
         sx, sl = _slips(sc, radius, om, ux, uy, uw)
-        fx, fy, kxx, kxy, kyy = tyre_force_and_stiffness(sc.limit, veh.slip_ref2, sx, sl)
+        if wp.relaxation_length > 0.0:
+            fx, fy, kxx, kxy, kyy = tyre_force_and_stiffness(
+                sc.limit, veh.slip_ref2, sc.lam * sx + sc.relax_x, sc.lam * sl + sc.relax_y
+            )
+            kxx *= sc.lam
+            kxy *= sc.lam
+            kyy *= sc.lam
+        else:
+            fx, fy, kxx, kxy, kyy = tyre_force_and_stiffness(sc.limit, veh.slip_ref2, sx, sl)
         # smooth Coulomb rolling resistance of the wheel
         ug = radius * om
         den = math.sqrt(ug * ug + veh.eps2)
@@ -449,7 +469,11 @@ def _quasi_static_spins(vx, vy, w, wheel, ws, veh, scratch):
         if abs(u) < QUASI_STATIC_BELOW:
             roll = sc.roll_x * vx + sc.roll_y * vy + sc.roll_w * w + sc.roll_bias
             lat = sc.lat_x * vx + sc.lat_y * vy + sc.lat_w * w
-            spin = (roll - tyre_rolling_slip(u, veh.slip_ref2, lat)) / wp.radius
+            if wp.relaxation_length > 0.0:  # the slip whose relaxed value balances the torque
+                lat_r = sc.lam * lat + sc.relax_y
+                spin = (roll - (tyre_rolling_slip(u, veh.slip_ref2, lat_r) - sc.relax_x) / sc.lam) / wp.radius
+            else:
+                spin = (roll - tyre_rolling_slip(u, veh.slip_ref2, lat)) / wp.radius
         sc.spin_new = spin
 
 
@@ -467,7 +491,12 @@ def _apply_end_forces(ux, uy, uw, wheel, ws, veh, scratch, cy, sy, dt):
         om = sc.spin_new
         wp = wheel[i]
         sx, sl = _slips(sc, radius, om, ux, uy, uw)
-        fx, fy = tyre_force(sc.limit, veh.slip_ref2, sx, sl)  # fy: conjugate to the scaled slip
+        if wp.relaxation_length > 0.0:
+            st.relaxed_x = sc.lam * sx + sc.relax_x
+            st.relaxed_y = sc.lam * sl + sc.relax_y
+            fx, fy = tyre_force(sc.limit, veh.slip_ref2, st.relaxed_x, st.relaxed_y)
+        else:
+            fx, fy = tyre_force(sc.limit, veh.slip_ref2, sx, sl)  # fy: conjugate to the scaled slip
         fwx += sc.roll_x * fx + sc.lat_x * fy
         fwy += sc.roll_y * fx + sc.lat_y * fy
         tq += sc.roll_w * fx + sc.lat_w * fy
@@ -555,7 +584,7 @@ MIN_LOAD_SHARE = 1e-3
 
 
 @njit(cache=True)
-def _normal_loads(wheel, ws, veh, scratch, accel):
+def _normal_loads(wheel, ws, veh, scratch, accel, dt):
     """Each wheel's friction limit ``c mu N``, rolling-resistance scale and bore-moment limit for
     this step, under its static load plus the transfer from ``accel`` (when ``com_height > 0``).
 
@@ -578,6 +607,22 @@ def _normal_loads(wheel, ws, veh, scratch, accel):
             st = ws[i]
             u = math.sqrt(st.force_x * st.force_x + st.force_y * st.force_y) / (wp.mu_n * share)
             sc.bore = wp.bore_moment * share * math.sqrt(max(0.0, 1.0 - u * u))
+        if wp.relaxation_length > 0.0:
+            _relaxation(wp, ws[i], sc, dt)
+
+
+@njit(cache=True)
+def _relaxation(wp, st, sc, dt):
+    """The tyre's relaxation over this step: the force follows the relaxed slip ``r``, which moves
+    toward the slip ``s`` over ``relaxation_length`` metres rolled, ``dr/dx = (s - r) / sigma``
+    (a first-order lag on distance; the contact speed floored at ``relaxation_speed`` so that it
+    does not freeze at rest). Backward Euler over the step's distance ``d``: ``r = lam s + (1 -
+    lam) r_last`` with ``lam = d / (sigma + d)``, affine in ``s``, so the solve stays convex."""
+    speed = max(math.sqrt(st.ground_speed * st.ground_speed + st.slip_y * st.slip_y), wp.relaxation_speed)
+    d = speed * dt
+    sc.lam = d / (wp.relaxation_length + d)
+    sc.relax_x = (1.0 - sc.lam) * st.relaxed_x
+    sc.relax_y = (1.0 - sc.lam) * st.relaxed_y
 
 
 @njit(cache=True)
@@ -598,7 +643,7 @@ def servos_and_motors(torque, target, wheel, ws, veh, scratch, accel, dt):
     """Move each steering servo toward its quantised target at the rate limit; saturate the torque
     command at the limit and scale it by the motor's gain (into ``ws.torque``)."""
     max_turn = veh.steering_rate * dt
-    _normal_loads(wheel, ws, veh, scratch, accel)
+    _normal_loads(wheel, ws, veh, scratch, accel, dt)
     for i in range(wheel.shape[0]):
         st = ws[i]
         wp = wheel[i]

@@ -96,6 +96,8 @@ def wheel_params(spec: VehicleSpec, i: int, load: float, transfer: tuple[float, 
         bore_rate_ref2=(spec.tyre.slip_velocity_ref / max(spec.tyre.bore_radius, 1e-6)) ** 2,
         transfer_x=transfer[0],
         transfer_y=transfer[1],
+        relaxation_length=spec.tyre.relaxation_length,
+        relaxation_speed=spec.tyre.relaxation_speed,
     )
 
 

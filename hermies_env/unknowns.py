@@ -131,6 +131,10 @@ def _bore_radius(vehicle: VehicleSpec, value: float) -> VehicleSpec:
     return replace(vehicle, tyre=replace(vehicle.tyre, bore_radius=value))
 
 
+def _relaxation_length(vehicle: VehicleSpec, value: float) -> VehicleSpec:
+    return replace(vehicle, tyre=replace(vehicle.tyre, relaxation_length=value))
+
+
 def _com_height(vehicle: VehicleSpec, value: float) -> VehicleSpec:
     return replace(vehicle, com_height=value)
 
@@ -237,6 +241,15 @@ _ROWS: tuple[Unknown, ...] = (
         "Contact Mechanics, 1985, Sec. 5.7); 0: no bore moment (v0)",
         "effective contact-patch radius of the drive wheels' turn-slip (bore) moment (Tyre.bore_radius)",
         _bore_radius,
+    ),
+    Unknown(
+        "relaxation_length", 0.0, 0.1, _H.tyre.relaxation_length, "m",
+        "pneumatic car tyres relax over about their radius (Pacejka, Tire and Vehicle Dynamics, "
+        "3rd ed., 2012, Sec. 7.2), solid industrial tyres over a fraction of it: 0.03-0.1 m, a "
+        "70-220 ms lag at 0.45 m/s (issue 16); 0: the force follows the slip at once (v0)",
+        "distance rolled over which the drive tyres' force relaxes to its steady value "
+        "(Tyre.relaxation_length)",
+        _relaxation_length,
     ),
     Unknown(
         "com_height", 0.0, 0.9, _H.com_height, "m",

@@ -348,6 +348,17 @@ class Tyre:
         tyre of 0.2 m radius, 0.08-0.1 m wide, flattened 2-4 mm under 3,000 N has a patch about
         0.05-0.07 m long, an equal-area circle of radius 0.03-0.045 m; issue 16's estimate of
         10-20 N m per wheel in experiment 1 takes a 3 cm patch (a = 0.015 m). Must lie in [0, 0.1].
+    relaxation_length:
+        Distance rolled over which the tyre's force builds up, m; 0 (the default): the force
+        follows the slip at once. Above 0 the force is the slip curve's at the relaxed slip
+        ``r``, ``dr/dx = (s - r) / sigma`` over the distance ``x`` the contact travels (a
+        first-order lag: Pacejka, *Tire and Vehicle Dynamics*, 3rd ed., 2012, Sec. 7.2; the
+        force stays inside the friction circle, being the curve's at some slip). Plausible range
+        0.03-0.1 m: pneumatic car tyres relax over about their radius, solid industrial tyres
+        over a fraction of it; at 0.45 m/s that is a 70-220 ms lag (issue 16). Must lie in [0, 0.5].
+    relaxation_speed:
+        The contact speed's floor in the relaxation, m/s (> 0), so that the force does not
+        freeze at rest: below it the force relaxes in ``relaxation_length / relaxation_speed`` s.
     """
 
     mu: float = 0.8  # assumption: rubber on a concrete lab floor, 0.5-1.0
@@ -355,6 +366,8 @@ class Tyre:
     rolling_resistance: float = 0.015  # assumption: 0.005-0.03
     lateral_stiffness_ratio: float = 1.0  # assumption: 0.5-2 for solid industrial tyres
     bore_radius: float = 0.0  # off (v0); plausible 0.01-0.04 m (see above)
+    relaxation_length: float = 0.0  # off (v0); plausible 0.03-0.1 m (see above)
+    relaxation_speed: float = 0.05  # assumption: 1 s to relax 5 cm at rest
 
     def __post_init__(self) -> None:
         _check_positive("tyre.mu", self.mu)
@@ -368,9 +381,13 @@ class Tyre:
         _check_finite("tyre.bore_radius", self.bore_radius)
         if not 0.0 <= self.bore_radius <= 0.1:
             raise ValueError(f"tyre.bore_radius must lie in [0, 0.1] m, got {self.bore_radius!r}")
+        _check_finite("tyre.relaxation_length", self.relaxation_length)
+        if not 0.0 <= self.relaxation_length <= 0.5:
+            raise ValueError(f"tyre.relaxation_length must lie in [0, 0.5] m, got {self.relaxation_length!r}")
+        _check_positive("tyre.relaxation_speed", self.relaxation_speed)
 
     def __repr__(self) -> str:
-        return _repr_omitting_off(self, ("bore_radius",))
+        return _repr_omitting_off(self, ("bore_radius", "relaxation_length", "relaxation_speed"))
 
 
 @dataclass(frozen=True)

@@ -263,5 +263,27 @@ def test_every_unknown_in_its_range_keeps_the_friction_limit_and_the_energy_bala
     # hands back up to about 3e-4 of the kinetic energy in a step as a fork sticks; with the swivels
     # frictionless every coasting step loses energy, the new terms (bore moment, load transfer) included
     slack = 1e-3 if values["caster_swivel_friction"] > 0.0 else 1e-12
-    assert np.all(gained <= slack * energy[0] + 1e-12), (gained.max(), energy[0], values)
-    assert energy[-1] <= energy[0]
+    if values["relaxation_length"] == 0.0:
+        assert np.all(gained <= slack * energy[0] + 1e-12), (gained.max(), energy[0], values)
+    # a relaxing tyre holds energy (its carcass deflection, up to about F^2 sigma / (2 C v)) and
+    # hands it back as its force lags the slip (a lightly damped mode): only the coast as a whole
+    # must lose energy then
+    assert energy[-1] <= energy[0] * (1 + 1e-9), (energy[0], energy[-1], values)
+
+
+def test_relaxation_delays_the_force_response():
+    """A step of torque from rest: with a relaxation length the traction builds up over the distance
+    rolled (slower for a longer one) and reaches the same steady force."""
+    forces = {}
+    for sigma in (0.0, 0.05, 0.1):
+        spec = apply_unknowns(HERMIES_III, {"relaxation_length": sigma})
+        plant = VehiclePlant(spec)
+        f = []
+        for _ in range(300):
+            plant.step(np.array([60.0, 60.0]), np.zeros(2), 0.01)
+            f.append(plant.contact.force[:, 0].sum())
+        forces[sigma] = np.array(f)
+    assert forces[0.0][0] > 1.3 * forces[0.05][0] > 1.3**2 * forces[0.1][0] > 0  # the lag, in order
+    rise = {k: int(np.argmax(f > 0.9 * f[-1])) for k, f in forces.items()}
+    assert rise[0.0] <= rise[0.05] <= rise[0.1] and rise[0.0] < rise[0.1]
+    np.testing.assert_allclose(forces[0.1][-1], forces[0.0][-1], rtol=0.02)  # the same steady force
