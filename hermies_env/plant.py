@@ -21,7 +21,13 @@ One physics step of length ``dt`` (compiled, :mod:`hermies_env._kernels`,
    did beyond it). Each contact force is minus the gradient of a convex
    potential, so the step is the unique minimiser of a strictly convex
    incremental potential; Newton's method with a backtracking line search finds
-   it, the spins eliminated so that each iteration is a 3x3 solve;
+   it, the spins eliminated so that each iteration is a 3x3 solve. Three terms are off
+   unless the spec switches them on (:mod:`hermies_env.unknowns`): each wheel's bore
+   (turn-slip) moment ``-M_max z / sqrt(z_ref^2 + z^2)`` of its yaw rate over the floor
+   (``Tyre.bore_radius``), a convex potential in the yaw rate too; the tyre's relaxation
+   (``Tyre.relaxation_length``): the force is the curve's at a relaxed slip, affine in the
+   slip; and load transfer (``VehicleSpec.com_height``): the friction limits follow the
+   normal loads that the last step's acceleration moved between the supports;
 4. the forces on the exact curves at that state update the wheel states, and
    their resultant on the chassis goes to Pymunk; the casters' rolling
    resistance goes to their forks, and their contacts' anchors are placed;
