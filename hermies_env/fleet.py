@@ -56,10 +56,11 @@ def make_space() -> pymunk.Space:
     return space
 
 
-def wheel_params(spec: VehicleSpec, i: int, load: float) -> tuple:
+def wheel_params(spec: VehicleSpec, i: int, load: float, transfer: tuple[float, float] = (0.0, 0.0)) -> tuple:
     """Drive wheel ``i`` of ``spec`` under its static normal ``load`` (N) as a
     ``WHEEL_PARAMS`` record: offsets from the centre of mass, the tyre's friction limit
-    and anisotropy, the motor, the encoder, the Motor Driver's gains."""
+    and anisotropy, the motor, the encoder, the Motor Driver's gains; its bore moment and its
+    load ``transfer`` per m/s^2 of forward and leftward acceleration (N s^2/m)."""
     w = spec.wheels[i]
     gx, gy = spec.center_of_mass
     ratio = spec.tyre.lateral_stiffness_ratio
@@ -89,6 +90,14 @@ def wheel_params(spec: VehicleSpec, i: int, load: float) -> tuple:
         no_load_speed=w.no_load_speed,
         lateral_scale=math.sqrt(ratio),
         grip=min(1.0, 1.0 / math.sqrt(ratio)),
+        mu=spec.tyre.mu,
+        bore_moment=(2.0 / 3.0) * spec.tyre.mu * load * spec.tyre.bore_radius,
+        # (s_ref / a)^2, a floored at 1 um so that it stays finite (the moment is then negligible)
+        bore_rate_ref2=(spec.tyre.slip_velocity_ref / max(spec.tyre.bore_radius, 1e-6)) ** 2,
+        transfer_x=transfer[0],
+        transfer_y=transfer[1],
+        relaxation_length=spec.tyre.relaxation_length,
+        relaxation_speed=spec.tyre.relaxation_speed,
     )
 
 
@@ -255,7 +264,10 @@ class Fleet:
     contact, held by a friction-limited groove joint along the fork's heading
     (``anchors[m][j]``): three constraints per caster, solved by Chipmunk at every
     physics step. A vehicle that is not advanced (:meth:`run`'s ``active``) is not
-    stepped at all.
+    stepped at all. ``swivel_slip`` (rad/s) picks the swivel bearing's friction: 0, Coulomb
+    friction (the motor's largest torque, as v0); > 0, the regularised friction of
+    :func:`hermies_env._kernels.swivel_torque` applied by the compiled step (the motor then
+    holds nothing).
 
     ``body`` and ``caster_state`` are current after every :meth:`run` and :meth:`reset`.
     Vehicle ``m`` is loaded with :meth:`load` (a spec) and put at rest with
@@ -266,7 +278,12 @@ class Fleet:
     STATE_ARRAYS = ("wheel", "wheel_state", "scratch", "caster", "vehicle", "body", "caster_state")
 
     def __init__(
-        self, num_vehicles: int, n_wheels: int, n_casters: int, compiled_io: bool | None = None
+        self,
+        num_vehicles: int,
+        n_wheels: int,
+        n_casters: int,
+        compiled_io: bool | None = None,
+        swivel_slip: float = 0.0,
     ) -> None:
         for name, value, least in (
             ("num_vehicles", num_vehicles, 1),
@@ -275,6 +292,10 @@ class Fleet:
         ):
             if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < least:
                 raise ValueError(f"{name} must be an integer >= {least}, got {value!r}")
+        if not isinstance(swivel_slip, float | int) or not swivel_slip >= 0.0:
+            raise ValueError(f"swivel_slip must be a number >= 0 rad/s, got {swivel_slip!r}")
+        #: the swivel friction's slip speed, rad/s: 0 Coulomb (Chipmunk's motor), > 0 regularised
+        self.swivel_slip = float(swivel_slip)
         m, n, c = int(num_vehicles), int(n_wheels), int(n_casters)
         self.num_vehicles, self.n_wheels, self.n_casters = m, n, c
         self.wheel = np.zeros((m, n), K.WHEEL_PARAMS)
@@ -311,10 +332,15 @@ class Fleet:
     # drops the impulses Chipmunk's solver warm-starts from
     def __getstate__(self) -> dict:
         sizes = (self.num_vehicles, self.n_wheels, self.n_casters)
-        return {"sizes": sizes, "compiled_io": self._compiled_io, "state": capture_fleet(self)}
+        return {
+            "sizes": sizes,
+            "compiled_io": self._compiled_io,
+            "swivel_slip": self.swivel_slip,
+            "state": capture_fleet(self),
+        }
 
     def __setstate__(self, state: dict) -> None:
-        self.__init__(*state["sizes"], state["compiled_io"])
+        self.__init__(*state["sizes"], state["compiled_io"], state.get("swivel_slip", 0.0))
         restore_fleet(self, state["state"])
 
     @property
@@ -339,8 +365,9 @@ class Fleet:
             )
         gx, gy = spec.center_of_mass
         loads = spec.normal_loads_all()
+        transfer = spec.load_transfer()
         for i in range(self.n_wheels):
-            self.wheel[m, i] = wheel_params(spec, i, loads[i])
+            self.wheel[m, i] = wheel_params(spec, i, loads[i], (float(transfer[i, 0]), float(transfer[i, 1])))
         for j, c in enumerate(spec.casters):
             self.caster[m, j] = K.record(
                 K.CASTER_PARAMS,
@@ -349,6 +376,8 @@ class Fleet:
                 drag=c.rolling_resistance * loads[self.n_wheels + j],
                 normal_load=loads[self.n_wheels + j],
                 trail=c.trail,
+                swivel_friction=c.swivel_friction,
+                swivel_slip=self.swivel_slip,
             )
             fork = self.forks[m][j]
             fork.mass = c.mass
@@ -363,6 +392,7 @@ class Fleet:
             steering_rate=spec.steering.rate_limit,
             com_x=gx,
             com_y=gy,
+            com_height=spec.com_height,
         )
         body = self.bodies[m]
         body.mass = spec.mass
@@ -409,7 +439,7 @@ class Fleet:
         w = self.wheel[m]
         self.scratch[m] = 0
         self.scratch[m]["steer"] = self.wheel_state[m]["servo"] * w["steering_scale"] + w["steering_offset"]
-        self.body[m] = ((x, y, yaw), (0.0, 0.0, 0.0), 0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        self.body[m] = ((x, y, yaw), (0.0, 0.0, 0.0), 0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0))
 
     def _make_joints(self, m: int) -> None:
         """Vehicle ``m``'s caster joints, new: a pivot at the swivel axis, the swivel bearing's
@@ -428,7 +458,8 @@ class Fleet:
             offset = (float(self.caster[m, j]["offset_x"]), float(self.caster[m, j]["offset_y"]))
             pivot = pymunk.PivotJoint(chassis, fork, offset, (0.0, 0.0))
             swivel = pymunk.SimpleMotor(chassis, fork, 0.0)
-            swivel.max_force = c.swivel_friction
+            # Coulomb friction: the motor's largest torque; regularised: a torque of caster_contacts
+            swivel.max_force = c.swivel_friction if self.caster[m, j]["swivel_slip"] == 0.0 else 0.0
             groove = pymunk.GrooveJoint(
                 fork,
                 anchor,

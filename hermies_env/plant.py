@@ -21,7 +21,13 @@ One physics step of length ``dt`` (compiled, :mod:`hermies_env._kernels`,
    did beyond it). Each contact force is minus the gradient of a convex
    potential, so the step is the unique minimiser of a strictly convex
    incremental potential; Newton's method with a backtracking line search finds
-   it, the spins eliminated so that each iteration is a 3x3 solve;
+   it, the spins eliminated so that each iteration is a 3x3 solve. Three terms are off
+   unless the spec switches them on (:mod:`hermies_env.unknowns`): each wheel's bore
+   (turn-slip) moment ``-M_max z / sqrt(z_ref^2 + z^2)`` of its yaw rate over the floor
+   (``Tyre.bore_radius``), a convex potential in the yaw rate too; the tyre's relaxation
+   (``Tyre.relaxation_length``): the force is the curve's at a relaxed slip, affine in the
+   slip; and load transfer (``VehicleSpec.com_height``): the friction limits follow the
+   normal loads that the last step's acceleration moved between the supports;
 4. the forces on the exact curves at that state update the wheel states, and
    their resultant on the chassis goes to Pymunk; the casters' rolling
    resistance goes to their forks, and their contacts' anchors are placed;
@@ -176,6 +182,21 @@ class VehiclePlant:
     def wheel_loads(self) -> np.ndarray:
         """(N,) static normal loads of the drive wheels, N."""
         return self.fleet.wheel[self.index]["normal_load"].copy()
+
+    @property
+    def support_loads(self) -> np.ndarray:
+        """(N + C,) normal loads of every support (drive wheels, then casters) in the last physics
+        step: the static loads plus the load transfer of the chassis' acceleration (equal to the
+        static loads when ``spec.com_height`` is 0), N."""
+        spec = self.spec
+        return spec.normal_loads_all() + spec.load_transfer() @ self.fleet.body[self.index]["accel"]
+
+    @property
+    def step_friction_limit(self) -> np.ndarray:
+        """(N,) the friction limit ``mu N`` each drive wheel had in the last physics step (its
+        load transferred; :attr:`friction_limit` is the static one), N."""
+        w = self.fleet.wheel[self.index]
+        return self.fleet.scratch[self.index]["limit"] / w["grip"]
 
     # ------------------------------------------------------------------- step
     def run(self, torque: np.ndarray, steering_target: np.ndarray, dt: float, steps: int) -> None:

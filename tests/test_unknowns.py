@@ -1,0 +1,289 @@
+"""The unmeasured parameters (hermies_env.unknowns): validated ranges, defaults that reproduce
+today's episodes bit for bit, and values that reach the vehicle on all three envs."""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from hermies_env.randomization import Randomization
+from hermies_env.unknowns import (
+    UNKNOWNS,
+    ShiftedRandomization,
+    apply_unknowns,
+    check_values,
+    default_values,
+    unknown_env_kwargs,
+)
+from hermies_env.vehicle import HERMIES_III
+
+ENVS = ("HermiesRotate-v0", "HermiesTranslate-v0", "HermiesRandom-v0")
+
+
+def run(env_id, steps=150, seed=3, **kwargs):
+    """Pose history and observations of ``steps`` steps of a fixed torque pattern."""
+    env = gym.make(f"hermies_env:{env_id}", **kwargs)
+    obs, _ = env.reset(seed=seed)
+    out = [obs]
+    for k in range(steps):
+        a = np.full(env.action_space.shape, 0.4 if k < steps // 2 else -0.3, dtype=np.float32)
+        a[1::2] *= 0.8
+        obs, *_ = env.step(a)
+        out.append(obs)
+    return env.unwrapped.history.copy(), np.array(out), env.unwrapped.vehicle
+
+
+def test_the_table_is_consistent():
+    assert UNKNOWNS, "no unknowns"
+    for name, u in UNKNOWNS.items():
+        assert u.name == name
+        assert u.low < u.high and u.low <= u.default <= u.high
+        assert u.source and u.doc and u.unit
+    # the defaults are the default preset's values: applying them changes nothing
+    assert apply_unknowns(HERMIES_III, default_values()) == HERMIES_III
+    assert UNKNOWNS["caster_swivel_friction"].default == HERMIES_III.casters[0].swivel_friction
+    assert UNKNOWNS["kp"].default == HERMIES_III.wheels[0].gains.kp
+    assert UNKNOWNS["toe_1"].default == HERMIES_III.wheels[0].steering_offset
+
+
+@pytest.mark.parametrize(
+    "values, match",
+    [
+        ({"caster_trail": 0.2}, r"caster_trail must lie in \[0.03, 0.08\] m, got 0.2"),
+        ({"kp": -1.0}, r"kp must lie in \[200.0, 6000.0\]"),
+        ({"ki": math.nan}, "ki must lie in"),
+        ({"ki": "1"}, "ki must be a number"),
+        ({"ki": True}, "ki must be a number"),
+        ({"bogus": 1.0}, "unknown parameter 'bogus'"),
+    ],
+)
+def test_bad_values_are_refused_by_name(values, match):
+    with pytest.raises(ValueError, match=match):
+        check_values(values)
+    with pytest.raises(ValueError, match=match):
+        unknown_env_kwargs(values)
+
+
+def test_each_value_reaches_its_field():
+    mid = {name: 0.5 * (u.low + u.high) for name, u in UNKNOWNS.items()}
+    spec = apply_unknowns("hermies_iii", mid)
+    assert all(c.swivel_friction == mid["caster_swivel_friction"] for c in spec.casters)
+    assert all(c.rolling_resistance == mid["caster_rolling_resistance"] for c in spec.casters)
+    assert all(c.trail == mid["caster_trail"] for c in spec.casters)
+    assert all(c.support_stiffness == mid["caster_support_stiffness"] for c in spec.casters)
+    assert [w.steering_offset for w in spec.wheels] == [mid["toe_1"], mid["toe_2"]]
+    for g in ("kp", "ki", "kff"):
+        assert all(getattr(w.gains, g) == mid[g] for w in spec.wheels)
+    assert all(w.torque_limit == mid["torque_limit"] for w in spec.wheels)
+    assert all(w.no_load_speed == pytest.approx(1.0 / mid["motor_speed_droop"]) for w in spec.wheels)
+    # the support stiffness moves the static load split toward the drive wheels
+    assert spec.wheel_loads.sum() < HERMIES_III.wheel_loads.sum()  # 0.3 > 0.25: casters carry more
+    assert math.isinf(apply_unknowns(spec, {"motor_speed_droop": 0.0}).wheels[0].no_load_speed)
+
+
+@pytest.mark.parametrize("env_id", ENVS)
+def test_defaults_reproduce_todays_episode_bit_for_bit(env_id):
+    pose, obs, _ = run(env_id)
+    pose2, obs2, _ = run(env_id, **unknown_env_kwargs(default_values(), env_id=env_id))
+    np.testing.assert_array_equal(pose, pose2)
+    np.testing.assert_array_equal(obs, obs2)
+
+
+@pytest.mark.parametrize("env_id", ENVS)
+def test_a_value_changes_the_episode(env_id):
+    pose, _, _ = run(env_id)
+    pose2, _, vehicle = run(env_id, **unknown_env_kwargs({"kp": 600.0, "caster_trail": 0.07}, env_id=env_id))
+    assert vehicle.wheels[0].gains.kp == 600.0 and vehicle.casters[0].trail == 0.07
+    assert np.abs(pose - pose2).max() > 1e-4
+
+
+def test_toe_shifts_the_random_envs_draw():
+    """On HermiesRandom the toe composes with the randomisation: every draw moves by value - default."""
+    d1 = UNKNOWNS["toe_1"].default
+    kwargs = unknown_env_kwargs({"toe_1": d1 + 0.01, "caster_trail": 0.04}, env_id="HermiesRandom-v0")
+    assert isinstance(kwargs["randomization"], ShiftedRandomization)
+    assert kwargs["vehicle"].casters[0].trail == 0.04
+    rng = np.random.default_rng(5)
+    plain = Randomization().sample_vehicle(kwargs["vehicle"], np.random.default_rng(5))
+    shifted = kwargs["randomization"].sample_vehicle(kwargs["vehicle"], rng)
+    assert shifted.wheels[0].steering_offset == pytest.approx(plain.wheels[0].steering_offset + 0.01)
+    assert shifted.wheels[1].steering_offset == plain.wheels[1].steering_offset
+    assert shifted.tyre.mu == plain.tyre.mu and shifted.payload == plain.payload
+    # on a fixed-task env the toe is the wheel's offset itself
+    fixed = unknown_env_kwargs({"toe_1": 0.01}, env_id="HermiesRotate-v0")
+    assert "randomization" not in fixed and fixed["vehicle"].wheels[0].steering_offset == 0.01
+
+
+# ------------------------------------------------------------------ the new force terms
+from dataclasses import replace  # noqa: E402
+
+from hypothesis import Phase, example, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from hermies_env.plant import VehiclePlant  # noqa: E402
+from hermies_env.vehicle import FOUR_WHEEL  # noqa: E402
+
+TANGENT = np.zeros(2)  # HERMIES-III's wheels (on the y axis) roll along the tangent of a turn in place
+
+
+def coast_in_place(spec, seconds=1.0, dt=0.01, w0=0.3):
+    """Spin the chassis at ``w0`` rad/s about the axle's middle, wheels steered for it, no torque."""
+    plant = VehiclePlant(spec)
+    plant.reset(steering=TANGENT)
+    plant.body.angular_velocity = w0
+    ts = [0.0] * spec.n_wheels
+    rates, bores = [], []
+    for _ in range(round(seconds / dt)):
+        plant.step(np.array(ts), TANGENT, dt)
+        rates.append(plant.twist[2])
+        bores.append(plant.ws["bore"].copy())
+    return np.array(rates), np.array(bores)
+
+
+def test_the_bore_moment_opposes_a_pure_rotation():
+    base = replace(HERMIES_III, casters=())
+    base = replace(
+        base,
+        chassis=replace(base.chassis, center=(0.0, 0.0)),
+        payload=replace(base.payload, offset=(0.0, 0.0)),
+    )
+    base = base.with_wheels(steering_offset=0.0)
+    off, bore_off = coast_in_place(base)
+    on, bore_on = coast_in_place(apply_unknowns(base, {"bore_radius": 0.015}))
+    assert np.all(bore_off == 0.0)
+    assert np.all(on < off) and on[50] < 0.9 * off[50]  # the rotation slows faster
+    w = on > 1e-3
+    assert np.all(bore_on[w] < 0.0)  # against the yaw rate
+    # at most the patch's Coulomb moment (2/3) mu N a
+    limit = (2.0 / 3.0) * base.tyre.mu * base.wheel_loads * 0.015
+    assert np.all(np.abs(bore_on) <= limit * (1 + 1e-12))
+    assert np.abs(bore_on).max() > 0.3 * limit.min()
+
+
+def drive(spec, torque, steps=150, dt=0.01, steer=None):
+    plant = VehiclePlant(spec)
+    target = np.zeros(spec.n_wheels) if steer is None else steer
+    loads, limits = [], []
+    for _ in range(steps):
+        plant.step(np.full(spec.n_wheels, torque), target, dt)
+        loads.append(plant.support_loads)
+        limits.append(plant.step_friction_limit)
+    return plant, np.array(loads), np.array(limits)
+
+
+def test_load_transfer_moves_load_backward_under_forward_acceleration():
+    """FOUR_WHEEL (wheels at x = +-0.6 m) accelerating forward: the rear wheels gain what the front ones
+    lose, the total stays the weight, and each tyre's friction limit follows its load."""
+    spec = replace(FOUR_WHEEL, com_height=0.6)
+    plant, loads, limits = drive(spec, 150.0, steps=60)
+    static = spec.normal_loads_all()
+    ax = plant.fleet.body[0]["accel"][0]
+    assert ax > 0.5
+    np.testing.assert_allclose(loads.sum(axis=1), spec.mass * 9.81, rtol=1e-12)
+    front, rear = loads[-1, :2] - static[:2], loads[-1, 2:] - static[2:]
+    assert np.all(front < 0) and np.all(rear > 0)
+    # the moment balance: sum dN x = -m h a_x
+    dn = loads[-1] - static
+    assert dn @ spec.wheel_positions[:, 0] == pytest.approx(-spec.mass * 0.6 * ax, rel=1e-9)
+    np.testing.assert_allclose(
+        limits[-1], spec.tyre.mu * loads[-2], rtol=1e-9
+    )  # the last step used the load before
+    # off: every support keeps its static load, bit for bit
+    _, loads0, limits0 = drive(FOUR_WHEEL, 150.0, steps=60)
+    assert np.array_equal(loads0[-1], FOUR_WHEEL.normal_loads_all())
+    assert np.array_equal(limits0[-1], FOUR_WHEEL.tyre.mu * FOUR_WHEEL.wheel_loads)
+
+
+def test_load_transfer_with_casters_conserves_the_weight():
+    spec = apply_unknowns(HERMIES_III, {"com_height": 0.7})
+    _, loads, _ = drive(spec, 200.0, steps=80)
+    np.testing.assert_allclose(loads.sum(axis=1), spec.mass * 9.81, rtol=1e-12)
+    dn = loads[40] - spec.normal_loads_all()
+    casters_x = np.array([c.position[0] for c in spec.casters])
+    assert np.all(dn[2:][casters_x < 0] > 0) and np.all(dn[2:][casters_x > 0] < 0)
+
+
+def kinetic_energy(plant):
+    """Chassis, caster forks and drive-wheel spins, J."""
+    e = 0.0
+    for b in [plant.body, *plant.fleet.forks[plant.index]]:
+        e += 0.5 * b.mass * b.velocity.dot(b.velocity) + 0.5 * b.moment * b.angular_velocity**2
+    spin_inertia = np.array([w.spin_inertia for w in plant.spec.wheels])
+    return e + float(0.5 * spin_inertia @ plant.ws["spin"] ** 2)
+
+
+def unit_strategy():
+    return st.fixed_dictionaries({name: st.floats(0.0, 1.0) for name in UNKNOWNS})
+
+
+@settings(max_examples=20, deadline=None, phases=(Phase.explicit, Phase.reuse, Phase.generate))
+@example(
+    u={
+        **{name: 0.5 for name in UNKNOWNS},
+        "caster_swivel_friction": 0.0,
+        "bore_radius": 1.0,
+        "com_height": 1.0,
+    },
+    torque=[0.8, -0.3],
+    steer=[0.4, -0.2],
+    mu=0.5,
+)
+@given(
+    u=unit_strategy(),
+    torque=st.lists(st.floats(-1.0, 1.0), min_size=2, max_size=2),
+    steer=st.lists(st.floats(-1.2, 1.2), min_size=2, max_size=2),
+    mu=st.floats(0.15, 1.0),
+)
+def test_every_unknown_in_its_range_keeps_the_friction_limit_and_the_energy_balance(u, torque, steer, mu):
+    """All unknowns drawn from their ranges: no tyre force above mu N of its step's load at any step of
+    a drive with a hard reversal; and coasting (zero torque, steering held) never gains kinetic energy."""
+    values = {n: UNKNOWNS[n].low + f * (UNKNOWNS[n].high - UNKNOWNS[n].low) for n, f in u.items()}
+    spec = apply_unknowns(HERMIES_III, values)
+    spec = replace(spec, tyre=replace(spec.tyre, mu=mu))
+    plant = VehiclePlant(spec)
+    tau = np.array(torque) * spec.wheels[0].torque_limit
+    target = np.array(steer)
+    loads = plant.support_loads[:2]
+    for k in range(200):
+        plant.step(tau if k < 100 else -tau, target, 0.01)
+        f = np.hypot(*plant.contact.force.T)
+        assert np.all(f <= plant.step_friction_limit * (1 + 1e-9))
+        # the step's limit is mu times the load of the acceleration before it (a wheel keeps 0.1 %)
+        np.testing.assert_allclose(
+            plant.step_friction_limit, mu * np.maximum(loads, 1e-3 * plant.wheel_loads), rtol=1e-9
+        )
+        loads = plant.support_loads[:2]
+    energy = [kinetic_energy(plant)]
+    for _ in range(150):
+        plant.step(np.zeros(2), target, 0.01)
+        energy.append(kinetic_energy(plant))
+    gained = np.diff(energy)
+    # Chipmunk's swivel friction (a motor constraint whose impulse is capped at the friction torque)
+    # hands back up to about 3e-4 of the kinetic energy in a step as a fork sticks; with the swivels
+    # frictionless every coasting step loses energy, the new terms (bore moment, load transfer) included
+    slack = 1e-3 if values["caster_swivel_friction"] > 0.0 else 1e-12
+    if values["relaxation_length"] == 0.0:
+        assert np.all(gained <= slack * energy[0] + 1e-12), (gained.max(), energy[0], values)
+    # a relaxing tyre holds energy (its carcass deflection, up to about F^2 sigma / (2 C v)) and
+    # hands it back as its force lags the slip (a lightly damped mode): only the coast as a whole
+    # must lose energy then
+    assert energy[-1] <= energy[0] * (1 + 1e-9), (energy[0], energy[-1], values)
+
+
+def test_relaxation_delays_the_force_response():
+    """A step of torque from rest: with a relaxation length the traction builds up over the distance
+    rolled (slower for a longer one) and reaches the same steady force."""
+    forces = {}
+    for sigma in (0.0, 0.05, 0.1):
+        spec = apply_unknowns(HERMIES_III, {"relaxation_length": sigma})
+        plant = VehiclePlant(spec)
+        f = []
+        for _ in range(300):
+            plant.step(np.array([60.0, 60.0]), np.zeros(2), 0.01)
+            f.append(plant.contact.force[:, 0].sum())
+        forces[sigma] = np.array(f)
+    assert forces[0.0][0] > 1.3 * forces[0.05][0] > 1.3**2 * forces[0.1][0] > 0  # the lag, in order
+    rise = {k: int(np.argmax(f > 0.9 * f[-1])) for k, f in forces.items()}
+    assert rise[0.0] <= rise[0.05] <= rise[0.1] and rise[0.0] < rise[0.1]
+    np.testing.assert_allclose(forces[0.1][-1], forces[0.0][-1], rtol=0.02)  # the same steady force
