@@ -56,6 +56,7 @@ __all__ = [
     "VARIANTS",
     "TrainConfig",
     "hyperparams_for",
+    "legacy_hyperparams_for",
     "load_tuned_hyperparams",
     "merge_tuned_hyperparams",
     "residual_spec",
@@ -100,6 +101,14 @@ def train_env_seed(seed: int, n_envs: int, resume_index: int = 0) -> int:
 
 
 # ------------------------------------------------------------------ hyperparameters
+def _deep_copy(d: Any) -> Any:
+    if isinstance(d, dict):
+        return {k: _deep_copy(v) for k, v in d.items()}
+    if isinstance(d, list):
+        return [_deep_copy(v) for v in d]
+    return d
+
+
 #: Shared by all variants (the zoo's YAML anchor). gamma = 0.999, a 10 s horizon: the
 #: reward's cumulative encoder errors persist for the rest of a 10-40 s episode once made.
 #: The discount factors tried: docs/ppo_hyperparameter_sweeps.md.
@@ -158,7 +167,7 @@ def _residual(base: str, n_timesteps: int) -> dict[str, Any]:
 #: ``PPO_HYPERPARAMS[variant][env_id]``: the zoo's ``ppo.yml``, one per variant.
 #: ``n_timesteps`` of ``HermiesRandom-v0`` is the comparison's per-variant budget.
 PPO_HYPERPARAMS: dict[str, dict[str, dict[str, Any]]] = {
-    "pure": {env_id: _PURE for env_id in ENV_IDS},
+    "pure": {env_id: _PURE for env_id in ENV_IDS},  # replaced by its wide-batch form below
     "residual-independent": {env_id: _residual("independent", 250_000) for env_id in ENV_IDS},
     "residual-force": {env_id: _residual("force", 200_000) for env_id in ENV_IDS},
 }
@@ -204,11 +213,51 @@ def _residual_motor_driver(base: str, n_timesteps: int) -> dict[str, Any]:
     return hp
 
 
-#: ``MOTOR_DRIVER_HYPERPARAMS[variant][env_id]``: the tables for ``action_mode="motor_driver"``.
-MOTOR_DRIVER_HYPERPARAMS: dict[str, dict[str, dict[str, Any]]] = {
+#: The tables before issue 17's wide batches (``LEGACY_HYPERPARAMS_BY_ACTION_MODE``): today's
+#: tables have their sub-env count, rollout, minibatch, learning rate and budget from
+#: :func:`_wide`; these keep the shapes they replaced, for ``experiments.benchmark``'s old-against-new
+#: rows (the figures of both: docs/ppo_hyperparameter_sweeps.md).
+LEGACY_MOTOR_DRIVER_HYPERPARAMS: dict[str, dict[str, dict[str, Any]]] = {
     "pure": {env_id: _PURE_MOTOR_DRIVER for env_id in ENV_IDS},
     "residual-independent": {env_id: _residual_motor_driver("independent", 500_000) for env_id in ENV_IDS},
     "residual-force": {env_id: _residual_motor_driver("force", 500_000) for env_id in ENV_IDS},
+}
+LEGACY_PPO_HYPERPARAMS: dict[str, dict[str, dict[str, Any]]] = {
+    variant: {env_id: _deep_copy(hp) for env_id, hp in envs.items()}
+    for variant, envs in PPO_HYPERPARAMS.items()
+}
+
+#: Wide batches (issue 17 item 3), as massively parallel PPO trains: many sub-envs, short
+#: rollouts, few large minibatches and a larger step size for the fewer updates. 128 sub-envs x
+#: 32 steps (4,096 steps a rollout, as 16 x 256), minibatch 1,024 (4 a epoch, 10 epochs: 40
+#: gradient steps a rollout instead of 160), ``lin_1e-3``. On ``pure-md`` (HermiesRandom-v0,
+#: loaded 2-core machine, one run each) it trains 1.6x faster per wall-clock second than 16 x
+#: 256 / 256 / ``lin_3e-4`` at the same validation ratio error per step
+#: (docs/ppo_hyperparameter_sweeps.md). ``n_timesteps``: the budgets of the 10-seed default
+#: comparison (the cost arithmetic: the same file).
+WIDE_BATCH: dict[str, Any] = {"n_envs": 128, "n_steps": 32, "batch_size": 1024, "learning_rate": "lin_1e-3"}
+
+
+def _wide(hp: dict[str, Any], n_timesteps: int) -> dict[str, Any]:
+    """``hp`` with :data:`WIDE_BATCH`'s shape and the budget ``n_timesteps``."""
+    return {**_deep_copy(hp), **WIDE_BATCH, "n_timesteps": n_timesteps}
+
+
+#: Budgets of the default comparison (environment steps per run), per action mode and variant:
+#: where the validation curves level off within the 10-seed, 1-hour default run
+#: (docs/ppo_hyperparameter_sweeps.md, "Wide batches").
+WIDE_BUDGETS: dict[str, dict[str, int]] = {
+    "torque": {"pure": 200_000, "residual-independent": 150_000, "residual-force": 100_000},
+    "motor_driver": {"pure": 300_000, "residual-independent": 150_000, "residual-force": 150_000},
+}
+PPO_HYPERPARAMS = {
+    v: {env_id: _wide(hp, WIDE_BUDGETS["torque"][v]) for env_id, hp in envs.items()}
+    for v, envs in LEGACY_PPO_HYPERPARAMS.items()
+}
+#: ``MOTOR_DRIVER_HYPERPARAMS[variant][env_id]``: the tables for ``action_mode="motor_driver"``.
+MOTOR_DRIVER_HYPERPARAMS: dict[str, dict[str, dict[str, Any]]] = {
+    v: {env_id: _wide(hp, WIDE_BUDGETS["motor_driver"][v]) for env_id, hp in envs.items()}
+    for v, envs in LEGACY_MOTOR_DRIVER_HYPERPARAMS.items()
 }
 
 #: The tables of each action mode.
@@ -216,6 +265,28 @@ HYPERPARAMS_BY_ACTION_MODE: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
     "torque": PPO_HYPERPARAMS,
     "motor_driver": MOTOR_DRIVER_HYPERPARAMS,
 }
+#: The tables before the wide batches, per action mode (:func:`legacy_hyperparams_for`).
+LEGACY_HYPERPARAMS_BY_ACTION_MODE: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
+    "torque": LEGACY_PPO_HYPERPARAMS,
+    "motor_driver": LEGACY_MOTOR_DRIVER_HYPERPARAMS,
+}
+
+
+def legacy_hyperparams_for(variant: str, env_id: str, action_mode: str = "torque") -> dict[str, Any]:
+    """A copy of PPO's entry before issue 17's wide batches (16 x 256 or 8 x 512 rollouts, minibatch
+    256, ``lin_3e-4``, the old budgets): ``experiments.benchmark``'s old table. As overrides of
+    today's entry, ``python -m experiments.train --hyperparams`` reproduces it."""
+    if action_mode not in LEGACY_HYPERPARAMS_BY_ACTION_MODE:
+        raise ValueError(
+            f"action_mode must be one of {list(LEGACY_HYPERPARAMS_BY_ACTION_MODE)}, got {action_mode!r}"
+        )
+    table = LEGACY_HYPERPARAMS_BY_ACTION_MODE[action_mode]
+    if variant not in table:
+        raise ValueError(f"variant must be one of {list(VARIANTS)}, got {variant!r}")
+    env_id = env_id.split(":")[-1]
+    if env_id not in table[variant]:
+        raise ValueError(f"no hyperparameters for env {env_id!r}; known: {sorted(table[variant])}")
+    return _deep_copy(table[variant][env_id])
 
 
 #: The comparison's budget, for the Budget section of ``comparison.md`` (``experiments.compare``).
@@ -336,14 +407,6 @@ def residual_spec(hp: dict[str, Any]) -> dict[str, Any] | None:
                 "agents.features.FeaturesWrapper"
             )
     return spec
-
-
-def _deep_copy(d: Any) -> Any:
-    if isinstance(d, dict):
-        return {k: _deep_copy(v) for k, v in d.items()}
-    if isinstance(d, list):
-        return [_deep_copy(v) for v in d]
-    return d
 
 
 # ------------------------------------------------------------ tuned hyperparameters

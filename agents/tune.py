@@ -10,8 +10,8 @@ PPO's:
 | parameter | distribution | zoo key it sets |
 |---|---|---|
 | ``learning_rate`` | log-uniform [1e-5, 1e-3] | ``learning_rate: lin_X`` (the tables' linear decay) |
-| ``n_steps`` | {128, 256, 512, 1024} | ``n_steps`` (per sub-env) |
-| ``batch_size`` | {64, 128, 256, 512} | ``batch_size`` (at most ``n_steps * n_envs``) |
+| ``n_steps`` | {32, 64, 128, 256, 512, 1024} | ``n_steps`` (per sub-env) |
+| ``batch_size`` | {64, 128, 256, 512, 1024, 2048} | ``batch_size`` (at most ``n_steps * n_envs``) |
 | ``gamma`` | {0.99, 0.995, 0.999, 0.9995} | ``gamma`` and ``normalize.gamma`` |
 | ``gae_lambda`` | {0.9, 0.95, 0.98, 0.99} | ``gae_lambda`` |
 | ``n_epochs`` | {3, 5, 10, 20} | ``n_epochs`` |
@@ -149,8 +149,8 @@ def _ppo_space(variant: str, action_mode: str) -> dict[str, BaseDistribution]:
     low, high = LOG_STD_RANGES[(action_mode, kind)]
     return {
         "learning_rate": FloatDistribution(1e-5, 1e-3, log=True),
-        "n_steps": CategoricalDistribution([128, 256, 512, 1024]),
-        "batch_size": CategoricalDistribution([64, 128, 256, 512]),
+        "n_steps": CategoricalDistribution([32, 64, 128, 256, 512, 1024]),  # 32, 64: wide batches
+        "batch_size": CategoricalDistribution([64, 128, 256, 512, 1024, 2048]),
         "gamma": CategoricalDistribution([0.99, 0.995, 0.999, 0.9995]),
         "gae_lambda": CategoricalDistribution([0.9, 0.95, 0.98, 0.99]),
         "n_epochs": CategoricalDistribution([3, 5, 10, 20]),

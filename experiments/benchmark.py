@@ -2,6 +2,7 @@
 
     python -m experiments.benchmark [--seconds 3] [--json FILE] [--vector-env HermiesRandom-v0]
         [--num-envs 1 16 64 256] [--async-max 16] [--ppo-envs 16] [--ppo-steps 128] [--skip-ppo]
+        [--train-steps 131072] [--skip-training] [--time-to-quality] [--ttq-cap 900]
 
 All in one run, random actions, every figure measured over about ``--seconds``
 of wall time after a warm-up:
@@ -23,7 +24,19 @@ of wall time after a warm-up:
    ``SubprocVecEnv``, ``--ppo-envs`` sub-envs each;
 4. the classical controllers' cost (``predict`` only) per vehicle-step on the vector env's
    tasks, for a batch of one vehicle and of ``--controller-batch`` vehicles
-   (:func:`controller_costs`).
+   (:func:`controller_costs`);
+5. SB3 PPO on ``HalfCheetah-v5`` (16 sub-envs x 256 steps, minibatch 256, 10 epochs, one torch
+   thread) as the reference (``reference_ppo``);
+6. ``experiments.train``'s end-to-end steps/s (as its training record has them, validation
+   included) of ``pure`` through the Motor Driver on ``HermiesRandom-v0`` with the table before
+   issue 17's wide batches (``legacy``) and today's (``new``), ``--train-steps`` each (``training``);
+7. the per-step cost split of the new table's training (physics, resets, SB3 adapter, policy and
+   wrappers, update; ``cost_split``);
+8. with ``--time-to-quality`` (long: off by default, each run capped at ``--ttq-cap`` s): the
+   wall-clock seconds each table's run takes to a validation ratio error of 0.2 %
+   (``time_to_quality``).
+
+``--skip-training`` skips parts 5-8.
 """
 
 from __future__ import annotations
@@ -214,6 +227,148 @@ def controller_costs(env_id: str, batch: int, seconds: float, seed: int = 0) -> 
     return out
 
 
+#: The rows of issue 17: the reference PPO's shape, the training env and the quality target.
+REFERENCE_PPO = {"n_envs": 16, "n_steps": 256, "batch_size": 256, "n_epochs": 10}
+TRAIN_ENV = "HermiesRandom-v0"
+#: Validation ratio error (mean |error| over the validation episodes, %) of the time-to-quality row.
+QUALITY_RATIO_ERROR_PCT = 0.2
+
+
+def reference_ppo_steps_per_second(seconds: float) -> dict | None:
+    """SB3 PPO on MuJoCo's ``HalfCheetah-v5``: 16 sub-envs x 256 steps, minibatch 256, 10 epochs, one
+    torch thread (SB3's ``DummyVecEnv``), over whole iterations after one as warm-up; None without
+    mujoco."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env as sb3_make_vec_env
+
+    try:
+        venv = sb3_make_vec_env("HalfCheetah-v5", n_envs=REFERENCE_PPO["n_envs"], seed=0)
+    except Exception:  # mujoco missing or broken
+        return None
+    try:
+        shape = {k: v for k, v in REFERENCE_PPO.items() if k != "n_envs"}
+        model = PPO("MlpPolicy", venv, seed=0, device="cpu", **shape)
+        rollout = REFERENCE_PPO["n_envs"] * REFERENCE_PPO["n_steps"]
+        model.learn(rollout)
+        start, t0 = model.num_timesteps, time.perf_counter()
+        while time.perf_counter() - t0 < seconds:
+            model.learn(rollout, reset_num_timesteps=False)
+        return {"id": "HalfCheetah-v5", **REFERENCE_PPO,
+                "steps_per_s": (model.num_timesteps - start) / (time.perf_counter() - t0)}  # fmt: skip
+    finally:
+        venv.close()
+
+
+def table_overrides(table: str) -> tuple[str, ...]:
+    """``--hyperparams`` items that turn today's ``pure`` motor-driver entry into ``table``'s
+    (``new``: none; ``legacy``: :func:`agents.config.legacy_hyperparams_for`)."""
+    from agents.config import hyperparams_for, legacy_hyperparams_for
+
+    if table == "new":
+        return ()
+    if table != "legacy":
+        raise ValueError(f"table must be new or legacy, got {table!r}")
+    new = hyperparams_for("pure", TRAIN_ENV, action_mode="motor_driver")
+    old = legacy_hyperparams_for("pure", TRAIN_ENV, "motor_driver")
+    return tuple(f"{k}:{v!r}" for k, v in old.items() if new.get(k) != v)
+
+
+class _StopAfter:
+    """An SB3 callback factory: stop training once ``seconds`` of wall time have passed."""
+
+    def __new__(cls, seconds: float):
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        class StopAfter(BaseCallback):
+            def _on_training_start(self) -> None:
+                self.t_end = time.perf_counter() + seconds
+
+            def _on_step(self) -> bool:
+                return time.perf_counter() < self.t_end
+
+        return StopAfter()
+
+
+def train_run(table: str, timesteps: int | None, out: Path, *, cap_s: float | None = None,
+              eval_freq: int | None = None) -> dict:  # fmt: skip
+    """One ``experiments.train`` run of ``pure`` through the Motor Driver on ``HermiesRandom-v0``
+    with ``table`` (``new`` or ``legacy``), its default validation (5 episodes) included, stopped
+    after ``cap_s`` seconds if given: its end-to-end steps/s as the training record has it, and
+    the validation curve's first wall-clock second at a ratio error <= 0.2 % (None: not reached)."""
+    from agents.config import TrainConfig
+    from agents.training import train
+
+    tc = TrainConfig(variant="pure", action_mode="motor_driver", env=TRAIN_ENV, timesteps=timesteps,
+                     out=out, hyperparams=table_overrides(table), progress_bar=False,
+                     eval_freq=eval_freq, checkpoint_freq=10**9)  # fmt: skip
+    r = train(tc, callbacks=[_StopAfter(cap_s)] if cap_s else ())
+    with np.load(out / "evaluations.npz") as ev:
+        err = np.abs(ev["metric_ratio_error_pct"]).mean(axis=1)
+        reached = np.flatnonzero(err <= QUALITY_RATIO_ERROR_PCT)
+        curve = [
+            [int(t), float(w), float(e)]
+            for t, w, e in zip(ev["timesteps"], ev["wall_clock"], err, strict=True)
+        ]
+        first = None if not len(reached) else float(ev["wall_clock"][reached[0]] - ev["wall_clock"][0])
+    return {"table": table, "timesteps": r.timesteps, "wall_clock_s": r.wall_clock_s,
+            "eval_wall_clock_s": r.eval_wall_clock_s, "steps_per_s": r.steps_per_s,
+            "seconds_to_quality": first, "curve": curve}  # fmt: skip
+
+
+#: The parts of the per-step cost split: profiled functions (by ``module:name`` ending), whose
+#: cumulative time they take; ``adapter`` is the SB3 vector env's step less physics and resets.
+_SPLIT = {
+    "physics": ("core.control_chunks", "core.control_step"),
+    "resets": ("vector.py:reset_env",),
+    "update": ("ppo.py:train",),
+    "adapter": ("vec_env.py:step_wait",),
+    "policy": ("on_policy_algorithm.py:collect_rollouts",),
+}
+
+
+def cost_split(timesteps: int, out: Path) -> dict:
+    """Microseconds per environment step of one short training run of the new ``pure``
+    motor-driver table (no validation, one thread), split as :data:`_SPLIT` by a profile:
+    physics (the compiled step), resets (episode draws and their tables), the SB3 adapter,
+    the policy's forward passes and rollout bookkeeping, and PPO's update."""
+    import cProfile
+    import pstats
+
+    from agents.config import TrainConfig
+    from agents.training import train
+
+    tc = TrainConfig(variant="pure", action_mode="motor_driver", env=TRAIN_ENV, timesteps=timesteps,
+                     out=out, progress_bar=False, n_eval_episodes=0, checkpoint_freq=10**9)  # fmt: skip
+    profile = cProfile.Profile()
+    threads = os.environ.get("HERMIES_NUM_THREADS")
+    os.environ["HERMIES_NUM_THREADS"] = "1"  # the physics in this thread, where the profile sees it
+    try:
+        profile.enable()
+        r = train(tc)
+        profile.disable()
+    finally:
+        if threads is None:
+            del os.environ["HERMIES_NUM_THREADS"]
+        else:
+            os.environ["HERMIES_NUM_THREADS"] = threads
+    cum: dict[str, float] = dict.fromkeys(_SPLIT, 0.0)
+    for (file, _, name), (_, _, tottime, cumtime, _) in pstats.Stats(profile).stats.items():
+        label = f"{Path(file).name}:{name}" if file != "~" else name
+        for part, ends in _SPLIT.items():
+            if any(label.endswith(e) or (e.startswith("core.") and e.split(".")[1] in label) for e in ends):
+                cum[part] += tottime if part == "physics" else cumtime
+    split = {
+        "physics": cum["physics"],
+        "resets": cum["resets"],
+        "adapter": cum["adapter"] - cum["physics"] - cum["resets"],
+        "policy_and_rollout": cum["policy"] - cum["adapter"],
+        "update": cum["update"],
+    }
+    split["other"] = r.wall_clock_s - sum(split.values())
+    return {"timesteps": r.timesteps, "wall_clock_s": r.wall_clock_s,
+            "us_per_step": {k: 1e6 * v / r.timesteps for k, v in split.items()}}  # fmt: skip
+
+
 def reference_env() -> tuple[str, gym.Env]:
     try:
         return "HalfCheetah-v5", gym.make("HalfCheetah-v5")
@@ -240,6 +395,14 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument(
         "--controller-batch", type=int, default=64, help="batch size of part 4 (the controllers' cost)"
     )
+    parser.add_argument("--train-steps", type=int, default=131_072,
+                        help="steps of each experiments.train run of part 6 (old and new table)")  # fmt: skip
+    parser.add_argument(
+        "--skip-training", action="store_true", help="skip parts 5-7 (reference PPO, training, split)"
+    )
+    parser.add_argument("--time-to-quality", action="store_true",
+                        help="part 8: seconds to a 0.2 %% validation ratio error, old and new table (long)")  # fmt: skip
+    parser.add_argument("--ttq-cap", type=float, default=900.0, help="wall-clock cap per part-8 run (s)")
     args = parser.parse_args(argv)
     if min(args.num_envs) < 1 or args.ppo_envs < 1 or args.ppo_steps < 2 or args.controller_batch < 1:
         parser.error("--num-envs, --ppo-envs and --controller-batch must be >= 1, --ppo-steps >= 2")
@@ -335,11 +498,61 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"  {name:12s} " + ", ".join(f"M = {m}: {us:.0f}" for m, us in row.items()))
     out["controllers_us"] = {"env_id": args.vector_env, **costs}
 
+    if not args.skip_training:
+        out.update(_training_parts(args, ref_sps))
+
     if args.json is not None:
         write_json_atomic(args.json, out)
     ratio = results["HermiesRotate-v0"] / ref_sps
     print(f"\nHermiesRotate-v0 / {ref_id} = {ratio:.2f}x  (target >= 1.5x)")
     return out
+
+
+def _training_parts(args: argparse.Namespace, ref_env_sps: float) -> dict:
+    """Parts 5-8: the reference PPO, experiments.train end to end with the old and the new table,
+    the per-step cost split and (``--time-to-quality``) the seconds to a 0.2 % ratio error."""
+    import tempfile
+
+    import torch
+
+    torch.set_num_threads(1)
+    out: dict = {}
+    ref = reference_ppo_steps_per_second(args.seconds)
+    out["reference_ppo"] = ref
+    if ref is not None:
+        print(
+            f"\nSB3 PPO on HalfCheetah-v5 (16 x 256, minibatch 256, 10 epochs): {ref['steps_per_s']:.0f} steps/s"
+        )
+    with tempfile.TemporaryDirectory() as tmp:
+        train: dict = {}
+        for table in ("legacy", "new"):
+            r = train_run(table, args.train_steps, Path(tmp) / f"train_{table}")
+            train[table] = {k: v for k, v in r.items() if k != "curve"}
+            vs = f" = {r['steps_per_s'] / ref['steps_per_s']:.2f}x the reference PPO" if ref else ""
+            print(f"experiments.train pure-md, {table} table: {r['steps_per_s']:.0f} steps/s end to end "
+                  f"(validation {r['eval_wall_clock_s']:.1f} of {r['wall_clock_s']:.1f} s){vs}")  # fmt: skip
+        train["speedup"] = train["new"]["steps_per_s"] / train["legacy"]["steps_per_s"]
+        out["training"] = train
+        split = cost_split(min(args.train_steps, 65_536), Path(tmp) / "split")
+        out["cost_split"] = split
+        print("per environment step (us), new table, no validation: "
+              + ", ".join(f"{k} {v:.1f}" for k, v in split["us_per_step"].items()))  # fmt: skip
+        if args.time_to_quality:
+            out["time_to_quality"] = _time_to_quality(args.ttq_cap, Path(tmp))
+    return out
+
+
+def _time_to_quality(cap_s: float, tmp: Path) -> dict:
+    """Part 8: each table's run (its own budget and schedule), capped at ``cap_s`` seconds."""
+    ttq: dict = {"target_ratio_error_pct": QUALITY_RATIO_ERROR_PCT, "cap_s": cap_s}
+    for table in ("legacy", "new"):
+        ttq[table] = train_run(table, None, tmp / f"ttq_{table}", cap_s=cap_s, eval_freq=20_480)
+        t = ttq[table]["seconds_to_quality"]
+        print(f"pure-md, {table} table: " + (f"{t:.0f} s to a validation ratio error <= 0.2 %" if t is not None
+              else f"not at 0.2 % within {cap_s:.0f} s"))  # fmt: skip
+    a, b = ttq["legacy"]["seconds_to_quality"], ttq["new"]["seconds_to_quality"]
+    ttq["speedup"] = a / b if a and b else None
+    return ttq
 
 
 if __name__ == "__main__":

@@ -77,6 +77,7 @@ from agents.evaluation import run_episode
 from agents.io import save_figure_atomic, write_csv_atomic, write_json_atomic, write_text_atomic
 from agents.parallel import run_trials
 from agents.registry import policy_env_kwargs
+from agents.schedule import Estimate, Progress, estimate_lines, expected_time, load_costs
 from controllers import controller_class, controller_info, controller_names
 
 TRAIN_ENV = "HermiesRandom-v0"
@@ -208,8 +209,9 @@ class CompareConfig:
     here); default a local Ray on this machine's cores."""
     vec: Literal["native", "dummy", "subproc"] | None = None
     """Training vector env; default native when hermies_env.vector is available."""
-    eval_envs: int = 8
-    """Episodes evaluated at once (sub-envs of the evaluation vector env)."""
+    eval_envs: int = 64
+    """Episodes evaluated at once (sub-envs of the evaluation vector env; 64: a set's conditions
+    in one batch)."""
     bootstrap_reps: int | None = None
     """Bootstrap replicates; default 10,000 (2,000 with --quick)."""
     progress_bar: bool = True
@@ -262,6 +264,10 @@ QUICK_HYPERPARAMS_BY_ALGO: dict[str, tuple[str, ...]] = {
     "tqc": ("learning_starts:512", "batch_size:64", "buffer_size:20000"),
 }
 QUICK_N_ENVS = 4
+#: Validations during a training run after the untrained one (every budget / 4 steps): a
+#: validation costs 2-6 s here whatever the budget (5 episodes of up to 40 s, the 100 Hz ones
+#: dearest), a large share of the short runs of the 10-seed default (agents/arm_costs.json).
+VALIDATIONS_PER_RUN = 4
 QUICK_BUDGET_NOTE = "`--quick`: a smoke test of the pipeline, far too short to learn anything."
 
 
@@ -279,7 +285,7 @@ def train_configs(cfg: CompareConfig) -> list[tuple[Entry, TrainConfig]]:
             budget = cfg.timesteps or int(hp["n_timesteps"])
             extra: dict[str, Any] = {
                 "n_eval_episodes": 5 if not cfg.quick else 2,
-                "eval_freq": max(budget // 8, 1),
+                "eval_freq": max(budget // VALIDATIONS_PER_RUN, 1),
                 "checkpoint_freq": max(budget // 5, 1),
             }
             if cfg.quick:
@@ -328,29 +334,62 @@ def _train_one(task: tuple[str, TrainConfig]) -> dict[str, Any]:
     }  # fmt: skip
 
 
-#: Relative cost per step of each variant's training, most expensive first (the force/position
-#: controller runs every step of residual-force).
-_COST = {"residual-force": 0, "pure": 1, "residual-independent": 2}
-
-
 def train_all(cfg: CompareConfig) -> list[dict[str, Any]]:
     configs = [(e.name, tc) for e, tc in train_configs(cfg)]
     for _, tc in configs:
         _check_existing(tc)
+    costs = load_costs()
     if cfg.jobs <= 1 and cfg.ray_address is None:
+        progress = Progress("train", [_train_cost(c, costs) for c in configs])
         results = []
         for name, tc in configs:
             print(f"[train] {name} seed {tc.seed} ({tc.timesteps} steps) -> {tc.model_dir()}", flush=True)
             results.append(_train_one((name, tc)))
+            print(progress.line(len(results) - 1, f"{name} seed {tc.seed}"), flush=True)
         return results
     # the longest first, so that the last runs end together
-    order = sorted(
-        range(len(configs)),
-        key=lambda i: (-configs[i][1].timesteps, _COST.get(configs[i][1].variant, 3), i),
-    )
-    ordered = run_trials(_train_one, [configs[i] for i in order], jobs=cfg.jobs, ray_address=cfg.ray_address)
+    order = sorted(range(len(configs)), key=lambda i: (-_train_cost(configs[i], costs), i))
+    ordered_configs = [configs[i] for i in order]
+    progress = Progress("train", [_train_cost(c, costs) for c in ordered_configs], cfg.jobs)
+
+    def report(k: int, r: dict[str, Any]) -> None:
+        print(progress.line(k, f"{r['policy']} seed {r['seed']}"), flush=True)
+
+    ordered = run_trials(_train_one, ordered_configs, jobs=cfg.jobs, ray_address=cfg.ray_address,
+                         cpus_per_task=_cpus_per_task(cfg), on_result=report)  # fmt: skip
     done = dict(zip(order, ordered, strict=True))
     return [done[i] for i in range(len(configs))]
+
+
+def _run_cost(name: str, tc: TrainConfig) -> tuple[str, int, int]:
+    """A training run as :func:`agents.schedule.expected_time` takes it: arm, steps, validations."""
+    validations = tc.timesteps // tc.eval_freq + 1 if tc.n_eval_episodes and tc.eval_freq else 0
+    return name, tc.timesteps, validations
+
+
+def _train_cost(config: tuple[str, TrainConfig], costs: dict[str, Any]) -> float:
+    """The expected seconds of one training run alone (agents.schedule's cost table)."""
+    return expected_time([_run_cost(*config)], [], 1, costs).train_s
+
+
+def _cpus_per_task(cfg: CompareConfig) -> float:
+    """CPUs each Ray task reserves: a local Ray's cores shared by the jobs (each run's vector env
+    steps on that many threads); on a cluster, one per task."""
+    if cfg.ray_address is not None:
+        return 1.0
+    return float(max(1, (os.cpu_count() or 1) // cfg.jobs))
+
+
+def expected(cfg: CompareConfig, sets: list[EvalSet]) -> Estimate:
+    """The comparison's expected wall-clock time (agents.schedule) before it starts: its training
+    runs and evaluation tasks at ``cfg.jobs`` (runs already finished in ``cfg.out`` cost nothing)."""
+    from agents.training import is_finished
+
+    train = [(e.name, 0, 0) if is_finished(tc.model_dir(), tc.timesteps) else _run_cost(e.name, tc)
+             for e, tc in train_configs(cfg)]  # fmt: skip
+    evaluations = [(e.name, s.size) for s in sets for e in entries(cfg) if not e.learner]
+    evaluations += [(e.name, s.size) for s in sets for e, _ in train_configs(cfg)]
+    return expected_time(train, evaluations, cfg.jobs, load_costs())
 
 
 # ---------------------------------------------------------------------- evaluation
@@ -386,6 +425,10 @@ def _evaluate_one(
     return name, run, eval_set.name, episodes
 
 
+#: The evaluation's progress line every this many tasks (there are hundreds).
+_EVAL_REPORT_EVERY = 20
+
+
 def evaluate_all(
     cfg: CompareConfig, runs: list[dict[str, Any]], sets: list[EvalSet]
 ) -> dict[tuple[str, str], Scores]:
@@ -400,14 +443,31 @@ def evaluate_all(
             e = by_name[r["policy"]]
             interface = _run_interface(e, r["model_dir"])
             tasks.append((e.name, None, r["seed"], r["model_dir"], interface, s, cfg.eval_envs, native))
+    costs = load_costs()
+    jobs = 1 if cfg.jobs <= 1 and cfg.ray_address is None else cfg.jobs
+    progress = Progress(
+        "eval", [expected_time([], [(t[0], t[5].size)], 1, costs).eval_s for t in tasks], jobs
+    )
     if cfg.jobs <= 1 and cfg.ray_address is None:
         results = []
-        for t in tasks:
+        for k, t in enumerate(tasks):
             t0 = time.perf_counter()
             results.append(_evaluate_one(t))
             print(f"[eval] {t[0]} run {t[2]} on {t[5].name}: {time.perf_counter() - t0:.1f} s", flush=True)
+            if (k + 1) % _EVAL_REPORT_EVERY == 0 or k + 1 == len(tasks):
+                print(progress.line(k), flush=True)
+            else:
+                progress.done.add(k)
     else:
-        results = run_trials(_evaluate_one, tasks, jobs=cfg.jobs, ray_address=cfg.ray_address)
+
+        def report(k: int, _: Any) -> None:
+            progress.done.add(k)
+            if len(progress.done) % _EVAL_REPORT_EVERY == 0 or len(progress.done) == len(tasks):
+                print(progress.line(k), flush=True)
+
+        results = run_trials(
+            _evaluate_one, tasks, jobs=cfg.jobs, ray_address=cfg.ray_address, on_result=report
+        )
     grouped: dict[tuple[str, str], list] = {}
     for name, run, set_name, episodes in results:
         grouped.setdefault((name, set_name), []).append((run, episodes))
@@ -664,6 +724,8 @@ def run(cfg: CompareConfig) -> dict[str, Any]:
     out = Path(cfg.out)
     t0 = time.perf_counter()
     sets = evaluation_sets(cfg.held_out, cfg.stress)
+    for line in estimate_lines(expected(cfg, sets), cfg.jobs):
+        print(line, flush=True)
 
     t_train = time.perf_counter()
     runs = train_all(cfg)
