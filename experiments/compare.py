@@ -444,27 +444,23 @@ def evaluate_all(
             interface = _run_interface(e, r["model_dir"])
             tasks.append((e.name, None, r["seed"], r["model_dir"], interface, s, cfg.eval_envs, native))
     costs = load_costs()
-    jobs = 1 if cfg.jobs <= 1 and cfg.ray_address is None else cfg.jobs
-    progress = Progress(
-        "eval", [expected_time([], [(t[0], t[5].size)], 1, costs).eval_s for t in tasks], jobs
-    )
-    if cfg.jobs <= 1 and cfg.ray_address is None:
+    serial = cfg.jobs <= 1 and cfg.ray_address is None
+    expected_s = [expected_time([], [(t[0], t[5].size)], 1, costs).eval_s for t in tasks]
+    progress = Progress("eval", expected_s, 1 if serial else cfg.jobs)
+
+    def report(k: int, _: Any) -> None:  # a progress line every _EVAL_REPORT_EVERY tasks
+        progress.done.add(k)
+        if len(progress.done) % _EVAL_REPORT_EVERY == 0 or len(progress.done) == len(tasks):
+            print(progress.line(k), flush=True)
+
+    if serial:
         results = []
         for k, t in enumerate(tasks):
             t0 = time.perf_counter()
             results.append(_evaluate_one(t))
             print(f"[eval] {t[0]} run {t[2]} on {t[5].name}: {time.perf_counter() - t0:.1f} s", flush=True)
-            if (k + 1) % _EVAL_REPORT_EVERY == 0 or k + 1 == len(tasks):
-                print(progress.line(k), flush=True)
-            else:
-                progress.done.add(k)
+            report(k, results[-1])
     else:
-
-        def report(k: int, _: Any) -> None:
-            progress.done.add(k)
-            if len(progress.done) % _EVAL_REPORT_EVERY == 0 or len(progress.done) == len(tasks):
-                print(progress.line(k), flush=True)
-
         results = run_trials(
             _evaluate_one, tasks, jobs=cfg.jobs, ray_address=cfg.ray_address, on_result=report
         )
