@@ -315,22 +315,40 @@ def train_run(table: str, timesteps: int | None, out: Path, *, cap_s: float | No
             "seconds_to_quality": first, "curve": curve}  # fmt: skip
 
 
-#: The parts of the per-step cost split: profiled functions (by ``module:name`` ending), whose
-#: cumulative time they take; ``adapter`` is the SB3 vector env's step less physics and resets.
+#: The profiled functions of the per-step cost split (``file:name`` endings; the compiled step by name).
 _SPLIT = {
-    "physics": ("core.control_chunks", "core.control_step"),
-    "resets": ("vector.py:reset_env",),
-    "update": ("ppo.py:train",),
-    "adapter": ("vec_env.py:step_wait",),
-    "policy": ("on_policy_algorithm.py:collect_rollouts",),
+    "physics": ("control_chunks", "control_step"),  # the threaded and the one-thread entry
+    "step_envs": "vector.py:step_envs",
+    "reset_env": "vector.py:reset_env",
+    "step_wait": "vec_env.py:step_wait",
+    "rollouts": "on_policy_algorithm.py:collect_rollouts",
+    "update": "ppo.py:train",
 }
+
+
+def _split_times(stats: dict) -> dict[str, float]:
+    """Per :data:`_SPLIT` key, the profile's cumulative seconds (the compiled step: its own), and
+    ``resets_in_step``: the resets that SB3's adapter runs inside ``step_wait`` (autoreset)."""
+    out = dict.fromkeys((*_SPLIT, "resets_in_step"), 0.0)
+    for (file, _, name), (_, _, tottime, cumtime, callers) in stats.items():
+        label = name if file == "~" else f"{Path(file).name}:{name}"
+        for part, end in _SPLIT.items():
+            if part == "physics" and file == "~" and any(e in label for e in end):
+                out[part] += tottime
+            elif part != "physics" and label.endswith(end):
+                out[part] += cumtime
+        if label.endswith(_SPLIT["reset_env"]):
+            out["resets_in_step"] += sum(c[3] for k, c in callers.items() if k[2] == "step_wait")
+    return out
 
 
 def cost_split(timesteps: int, out: Path) -> dict:
     """Microseconds per environment step of one short training run of the new ``pure``
-    motor-driver table (no validation, one thread), split as :data:`_SPLIT` by a profile:
-    physics (the compiled step), resets (episode draws and their tables), the SB3 adapter,
-    the policy's forward passes and rollout bookkeeping, and PPO's update."""
+    motor-driver table (no validation, one thread), from a profile: physics (the compiled
+    step), env (the vector env's Python around it), resets (the episode draws and their tables
+    during the rollouts), the SB3 adapter (infos, terminal observations), the policy's forward
+    passes with the normalisation and rollout buffer, PPO's update, and the rest (setup, the
+    first reset, saving)."""
     import cProfile
     import pstats
 
@@ -351,18 +369,14 @@ def cost_split(timesteps: int, out: Path) -> dict:
             del os.environ["HERMIES_NUM_THREADS"]
         else:
             os.environ["HERMIES_NUM_THREADS"] = threads
-    cum: dict[str, float] = dict.fromkeys(_SPLIT, 0.0)
-    for (file, _, name), (_, _, tottime, cumtime, _) in pstats.Stats(profile).stats.items():
-        label = f"{Path(file).name}:{name}" if file != "~" else name
-        for part, ends in _SPLIT.items():
-            if any(label.endswith(e) or (e.startswith("core.") and e.split(".")[1] in label) for e in ends):
-                cum[part] += tottime if part == "physics" else cumtime
+    t = _split_times(pstats.Stats(profile).stats)
     split = {
-        "physics": cum["physics"],
-        "resets": cum["resets"],
-        "adapter": cum["adapter"] - cum["physics"] - cum["resets"],
-        "policy_and_rollout": cum["policy"] - cum["adapter"],
-        "update": cum["update"],
+        "physics": t["physics"],
+        "env": t["step_envs"] - t["physics"],
+        "resets": t["resets_in_step"],
+        "adapter": t["step_wait"] - t["step_envs"] - t["resets_in_step"],
+        "policy_and_rollout": t["rollouts"] - t["step_wait"],
+        "update": t["update"],
     }
     split["other"] = r.wall_clock_s - sum(split.values())
     return {"timesteps": r.timesteps, "wall_clock_s": r.wall_clock_s,

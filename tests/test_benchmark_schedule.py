@@ -135,3 +135,23 @@ def test_the_comparisons_estimate_counts_every_run_and_evaluation(tmp_path):
     assert est.per_arm["pure-md"]["train_s"] == pytest.approx(2 * (cfg.timesteps / rate + n_val * validation))
     assert est.train_s == pytest.approx(sum(r["train_s"] for r in est.per_arm.values()))
     assert est.eval_s == pytest.approx(sum(r["eval_s"] for r in est.per_arm.values()))
+
+
+def test_the_cost_split_reads_the_profile_by_function():
+    from experiments.benchmark import _split_times
+
+    step_wait = ("/x/agents/vec_env.py", 81, "step_wait")
+    stats = {
+        ("~", 0, "<built-in method hermies_env.core.control_step>"): (1, 1, 2.0, 2.0, {}),
+        ("/x/hermies_env/vector.py", 261, "step_envs"): (1, 1, 0.1, 2.5, {}),
+        ("/x/hermies_env/vector.py", 236, "reset_env"): (
+            3, 3, 0.2, 0.9, {step_wait: (2, 2, 0.1, 0.6), ("/x/vector.py", 293, "reset"): (1, 1, 0.1, 0.3)},
+        ),
+        step_wait: (1, 1, 0.1, 3.5, {}),
+        ("/x/on_policy_algorithm.py", 1, "collect_rollouts"): (1, 1, 0.1, 4.0, {}),
+        ("/x/ppo.py", 1, "train"): (1, 1, 0.1, 5.0, {}),
+    }  # fmt: skip
+    t = _split_times(stats)
+    assert t["physics"] == 2.0 and t["step_envs"] == 2.5 and t["step_wait"] == 3.5
+    assert t["reset_env"] == 0.9 and t["resets_in_step"] == pytest.approx(0.6)  # not the first reset
+    assert t["rollouts"] == 4.0 and t["update"] == 5.0
