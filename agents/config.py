@@ -32,11 +32,16 @@ Tuned hyperparameters
 holds the best overrides of the Optuna studies, one entry per variant and action mode; they
 are merged into these tables at import (:func:`merge_tuned_hyperparams`).
 
-Budget of the comparison (``python -m experiments.compare``, 2 h on 2 cores)
----------------------------------------------------------------------------
-``n_timesteps`` of each variant's ``HermiesRandom-v0`` entry (:data:`BUDGET_NOTE`, also
-written into ``comparison.md``). The settings tried and the measurements behind the
-budgets are recorded in ``docs/ppo_hyperparameter_sweeps.md``.
+Wide batches and the budget of the comparison (``python -m experiments.compare``)
+-------------------------------------------------------------------------------
+Every entry trains with :data:`WIDE_BATCH` (128 sub-envs x 32 steps, minibatch 1,024,
+``lin_1e-3``); the entries before it are :data:`LEGACY_HYPERPARAMS_BY_ACTION_MODE`
+(:func:`legacy_hyperparams_for`). ``n_timesteps`` of each variant's ``HermiesRandom-v0``
+entry (:data:`WIDE_BUDGETS`; :data:`BUDGET_NOTE`, also written into ``comparison.md``) is
+sized for the 10-seed default comparison on 2 cores; ``agents/arm_costs.json`` holds each
+arm's measured cost, from which the comparison prints its expected time. The settings tried
+and the measurements behind the tables and budgets are recorded in
+``docs/ppo_hyperparameter_sweeps.md``.
 """
 
 from __future__ import annotations
@@ -233,8 +238,7 @@ LEGACY_PPO_HYPERPARAMS: dict[str, dict[str, dict[str, Any]]] = {
 #: gradient steps a rollout instead of 160), ``lin_1e-3``. On ``pure-md`` (HermiesRandom-v0,
 #: loaded 2-core machine, one run each) it trains 1.6x faster per wall-clock second than 16 x
 #: 256 / 256 / ``lin_3e-4`` at the same validation ratio error per step
-#: (docs/ppo_hyperparameter_sweeps.md). ``n_timesteps``: the budgets of the 10-seed default
-#: comparison (the cost arithmetic: the same file).
+#: (docs/ppo_hyperparameter_sweeps.md, "Wide batches"). ``n_timesteps``: :data:`WIDE_BUDGETS`.
 WIDE_BATCH: dict[str, Any] = {"n_envs": 128, "n_steps": 32, "batch_size": 1024, "learning_rate": "lin_1e-3"}
 
 
@@ -243,9 +247,11 @@ def _wide(hp: dict[str, Any], n_timesteps: int) -> dict[str, Any]:
     return {**_deep_copy(hp), **WIDE_BATCH, "n_timesteps": n_timesteps}
 
 
-#: Budgets of the default comparison (environment steps per run), per action mode and variant:
-#: where the validation curves level off within the 10-seed, 1-hour default run
-#: (docs/ppo_hyperparameter_sweeps.md, "Wide batches").
+#: Budgets of the default comparison (environment steps per run), per action mode and variant,
+#: cut from the legacy 0.2-2M to what the 10-seed default run affords on 2 cores
+#: (docs/ppo_hyperparameter_sweeps.md, "Cost of the comparison's arms"). The residual arms'
+#: curves level off early (residual-force after about 115k steps); pure-md's does not: at 300k
+#: its validation ratio error is about 2 %, against 0.04 % after 1.3M steps of the legacy table.
 WIDE_BUDGETS: dict[str, dict[str, int]] = {
     "torque": {"pure": 200_000, "residual-independent": 150_000, "residual-force": 100_000},
     "motor_driver": {"pure": 300_000, "residual-independent": 150_000, "residual-force": 150_000},
