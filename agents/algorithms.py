@@ -60,6 +60,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from agents.config import HYPERPARAMS_BY_ACTION_MODE, VARIANTS, _deep_copy
+from agents.offpolicy_config import OFFPOLICY_MOTOR_DRIVER, check_offpolicy_hyperparams
 
 __all__ = [
     "ALGORITHMS",
@@ -116,6 +117,10 @@ class AlgorithmSpec:
     """The output layers of the policy's mean action, zeroed at the start of a residual run."""
     extra_new_keys: tuple[str, ...] = ()
     """Keys a ``--hyperparams`` override may add beyond the tables' and :attr:`model_keys`."""
+    check_hyperparams: Callable[[dict[str, Any]], None] | None = None
+    """Raises ``ValueError`` for an entry (overrides applied) the class cannot train with
+    (:func:`agents.config.hyperparams_for` calls it), e.g.
+    :func:`agents.offpolicy_config.check_offpolicy_hyperparams`."""
     description: str = field(default="", compare=False)
 
     def __post_init__(self) -> None:
@@ -252,6 +257,16 @@ _TQC: dict[str, Any] = {
 }
 
 
+def _offpolicy_tables(algo: str, entry: dict[str, Any]) -> Tables:
+    """:func:`tables_like` PPO's with ``entry``, and the pure variant through the Motor Driver
+    replaced by the throughput entry :data:`agents.offpolicy_config.OFFPOLICY_MOTOR_DRIVER`
+    (over the interface settings of PPO's ``pure``/``motor_driver`` entries)."""
+    tables = tables_like("ppo", entry)
+    md = tables_like("ppo", OFFPOLICY_MOTOR_DRIVER[algo])["motor_driver"]["pure"]
+    tables["motor_driver"]["pure"] = md
+    return tables
+
+
 def _recurrent_tables() -> Tables:
     """PPO's entries with ``MlpLstmPolicy`` and an LSTM of 64 units in actor and critic."""
     tables = tables_like("ppo", {}, drop=())
@@ -278,14 +293,15 @@ register_algorithm(AlgorithmSpec(
     description="PPO (stable-baselines3)",
 ))  # fmt: skip
 register_algorithm(AlgorithmSpec(
-    name="sac", cls="stable_baselines3:SAC", policy="MlpPolicy", tables=tables_like("ppo", _SAC),
-    model_keys=_SAC_KEYS, off_policy=True, action_layers=_linear_layers("policy.actor.mu"),
+    name="sac", cls="stable_baselines3:SAC", policy="MlpPolicy", tables=_offpolicy_tables("sac", _SAC),
+    model_keys=_SAC_KEYS, off_policy=True, check_hyperparams=check_offpolicy_hyperparams, action_layers=_linear_layers("policy.actor.mu"),
     description="SAC (stable-baselines3)",
 ))  # fmt: skip
 register_algorithm(AlgorithmSpec(
     name="td3", cls="stable_baselines3:TD3", policy="MlpPolicy", tables=tables_like("ppo", _TD3),
     model_keys=(*OFF_POLICY_KEYS, "policy_delay", "target_policy_noise", "target_noise_clip"),
     off_policy=True, action_layers=_linear_layers("policy.actor.mu.-2", "policy.actor_target.mu.-2"),
+    check_hyperparams=check_offpolicy_hyperparams,
     extra_new_keys=("noise_type", "noise_std"), description="TD3 (stable-baselines3)",
 ))  # fmt: skip
 register_algorithm(AlgorithmSpec(
@@ -295,8 +311,9 @@ register_algorithm(AlgorithmSpec(
     description="RecurrentPPO (sb3-contrib), an LSTM policy",
 ))  # fmt: skip
 register_algorithm(AlgorithmSpec(
-    name="tqc", cls="sb3_contrib:TQC", policy="MlpPolicy", tables=tables_like("ppo", _TQC),
+    name="tqc", cls="sb3_contrib:TQC", policy="MlpPolicy", tables=_offpolicy_tables("tqc", _TQC),
     model_keys=(*_SAC_KEYS, "top_quantiles_to_drop_per_net"), off_policy=True,
+    check_hyperparams=check_offpolicy_hyperparams,
     action_layers=_linear_layers("policy.actor.mu"), description="TQC (sb3-contrib)",
 ))  # fmt: skip
 

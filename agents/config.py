@@ -270,7 +270,10 @@ def hyperparams_for(
     table = tables[variant]
     if env_id not in table:
         raise ValueError(f"no hyperparameters for env {env_id!r}; known: {sorted(table)}")
-    return _with_overrides(table[env_id], overrides or {}, _allowed_new_keys(spec))
+    hp = _with_overrides(table[env_id], overrides or {}, _allowed_new_keys(spec))
+    if spec.check_hyperparams is not None:  # e.g. the off-policy update schedule's bounds
+        spec.check_hyperparams(hp)
+    return hp
 
 
 def _allowed_new_keys(spec: Any = None) -> set[str]:

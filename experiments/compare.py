@@ -56,6 +56,7 @@ from typing import Any, Literal
 import numpy as np
 import tyro
 
+from agents.algorithms import get_algorithm
 from agents.comparison import (
     METRICS,
     PROFILE_METRICS,
@@ -161,6 +162,8 @@ def entries(cfg: CompareConfig) -> list[Entry]:
             Entry(f"{_learner(v, cfg.algo)}{_suffix(mode)}", mode, variant=v, algo=cfg.algo)
             for v in cfg.variants
         ]
+        if mode == "motor_driver":  # the other algorithm families' arms (--extra-arms)
+            out += [Entry(f"pure-{a}-md", mode, variant="pure", algo=a) for a in cfg.extra_arms if a != cfg.algo]
     if cfg.sensor_group:
         out += [Entry(f"{c}-md-s", "motor_driver", controller=c, sensing=True) for c in _classical(cfg, True)]
         out += [
@@ -218,6 +221,10 @@ class CompareConfig:
     """(library use) extra TrainConfig fields for every run."""
     algo: str = "ppo"
     """The learners' algorithm (``agents.algorithms``: ppo, sac, td3, recurrent_ppo, tqc)."""
+    extra_arms: tuple[str, ...] = ()
+    """More learner arms in the ``-md`` group, one per algorithm named (``sac`` adds ``pure-sac-md``:
+    the pure variant through the Motor Driver with that algorithm's table, beside the ``--algo``
+    learners); opt-in, see docs/offpolicy.md for their cost."""
 
     def resolved(self) -> CompareConfig:
         q = self.quick
@@ -241,7 +248,13 @@ class CompareConfig:
             progress_bar=self.progress_bar,
             train_overrides=dict(self.train_overrides),
             algo=self.algo,
+            extra_arms=tuple(map(_algorithm_name, self.extra_arms)),
         )
+
+
+def _algorithm_name(name: str) -> str:
+    get_algorithm(name)  # raises the ValueError naming the registered ones
+    return name
 
 
 def _controller_name(name: str) -> str:

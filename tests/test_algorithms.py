@@ -63,8 +63,11 @@ def test_the_table_holds_the_five_algorithms_with_their_tables():
         # the learner's own keys, and PPO's interface and budget for the same task
         assert hp["buffer_size"] > 0 and hp["learning_starts"] > 0 and "n_epochs" not in hp
         ppo = hyperparams_for("pure", "HermiesRandom-v0", None, "motor_driver")
-        for key in ("env_kwargs", "env_wrapper", "n_timesteps"):
+        for key in ("env_kwargs", "env_wrapper"):
             assert hp[key] == ppo[key], key
+        # PPO's budget, except SAC's and TQC's throughput entries with their own (tests/test_offpolicy.py)
+        own = name in ("sac", "tqc")
+        assert (hp["n_timesteps"] == ppo["n_timesteps"]) != own
         assert hp["normalize"]["norm_reward"] is False
     assert hyperparams_for("pure", "HermiesRotate-v0", algo="td3")["noise_type"] == "normal"
     rec = hyperparams_for("residual-force", "HermiesRotate-v0", algo="recurrent_ppo")

@@ -1,0 +1,99 @@
+"""The off-policy learners' throughput tables (SAC, TQC through the Motor Driver) and their checks.
+
+The entries here replace :mod:`agents.algorithms`' generic off-policy entries for the pure
+variant through the Motor Driver (``action_mode="motor_driver"``). They keep the interface of
+PPO's ``pure``/``motor_driver`` entry (``agents.config._PURE_MOTOR_DRIVER``: the 20 Hz Wheel
+Driver, the ``tracking_error`` feature, reward weights ``tracking`` 10 and ``ratio`` 0.2), so
+that SAC or TQC learns exactly the task PPO learns, with the same sensors.
+
+Shape: parallel off-policy RL as FastTD3 does it, scaled to 2 CPU cores: many sub-envs of the
+native vector env (:mod:`agents.vec_env`) feeding one replay buffer, large batches, an
+update-to-data ratio (UTD, gradient steps per collected transition) well below one, and a
+buffer that holds the whole budget (nothing is ever evicted). With ``n_envs`` sub-envs,
+``train_freq`` vector steps between updates and ``gradient_steps`` per update,
+
+    UTD = gradient_steps / (n_envs * train_freq).
+
+The figures behind the entries (measured on a loaded 2-core machine, the validation curve of
+``agents.training``): ``docs/offpolicy.md``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+__all__ = [
+    "OFFPOLICY_MOTOR_DRIVER",
+    "check_offpolicy_hyperparams",
+    "update_to_data_ratio",
+]
+
+#: SAC through the Motor Driver: 32 native sub-envs, batches of 512, 2 gradient steps per vector
+#: step of 32 transitions (UTD 1/16), 64x64 networks (256x256 cost 0.24 s per gradient step at
+#: batch 1024 here, more than the simulation of 64 vehicles), a buffer of the whole budget.
+_SAC_MD: dict[str, Any] = {
+    "policy": "MlpPolicy",
+    "n_envs": 32,
+    "n_timesteps": 200_000,
+    "normalize": {"norm_obs": True, "norm_reward": False, "clip_obs": 10.0},
+    "learning_rate": 1e-3,
+    "buffer_size": 200_000,
+    "learning_starts": 5_000,
+    "batch_size": 512,
+    "gamma": 0.98,
+    "tau": 0.02,
+    "train_freq": 1,
+    "gradient_steps": 2,
+    "ent_coef": "auto",
+    "policy_kwargs": {"net_arch": [64, 64]},
+}
+#: TQC: SAC's entry with 5 critics of 25 quantiles, 2 dropped per critic (sb3-contrib defaults).
+_TQC_MD: dict[str, Any] = {
+    **_SAC_MD,
+    "top_quantiles_to_drop_per_net": 2,
+    "policy_kwargs": {"net_arch": [64, 64], "n_critics": 5, "n_quantiles": 25},
+}
+
+#: ``OFFPOLICY_MOTOR_DRIVER[algo]``: the entry of the pure variant through the Motor Driver
+#: (merged over the interface settings of PPO's entry by :func:`agents.algorithms.tables_like`).
+OFFPOLICY_MOTOR_DRIVER: dict[str, dict[str, Any]] = {"sac": _SAC_MD, "tqc": _TQC_MD}
+
+
+def update_to_data_ratio(hp: dict[str, Any]) -> float:
+    """Gradient steps per collected transition of an off-policy entry (``train_freq`` in steps)."""
+    freq = hp.get("train_freq", 1)
+    steps = freq[0] if isinstance(freq, (list, tuple)) else freq
+    return float(hp.get("gradient_steps", 1)) / (int(hp.get("n_envs", 1)) * int(steps))
+
+
+def _positive_int(hp: dict[str, Any], key: str, minimum: int = 1) -> None:
+    value = hp[key]
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ValueError(f"{key} must be an integer >= {minimum}, got {value!r}")
+
+
+def check_offpolicy_hyperparams(hp: dict[str, Any]) -> None:
+    """Raise ``ValueError`` naming the key, its value and what is allowed, for an off-policy
+    entry whose update schedule or buffer cannot work: ``gradient_steps``, ``batch_size``,
+    ``n_envs`` and ``buffer_size`` integers >= 1, ``learning_starts`` >= 0, ``train_freq`` an
+    integer >= 1 or ``[n, "step" | "episode"]``, ``tau`` in (0, 1], ``gamma`` in [0, 1), a buffer
+    at least one batch large. (SB3's ``gradient_steps=-1``, "as many as collected", is refused:
+    it ties the update-to-data ratio to the sub-env count, which is what these tables set.)
+    """
+    for key in ("gradient_steps", "batch_size", "n_envs", "buffer_size"):
+        if key in hp:
+            _positive_int(hp, key)
+    if "learning_starts" in hp:
+        _positive_int(hp, "learning_starts", minimum=0)
+    freq = hp.get("train_freq", 1)
+    if isinstance(freq, (list, tuple)):
+        if len(freq) != 2 or freq[1] not in ("step", "episode"):
+            raise ValueError(f'train_freq must be an integer or [n, "step" | "episode"], got {freq!r}')
+        freq = freq[0]
+    _positive_int({"train_freq": freq}, "train_freq")
+    if "tau" in hp and not 0.0 < float(hp["tau"]) <= 1.0:
+        raise ValueError(f"tau must lie in (0, 1], got {hp['tau']!r}")
+    if "gamma" in hp and not 0.0 <= float(hp["gamma"]) < 1.0:
+        raise ValueError(f"gamma must lie in [0, 1), got {hp['gamma']!r}")
+    if "buffer_size" in hp and "batch_size" in hp and hp["buffer_size"] < hp["batch_size"]:
+        raise ValueError(f"buffer_size must be >= batch_size ({hp['batch_size']}), got {hp['buffer_size']}")
