@@ -50,6 +50,14 @@ entries' (:func:`tables_like`), so that every algorithm learns the same task for
 number of env steps. RecurrentPPO: the PPO entries with an LSTM of 64 units in the actor
 and the critic (sb3-contrib's defaults otherwise). None of these were tuned on the Hermies
 tasks (``python -m experiments.tune --algo NAME`` searches them).
+
+The exception: SAC's and TQC's ``pure`` entries through the Motor Driver are the throughput
+entries of :mod:`agents.offpolicy_config` (32 native sub-envs, batches of 512, an
+update-to-data ratio of 1/16, 64x64 networks, a buffer of the whole budget, and their own
+budget), on the same interface as PPO's ``pure``/``motor_driver`` entry; that module's
+docstring has the measured curves. Every off-policy entry is checked
+(:func:`agents.offpolicy_config.check_offpolicy_hyperparams`: ``gradient_steps >= 1`` and the
+like) when :func:`agents.config.hyperparams_for` returns it.
 """
 
 from __future__ import annotations

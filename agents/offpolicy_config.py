@@ -34,17 +34,17 @@ __all__ = [
 _SAC_MD: dict[str, Any] = {
     "policy": "MlpPolicy",
     "n_envs": 32,
-    "n_timesteps": 200_000,
+    "n_timesteps": 100_000,
     "normalize": {"norm_obs": True, "norm_reward": False, "clip_obs": 10.0},
     "learning_rate": 1e-3,
-    "buffer_size": 200_000,
-    "learning_starts": 5_000,
+    "buffer_size": 100_000,
+    "learning_starts": 2_000,
     "batch_size": 512,
     "gamma": 0.98,
     "tau": 0.02,
     "train_freq": 1,
     "gradient_steps": 2,
-    "ent_coef": "auto",
+    "ent_coef": "auto_0.1",
     "policy_kwargs": {"net_arch": [64, 64]},
 }
 #: TQC: SAC's entry with 5 critics of 25 quantiles, 2 dropped per critic (sb3-contrib defaults).

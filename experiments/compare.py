@@ -6,6 +6,9 @@
 ``--algo`` picks the learners' algorithm (``agents.algorithms``; default ``ppo``). A learner of
 another algorithm carries its name after the variant (``pure-sac``, ``pure-sac-md``,
 ``pure-sac-md-s``); PPO's names are as below.
+``--extra-arms sac`` (or ``tqc``, ...) adds one more learner to the ``-md`` group, the pure
+variant through the Motor Driver with that algorithm's table (``pure-sac-md``), beside the
+``--algo`` learners; opt-in (its cost: ``agents/offpolicy_config.py``).
 
 1. Trains (or loads, or resumes) every PPO variant through every action mode for ``--seeds``
    training seeds on ``HermiesRandom-v0`` (``agents.config``: the tables per action mode,
@@ -224,7 +227,7 @@ class CompareConfig:
     extra_arms: tuple[str, ...] = ()
     """More learner arms in the ``-md`` group, one per algorithm named (``sac`` adds ``pure-sac-md``:
     the pure variant through the Motor Driver with that algorithm's table, beside the ``--algo``
-    learners); opt-in, see docs/offpolicy.md for their cost."""
+    learners); opt-in (their cost: agents/offpolicy_config.py)."""
 
     def resolved(self) -> CompareConfig:
         q = self.quick

@@ -3,7 +3,7 @@ a run on the native vector env saved, loaded and evaluated as PPO's are, and the
 ``pure-sac-md`` arm.
 
 Tiny budgets (a few hundred steps on the 10 deg rotation): the tests check the machinery and the
-table's values, not learning (docs/offpolicy.md has the measured curves).
+table's values, not learning (agents/offpolicy_config.py has the measured curves).
 """
 
 from __future__ import annotations
@@ -36,10 +36,14 @@ def test_the_motor_driver_table_is_wide_with_a_utd_below_one_on_ppos_interface(a
     hp = hyperparams_for("pure", TRAIN, action_mode="motor_driver", algo=algo)
     ppo = hyperparams_for("pure", TRAIN, action_mode="motor_driver")
     # the same task and sensors as pure-md PPO: 20 Hz Wheel Driver, reward weights, feature
-    assert hp["env_kwargs"] == ppo["env_kwargs"] == {
-        "wheel_driver_hz": 20.0,
-        "reward_weights": {"tracking": 10.0, "ratio": 0.2},
-    }
+    assert (
+        hp["env_kwargs"]
+        == ppo["env_kwargs"]
+        == {
+            "wheel_driver_hz": 20.0,
+            "reward_weights": {"tracking": 10.0, "ratio": 0.2},
+        }
+    )
     assert hp["env_wrapper"] == ppo["env_wrapper"]
     assert not {"n_steps", "n_epochs", "gae_lambda", "clip_range"} & set(hp)
     # many sub-envs, large batches, fewer gradient steps than transitions, the budget fits the buffer
