@@ -17,8 +17,8 @@ buffer that holds the whole budget (nothing is ever evicted). With ``n_envs`` su
 Measured (``HermiesRandom-v0``, training seed 0, the validation curve ``agents.training``
 records: mean |ratio error| of the 5 validation episodes; each run stopped by wall-clock; one
 run after another under ``nice -n 5`` on the 2-core machine while other jobs kept its load
-average at 9-13, so every figure is about 10x slower than on an idle machine; compare the
-ratios within a pair, not the seconds):
+average at 9-13 (4-6 processes per core), so the seconds are far from an idle machine's;
+compare the ratios between neighbouring rows, not the seconds):
 
 | run | steps/s | validation |ratio error| at wall-clock (steps) |
 |---|---|---|
@@ -26,14 +26,18 @@ ratios within a pair, not the seconds):
 | SAC, the same (run beside it) | 508 | 67 % at 38 s (20k), 154 % at 124 s (63k) |
 | SAC, this table (``ent_coef`` auto from 0.1, 2k random steps first) | 370 | 46 / 27 / 24 / 17 % at 51 / 115 / 195 / 274 s (25k / 50k / 75k / 102k) |
 | PPO ``pure-md`` (``agents.config``), run after it | 747 | 7.7 / 14 / 3.2 / 2.6 % at 93 / 157 / 216 / 279 s (53k / 106k / 160k / 209k) |
+| SAC, this table with 4 gradient steps (UTD 1/8), run after PPO at load 20-26 | 166 | 40 / 22 % at 143 / 245 s (25k / 41k) |
 
 TQC's quantile loss (125 x 115 pairs per sample) made it 8x slower per step than SAC, so the
 table is SAC's (TQC's entry keeps the shape for ``--algo tqc``). SAC learns (411 % at the
 untrained start) but more slowly than PPO per step and per second, at half PPO's throughput
 (the update is the cost: 256x256 networks cost 0.24 s per gradient step at batch 1024 here).
-The budget, 100k steps, is the last point of its measured curve, still falling there; it is
-not a useful policy yet (PPO's ``pure-md`` reaches about 0.04 % at 1.3M steps), so the
-comparison's SAC arm is opt-in (``python -m experiments.compare --extra-arms sac``).
+Doubling the UTD bought a little per step (22 % at 41k against 27 % at 50k) at 2.2x fewer
+steps per second. The budget, 100k steps, is the last point of the measured curve, still
+falling there: cheap (at half PPO's steps/s it costs what 200k PPO steps cost, a tenth of
+``pure-md``'s 2M-step run) but not a useful policy (PPO's ``pure-md`` levels off at about
+0.04 % from 1.3M steps on), so the comparison's SAC arm is opt-in
+(``python -m experiments.compare --extra-arms sac``).
 """
 
 from __future__ import annotations
