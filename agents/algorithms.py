@@ -53,7 +53,7 @@ tasks (``python -m experiments.tune --algo NAME`` searches them).
 
 The exception: SAC's and TQC's ``pure`` entries through the Motor Driver are the throughput
 entries of :mod:`agents.offpolicy_config` (32 native sub-envs, batches of 512, an
-update-to-data ratio of 1/16, 64x64 networks, a buffer of the whole budget, and their own
+update-to-data ratio of 1/8, 64x64 networks, a buffer of the whole budget, and their own
 budget), on the same interface as PPO's ``pure``/``motor_driver`` entry; that module's
 docstring has the measured curves. Every off-policy entry is checked
 (:func:`agents.offpolicy_config.check_offpolicy_hyperparams`: ``gradient_steps >= 1`` and the

@@ -22,22 +22,25 @@ compare the ratios between neighbouring rows, not the seconds):
 
 | run | steps/s | validation |ratio error| at wall-clock (steps) |
 |---|---|---|
-| TQC, this shape with 5 critics x 25 quantiles, ``ent_coef`` auto, 5k random steps first | 62 | 63 % at 126 s (7.8k) |
-| SAC, the same (run beside it) | 508 | 67 % at 38 s (20k), 154 % at 124 s (63k) |
-| SAC, this table (``ent_coef`` auto from 0.1, 2k random steps first) | 370 | 46 / 27 / 24 / 17 % at 51 / 115 / 195 / 274 s (25k / 50k / 75k / 102k) |
-| PPO ``pure-md`` (``agents.config``), run after it | 747 | 7.7 / 14 / 3.2 / 2.6 % at 93 / 157 / 216 / 279 s (53k / 106k / 160k / 209k) |
-| SAC, this table with 4 gradient steps (UTD 1/8), run after PPO at load 20-26 | 166 | 40 / 22 % at 143 / 245 s (25k / 41k) |
+| (a) TQC, 2 gradient steps (UTD 1/16), 5 critics x 25 quantiles, ``ent_coef`` auto, 5k random steps | 62 | 63 % at 126 s (7.8k) |
+| (b) SAC, as (a) | 508 | 67 % at 38 s (20k), 154 % at 124 s (63k) |
+| (c) SAC, as (b) with ``ent_coef`` auto from 0.1 and 2k random steps | 370 | 46 / 27 / 24 / 17 % at 51 / 115 / 195 / 274 s (25k / 50k / 75k / 102k) |
+| (d) PPO ``pure-md`` (``agents.config``), after (c) | 747 | 7.7 / 14 / 3.2 / 2.6 % at 93 / 157 / 216 / 279 s (53k / 106k / 160k / 209k) |
+| (e) SAC, as (c) with 4 gradient steps (UTD 1/8), load 20-26 | 166 | 40 / 22 % at 143 / 245 s (25k / 41k) |
+| (f) SAC, as (e) with 1k random steps | 232 | 1,294 / 162 / 83 % at 89 / 169 / 204 s (20k / 40k / 47k) |
+| (g) SAC, this table: as (e) with 5k random steps | 290 | 70 / 37 / 120 % (median 30 %) at 94 / 151 / 186 s (20k / 40k / 54k) |
 
-TQC's quantile loss (125 x 115 pairs per sample) made it 8x slower per step than SAC, so the
-table is SAC's (TQC's entry keeps the shape for ``--algo tqc``). SAC learns (411 % at the
-untrained start) but more slowly than PPO per step and per second, at half PPO's throughput
-(the update is the cost: 256x256 networks cost 0.24 s per gradient step at batch 1024 here).
-Doubling the UTD bought a little per step (22 % at 41k against 27 % at 50k) at 2.2x fewer
-steps per second. The budget, 100k steps, is the last point of the measured curve, still
-falling there: cheap (at half PPO's steps/s it costs what 200k PPO steps cost, a tenth of
-``pure-md``'s 2M-step run) but not a useful policy (PPO's ``pure-md`` levels off at about
-0.04 % from 1.3M steps on), so the comparison's SAC arm is opt-in
-(``python -m experiments.compare --extra-arms sac``).
+Each row is one seed (seed-to-seed spread not measured: (e) and (f) differ by their random
+start alone). TQC's quantile loss (125 x 115 pairs per sample) made it 8x slower per step
+than SAC, so the table is SAC's (TQC's entry keeps the shape for ``--algo tqc``). SAC learns
+(411 % at the untrained start) but more slowly than PPO per step and per second, at about
+half PPO's throughput (the update is the cost: 256x256 networks cost 0.24 s per gradient
+step at batch 1024 here). The table's values lie in ``experiments.tune``'s SAC space (its
+random-start choices are 1k, 5k, 10k, 20k), so a study starts from it. The budget, 100k
+steps, is about the end of the measured curves, still falling there: cheap (at half PPO's
+steps/s it costs what 200k PPO steps cost, a tenth of ``pure-md``'s 2M-step run) but not a
+useful policy (PPO's ``pure-md`` levels off at about 0.04 % from 1.3M steps on), so the
+comparison's SAC arm is opt-in (``python -m experiments.compare --extra-arms sac``).
 """
 
 from __future__ import annotations
@@ -50,8 +53,8 @@ __all__ = [
     "update_to_data_ratio",
 ]
 
-#: SAC through the Motor Driver: 32 native sub-envs, batches of 512, 2 gradient steps per vector
-#: step of 32 transitions (UTD 1/16), 64x64 networks (256x256 cost 0.24 s per gradient step at
+#: SAC through the Motor Driver: 32 native sub-envs, batches of 512, 4 gradient steps per vector
+#: step of 32 transitions (UTD 1/8), 64x64 networks (256x256 cost 0.24 s per gradient step at
 #: batch 1024 here, more than the simulation of 64 vehicles), a buffer of the whole budget.
 _SAC_MD: dict[str, Any] = {
     "policy": "MlpPolicy",
@@ -60,12 +63,12 @@ _SAC_MD: dict[str, Any] = {
     "normalize": {"norm_obs": True, "norm_reward": False, "clip_obs": 10.0},
     "learning_rate": 1e-3,
     "buffer_size": 100_000,
-    "learning_starts": 2_000,
+    "learning_starts": 5_000,
     "batch_size": 512,
     "gamma": 0.98,
     "tau": 0.02,
     "train_freq": 1,
-    "gradient_steps": 2,
+    "gradient_steps": 4,
     "ent_coef": "auto_0.1",
     "policy_kwargs": {"net_arch": [64, 64]},
 }

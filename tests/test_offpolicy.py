@@ -87,7 +87,7 @@ def test_td3_is_checked_too_and_good_entries_pass():
         hyperparams_for("pure", TRAIN, {"gradient_steps": 0}, algo="td3")
     for algo in ("sac", "tqc"):
         check_offpolicy_hyperparams(OFFPOLICY_MOTOR_DRIVER[algo])  # no exception
-    assert hyperparams_for("pure", TRAIN, {"gradient_steps": 4}, "motor_driver", "sac")["gradient_steps"] == 4
+    assert hyperparams_for("pure", TRAIN, {"gradient_steps": 8}, "motor_driver", "sac")["gradient_steps"] == 8
 
 
 # ------------------------------------------------------- train, save, load, evaluate
@@ -102,7 +102,7 @@ def test_the_table_trains_on_the_native_vec_env_and_loads_and_evaluates(tmp_path
     result = train(cfg)
     record = json.loads((out / "config.json").read_text())
     assert record["vec"] == "native" and record["n_envs"] == 4 and record["finished"]
-    assert record["hyperparams"]["gradient_steps"] == 2 and record["hyperparams"]["train_freq"] == 1
+    assert record["hyperparams"]["gradient_steps"] == 4 and record["hyperparams"]["train_freq"] == 1
     assert record["env_kwargs"]["wheel_driver_hz"] == 20.0 and record["features"] == ["tracking_error"]
     assert result.timesteps == record["num_timesteps"] == 384  # 96 vector steps of 4 sub-envs
     with np.load(out / "evaluations.npz") as ev:
