@@ -8,6 +8,9 @@
 ``--algo`` picks the learners' algorithm (``agents.algorithms``; default ``ppo``). A learner of
 another algorithm carries its name after the variant (``pure-sac``, ``pure-sac-md``,
 ``pure-sac-md-s``); PPO's names are as below.
+``--extra-arms sac`` (or ``tqc``, ...) adds one more learner to the ``-md`` group, the pure
+variant through the Motor Driver with that algorithm's table (``pure-sac-md``), beside the
+``--algo`` learners; opt-in (its cost: ``agents/offpolicy_config.py``).
 
 1. Trains (or loads, or resumes) every PPO variant through every action mode for ``--seeds``
    training seeds (default 10; ``--quick``: 2) on ``HermiesRandom-v0`` (``agents.config``: the tables per action mode,
@@ -71,6 +74,7 @@ from typing import Any, Literal
 import numpy as np
 import tyro
 
+from agents.algorithms import get_algorithm
 from agents.comparison import (
     METRICS,
     PROFILE_METRICS,
@@ -178,6 +182,8 @@ def entries(cfg: CompareConfig) -> list[Entry]:
             Entry(f"{_learner(v, cfg.algo)}{_suffix(mode)}", mode, variant=v, algo=cfg.algo)
             for v in cfg.variants
         ]
+        if mode == "motor_driver":  # the other algorithm families' arms (--extra-arms)
+            out += [Entry(f"pure-{a}-md", mode, variant="pure", algo=a) for a in cfg.extra_arms if a != cfg.algo]
     if cfg.sensor_group:
         out += [Entry(f"{c}-md-s", "motor_driver", controller=c, sensing=True) for c in _classical(cfg, True)]
         out += [
@@ -254,6 +260,10 @@ class CompareConfig:
     ``--model-cap-mb`` into this directory (``agents.results.publish``; e.g. docs/results)."""
     model_cap_mb: float = 5.0
     """``--publish``: the cap on the copied models' total size, MB (seed 0 of every learner first)."""
+    extra_arms: tuple[str, ...] = ()
+    """More learner arms in the ``-md`` group, one per algorithm named (``sac`` adds ``pure-sac-md``:
+    the pure variant through the Motor Driver with that algorithm's table, beside the ``--algo``
+    learners); opt-in (their cost: agents/offpolicy_config.py)."""
 
     def resolved(self) -> CompareConfig:
         q = self.quick
@@ -280,7 +290,13 @@ class CompareConfig:
             robot_rewards=self.robot_rewards,
             publish=self.publish,
             model_cap_mb=self.model_cap_mb,
+            extra_arms=tuple(map(_algorithm_name, self.extra_arms)),
         )
+
+
+def _algorithm_name(name: str) -> str:
+    get_algorithm(name)  # raises the ValueError naming the registered ones
+    return name
 
 
 def _controller_name(name: str) -> str:
