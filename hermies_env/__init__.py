@@ -4,7 +4,10 @@ Importing the package registers the Gymnasium environments:
 
 * ``HermiesRotate-v0``: the report's experiment 1 (120 deg about (2 m, 2 m));
 * ``HermiesTranslate-v0``: experiment 2 (10 ft with the wheels at 30 deg);
-* ``HermiesRandom-v0``: a training distribution of tasks and physics.
+* ``HermiesRandom-v0``: a training distribution of tasks and physics;
+
+and their ``-v1`` versions (:data:`ENV_VERSIONS`: the same tasks with the defaults that a
+standard learner learns from; the env docstring's Version History says what changed and why).
 
 ``gym.make("hermies_env:HermiesRotate-v0")`` imports it for you.
 
@@ -15,6 +18,10 @@ reward term (switched on by naming it in ``reward_weights``) and
 An env's configuration is one :class:`EnvConfig` (``env.unwrapped.config``).
 """
 
+from functools import partial
+from typing import Any
+
+import gymnasium as gym
 from gymnasium.envs.registration import register, registry
 
 from hermies_env.config import ACTION_MODES, EnvConfig
@@ -47,7 +54,66 @@ from hermies_env.views import StepArrays
 #: Episodes end when the plan completes; this TimeLimit is only a safety net (100 s at 100 Hz).
 MAX_EPISODE_STEPS = 10_000
 
-ENV_IDS = ("HermiesRotate-v0", "HermiesTranslate-v0", "HermiesRandom-v0")
+#: The tasks; each is registered once per version of :data:`ENV_VERSIONS` as ``{task}-{version}``.
+TASKS = ("HermiesRotate", "HermiesTranslate", "HermiesRandom")
+
+#: version -> the default env kwargs of every task of that version (the one version table).
+#: The kwargs a call passes replace these, each as a whole (``reward_weights={...}`` on ``-v1``
+#: replaces v1's weights; it does not merge into them). ``motor_driver_defaults`` apply only when
+#: the env's ``action_mode`` is ``"motor_driver"`` (and the call does not set them): the 20 Hz
+#: Wheel Driver is the report's rate for setpoints to the Motor Driver, not for torques.
+#: Why each v1 default changed: the env docstring's Version History (:class:`HermiesEnv`).
+ENV_VERSIONS: dict[str, dict[str, Any]] = {
+    "v0": {},
+    "v1": {
+        "observation_blocks": ("tracking_error",),
+        "reward_weights": {"ratio": 0.2, "tracking": 10.0},
+        "motor_driver_defaults": {"wheel_driver_hz": 20.0},
+    },
+}
+#: The latest version: what :data:`LATEST_ENV_IDS` and :func:`env_ids` default to.
+LATEST_VERSION = "v1"
+
+#: The ``-v0`` ids (kept as they were: public, and what the project's tables are keyed by).
+ENV_IDS = tuple(f"{task}-v0" for task in TASKS)
+
+
+def env_ids(version: str = LATEST_VERSION) -> tuple[str, ...]:
+    """The ids of ``version`` (a key of :data:`ENV_VERSIONS`), in the order of :data:`TASKS`."""
+    if version not in ENV_VERSIONS:
+        raise ValueError(f"version must be one of {list(ENV_VERSIONS)}, got {version!r}")
+    return tuple(f"{task}-{version}" for task in TASKS)
+
+
+ENV_IDS_V1 = env_ids("v1")
+LATEST_ENV_IDS = env_ids(LATEST_VERSION)
+
+
+def version_kwargs(version: str, kwargs: dict[str, Any]) -> dict[str, Any]:
+    """The kwargs an env of ``version`` is built with: ``kwargs`` (a call's) over the version's
+    defaults (the registration's ``kwargs`` hold the plain ones; this adds the action mode's)."""
+    if version not in ENV_VERSIONS:
+        raise ValueError(f"version must be one of {list(ENV_VERSIONS)}, got {version!r}")
+    defaults = dict(ENV_VERSIONS[version])
+    by_mode = defaults.pop("motor_driver_defaults", {})
+    out = {**defaults, **kwargs}
+    if out.get("action_mode", "torque") == "motor_driver":
+        out = {**by_mode, **out}
+    return out
+
+
+def _versioned_env(task: str, version: str, **kwargs: Any) -> gym.Env:
+    """Entry point of ``{task}-{version}`` (a version after v0): the single env."""
+    from hermies_env import env as env_module
+
+    return getattr(env_module, f"{task}Env")(**version_kwargs(version, kwargs))
+
+
+def _versioned_vector_env(task: str, version: str, num_envs: int = 1, **kwargs: Any) -> gym.vector.VectorEnv:
+    """Vector entry point of ``{task}-{version}`` (a version after v0)."""
+    from hermies_env import vector
+
+    return getattr(vector, f"{task}VectorEnv")(num_envs, **version_kwargs(version, kwargs))
 
 
 def full_env_id(env_id: str) -> str:
@@ -62,19 +128,39 @@ def full_env_id(env_id: str) -> str:
 
 
 # ``gym.make_vec(id, num_envs=M, vectorization_mode="vector_entry_point")`` steps M vehicles in one
-# Pymunk space (hermies_env.vector).
-for _id, _cls in zip(ENV_IDS, ("HermiesRotate", "HermiesTranslate", "HermiesRandom"), strict=True):
-    if _id not in registry:
+# Pymunk space (hermies_env.vector). v0 is registered as it always was (the classes themselves);
+# later versions through the entry points above, with the version's plain defaults as the
+# registration's kwargs (``gym.spec(id).kwargs`` shows them).
+for _version in ENV_VERSIONS:
+    for _task in TASKS:
+        _id = f"{_task}-{_version}"
+        if _id in registry:
+            continue
+        if _version == "v0":
+            _entry, _vector, _kwargs = (
+                f"hermies_env.env:{_task}Env",
+                f"hermies_env.vector:{_task}VectorEnv",
+                {},
+            )
+        else:
+            _entry = partial(_versioned_env, _task, _version)
+            _vector = partial(_versioned_vector_env, _task, _version)
+            _kwargs = {k: v for k, v in ENV_VERSIONS[_version].items() if k != "motor_driver_defaults"}
         register(
-            id=_id,
-            entry_point=f"hermies_env.env:{_cls}Env",
-            vector_entry_point=f"hermies_env.vector:{_cls}VectorEnv",
-            max_episode_steps=MAX_EPISODE_STEPS,
-        )
+            id=_id, entry_point=_entry, vector_entry_point=_vector, max_episode_steps=MAX_EPISODE_STEPS,
+            kwargs=_kwargs,
+        )  # fmt: skip
 
 __all__ = [
     "ACTION_MODES",
     "ENV_IDS",
+    "ENV_IDS_V1",
+    "ENV_VERSIONS",
+    "LATEST_ENV_IDS",
+    "LATEST_VERSION",
+    "TASKS",
+    "env_ids",
+    "version_kwargs",
     "OBSERVATION_TABLE",
     "REWARD_TABLE",
     "EnvConfig",

@@ -171,6 +171,19 @@ class HermiesEnv(gym.Env):
       of rotation error and 7 mm of final position; random tasks' by up to 0.46 points of
       ratio error and 2.2 points of rotation error (the README's convergence table,
       ``python -m experiments.convergence``; ``physics_hz=500`` for better).
+    * v1: the defaults a standard learner learns from (``hermies_env.ENV_VERSIONS["v1"]``; the
+      physics, the tasks, the spaces' meaning and ``-v0`` are unchanged). (1) The observation
+      ends with the ``tracking_error`` block (per wheel, planned minus encoder distance, m,
+      soft-clipped at 0.1 m; ``8 N + 1 + N`` values): the error to close is otherwise a
+      millimetre difference of two values that grow to metres, which ``VecNormalize`` scales
+      away. (2) ``reward_weights`` tracking 10 and ratio 0.2 (v0: 1 and 0.02): with v0's
+      weights the ``slip`` and ``effort`` terms drown the position signal a policy must learn.
+      (3) With ``action_mode="motor_driver"``, ``wheel_driver_hz=20``, the report's Wheel Driver
+      rate (v0: 100 Hz): at 100 Hz the Motor Driver's rate limit filters most exploration noise
+      away. These are what the project's own PPO table used (``agents/config.py``); on v1,
+      stable-baselines3's PPO with its default hyperparameters learns the rotation (README,
+      ``python -m experiments.learnable``). A kwarg passed to ``gym.make`` replaces the
+      version's default of that name as a whole.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}

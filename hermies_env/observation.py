@@ -21,7 +21,9 @@ registered from outside the package (:func:`register_observation_block`) is swit
 by ``HermiesEnv(observation_blocks=("my_block",))`` and appended after all the above, in
 the order named; it is computed with numpy from the step's
 :class:`~hermies_env.views.StepArrays` right after the compiled step and at the reset,
-for every vehicle at once, in the single and the vector env alike.
+for every vehicle at once, in the single and the vector env alike. Two such blocks come with
+the package (:data:`PACKAGE_BLOCKS`): ``tracking_error`` (robot-computable; in the default
+observation of the ``-v1`` envs) and ``pose_error`` (privileged: for an asymmetric critic).
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ from hermies_env.views import StepArrays
 __all__ = [
     "BOUND",
     "OBSERVATION_TABLE",
+    "PACKAGE_BLOCKS",
     "PER_WHEEL_BLOCKS",
     "SCALAR_BLOCKS",
     "Observation",
@@ -150,7 +153,6 @@ def block_table_markdown() -> str:
     return "\n".join(rows)
 
 
-__doc__ = __doc__.replace("{blocks}", block_table_markdown())
 #: The built-in blocks' names, in their order.
 BUILTIN_BLOCKS = tuple(OBSERVATION_TABLE)
 #: The built-in blocks of one value, which :meth:`ObservationLayout.split` returns as floats.
@@ -182,7 +184,7 @@ def register_observation_block(
     if not isinstance(name, str) or not name.isidentifier():
         raise ValueError(f"observation block name must be an identifier, got {name!r}")
     old = OBSERVATION_TABLE.get(name)
-    if old is not None and old.fn is None:
+    if old is not None and (old.fn is None or name in PACKAGE_BLOCKS):
         raise ValueError(f"observation block {name!r} is built in; choose another name")
     if size == "per_wheel":
         size = None
@@ -209,6 +211,47 @@ def register_observation_block(
     )
     OBSERVATION_TABLE[name] = block
     return block
+
+
+# ------------------------------------------------ the package's own switchable blocks
+#: Soft-clip scale of ``tracking_error``, m: ``s tanh(d / s)`` is ``d`` within a fraction of
+#: ``s`` and bounded by it (an untrained policy's metres of lag would otherwise set
+#: ``VecNormalize``'s running scale for the rest of a training run).
+TRACKING_ERROR_SCALE = 0.1
+
+
+def tracking_error(a: StepArrays) -> np.ndarray:
+    """Per wheel, the planned distance for the end of the next step minus the encoder distance,
+    m, soft-clipped at :data:`TRACKING_ERROR_SCALE` (positive: the wheel lags its plan).
+
+    Robot-computable (the encoders and the plan); the difference of ``plan_distance`` and
+    ``encoder_distance``, which a normalised observation otherwise holds only as a small
+    difference of two large values. ``agents.features``' ``tracking_error`` feature, in the env.
+    """
+    d = a.plan_next["distance"] - a.readings["encoder"]
+    return TRACKING_ERROR_SCALE * np.tanh(d / TRACKING_ERROR_SCALE)
+
+
+def pose_error(a: StepArrays) -> np.ndarray:
+    """True pose minus the planned pose at the same tick: x m, y m (world frame) and the yaw
+    difference wrapped to [-pi, pi] rad. Privileged (the ground truth): for a critic, never
+    for a deployed policy."""
+    d = a.pose - a.plan_pose
+    d[:, 2] = np.arctan2(np.sin(d[:, 2]), np.cos(d[:, 2]))
+    return d
+
+
+#: The switchable blocks this package defines (computed like registered ones; not replaceable).
+PACKAGE_BLOCKS = ("tracking_error", "pose_error")
+register_observation_block(
+    "tracking_error", "per_wheel", -TRACKING_ERROR_SCALE, TRACKING_ERROR_SCALE, tracking_error,
+    unit="m", doc="planned minus encoder distance, soft-clipped: ``0.1 tanh((p - q) / 0.1)``",
+)  # fmt: skip
+register_observation_block(
+    "pose_error", 3, (-BOUND, -BOUND, -PI), (BOUND, BOUND, PI), pose_error, privileged=True,
+    unit="m, m, rad", doc="true minus planned (x, y, yaw) at the same tick (yaw wrapped)",
+)  # fmt: skip
+__doc__ = __doc__.replace("{blocks}", block_table_markdown())
 
 
 class Observation(NamedTuple):

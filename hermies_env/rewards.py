@@ -28,8 +28,21 @@ import numpy as np
 
 from hermies_env.views import StepArrays
 
-__all__ = ["REWARD_TABLE", "RewardTerm", "RewardWeights", "register_reward_term", "reward_table_markdown"]
+__all__ = [
+    "PACKAGE_TERMS",
+    "REWARD_TABLE",
+    "RewardTerm",
+    "RewardWeights",
+    "register_reward_term",
+    "reward_table_markdown",
+]
 
+#: The package's own switchable terms: the pose against the plan, which the episode's
+#: ``rotation_error_pct`` and ``final_position_error_m`` grade and the encoder terms do not see.
+#: Privileged (they read the true pose): a critic may learn from them, the robot cannot compute
+#: them. Off unless ``reward_weights`` names them; the default weights are suggestions, per rad
+#: and per m, on the scale of the ``-v1`` tracking weight (10 per m).
+PACKAGE_TERMS = ("true_rotation", "true_position")
 #: The ratio term's distance floor, m (``max(|p|, 0.1 m)``).
 RATIO_DISTANCE_FLOOR = 0.1
 
@@ -126,7 +139,7 @@ def register_reward_term(
     if not isinstance(name, str) or not name.isidentifier():
         raise ValueError(f"reward term name must be an identifier, got {name!r}")
     old = REWARD_TABLE.get(name)
-    if old is not None and old.builtin:
+    if old is not None and (old.builtin or name in PACKAGE_TERMS):
         raise ValueError(f"reward term {name!r} is built in; choose another name")
     if not callable(fn):
         raise ValueError(f"reward term {name!r}: fn must be callable (arrays) -> (S,) values, got {fn!r}")
@@ -221,3 +234,27 @@ class RewardWeights:
 
 def _allowed() -> str:
     return ", ".join(REWARD_TABLE)
+
+
+# ------------------------------------------------- the package's own switchable terms
+def _wrapped_yaw_error(a: StepArrays) -> np.ndarray:
+    d = a.pose[:, 2] - a.plan_pose[:, 2]
+    return np.abs(np.arctan2(np.sin(d), np.cos(d)))
+
+
+def _true_rotation(a: StepArrays) -> np.ndarray:
+    return -_wrapped_yaw_error(a)
+
+
+def _true_position(a: StepArrays) -> np.ndarray:
+    return -np.hypot(a.pose[:, 0] - a.plan_pose[:, 0], a.pose[:, 1] - a.plan_pose[:, 1])
+
+
+register_reward_term(
+    "true_rotation", _true_rotation, 10.0, True,
+    "``-|wrap(yaw - yaw_plan)|`` (rad, true yaw against the planned yaw at the same tick)",
+)  # fmt: skip
+register_reward_term(
+    "true_position", _true_position, 10.0, True,
+    "``-|(x, y) - (x, y)_plan|`` (m, true reference point against the planned one)",
+)  # fmt: skip

@@ -1,0 +1,137 @@
+"""The env versions: one table (hermies_env.ENV_VERSIONS), -v0 unchanged, -v1's defaults everywhere."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import hermies_env
+from agents.vec_env import make_vec_env
+from hermies_env import ENV_IDS, ENV_IDS_V1, ENV_VERSIONS, LATEST_ENV_IDS, HermiesRotateEnv, env_ids
+from hermies_env.observation import TRACKING_ERROR_SCALE
+
+#: A short rotation (about 90 steps at 20 Hz, 450 at 100 Hz).
+SHORT = {"angle_deg": 10.0}
+V1 = {"observation_blocks": ("tracking_error",), "reward_weights": {"ratio": 0.2, "tracking": 10.0}}
+
+
+def run(env, n_steps, seed=0, action_seed=1):
+    """Observations, rewards and info values of ``n_steps`` random actions (fixed by ``action_seed``)."""
+    obs, info = env.reset(seed=seed)
+    rng = np.random.default_rng(action_seed)
+    out = [(obs.copy(), 0.0, info)]
+    for _ in range(n_steps):
+        obs, r, term, trunc, info = env.step(rng.uniform(-1, 1, env.action_space.shape))
+        out.append((obs.copy(), r, info))
+        if term or trunc:
+            break
+    return out
+
+
+def assert_same_episode(a, b):
+    assert len(a) == len(b)
+    for (oa, ra, ia), (ob, rb, ib) in zip(a, b, strict=True):
+        np.testing.assert_array_equal(oa, ob)
+        assert ra == rb
+        assert ia.keys() == ib.keys()
+        for key in ia:
+            np.testing.assert_array_equal(np.asarray(ia[key]), np.asarray(ib[key]), err_msg=key)
+
+
+def test_version_table_and_ids():
+    assert ENV_IDS == ("HermiesRotate-v0", "HermiesTranslate-v0", "HermiesRandom-v0")
+    assert ENV_IDS_V1 == ("HermiesRotate-v1", "HermiesTranslate-v1", "HermiesRandom-v1")
+    assert LATEST_ENV_IDS == ENV_IDS_V1 == env_ids("v1") and env_ids("v0") == ENV_IDS
+    assert ENV_VERSIONS["v0"] == {}
+    for env_id in (*ENV_IDS, *ENV_IDS_V1):
+        spec = gym.spec(env_id)
+        assert spec.max_episode_steps == hermies_env.MAX_EPISODE_STEPS and spec.vector_entry_point
+    assert gym.spec("HermiesRotate-v0").entry_point == "hermies_env.env:HermiesRotateEnv"
+    assert gym.spec("HermiesRotate-v0").kwargs == {}
+    with pytest.raises(ValueError, match="version must be one of"):
+        env_ids("v9")
+
+
+@pytest.mark.parametrize("action_mode", ["torque", "motor_driver"])
+def test_v0_episode_is_the_default_env(action_mode):
+    made = gym.make("hermies_env:HermiesRotate-v0", action_mode=action_mode, **SHORT)
+    direct = HermiesRotateEnv(action_mode=action_mode, **SHORT)
+    assert made.unwrapped.wheel_driver_hz == 100.0 and made.unwrapped.observation_blocks == ()
+    assert made.unwrapped.reward_weights == direct.reward_weights
+    assert_same_episode(run(made, 120), run(direct, 120))
+
+
+@pytest.mark.parametrize("action_mode", ["torque", "motor_driver"])
+def test_v1_has_its_documented_defaults(action_mode):
+    env = gym.make("hermies_env:HermiesRotate-v1", action_mode=action_mode, **SHORT)
+    u = env.unwrapped
+    assert u.observation_blocks == ("tracking_error",)
+    assert (u.reward_weights.ratio, u.reward_weights.tracking) == (0.2, 10.0)
+    assert (u.reward_weights.effort, u.reward_weights.slip) == (0.05, 1.0)
+    assert u.wheel_driver_hz == (20.0 if action_mode == "motor_driver" else 100.0)
+    v0 = gym.make("hermies_env:HermiesRotate-v0", action_mode=action_mode)
+    assert env.observation_space.shape[0] == v0.observation_space.shape[0] + u.n_wheels
+    extra = {"wheel_driver_hz": 20.0} if action_mode == "motor_driver" else {}
+    direct = HermiesRotateEnv(action_mode=action_mode, **SHORT, **V1, **extra)
+    assert_same_episode(run(env, 60), run(direct, 60))
+
+
+def test_tracking_error_block_is_plan_minus_encoder_soft_clipped():
+    env = gym.make("hermies_env:HermiesRotate-v1", action_mode="motor_driver")
+    layout = env.unwrapped.layout
+    obs, _ = env.reset(seed=0)
+    rng = np.random.default_rng(3)
+    seen = []
+    for _ in range(80):
+        obs, *_ = env.step(rng.uniform(-1, 1, env.action_space.shape))
+        parts = layout.split(obs)
+        d = parts.plan_distance - parts.encoder_distance
+        want = TRACKING_ERROR_SCALE * np.tanh(d / TRACKING_ERROR_SCALE)
+        np.testing.assert_allclose(parts.extra["tracking_error"], want, atol=1e-6)
+        seen.append(np.abs(d).max())
+    assert max(seen) > TRACKING_ERROR_SCALE  # the clip was exercised: the block stays within it
+    assert np.abs(parts.extra["tracking_error"]).max() <= TRACKING_ERROR_SCALE
+    assert not hermies_env.OBSERVATION_TABLE["tracking_error"].privileged
+
+
+def test_user_kwargs_override_version_defaults():
+    env = gym.make(
+        "hermies_env:HermiesRotate-v1", action_mode="motor_driver", wheel_driver_hz=100.0,
+        reward_weights={"ratio": 1.0}, observation_blocks=(),
+    )  # fmt: skip
+    u = env.unwrapped
+    assert u.wheel_driver_hz == 100.0 and u.observation_blocks == ()
+    assert (u.reward_weights.ratio, u.reward_weights.tracking) == (1.0, 1.0)  # replaced as a whole
+    assert_same_episode(
+        run(env, 60), run(HermiesRotateEnv(action_mode="motor_driver", reward_weights={"ratio": 1.0}), 60)
+    )
+    with pytest.raises(ValueError, match="observation_blocks"):
+        gym.make("hermies_env:HermiesRotate-v1", observation_blocks=("no_such_block",))
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_vector_v1_vehicle_k_is_the_single_v1_env(native):
+    m, n_steps = 3, 40
+    kw = {"action_mode": "motor_driver", **SHORT}
+    if native:
+        venv = gym.make_vec(
+            "hermies_env:HermiesRotate-v1", num_envs=m, vectorization_mode="vector_entry_point", **kw
+        )
+        assert venv.unwrapped.envs[0].wheel_driver_hz == 20.0
+        obs, _ = venv.reset(seed=10)
+    else:  # the agents' native SB3 vec env
+        venv = make_vec_env("HermiesRotate-v1", n_envs=m, seed=10, **kw)
+        assert venv.get_attr("wheel_driver_hz") == [20.0] * m
+        obs = venv.reset()
+    rng = np.random.default_rng(5)
+    actions = rng.uniform(-1, 1, (n_steps, m, 4))
+    rows = [obs.copy()]
+    for t in range(n_steps):
+        out = venv.step(actions[t])
+        rows.append(out[0].copy())
+    for k in range(m):
+        single = gym.make("hermies_env:HermiesRotate-v1", **kw)
+        o, _ = single.reset(seed=10 + k)
+        np.testing.assert_array_equal(o, rows[0][k])
+        for t in range(n_steps):
+            o, *_ = single.step(actions[t, k])
+            np.testing.assert_array_equal(o, rows[t + 1][k], err_msg=f"vehicle {k}, step {t}")
