@@ -173,12 +173,19 @@ def register_algorithm(spec: AlgorithmSpec, *, replace: bool = False) -> Algorit
     return spec
 
 
+#: The package's algorithms defined in modules that load torch (name -> module): registered
+#: when first asked for by name, so that this module stays light.
+PACKAGE_ALGORITHMS = {"asym": "agents.asymmetric"}
+
+
 def algorithm_names() -> list[str]:
-    return list(ALGORITHMS)
+    return [*ALGORITHMS, *(n for n in PACKAGE_ALGORITHMS if n not in ALGORITHMS)]
 
 
 def get_algorithm(name: str) -> AlgorithmSpec:
     """The spec of ``name``; ``ValueError`` listing the registered names for an unknown one."""
+    if name not in ALGORITHMS and name in PACKAGE_ALGORITHMS:
+        importlib.import_module(PACKAGE_ALGORITHMS[name])
     if name not in ALGORITHMS:
         raise ValueError(f"algo must be one of {algorithm_names()}, got {name!r}")
     return ALGORITHMS[name]

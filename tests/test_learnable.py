@@ -1,0 +1,157 @@
+"""Learnable out of the box (PPO's defaults on -v1), the privileged pose terms, and the
+asymmetric actor-critic (agents.asymmetric): the actor reads only robot-computable values."""
+
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("stable_baselines3")
+
+from agents.algorithms import get_algorithm  # noqa: E402
+from agents.asymmetric import (  # noqa: E402
+    ASYM_ENV_KWARGS,
+    AsymmetricActorCriticPolicy,
+    AsymmetricPPO,
+    privileged_tail,
+    robot_blocks,
+)
+from agents.config import TrainConfig  # noqa: E402
+from agents.training import load_policy, train  # noqa: E402
+from experiments.evaluate import main as evaluate_main  # noqa: E402
+from hermies_env import ENV_VERSIONS, OBSERVATION_TABLE, REWARD_TABLE  # noqa: E402
+from hermies_env.observation import ObservationLayout  # noqa: E402
+
+ROTATE = "hermies_env:HermiesRotate-v0"
+SHORT = {"angle_deg": 10.0}
+MD = {"action_mode": "motor_driver", "wheel_driver_hz": 20.0}
+ASYM_OBS = {"observation_blocks": tuple(ASYM_ENV_KWARGS["observation_blocks"])}
+
+
+# ------------------------------------------------------------ the privileged pose terms
+def test_pose_terms_and_block_are_privileged_off_by_default_and_grade_the_true_pose():
+    for name in ("true_rotation", "true_position"):
+        assert REWARD_TABLE[name].privileged and not REWARD_TABLE[name].builtin
+    assert OBSERVATION_TABLE["pose_error"].privileged
+    for version in ENV_VERSIONS:  # no version switches them on
+        weights = ENV_VERSIONS[version].get("reward_weights", {})
+        assert "true_rotation" not in weights and "true_position" not in weights
+    env = gym.make(
+        ROTATE, **SHORT, **MD, **ASYM_OBS, reward_weights={"true_rotation": 2.0, "true_position": 3.0}
+    )
+    layout = env.unwrapped.layout
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        obs, reward, term, _, info = env.step(rng.uniform(-1, 1, 4))
+        pose_err = layout.split(obs).extra["pose_error"]
+        assert info["reward_true_position"] == pytest.approx(-3.0 * np.hypot(*pose_err[:2]), abs=1e-5)
+        assert info["reward_true_rotation"] == pytest.approx(-2.0 * abs(pose_err[2]), abs=1e-5)
+        built_in = sum(info[f"reward_{k}"] for k in ("ratio", "tracking", "effort", "slip"))
+        assert reward == pytest.approx(built_in + info["reward_true_rotation"] + info["reward_true_position"])
+    assert info["reward_true_position"] < 0.0  # random setpoints leave the plan
+    plain = gym.make(ROTATE, **SHORT, **MD)
+    _, info0 = plain.reset(seed=0)
+    assert "reward_true_rotation" not in info0
+
+
+# ---------------------------------------------------------------- the layout's split
+def test_privileged_tail_names_the_split_and_refuses_a_mixed_layout():
+    layout = ObservationLayout(2, extra=("tracking_error", "pose_error"))
+    assert privileged_tail(layout) == 3
+    assert robot_blocks(layout)[-1] == "tracking_error" and "pose_error" not in robot_blocks(layout)
+    assert all(not OBSERVATION_TABLE[b].privileged for b in robot_blocks(layout))
+    with pytest.raises(ValueError, match="must come after"):
+        privileged_tail(ObservationLayout(2, ground_truth=True, extra=("tracking_error",)))
+    with pytest.raises(ValueError, match="no privileged block"):
+        privileged_tail(ObservationLayout(2, extra=("tracking_error",)))
+    with pytest.raises(ValueError, match="env's own observation"):
+        privileged_tail(layout, layout.size + 4)
+
+
+def _model(**env_kwargs):
+    from stable_baselines3.common.env_util import make_vec_env
+
+    venv = make_vec_env(ROTATE, n_envs=1, seed=0, env_kwargs={**SHORT, **MD, **ASYM_OBS, **env_kwargs})
+    return AsymmetricPPO("AsymmetricPolicy", venv, n_steps=64, batch_size=64, seed=0, device="cpu"), venv
+
+
+def test_the_actor_ignores_privileged_values_and_the_critic_reads_them():
+    model, venv = _model()
+    policy = model.policy
+    assert isinstance(policy, AsymmetricActorCriticPolicy) and policy.privileged_size == 3
+    assert not policy.share_features_extractor
+    obs = torch.as_tensor(
+        np.random.default_rng(1).normal(size=(16, venv.observation_space.shape[0])), dtype=torch.float32
+    )
+    changed = obs.clone()
+    changed[:, -3:] += torch.as_tensor([0.5, -0.4, 0.3])
+    robot_changed = obs.clone()
+    robot_changed[:, 0] += 0.5
+    with torch.no_grad():
+        mean = policy.get_distribution(obs).distribution.mean
+        assert torch.equal(mean, policy.get_distribution(changed).distribution.mean)
+        assert not torch.equal(mean, policy.get_distribution(robot_changed).distribution.mean)
+        v, v_changed = policy.predict_values(obs), policy.predict_values(changed)
+    assert (v - v_changed).abs().max() > 1e-4
+    a, _ = model.predict(obs.numpy(), deterministic=True)
+    b, _ = model.predict(changed.numpy(), deterministic=True)
+    np.testing.assert_array_equal(a, b)
+
+
+def test_asymmetric_ppo_refuses_an_env_that_shows_the_actor_privileged_values():
+    with pytest.raises(ValueError, match="must come after"):
+        _model(observe_ground_truth=True)
+
+
+# --------------------------------------------------------- train, load, evaluate
+def test_the_asym_learner_trains_saves_loads_and_evaluates(tmp_path):
+    out = tmp_path / "asym"
+    config = TrainConfig(
+        algo="asym", variant="pure", env="HermiesRotate-v0", action_mode="motor_driver", timesteps=1024,
+        seed=0, out=out, n_envs=2, env_kwargs=dict(SHORT), n_eval_episodes=1, eval_freq=1024,
+        checkpoint_freq=512, progress_bar=False, hyperparams=("n_steps:128", "batch_size:64", "n_epochs:2"),
+    )  # fmt: skip
+    result = train(config)
+    assert result.timesteps == 1024 and not result.skipped
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["algo"] == "asym" and cfg["finished"]
+    assert list(cfg["env_kwargs"]["observation_blocks"]) == ["tracking_error", "pose_error"]
+    assert cfg["env_kwargs"]["reward_weights"]["true_rotation"] == 10.0
+    env = gym.make(ROTATE, **SHORT, **MD, **ASYM_OBS)
+    policy = load_policy(out, env)
+    assert policy.model.policy.privileged_size == 3
+    obs, _ = env.reset(seed=3)
+    layout = env.unwrapped.layout
+    for _ in range(20):  # the deployed policy: the same action whatever the privileged values
+        action, _ = policy.predict(obs, deterministic=True)
+        spoofed = obs.copy()
+        spoofed[layout.slices["pose_error"]] = [1.0, -2.0, 0.5]
+        np.testing.assert_array_equal(action, policy.predict(spoofed, deterministic=True)[0])
+        obs, *_ = env.step(action)
+    report = evaluate_main(["--policy", str(out), "--env", "HermiesRotate-v0", "--episodes", "1",
+                            "--env-kwarg", "angle_deg=10.0"])  # fmt: skip
+    assert np.isfinite(report["per_episode"][0]["reward"])
+    assert (
+        get_algorithm("asym").tables["motor_driver"]["pure"]["HermiesRandom-v0"]["policy"]
+        == "AsymmetricPolicy"
+    )
+
+
+# ------------------------------------------------------------ learnable out of the box
+def test_ppo_defaults_learn_more_on_v1_than_on_v0_at_the_same_budget():
+    """SB3's PPO, default hyperparameters, 8 sub-envs and VecNormalize, two updates (32,768
+    steps): on HermiesRotate-v1 the deterministic episode follows the plan clearly better than
+    on v0 (see experiments/learnable.py and the README for the 300k-step figures)."""
+    from experiments.learnable import deterministic_episode, train_ppo_defaults
+
+    errors = {}
+    for version in ("v0", "v1"):
+        env_id = f"hermies_env:HermiesRotate-{version}"
+        model, venv = train_ppo_defaults(env_id, 2 * 8 * 2048, seed=0, action_mode="motor_driver")
+        errors[version] = deterministic_episode(model, venv, env_id, action_mode="motor_driver")
+    assert errors["v1"]["final_position_error_m"] < 0.5 * errors["v0"]["final_position_error_m"], errors
