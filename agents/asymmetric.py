@@ -188,7 +188,7 @@ def _asym_tables() -> dict[str, dict[str, dict[str, Any]]]:
     residual variants are PPO's as they are: their appended base action makes the learner's
     observation end with robot values, which :class:`AsymmetricPPO` refuses with a ValueError."""
     tables = {"motor_driver": tables_like("ppo", {}, drop=())["motor_driver"]}
-    for env_id, hp in tables["motor_driver"]["pure"].items():
+    for hp in tables["motor_driver"]["pure"].values():
         hp["policy"] = "AsymmetricPolicy"
         hp["env_kwargs"] = {**hp.get("env_kwargs", {}), **ASYM_ENV_KWARGS}
         hp.pop("env_wrapper", None)
