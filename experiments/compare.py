@@ -161,6 +161,8 @@ def entries(cfg: CompareConfig) -> list[Entry]:
             Entry(f"{_learner(v, cfg.algo)}{_suffix(mode)}", mode, variant=v, algo=cfg.algo)
             for v in cfg.variants
         ]
+        if mode == "motor_driver" and cfg.asymmetric and cfg.algo == "ppo" and "pure" in cfg.variants:
+            out.append(Entry("pure-asym-md", mode, variant="pure", algo="asym"))
     if cfg.sensor_group:
         out += [Entry(f"{c}-md-s", "motor_driver", controller=c, sensing=True) for c in _classical(cfg, True)]
         out += [
@@ -218,6 +220,10 @@ class CompareConfig:
     """(library use) extra TrainConfig fields for every run."""
     algo: str = "ppo"
     """The learners' algorithm (``agents.algorithms``: ppo, sac, td3, recurrent_ppo, tqc)."""
+    asymmetric: bool = True
+    """The asymmetric actor-critic PPO learner ``pure-asym-md`` in the ``-md`` group, with ``--algo
+    ppo`` and the pure variant (``agents.asymmetric``: its critic also reads the privileged pose
+    error and its reward grades the true pose; the deployed actor reads only the robot's values)."""
 
     def resolved(self) -> CompareConfig:
         q = self.quick
@@ -241,6 +247,7 @@ class CompareConfig:
             progress_bar=self.progress_bar,
             train_overrides=dict(self.train_overrides),
             algo=self.algo,
+            asymmetric=self.asymmetric,
         )
 
 
@@ -257,6 +264,7 @@ QUICK_HYPERPARAMS = ("n_steps:256", "batch_size:256", "n_epochs:5")
 QUICK_HYPERPARAMS_BY_ALGO: dict[str, tuple[str, ...]] = {
     "ppo": QUICK_HYPERPARAMS,
     "recurrent_ppo": QUICK_HYPERPARAMS,
+    "asym": QUICK_HYPERPARAMS,
     "sac": ("learning_starts:512", "batch_size:64", "buffer_size:20000"),
     "td3": ("learning_starts:512", "batch_size:64", "buffer_size:20000"),
     "tqc": ("learning_starts:512", "batch_size:64", "buffer_size:20000"),

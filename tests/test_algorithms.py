@@ -304,7 +304,7 @@ def test_the_comparison_names_and_trains_its_learners_with_the_algorithm():
 
     ppo = CompareConfig(quick=True, seeds=1).resolved()
     sac = CompareConfig(quick=True, seeds=1, algo="sac").resolved()
-    names = [e.name for e in entries(ppo) if e.learner]
+    names = [e.name for e in entries(ppo) if e.learner and e.algo == "ppo"]  # pure-asym-md: PPO only
     assert "pure" in names and "pure-md" in names and "pure-md-s" in names  # PPO's names kept
     sac_names = [e.name for e in entries(sac) if e.learner]
     assert sac_names == [n.replace("pure", "pure-sac").replace("residual-force", "residual-force-sac")
@@ -313,4 +313,4 @@ def test_the_comparison_names_and_trains_its_learners_with_the_algorithm():
         assert tc.algo == "sac" and e.algo == "sac"
         assert "learning_starts:512" in tc.hyperparams
         assert str(tc.out).endswith(f"runs/{e.name}/seed0")
-    assert all(tc.algo == "ppo" for _, tc in train_configs(ppo))
+    assert all(tc.algo == ("asym" if e.name == "pure-asym-md" else "ppo") for e, tc in train_configs(ppo))

@@ -22,7 +22,7 @@ def test_entries_name_each_interface():
     names = [e.name for e in compare.entries(cfg)]
     assert names == [
         "independent", "force", "pure", "residual-force",
-        "independent-md", "force-md", "pure-md", "residual-force-md",
+        "independent-md", "force-md", "pure-md", "residual-force-md", "pure-asym-md",
         "force_heading-md-s", "pure-md-s",  # the sensor group: no residual learner there
     ]  # fmt: skip
     by_name = {e.name: e for e in compare.entries(cfg)}
@@ -39,8 +39,8 @@ def test_compare_trains_and_evaluates_through_the_motor_driver(tiny):
     out, training = tiny
     rows = json.loads((out / "comparison.json").read_text())
     policies = {r["policy"] for r in rows}
-    assert policies == {"independent-md", "force-md", "pure-md", "force_heading-md-s", "pure-md-s"}
-    assert [r["policy"] for r in training["runs"]] == ["pure-md", "pure-md-s"]
+    assert policies == {"independent-md", "force-md", "pure-md", "pure-asym-md", "force_heading-md-s", "pure-md-s"}
+    assert [r["policy"] for r in training["runs"]] == ["pure-md", "pure-asym-md", "pure-md-s"]
     assert all(r["action_mode"] == "motor_driver" for r in training["runs"])
     cfg = json.loads((out / "runs" / "pure-md" / "seed0" / "config.json").read_text())
     assert cfg["env_kwargs"]["action_mode"] == "motor_driver" and "sensors" not in cfg["env_kwargs"]
