@@ -18,6 +18,7 @@ reward term (switched on by naming it in ``reward_weights``) and
 An env's configuration is one :class:`EnvConfig` (``env.unwrapped.config``).
 """
 
+import warnings
 from functools import partial
 from typing import Any
 
@@ -126,6 +127,14 @@ def full_env_id(env_id: str) -> str:
         raise ValueError(f"env_id must be a non-empty string, got {env_id!r}")
     return env_id if ":" in env_id else f"hermies_env:{env_id}"
 
+
+# v0 stays a supported version (the project's tables and recorded results use it), not a
+# deprecated one: Gymnasium's "out of date, consider upgrading" warning is silenced for its ids only.
+warnings.filterwarnings(
+    "ignore",
+    message=r".*The environment Hermies(Rotate|Translate|Random)-v0 is out of date",
+    category=DeprecationWarning,
+)
 
 # ``gym.make_vec(id, num_envs=M, vectorization_mode="vector_entry_point")`` steps M vehicles in one
 # Pymunk space (hermies_env.vector). v0 is registered as it always was (the classes themselves);
