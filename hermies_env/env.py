@@ -180,10 +180,13 @@ class HermiesEnv(gym.Env):
       weights the ``slip`` and ``effort`` terms drown the position signal a policy must learn.
       (3) With ``action_mode="motor_driver"``, ``wheel_driver_hz=20``, the report's Wheel Driver
       rate (v0: 100 Hz): at 100 Hz the Motor Driver's rate limit filters most exploration noise
-      away. These are what the project's own PPO table used (``agents/config.py``); on v1,
-      stable-baselines3's PPO with its default hyperparameters learns the rotation (README,
-      ``python -m experiments.learnable``). A kwarg passed to ``gym.make`` replaces the
-      version's default of that name as a whole.
+      away. These are what the project's own PPO table used (``agents/config.py``). Measured
+      (``python -m experiments.learnable``: stable-baselines3's PPO with its default
+      hyperparameters, 8 sub-envs, ``VecNormalize``, 300k steps, seed 0, Rotate through the
+      Motor Driver): v1 -2.06 % ratio error, -21 % true rotation error, 1.29 m from the goal;
+      v0 (the issue's figures) -3.24 %, -53 %, 3.1 m. Better, not yet the 1 % a tuned learner
+      reaches (the project's table: -0.68 % at the same budget). A kwarg passed to
+      ``gym.make`` replaces the version's default of that name as a whole.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}

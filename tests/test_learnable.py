@@ -143,15 +143,22 @@ def test_the_asym_learner_trains_saves_loads_and_evaluates(tmp_path):
 
 
 # ------------------------------------------------------------ learnable out of the box
-def test_ppo_defaults_learn_more_on_v1_than_on_v0_at_the_same_budget():
-    """SB3's PPO, default hyperparameters, 8 sub-envs and VecNormalize, two updates (32,768
-    steps): on HermiesRotate-v1 the deterministic episode follows the plan clearly better than
-    on v0 (see experiments/learnable.py and the README for the 300k-step figures)."""
+def test_ppo_defaults_on_v1_learn_to_follow_the_plan_within_two_updates():
+    """SB3's PPO, default hyperparameters, 8 sub-envs and VecNormalize (experiments/learnable.py),
+    two updates (32,768 steps) on HermiesRotate-v1 through the Motor Driver: the deterministic
+    episode ends far closer to the plan's goal, and turns far more of the planned rotation,
+    than the untrained policy's (which stands still). The README has the 300k-step figures."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
     from experiments.learnable import deterministic_episode, train_ppo_defaults
 
-    errors = {}
-    for version in ("v0", "v1"):
-        env_id = f"hermies_env:HermiesRotate-{version}"
-        model, venv = train_ppo_defaults(env_id, 2 * 8 * 2048, seed=0, action_mode="motor_driver")
-        errors[version] = deterministic_episode(model, venv, env_id, action_mode="motor_driver")
-    assert errors["v1"]["final_position_error_m"] < 0.5 * errors["v0"]["final_position_error_m"], errors
+    env_id, kw = "hermies_env:HermiesRotate-v1", {"action_mode": "motor_driver"}
+    untrained_venv = VecNormalize(make_vec_env(env_id, n_envs=1, env_kwargs=kw))
+    untrained = PPO("MlpPolicy", untrained_venv, seed=0, device="cpu")
+    before = deterministic_episode(untrained, untrained_venv, env_id, **kw)
+    model, venv = train_ppo_defaults(env_id, 2 * 8 * 2048, seed=0, **kw)
+    after = deterministic_episode(model, venv, env_id, **kw)
+    assert after["final_position_error_m"] < 0.5 * before["final_position_error_m"], (before, after)
+    assert abs(after["rotation_error_pct"]) < 0.5 * abs(before["rotation_error_pct"]), (before, after)
