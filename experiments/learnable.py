@@ -12,7 +12,9 @@ observations normalised with the training statistics; prints
 
 Nothing of ``agents`` is used: what learns here is what the env itself offers (on ``-v1``: the
 ``tracking_error`` observation block, reward weights tracking 10 / ratio 0.2 and, for the
-Motor Driver interface, the report's 20 Hz Wheel Driver).
+Motor Driver interface, the report's 20 Hz Wheel Driver). Measured (seed 0, 300k steps, on a
+machine loaded by seven other runs): HermiesRotate-v1 ratio error -2.06 %, true rotation error
+-21.4 %, 1.29 m from the goal (1,881 s); HermiesRotate-v0 -3.24 %, -53.3 %, 3.09 m (827 s).
 """
 
 from __future__ import annotations

@@ -184,7 +184,7 @@ class HermiesEnv(gym.Env):
       (``python -m experiments.learnable``: stable-baselines3's PPO with its default
       hyperparameters, 8 sub-envs, ``VecNormalize``, 300k steps, seed 0, Rotate through the
       Motor Driver): v1 -2.06 % ratio error, -21 % true rotation error, 1.29 m from the goal;
-      v0 (the issue's figures) -3.24 %, -53 %, 3.1 m. Better, not yet the 1 % a tuned learner
+      v0, same seed and budget: -3.24 %, -53 %, 3.09 m. Better, not yet the 1 % a tuned learner
       reaches (the project's table: -0.68 % at the same budget). A kwarg passed to
       ``gym.make`` replaces the version's default of that name as a whole.
     """
