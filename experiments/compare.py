@@ -182,6 +182,8 @@ def entries(cfg: CompareConfig) -> list[Entry]:
             Entry(f"{_learner(v, cfg.algo)}{_suffix(mode)}", mode, variant=v, algo=cfg.algo)
             for v in cfg.variants
         ]
+        if mode == "motor_driver" and cfg.asymmetric and cfg.algo == "ppo" and "pure" in cfg.variants:
+            out.append(Entry("pure-asym-md", mode, variant="pure", algo="asym"))
         if mode == "motor_driver":  # the other algorithm families' arms (--extra-arms)
             out += [Entry(f"pure-{a}-md", mode, variant="pure", algo=a) for a in cfg.extra_arms if a != cfg.algo]
     if cfg.sensor_group:
@@ -264,6 +266,10 @@ class CompareConfig:
     """More learner arms in the ``-md`` group, one per algorithm named (``sac`` adds ``pure-sac-md``:
     the pure variant through the Motor Driver with that algorithm's table, beside the ``--algo``
     learners); opt-in (their cost: agents/offpolicy_config.py)."""
+    asymmetric: bool = True
+    """The asymmetric actor-critic PPO learner ``pure-asym-md`` in the ``-md`` group, with ``--algo
+    ppo`` and the pure variant (``agents.asymmetric``: its critic also reads the privileged pose
+    error and its reward grades the true pose; the deployed actor reads only the robot's values)."""
 
     def resolved(self) -> CompareConfig:
         q = self.quick
@@ -291,6 +297,7 @@ class CompareConfig:
             publish=self.publish,
             model_cap_mb=self.model_cap_mb,
             extra_arms=tuple(map(_algorithm_name, self.extra_arms)),
+            asymmetric=self.asymmetric,
         )
 
 
@@ -312,6 +319,7 @@ QUICK_HYPERPARAMS = ("n_steps:256", "batch_size:256", "n_epochs:5")
 QUICK_HYPERPARAMS_BY_ALGO: dict[str, tuple[str, ...]] = {
     "ppo": QUICK_HYPERPARAMS,
     "recurrent_ppo": QUICK_HYPERPARAMS,
+    "asym": QUICK_HYPERPARAMS,
     "sac": ("learning_starts:512", "batch_size:64", "buffer_size:20000"),
     "td3": ("learning_starts:512", "batch_size:64", "buffer_size:20000"),
     "tqc": ("learning_starts:512", "batch_size:64", "buffer_size:20000"),
