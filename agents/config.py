@@ -211,6 +211,28 @@ MOTOR_DRIVER_HYPERPARAMS: dict[str, dict[str, dict[str, Any]]] = {
     "residual-force": {env_id: _residual_motor_driver("force", 500_000) for env_id in ENV_IDS},
 }
 
+# ------------------------------------------------------- the sensor group's memory arms
+#: The variants that run only through the sensor interface (``experiments.compare``'s sensor
+#: group, ``-md-s``): the residual on ``force_heading`` (it reads the sensors' observation layout)
+#: and the pure learner given memory: the last 10 observations stacked (``stack``; at 20 Hz, 0.5 s:
+#: one pose-fix period) or the pose filter's estimate of its error against the plan (``filter``:
+#: ``force_heading``'s filter, :class:`agents.features.FilterEstimate`; learning on top of a filter).
+#: The budgets and their measurements: the memory section of docs/ppo_hyperparameter_sweeps.md.
+SENSOR_ONLY_VARIANTS: tuple[str, ...] = ("residual-force_heading", "stack", "filter")
+_STACK_MOTOR_DRIVER: dict[str, Any] = {**_PURE_MOTOR_DRIVER, "n_timesteps": 400_000, "frame_stack": 10}
+_FILTER_MOTOR_DRIVER: dict[str, Any] = {
+    **_PURE_MOTOR_DRIVER,
+    "n_timesteps": 400_000,
+    "env_wrapper": [*_PURE_MOTOR_DRIVER["env_wrapper"], {"agents.features.VecFilterEstimate": {}}],
+}
+MOTOR_DRIVER_HYPERPARAMS.update(
+    {
+        "residual-force_heading": {env_id: _residual_motor_driver("force_heading", 200_000) for env_id in ENV_IDS},
+        "stack": {env_id: _STACK_MOTOR_DRIVER for env_id in ENV_IDS},
+        "filter": {env_id: _FILTER_MOTOR_DRIVER for env_id in ENV_IDS},
+    }
+)
+
 #: The tables of each action mode.
 HYPERPARAMS_BY_ACTION_MODE: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
     "torque": PPO_HYPERPARAMS,
@@ -265,7 +287,7 @@ def hyperparams_for(
         raise ValueError(f"action_mode must be one of {list(spec.tables)}, got {action_mode!r}")
     tables = spec.tables[action_mode]
     if variant not in tables:
-        raise ValueError(f"variant must be one of {list(VARIANTS)}, got {variant!r}")
+        raise ValueError(f"variant must be one of {list(tables)} for action_mode {action_mode!r}, got {variant!r}")
     env_id = env_id.split(":")[-1]
     table = tables[variant]
     if env_id not in table:
@@ -307,8 +329,9 @@ _ALLOWED_NEW_KEYS = {
     "policy_kwargs",
     "env_kwargs",
     "env_wrapper",
+    "frame_stack",
 }
-_GENERIC_NEW_KEYS = {"policy_kwargs", "env_kwargs", "env_wrapper"}
+_GENERIC_NEW_KEYS = {"policy_kwargs", "env_kwargs", "env_wrapper", "frame_stack"}
 
 
 def parse_overrides(items: list[str] | tuple[str, ...]) -> dict[str, Any]:
@@ -330,10 +353,10 @@ def residual_spec(hp: dict[str, Any]) -> dict[str, Any] | None:
         short = name.rsplit(".", 1)[-1]
         if short in ("ResidualWrapper", "VecResidual"):
             spec = dict(kwargs or {})
-        elif short not in ("FeaturesWrapper", "VecFeatures"):
+        elif short not in ("FeaturesWrapper", "VecFeatures", "VecFilterEstimate"):
             raise ValueError(
-                f"unsupported env_wrapper {name!r}: only agents.residual.ResidualWrapper and "
-                "agents.features.FeaturesWrapper"
+                f"unsupported env_wrapper {name!r}: only agents.residual.ResidualWrapper, "
+                "agents.features.FeaturesWrapper and agents.features.VecFilterEstimate"
             )
     return spec
 
@@ -475,8 +498,10 @@ class TrainConfig:
         from agents.algorithms import get_algorithm
 
         get_algorithm(self.algo)  # ValueError listing the registered names
-        if self.variant not in VARIANTS:
-            raise ValueError(f"variant must be one of {list(VARIANTS)}, got {self.variant!r}")
+        if self.variant not in VARIANTS + SENSOR_ONLY_VARIANTS:
+            raise ValueError(
+                f"variant must be one of {list(VARIANTS + SENSOR_ONLY_VARIANTS)}, got {self.variant!r}"
+            )
         if self.action_mode not in ACTION_MODES:
             raise ValueError(f"action_mode must be one of {list(ACTION_MODES)}, got {self.action_mode!r}")
         if self.timesteps is not None and self.timesteps < 1:

@@ -37,7 +37,17 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from hermies_env.observation import ObservationLayout
 
-__all__ = ["FEATURES", "FeaturesWrapper", "ObservationFeatures", "VecFeatures", "features_spec"]
+__all__ = [
+    "FEATURES",
+    "FeaturesWrapper",
+    "FilterEstimate",
+    "ObservationFeatures",
+    "ObservationMemory",
+    "VecFeatures",
+    "VecFilterEstimate",
+    "features_spec",
+    "memory_spec",
+]
 
 #: The features, each ``n_wheels`` values ``(minuend block, subtrahend block, soft-clip scale)``:
 #: ``"tracking_error"``: per wheel, planned distance minus encoder distance, m, soft-clipped at
@@ -149,3 +159,132 @@ def features_spec(hp: dict[str, Any]) -> list[str]:
             ObservationFeatures(names, 2)  # the names are checked here, before any env is built
             return list(names)
     return []
+
+
+# ------------------------------------------------------------------------- memory
+#: The memory a learner may be given beside its observation (a zoo-style table entry each):
+#: ``"frame_stack": n`` (the last ``n`` learner observations, SB3's ``VecFrameStack`` in training
+#: and its ``StackedObservations`` in evaluation) and an ``env_wrapper`` entry
+#: ``{"agents.features.VecFilterEstimate": {}}`` (the pose filter's estimate, :class:`FilterEstimate`).
+FILTER_ESTIMATE_SIZE = 3
+
+
+class FilterEstimate:
+    """The pose error that ``force_heading``'s filter estimates, for a batch of sub-envs.
+
+    The filter (:class:`controllers.estimation.PoseFilter`: gyro, odometry and the delayed pose
+    fixes) is the one :class:`controllers.heading.ForceHeadingController` runs, with the env's
+    sensors as its noise model, and the error is the one its heading loop feeds back: the plan's
+    pose minus the estimate, in the estimated vehicle frame (along-track m, cross-track m, yaw rad;
+    without pose fixes the position part is 0). A probe controller runs beside the learner and
+    only its filter's output is used (its action is discarded). ``compute(obs, starts)`` advances
+    it by one step; ``starts`` (one flag per sub-env) restarts those sub-envs' filters.
+    """
+
+    size = FILTER_ESTIMATE_SIZE
+
+    def __init__(self, env: Any) -> None:
+        from controllers.heading import ForceHeadingController
+
+        self.probe = ForceHeadingController.from_env(env.unwrapped if isinstance(env, VecEnv) else env)
+        if not self.probe.layout.sensors:
+            raise ValueError("the filter estimate needs an env with sensors (gyro and/or pose_fix), got none")
+
+    def reset(self) -> None:
+        self.probe.reset()
+
+    def compute(self, obs: np.ndarray, starts: np.ndarray | None) -> np.ndarray:
+        batch = np.asarray(obs, dtype=np.float32)
+        starts = np.ones(len(batch), bool) if starts is None else np.asarray(starts, bool).reshape(-1)
+        self.probe.predict(batch, episode_start=starts, deterministic=True)
+        heading = self.probe.heading
+        rows = (heading,) if hasattr(heading, "error") else heading  # one env: one HeadingSignals
+        return np.array([h.error for h in rows], dtype=np.float32).reshape(len(batch), self.size)
+
+    def space(self, base: spaces.Box) -> spaces.Box:
+        """``base`` with the estimate's bounds (unbounded) appended."""
+        inf = np.full(self.size, np.inf, np.float32)
+        low = np.concatenate([np.asarray(base.low, np.float32), -inf])
+        high = np.concatenate([np.asarray(base.high, np.float32), inf])
+        return spaces.Box(low, high, dtype=np.float32)
+
+
+class VecFilterEstimate(VecEnvWrapper):
+    """An SB3 vector env whose observations end with :class:`FilterEstimate`'s pose error.
+
+    The filter of a sub-env restarts at the first observation of each of its episodes (the
+    observation after ``dones[m]``). A ``terminal_observation`` gets the estimate the filter
+    held before the restart.
+    """
+
+    def __init__(self, venv: VecEnv) -> None:
+        self.filter = FilterEstimate(venv)
+        self.env_size = int(venv.observation_space.shape[0])
+        super().__init__(venv, observation_space=self.filter.space(venv.observation_space))
+        self._last: np.ndarray | None = None
+
+    def reset(self) -> np.ndarray:
+        obs = self.venv.reset()
+        self.filter.reset()
+        self._last = self.filter.compute(obs[:, : _env_width(self)], None)
+        return np.concatenate([obs, self._last], axis=1).astype(np.float32)
+
+    def step_wait(self):
+        obs, rewards, dones, infos = self.venv.step_wait()
+        last = self._last
+        self._last = self.filter.compute(obs[:, : _env_width(self)], np.asarray(dones, bool))
+        for m in np.flatnonzero(dones).tolist():
+            term = infos[m].get("terminal_observation")
+            if term is not None:
+                infos[m]["terminal_observation"] = np.concatenate([term, last[m]]).astype(np.float32)
+        return np.concatenate([obs, self._last], axis=1).astype(np.float32), rewards, dones, infos
+
+
+def _env_width(wrapper: VecFilterEstimate) -> int:
+    """The width of the env's own observation inside the learner's (which begins with it)."""
+    return int(wrapper.filter.probe.layout.size)
+
+
+def memory_spec(hp: dict[str, Any]) -> dict[str, Any]:
+    """The memory of a table entry: ``{"filter": bool, "frame_stack": n}`` (``n = 1``: none)."""
+    n = hp.get("frame_stack", 1)
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"frame_stack must be an integer >= 1 (observations stacked), got {n!r}")
+    names = [
+        (next(iter(e)) if isinstance(e, dict) else e).rsplit(".", 1)[-1] for e in hp.get("env_wrapper") or []
+    ]
+    return {"filter": "VecFilterEstimate" in names, "frame_stack": int(n)}
+
+
+class ObservationMemory:
+    """The memory of :func:`memory_spec` applied to a policy's batches at evaluation: the filter's
+    estimate appended, then the last ``frame_stack`` learner observations stacked (SB3's
+    ``StackedObservations``, as ``VecFrameStack`` does in training). ``episode_start`` restarts a
+    sub-env's filter and empties its stack; ``reset()`` forgets every sub-env."""
+
+    def __init__(self, spec: dict[str, Any], env: Any) -> None:
+        self.filter = FilterEstimate(env) if spec.get("filter") else None
+        self.n_stack = int(spec.get("frame_stack", 1))
+        self._stack = None
+
+    def reset(self) -> None:
+        self._stack = None
+        if self.filter is not None:
+            self.filter.reset()
+
+    def apply(self, x: np.ndarray, obs: np.ndarray, starts: np.ndarray | None) -> np.ndarray:
+        """The learner's observation ``x`` (for the env observations ``obs``) with the memory."""
+        from stable_baselines3.common.vec_env.stacked_observations import StackedObservations
+
+        n = len(x)
+        starts = np.ones(n, bool) if starts is None else np.broadcast_to(np.asarray(starts, bool), (n,))
+        if self.filter is not None:
+            x = np.concatenate([x, self.filter.compute(obs, starts)], axis=1).astype(np.float32)
+        if self.n_stack == 1:
+            return x
+        if self._stack is None or self._stack.stacked_obs.shape[0] != n:
+            space = spaces.Box(-np.inf, np.inf, shape=(x.shape[1],), dtype=np.float32)
+            self._stack = StackedObservations(n, self.n_stack, space)
+            return np.array(self._stack.reset(x))
+        infos = [{"terminal_observation": row} if s else {} for row, s in zip(x, starts, strict=True)]
+        return np.array(self._stack.update(x, starts, infos)[0])

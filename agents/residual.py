@@ -4,8 +4,9 @@ The learned policy outputs a correction ``c`` in ``[-1, 1]^N``; the vehicle rece
 
     a = clip(a_base + scale * clip(c, -1, 1), -1, 1)
 
-with ``a_base`` the base controller's torque fractions (``"independent"`` or
-``"force"``, :mod:`controllers`) for the same observation, and ``scale`` (default
+with ``a_base`` the base controller's torque fractions (``"independent"``,
+``"force"`` or, through the sensor interface, ``"force_heading"``, :mod:`controllers`) for the
+same observation, and ``scale`` (default
 0.2: at most 20 % of each wheel's torque limit) the bound of the correction.
 With ``c = 0`` the vehicle gets exactly ``a_base``: the wrapped env behaves as the
 base controller does. The learner observes the env's observation followed by
@@ -29,9 +30,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from stable_baselines3.common.vec_env import VecEnvWrapper
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
-from controllers import CONTROLLERS, WheelPolicy, make_controller
+from controllers import CONTROLLERS, WheelPolicy, controller_info, make_controller
 from hermies_env.vehicle import VehicleSpec
 
 __all__ = ["DEFAULT_SCALE", "ResidualAction", "ResidualWrapper", "VecResidual", "make_base_controller"]
@@ -90,6 +91,22 @@ class ResidualAction:
             spec.get("observe_base_action", True),
         )
 
+    @classmethod
+    def for_env(cls, spec: dict[str, Any], env: Any) -> ResidualAction:
+        """:meth:`from_spec` for ``env`` (a Hermies env, a Gymnasium or an SB3 vector env of them).
+
+        A base controller that reads the sensors (``force_heading``) is built with
+        ``from_env``, which gives it the env's observation layout, sensors and steering
+        correction; the others for the env's nominal vehicle, as :meth:`from_spec` does.
+        """
+        base = spec["base"]
+        _check_base(base)
+        if controller_info(base).sensors:
+            controller = CONTROLLERS[base].from_env(env)
+            return cls(controller, spec.get("scale", DEFAULT_SCALE), spec.get("observe_base_action", True))
+        get = _attr_reader(env)
+        return cls.from_spec(spec, get("base_vehicle"), get("step_dt"), get("action_mode"))
+
     def base_action(self, obs: np.ndarray, episode_start: np.ndarray | bool | None) -> np.ndarray:
         """The base controller's action for ``obs`` (one or a batch); advances its integrators."""
         action, _ = self.controller.predict(obs, episode_start=episode_start, deterministic=True)
@@ -116,6 +133,16 @@ class ResidualAction:
         return np.clip(base_action + np.float32(self.scale) * c, -1.0, 1.0).astype(np.float32)
 
 
+def _attr_reader(env: Any):
+    """``name -> value`` of a Hermies env's attribute, or of a vector env's first sub-env."""
+    base = env.unwrapped
+    if hasattr(base, "base_vehicle"):
+        return lambda name: getattr(base, name)
+    if isinstance(env, VecEnv):
+        return lambda name: env.get_attr(name, indices=[0])[0]
+    return lambda name: env.get_attr(name)[0]  # a Gymnasium vector env
+
+
 def _correction_space(n: int) -> spaces.Box:
     return spaces.Box(-1.0, 1.0, shape=(n,), dtype=np.float32)
 
@@ -138,7 +165,7 @@ class ResidualWrapper(gym.Wrapper):
 
     | argument | default | meaning |
     |---|---|---|
-    | ``base`` | ``"force"`` | ``"independent"`` or ``"force"`` (for the env's nominal vehicle) |
+    | ``base`` | ``"force"`` | ``"independent"``, ``"force"`` (for the env's nominal vehicle) or ``"force_heading"`` (the env's sensors) |
     | ``scale`` | 0.2 | bound of the correction, fraction of the torque limit, in (0, 2] |
     | ``observe_base_action`` | ``True`` | append the base action to the observation |
 
@@ -192,12 +219,9 @@ class VecResidual(VecEnvWrapper):
     def __init__(
         self, venv, base: str = "force", scale: float = DEFAULT_SCALE, observe_base_action: bool = True
     ):
-        vehicle = venv.get_attr("base_vehicle", indices=[0])[0]
-        dt = venv.get_attr("step_dt", indices=[0])[0]
-        mode = venv.get_attr("action_mode", indices=[0])[0]
-        controller = make_base_controller(base, vehicle, dt, mode)
+        spec = {"base": base, "scale": scale, "observe_base_action": observe_base_action}
         self.base = base
-        self.residual = ResidualAction(controller, scale, observe_base_action)
+        self.residual = ResidualAction.for_env(spec, venv)
         super().__init__(
             venv,
             observation_space=self.residual.observation_space(venv.observation_space),

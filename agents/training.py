@@ -43,7 +43,7 @@ import torch
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.utils import set_random_seed
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecNormalize
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecFrameStack, VecNormalize
 
 from agents import checkpoint as run_state
 from agents.algorithms import AlgorithmSpec, get_algorithm
@@ -55,7 +55,16 @@ from agents.config import (
     residual_spec,
     train_env_seed,
 )
-from agents.features import FeaturesWrapper, ObservationFeatures, VecFeatures, features_spec
+from agents.features import (
+    FeaturesWrapper,
+    FilterEstimate,
+    ObservationFeatures,
+    ObservationMemory,
+    VecFeatures,
+    VecFilterEstimate,
+    features_spec,
+    memory_spec,
+)
 from agents.io import atomic_path, write_json_atomic
 from agents.residual import ResidualAction, ResidualWrapper, VecResidual
 from agents.rollouts import DeterministicActor, evaluate_batch, make_eval_vec_env, native_available
@@ -143,6 +152,7 @@ def make_train_env(
     env_kwargs: dict[str, Any] | None = None,
     residual: dict[str, Any] | None = None,
     features: list[str] | tuple[str, ...] = (),
+    memory: dict[str, Any] | None = None,
 ) -> VecEnv:
     """The training ``VecEnv`` (before ``VecNormalize``): ``n_envs`` sub-envs seeded ``seed + i``.
 
@@ -153,7 +163,8 @@ def make_train_env(
     ``None``: native when available. ``residual``: the wrapper's kwargs, or None.
     ``features``: names from :data:`agents.features.FEATURES`, appended last
     (:class:`~agents.features.VecFeatures`, or a :class:`~agents.features.FeaturesWrapper`
-    around each sub-env).
+    around each sub-env). ``memory``: :func:`agents.features.memory_spec` (the filter's estimate,
+    :class:`~agents.features.VecFilterEstimate`, then SB3's ``VecFrameStack``), over either.
     """
     kind = _vec_kind(vec)
     full_id = full_env_id(env_id)
@@ -164,7 +175,7 @@ def make_train_env(
         venv = native_make_vec_env(full_id, n_envs, seed=seed, native=True, **env_kwargs)
         if residual is not None:
             venv = VecResidual(venv, **residual)
-        return VecFeatures(venv, features) if features else venv
+        return _with_memory(VecFeatures(venv, features) if features else venv, memory)
     from stable_baselines3.common.env_util import make_vec_env as sb3_make_vec_env
 
     def wrap(env: gym.Env) -> gym.Env:
@@ -172,14 +183,24 @@ def make_train_env(
             env = ResidualWrapper(env, **residual)
         return FeaturesWrapper(env, features) if features else env
 
-    return sb3_make_vec_env(
+    return _with_memory(sb3_make_vec_env(
         full_id,
         n_envs=n_envs,
         seed=seed,
         vec_env_cls=SubprocVecEnv if kind == "subproc" else DummyVecEnv,
         env_kwargs=env_kwargs,
         wrapper_class=wrap if (residual is not None or features) else None,
-    )
+    ), memory)
+
+
+def _with_memory(venv: VecEnv, memory: dict[str, Any] | None) -> VecEnv:
+    """``venv`` with the memory of :func:`agents.features.memory_spec` (none for ``None``)."""
+    if not memory:
+        return venv
+    if memory.get("filter"):
+        venv = VecFilterEstimate(venv)
+    n = int(memory.get("frame_stack", 1))
+    return VecFrameStack(venv, n) if n > 1 else venv
 
 
 # -------------------------------------------------------------------- the policy
@@ -207,16 +228,20 @@ class TrainedPolicy:
         residual: ResidualAction | None,
         obs_dim: int,
         features: ObservationFeatures | None = None,
+        memory: ObservationMemory | None = None,
     ) -> None:
         self.model = model
         self.normalizer = normalizer
         self.residual = residual
         self.obs_dim = int(obs_dim)
         self.features = features
+        self.memory = memory
 
     def reset(self) -> None:
         if self.residual is not None:
             self.residual.controller.reset()
+        if self.memory is not None:
+            self.memory.reset()
 
     def predict(
         self,
@@ -239,6 +264,8 @@ class TrainedPolicy:
             x = batch
         if self.features is not None:
             x = self.features.append(x, batch)
+        if self.memory is not None:
+            x = self.memory.apply(x, batch, episode_start)
         if self.normalizer is not None:
             x = self.normalizer.normalize_obs(x)
         starts = None
@@ -298,11 +325,16 @@ def load_policy(path: str | Path, env: gym.Env) -> TrainedPolicy:
     residual = None
     spec = cfg.get("residual")
     if spec is not None:
-        base = env.unwrapped
-        residual = ResidualAction.from_spec(spec, base.base_vehicle, base.step_dt, base.action_mode)
+        residual = ResidualAction.for_env(spec, env)
     names = cfg.get("features") or []
     features = ObservationFeatures(names, int(env.unwrapped.n_wheels)) if names else None
-    return TrainedPolicy(model, normalizer, residual, obs_dim, features)
+    memory = cfg.get("memory")
+    memory = ObservationMemory(memory, env) if memory and memory != _NO_MEMORY else None
+    return TrainedPolicy(model, normalizer, residual, obs_dim, features, memory)
+
+
+#: :func:`agents.features.memory_spec` of a run without memory.
+_NO_MEMORY = {"filter": False, "frame_stack": 1}
 
 
 # --------------------------------------------------------------------- callbacks
@@ -566,7 +598,7 @@ def train(config: TrainConfig, verbose: int = 0, callbacks: Sequence[BaseCallbac
     venv = _normalized_train_env(run)
     model = _build_model(run, venv, verbose)
     done_steps = int(model.num_timesteps) if run.checkpoint is not None else 0
-    obs_dim = _env_obs_dim(venv, run.residual, run.features)
+    obs_dim = _env_obs_dim(venv, run.residual, run.features, run.memory)
     clock = _RunClock(run.prior_wall_clock_s, run.prior_eval_wall_clock_s)
     eval_cb = clock.eval_callback = _eval_callback(run, model, obs_dim, clock, done_steps)
     ckpt_cb = CheckpointCallback(
@@ -610,6 +642,8 @@ class _Run:
     """The residual wrapper's kwargs (:func:`~agents.config.residual_spec`), None for ``pure``."""
     features: tuple[str, ...]
     """The observation features (:func:`~agents.features.features_spec`), () for none."""
+    memory: dict[str, Any]
+    """The learner's memory (:func:`~agents.features.memory_spec`)."""
     checkpoint: tuple[int, Path, Path | None] | None
     """The checkpoint to continue from (:func:`latest_checkpoint`); None for a fresh run."""
     resume_index: int
@@ -680,6 +714,7 @@ def _resolve_run(config: TrainConfig, out: Path, hp: dict[str, Any], timesteps: 
         vec=_vec_kind(config.vec),
         residual=residual_spec(hp),
         features=tuple(features_spec(hp)),
+        memory=memory_spec(hp),
         checkpoint=ckpt,
         resume_index=resume_index,
         prior_wall_clock_s=wall,
@@ -704,7 +739,8 @@ def _normalized_train_env(run: _Run) -> VecEnv:
     if run.envs_restored:
         return run_state.load_vec_env(run.saved_state["env"])
     venv = make_train_env(
-        config.env_id, run.n_envs, run.env_seed, run.vec, config.env_kwargs, run.residual, run.features
+        config.env_id, run.n_envs, run.env_seed, run.vec, config.env_kwargs, run.residual, run.features,
+        run.memory,
     )
     if run.checkpoint is not None and run.checkpoint[2] is not None:
         venv = VecNormalize.load(str(run.checkpoint[2]), venv)
@@ -770,10 +806,16 @@ def _action_noise(hp: dict[str, Any], space: gym.spaces.Box):
     raise ValueError(f"noise_type must be normal or ornstein-uhlenbeck, got {kind!r}")
 
 
-def _env_obs_dim(venv: VecEnv, residual: dict[str, Any] | None, features: tuple[str, ...] = ()) -> int:
+def _env_obs_dim(
+    venv: VecEnv, residual: dict[str, Any] | None, features: tuple[str, ...] = (), memory: dict[str, Any] | None = None
+) -> int:
     """Size of the env's own observation: the learner's minus the base action it may observe and
-    minus the features."""
+    minus the features (and the memory: one frame of a stack, without the filter's estimate)."""
     n = int(venv.observation_space.shape[0])
+    memory = memory or _NO_MEMORY
+    n //= int(memory.get("frame_stack", 1))
+    if memory.get("filter"):
+        n -= FilterEstimate.size
     if features:
         n -= ObservationFeatures(features, int(venv.get_attr("n_wheels", indices=[0])[0])).size
     if residual is not None and residual.get("observe_base_action", True):
@@ -815,14 +857,14 @@ def _eval_callback(
     eval_env = make_eval_vec_env(
         config.env_id, config.n_eval_episodes, native=(run.vec == "native"), **config.env_kwargs
     )
-    vehicle, dt = eval_env.unwrapped.get_attr("base_vehicle")[0], eval_env.unwrapped.get_attr("step_dt")[0]
-    mode = eval_env.unwrapped.get_attr("action_mode")[0]
+    vehicle = eval_env.unwrapped.get_attr("base_vehicle")[0]
     features = ObservationFeatures(run.features, vehicle.n_wheels) if run.features else None
 
     def current_policy() -> TrainedPolicy:
-        res = None if run.residual is None else ResidualAction.from_spec(run.residual, vehicle, dt, mode)
+        res = None if run.residual is None else ResidualAction.for_env(run.residual, eval_env)
         actor = DeterministicActor(model)  # model.predict's actions, without its overhead
-        return TrainedPolicy(actor, model.get_vec_normalize_env(), res, obs_dim, features)
+        memory = ObservationMemory(run.memory, eval_env) if run.memory != _NO_MEMORY else None
+        return TrainedPolicy(actor, model.get_vec_normalize_env(), res, obs_dim, features, memory)
 
     callback = HeldOutEvalCallback(
         eval_env,
@@ -853,6 +895,7 @@ def _run_record(run: _Run, obs_dim: int, n_wheels: int) -> dict[str, Any]:
         "hyperparams": run.hp,
         "residual": run.residual,
         "features": list(run.features),
+        **({"memory": run.memory} if run.memory != _NO_MEMORY else {}),
         "obs_dim": obs_dim,
         "n_wheels": n_wheels,
         "validation_seeds": [VALIDATION_SEED_BASE, VALIDATION_SEED_BASE + config.n_eval_episodes],

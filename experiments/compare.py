@@ -96,6 +96,16 @@ SENSOR_INTERFACE: dict[str, Any] = {
 #: The learners of the sensor group (a residual learner would need its base controller to read
 #: the sensors' observation layout; the classical competitor there is ``force_heading``).
 SENSOR_VARIANTS = ("pure",)
+#: The sensor group's memory and residual arms (``agents.config.SENSOR_ONLY_VARIANTS``), each
+#: ``(variant, algo)``: the residual on ``force_heading``, the pure learner on the last 10
+#: observations and on the pose filter's estimate; :data:`OPT_IN_SENSOR_ARMS` (RecurrentPPO,
+#: too slow per step for the default run) only with ``CompareConfig(memory_opt_in=True)``.
+SENSOR_ARMS: tuple[tuple[str, str], ...] = (
+    ("residual-force_heading", "ppo"),
+    ("stack", "ppo"),
+    ("filter", "ppo"),
+)
+OPT_IN_SENSOR_ARMS: tuple[tuple[str, str], ...] = (("pure", "recurrent_ppo"),)
 
 
 @dataclass(frozen=True)
@@ -168,6 +178,13 @@ def entries(cfg: CompareConfig) -> list[Entry]:
             for v in cfg.variants
             if v in SENSOR_VARIANTS
         ]
+        arms = SENSOR_ARMS + (OPT_IN_SENSOR_ARMS if cfg.memory_opt_in else ())
+        names = {e.name for e in out}
+        out += [
+            Entry(f"{_learner(v, a)}-md-s", "motor_driver", variant=v, algo=a, sensing=True)
+            for v, a in arms
+            if f"{_learner(v, a)}-md-s" not in names
+        ]
     return out
 
 
@@ -218,6 +235,8 @@ class CompareConfig:
     """(library use) extra TrainConfig fields for every run."""
     algo: str = "ppo"
     """The learners' algorithm (``agents.algorithms``: ppo, sac, td3, recurrent_ppo, tqc)."""
+    memory_opt_in: bool = False
+    """Add the sensor group's opt-in memory arm: RecurrentPPO's LSTM policy (``pure-recurrent_ppo-md-s``)."""
 
     def resolved(self) -> CompareConfig:
         q = self.quick
@@ -241,6 +260,7 @@ class CompareConfig:
             progress_bar=self.progress_bar,
             train_overrides=dict(self.train_overrides),
             algo=self.algo,
+            memory_opt_in=self.memory_opt_in,
         )
 
 

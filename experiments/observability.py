@@ -20,6 +20,13 @@ small network can represent around a point). An R^2 near 0 means that one step's
 holds no information on the error: no memoryless policy on it, learned or not, can correct it.
 The comparison's policies are memoryless (SB3's ``MlpPolicy``).
 
+Then the same with memory (:data:`MEMORY_SETS`), beside the one-step table: the last
+``H`` observations (``H`` in :data:`HISTORIES`: the full set's design of this step, quadratic,
+and of the ``H - 1`` steps before it, linear; the first step of an episode repeats), and
+the pose filter's estimate (``force_heading``'s filter, :class:`agents.features.FilterEstimate`:
+gyro, odometry and the delayed fixes) added to the full one-step set. These are what the
+``stack-md-s`` and ``filter-md-s`` learners get.
+
 Writes ``observability.json`` and ``observability.md`` into ``--out``.
 """
 
@@ -35,7 +42,7 @@ import numpy as np
 import tyro
 
 from agents.config import HELD_OUT_SEED_BASE
-from agents.features import ObservationFeatures
+from agents.features import FilterEstimate, ObservationFeatures
 from agents.io import write_json_atomic, write_text_atomic
 from controllers import CONTROLLERS
 from hermies_env.observation import PER_WHEEL_BLOCKS
@@ -58,28 +65,37 @@ OBSERVATION_SETS: dict[str, tuple[str, ...]] = {
 TARGETS = ("yaw_error_deg", "along_track_error_m", "cross_track_error_m")
 #: The ridge weights tried (per sample, on standardised features).
 RIDGES = (1e-4, 1e-3, 1e-2, 1e-1, 1.0, 10.0)
+#: The history lengths of the memory table (observations stacked, at 20 Hz).
+HISTORIES = (5, 10, 20)
+#: The memory table's rows.
+MEMORY_SETS = (*(f"last {h} observations" for h in HISTORIES), "+ filter estimate")
 
 
 @dataclass
 class Args:
     episodes: int = 40
     """Held-out conditions (seeds from the comparison's held-out base); half fit, half score."""
+    histories: tuple[int, ...] = HISTORIES
+    """The history lengths of the memory table."""
     policy: str = "force"
     """The classical controller that drives the recorded runs."""
     out: Path | None = Path("results/observability")
     """Output directory (``None``: print only)."""
 
 
-def record(policy_name: str, seed: int) -> tuple[np.ndarray, np.ndarray, Any]:
-    """One episode: the observations ``(T, D)`` before each step and the errors ``(T, 3)`` after it."""
+def record(policy_name: str, seed: int) -> tuple[np.ndarray, np.ndarray, Any, np.ndarray]:
+    """One episode: the observations ``(T, D)`` before each step, the errors ``(T, 3)`` after it,
+    the layout, and the filter's estimate ``(T, 3)`` at each observation."""
     env = gym.make(ENV_ID, **ENV_KWARGS)
     policy = CONTROLLERS[policy_name].from_env(env)
+    probe = FilterEstimate(env)
     layout = env.unwrapped.layout
     o, _ = env.reset(seed=seed)
     policy.reset()
-    rows, start, done = [o], True, False
+    rows, start, done, estimates = [o], True, False, []
     while not done:
         action, _ = policy.predict(o, episode_start=np.array([start]))
+        estimates.append(probe.compute(o[None, :], np.array([start]))[0])
         o, _, terminated, truncated, _ = env.step(action)
         rows.append(o)
         start, done = False, terminated or truncated
@@ -90,7 +106,13 @@ def record(policy_name: str, seed: int) -> tuple[np.ndarray, np.ndarray, Any]:
     c, s = np.cos(plan[:, 2]), np.sin(plan[:, 2])
     errors = np.stack([np.degrees(dyaw), c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
     # the observation before step k predicts the error after it: drop the last observation, the first error
-    return obs[:-1], errors[1:], layout
+    return obs[:-1], errors[1:], layout, np.asarray(estimates, dtype=np.float64)
+
+
+def lagged(x: np.ndarray, history: int) -> np.ndarray:
+    """``x`` (T, F) followed by its rows 1 .. ``history - 1`` steps before (the first row repeated)."""
+    idx = np.arange(len(x))
+    return np.concatenate([x] + [x[np.maximum(idx - lag, 0)] for lag in range(1, history)], axis=1)
 
 
 def design(obs: np.ndarray, layout: Any, blocks: tuple[str, ...]) -> np.ndarray:
@@ -107,8 +129,9 @@ def design(obs: np.ndarray, layout: Any, blocks: tuple[str, ...]) -> np.ndarray:
     return np.concatenate(cols, axis=1)
 
 
-def quadratic(x: np.ndarray) -> np.ndarray:
-    i, j = np.triu_indices(x.shape[1])
+def quadratic(x: np.ndarray, width: int | None = None) -> np.ndarray:
+    """``x`` and the pairwise products of its first ``width`` columns (default all)."""
+    i, j = np.triu_indices(x.shape[1] if width is None else width)
     return np.concatenate([x, x[:, i] * x[:, j]], axis=1)
 
 
@@ -129,11 +152,16 @@ def _r2(y: np.ndarray, pred: np.ndarray) -> np.ndarray:
 
 
 def ridge_r2(
-    x_fit: list[np.ndarray], y_fit: list[np.ndarray], x_test: np.ndarray, y_test: np.ndarray
+    x_fit: list[np.ndarray],
+    y_fit: list[np.ndarray],
+    x_test: np.ndarray,
+    y_test: np.ndarray,
+    width: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Held-out R^2 per target column of a ridge regression on standardised quadratic features,
-    and the ridge weight of each (chosen per target by 4-fold cross-validation over the fitting
-    episodes, ``x_fit``/``y_fit`` one array per episode)."""
+    """Held-out R^2 per target column of a ridge regression on standardised quadratic features
+    (products of the first ``width`` columns, default all), and the ridge weight of each (chosen
+    per target by 4-fold cross-validation over the fitting episodes, ``x_fit``/``y_fit`` one
+    array per episode)."""
     k = min(4, len(x_fit))
     folds = [list(range(i, len(x_fit), k)) for i in range(k)]
     cv = np.zeros((len(RIDGES), y_fit[0].shape[1]))
@@ -141,12 +169,12 @@ def ridge_r2(
         inner = [i for i in range(len(x_fit)) if i not in fold]
         xf, xv = np.concatenate([x_fit[i] for i in inner]), np.concatenate([x_fit[i] for i in fold])
         yf, yv = np.concatenate([y_fit[i] for i in inner]), np.concatenate([y_fit[i] for i in fold])
-        qf, qv = _standardise(*(quadratic(z) for z in _standardise(xf, xv)))
+        qf, qv = _standardise(*(quadratic(z, width) for z in _standardise(xf, xv)))
         for j, lam in enumerate(RIDGES):
             cv[j] += _r2(yv, _ridge_predict(qf, yf, qv, lam)) / k
     best = np.asarray(RIDGES)[np.argmax(cv, axis=0)]
     xf, yf = np.concatenate(x_fit), np.concatenate(y_fit)
-    qf, qt = _standardise(*(quadratic(z) for z in _standardise(xf, x_test)))
+    qf, qt = _standardise(*(quadratic(z, width) for z in _standardise(xf, x_test)))
     r2 = np.array(
         [_r2(y_test[:, [t]], _ridge_predict(qf, yf[:, [t]], qt, lam))[0] for t, lam in enumerate(best)]
     )
@@ -176,6 +204,7 @@ def run(args: Args) -> dict[str, Any]:
         r2, lam = ridge_r2(x_fit, [r[1] for r in fit], x_test, y_test)
         results[name] = {t: float(v) for t, v in zip(TARGETS, r2, strict=True)}
         ridges[name] = {t: float(v) for t, v in zip(TARGETS, lam, strict=True)}
+    memory = memory_r2(fit, test, y_test, blocks, args.histories)
     spread = {t: float(np.sqrt(np.mean(y_test[:, k] ** 2))) for k, t in enumerate(TARGETS)}
     out = {
         "policy": args.policy,
@@ -187,8 +216,34 @@ def run(args: Args) -> dict[str, Any]:
         "rms_error_scored": spread,
         "r2": results,
         "ridge": ridges,
+        "r2_memory": {k: v[0] for k, v in memory.items()},
+        "ridge_memory": {k: v[1] for k, v in memory.items()},
         "wall_s": time.perf_counter() - t0,
     }
+    return out
+
+
+def memory_r2(
+    fit: list, test: list, y_test: np.ndarray, blocks: tuple[str, ...], histories: tuple[int, ...]
+) -> dict[str, tuple[dict[str, float], dict[str, float]]]:
+    """The memory table: per row of :data:`MEMORY_SETS` (for ``histories``), the held-out R^2 and
+    ridge weight per target, on the full set's ``blocks``."""
+    layout = fit[0][2]
+    one = {id(r): design(r[0], layout, blocks) for r in (*fit, *test)}
+    width = next(iter(one.values())).shape[1]
+    variants: dict[str, Any] = {
+        f"last {h} observations": (lambda r, h=h: lagged(one[id(r)], h)) for h in histories
+    }
+    variants["+ filter estimate"] = lambda r: np.concatenate([one[id(r)], r[3]], axis=1)
+    out = {}
+    for name, make in variants.items():
+        w = width if name.startswith("last") else None
+        r2, lam = ridge_r2([make(r) for r in fit], [r[1] for r in fit],
+                           np.concatenate([make(r) for r in test]), y_test, width=w)  # fmt: skip
+        out[name] = (
+            {t: float(v) for t, v in zip(TARGETS, r2, strict=True)},
+            {t: float(v) for t, v in zip(TARGETS, lam, strict=True)},
+        )
     return out
 
 
@@ -200,6 +255,15 @@ def markdown(res: dict[str, Any]) -> str:
         f"| {name} | " + " | ".join(f"{v:.2f}" for v in r2.values()) + " |\n"
         for name, r2 in res["r2"].items()
     )
+    mem = "".join(
+        f"| {name} | " + " | ".join(f"{v:.2f}" for v in r2.values()) + " |\n"
+        for name, r2 in res.get("r2_memory", {}).items()
+    )
+    if mem:
+        rows += (
+            "\nWith memory (the full set above; the history's earlier steps linear, the filter's "
+            "estimate from `force_heading`'s filter):\n\n" + head + mem
+        )
     return (
         f"`{res['policy']}` through the motor-driver interface on {res['steps_fit'] + res['steps_scored']:,} steps "
         f"of {res['seeds'][1] - res['seeds'][0] + 1} held-out `HermiesRandom-v0` conditions (seeds "
