@@ -219,15 +219,15 @@ MOTOR_DRIVER_HYPERPARAMS: dict[str, dict[str, dict[str, Any]]] = {
 #: ``force_heading``'s filter, :class:`agents.features.FilterEstimate`; learning on top of a filter).
 #: The budgets and their measurements: the memory section of docs/ppo_hyperparameter_sweeps.md.
 SENSOR_ONLY_VARIANTS: tuple[str, ...] = ("residual-force_heading", "stack", "filter")
-_STACK_MOTOR_DRIVER: dict[str, Any] = {**_PURE_MOTOR_DRIVER, "n_timesteps": 400_000, "frame_stack": 10}
+_STACK_MOTOR_DRIVER: dict[str, Any] = {**_PURE_MOTOR_DRIVER, "n_timesteps": 40_960, "frame_stack": 10}
 _FILTER_MOTOR_DRIVER: dict[str, Any] = {
     **_PURE_MOTOR_DRIVER,
-    "n_timesteps": 400_000,
+    "n_timesteps": 20_480,
     "env_wrapper": [*_PURE_MOTOR_DRIVER["env_wrapper"], {"agents.features.VecFilterEstimate": {}}],
 }
 MOTOR_DRIVER_HYPERPARAMS.update(
     {
-        "residual-force_heading": {env_id: _residual_motor_driver("force_heading", 200_000) for env_id in ENV_IDS},
+        "residual-force_heading": {env_id: _residual_motor_driver("force_heading", 8_192) for env_id in ENV_IDS},
         "stack": {env_id: _STACK_MOTOR_DRIVER for env_id in ENV_IDS},
         "filter": {env_id: _FILTER_MOTOR_DRIVER for env_id in ENV_IDS},
     }

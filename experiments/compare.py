@@ -96,16 +96,17 @@ SENSOR_INTERFACE: dict[str, Any] = {
 #: The learners of the sensor group (a residual learner would need its base controller to read
 #: the sensors' observation layout; the classical competitor there is ``force_heading``).
 SENSOR_VARIANTS = ("pure",)
-#: The sensor group's memory and residual arms (``agents.config.SENSOR_ONLY_VARIANTS``), each
-#: ``(variant, algo)``: the residual on ``force_heading``, the pure learner on the last 10
-#: observations and on the pose filter's estimate; :data:`OPT_IN_SENSOR_ARMS` (RecurrentPPO,
-#: too slow per step for the default run) only with ``CompareConfig(memory_opt_in=True)``.
-SENSOR_ARMS: tuple[tuple[str, str], ...] = (
-    ("residual-force_heading", "ppo"),
-    ("stack", "ppo"),
-    ("filter", "ppo"),
-)
-OPT_IN_SENSOR_ARMS: tuple[tuple[str, str], ...] = (("pure", "recurrent_ppo"),)
+#: The sensor group's memory and residual arms (``agents.config.SENSOR_ONLY_VARIANTS``), by the
+#: name given to ``--sensor-arms``: ``(variant, algo)``. The residual on ``force_heading``, the
+#: pure learner on the last 10 observations and on the pose filter's estimate, and RecurrentPPO's
+#: LSTM policy (opt-in: too slow per step for the default run; not in :data:`DEFAULT_SENSOR_ARMS`).
+SENSOR_ARMS: dict[str, tuple[str, str]] = {
+    "residual-force_heading": ("residual-force_heading", "ppo"),
+    "stack": ("stack", "ppo"),
+    "filter": ("filter", "ppo"),
+    "recurrent": ("pure", "recurrent_ppo"),
+}
+DEFAULT_SENSOR_ARMS = ("residual-force_heading", "stack", "filter")
 
 
 @dataclass(frozen=True)
@@ -178,7 +179,7 @@ def entries(cfg: CompareConfig) -> list[Entry]:
             for v in cfg.variants
             if v in SENSOR_VARIANTS
         ]
-        arms = SENSOR_ARMS + (OPT_IN_SENSOR_ARMS if cfg.memory_opt_in else ())
+        arms = [SENSOR_ARMS[a] for a in cfg.sensor_arms]
         names = {e.name for e in out}
         out += [
             Entry(f"{_learner(v, a)}-md-s", "motor_driver", variant=v, algo=a, sensing=True)
@@ -235,8 +236,10 @@ class CompareConfig:
     """(library use) extra TrainConfig fields for every run."""
     algo: str = "ppo"
     """The learners' algorithm (``agents.algorithms``: ppo, sac, td3, recurrent_ppo, tqc)."""
-    memory_opt_in: bool = False
-    """Add the sensor group's opt-in memory arm: RecurrentPPO's LSTM policy (``pure-recurrent_ppo-md-s``)."""
+    sensor_arms: tuple[Literal["residual-force_heading", "stack", "filter", "recurrent"], ...] | None = None
+    """The sensor group's memory and residual arms (:data:`SENSOR_ARMS`: ``residual-force_heading-md-s``,
+    ``stack-md-s``, ``filter-md-s``, ``pure-recurrent_ppo-md-s``); default the first three when
+    ``variants`` is the default, none when it names some (``recurrent`` is opt-in)."""
 
     def resolved(self) -> CompareConfig:
         q = self.quick
@@ -260,8 +263,18 @@ class CompareConfig:
             progress_bar=self.progress_bar,
             train_overrides=dict(self.train_overrides),
             algo=self.algo,
-            memory_opt_in=self.memory_opt_in,
+            sensor_arms=_sensor_arms(self),
         )
+
+
+def _sensor_arms(cfg: CompareConfig) -> tuple[str, ...]:
+    """``cfg.sensor_arms`` checked, or its default (:data:`DEFAULT_SENSOR_ARMS` with the default variants)."""
+    if cfg.sensor_arms is None:
+        return DEFAULT_SENSOR_ARMS if tuple(cfg.variants) == VARIANTS else ()
+    unknown = [a for a in cfg.sensor_arms if a not in SENSOR_ARMS]
+    if unknown:
+        raise ValueError(f"sensor_arms holds {unknown}; allowed: {list(SENSOR_ARMS)}")
+    return tuple(cfg.sensor_arms)
 
 
 def _controller_name(name: str) -> str:

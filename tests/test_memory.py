@@ -19,7 +19,7 @@ pytest.importorskip("sb3_contrib")
 
 from stable_baselines3.common.vec_env import VecFrameStack  # noqa: E402
 
-from agents.config import TrainConfig  # noqa: E402
+from agents.config import TrainConfig, hyperparams_for  # noqa: E402
 from agents.evaluation import run_episode  # noqa: E402
 from agents.features import FilterEstimate, ObservationMemory, VecFilterEstimate  # noqa: E402
 from agents.residual import ResidualWrapper  # noqa: E402
@@ -158,12 +158,14 @@ def test_residual_force_heading_at_zero_correction_is_force_heading():
 # ------------------------------------------------------------ the arms, end to end
 def test_the_sensor_group_holds_the_memory_and_residual_arms():
     names = [e.name for e in entries(CompareConfig().resolved())]
-    for arm in ("residual-force_heading-md-s", "stack-md-s", "filter-md-s"):
-        assert arm in names
+    arms = ["residual-force_heading-md-s", "stack-md-s", "filter-md-s"]
+    assert names[-5:] == ["force_heading-md-s", "pure-md-s", *arms]
     assert "pure-recurrent_ppo-md-s" not in names
-    assert "pure-recurrent_ppo-md-s" in [
-        e.name for e in entries(CompareConfig(memory_opt_in=True).resolved())
-    ]
+    opt_in = CompareConfig(variants=("pure",), sensor_arms=("recurrent", "stack")).resolved()
+    assert [e.name for e in entries(opt_in)][-3:] == ["pure-md-s", "pure-recurrent_ppo-md-s", "stack-md-s"]
+    assert not any(e.name in arms for e in entries(CompareConfig(variants=("pure",)).resolved()))
+    with pytest.raises(ValueError, match="sensor_arms holds"):
+        CompareConfig(sensor_arms=("lstm",)).resolved()
 
 
 @pytest.mark.parametrize("variant", ["stack", "filter", "residual-force_heading"])
@@ -177,10 +179,10 @@ def test_a_memory_arm_trains_and_its_loaded_policy_reproduces_its_validation(tmp
     run = train(cfg)
     with np.load(run.model_dir / "evaluations.npz") as ev:
         last = ev["results"][-1]
-    env = gym.make(ROTATE, **SENSED)
-    policy = load_policy(run.model_dir, env)
+    kw = {**SENSED, **hyperparams_for(variant, "HermiesRotate-v0", action_mode="motor_driver")["env_kwargs"]}
+    policy = load_policy(run.model_dir, gym.make(ROTATE, **kw))
     assert (policy.memory is not None) == (variant != "residual-force_heading")
-    venv = make_eval_vec_env("HermiesRotate-v0", 2, **SENSED)
+    venv = make_eval_vec_env("HermiesRotate-v0", 2, **kw)
     from agents.config import VALIDATION_SEED_BASE
 
     episodes = evaluate_batch(policy, venv, [VALIDATION_SEED_BASE, VALIDATION_SEED_BASE + 1])
