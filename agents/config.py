@@ -217,7 +217,13 @@ MOTOR_DRIVER_HYPERPARAMS: dict[str, dict[str, dict[str, Any]]] = {
 #: and the pure learner given memory: the last 10 observations stacked (``stack``; at 20 Hz, 0.5 s:
 #: one pose-fix period) or the pose filter's estimate of its error against the plan (``filter``:
 #: ``force_heading``'s filter, :class:`agents.features.FilterEstimate`; learning on top of a filter).
-#: The budgets and their measurements: the memory section of docs/ppo_hyperparameter_sweeps.md.
+#: Budgets: what the default comparison (10 seeds, about an hour on 2 cores, every arm) can pay,
+#: not what learning needs. Measured on a loaded 2-core machine, HermiesRandom-v0, sensor
+#: interface, seed 0: training steps/s (validation included) stack 525-830, filter 341-451,
+#: residual-force_heading 180 (its base controller runs every step), pure-md-s 733. The
+#: validation reward of stack (5 episodes) stays at -34.5k..-35.0k over 40,960 steps and filter's
+#: at -34.9k..-36.8k over 20,480: flat, as pure-md-s is at these budgets (it levels off after
+#: about 1.3M steps); the residual starts at its base controller (zeroed action layer).
 SENSOR_ONLY_VARIANTS: tuple[str, ...] = ("residual-force_heading", "stack", "filter")
 _STACK_MOTOR_DRIVER: dict[str, Any] = {**_PURE_MOTOR_DRIVER, "n_timesteps": 40_960, "frame_stack": 10}
 _FILTER_MOTOR_DRIVER: dict[str, Any] = {

@@ -106,7 +106,10 @@ SENSOR_ARMS: dict[str, tuple[str, str]] = {
     "filter": ("filter", "ppo"),
     "recurrent": ("pure", "recurrent_ppo"),
 }
-DEFAULT_SENSOR_ARMS = ("residual-force_heading", "stack", "filter")
+#: None by default: every arm is opt-in (``--sensor-arms residual-force_heading stack filter``).
+#: At the budgets the default run can pay, their validation curves are flat (agents.config's
+#: SENSOR_ONLY_VARIANTS note), and the existing runs' arm lists stay as they are.
+DEFAULT_SENSOR_ARMS: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -238,8 +241,8 @@ class CompareConfig:
     """The learners' algorithm (``agents.algorithms``: ppo, sac, td3, recurrent_ppo, tqc)."""
     sensor_arms: tuple[Literal["residual-force_heading", "stack", "filter", "recurrent"], ...] | None = None
     """The sensor group's memory and residual arms (:data:`SENSOR_ARMS`: ``residual-force_heading-md-s``,
-    ``stack-md-s``, ``filter-md-s``, ``pure-recurrent_ppo-md-s``); default the first three when
-    ``variants`` is the default, none when it names some (``recurrent`` is opt-in)."""
+    ``stack-md-s``, ``filter-md-s``, ``pure-recurrent_ppo-md-s``), each opt-in; default
+    :data:`DEFAULT_SENSOR_ARMS` (none)."""
 
     def resolved(self) -> CompareConfig:
         q = self.quick
@@ -268,9 +271,9 @@ class CompareConfig:
 
 
 def _sensor_arms(cfg: CompareConfig) -> tuple[str, ...]:
-    """``cfg.sensor_arms`` checked, or its default (:data:`DEFAULT_SENSOR_ARMS` with the default variants)."""
+    """``cfg.sensor_arms`` checked, or its default (:data:`DEFAULT_SENSOR_ARMS`)."""
     if cfg.sensor_arms is None:
-        return DEFAULT_SENSOR_ARMS if tuple(cfg.variants) == VARIANTS else ()
+        return DEFAULT_SENSOR_ARMS
     unknown = [a for a in cfg.sensor_arms if a not in SENSOR_ARMS]
     if unknown:
         raise ValueError(f"sensor_arms holds {unknown}; allowed: {list(SENSOR_ARMS)}")

@@ -156,14 +156,16 @@ def test_residual_force_heading_at_zero_correction_is_force_heading():
 
 
 # ------------------------------------------------------------ the arms, end to end
-def test_the_sensor_group_holds_the_memory_and_residual_arms():
-    names = [e.name for e in entries(CompareConfig().resolved())]
+def test_the_sensor_group_holds_the_memory_and_residual_arms_when_asked():
     arms = ["residual-force_heading-md-s", "stack-md-s", "filter-md-s"]
-    assert names[-5:] == ["force_heading-md-s", "pure-md-s", *arms]
-    assert "pure-recurrent_ppo-md-s" not in names
+    names = [e.name for e in entries(CompareConfig().resolved())]
+    assert not any(a in names for a in [*arms, "pure-recurrent_ppo-md-s"])  # opt-in
+    asked = CompareConfig(sensor_arms=("residual-force_heading", "stack", "filter")).resolved()
+    by_name = {e.name: e for e in entries(asked)}
+    assert [e.name for e in entries(asked)][-5:] == ["force_heading-md-s", "pure-md-s", *arms]
+    assert all(by_name[a].sensing and by_name[a].learner for a in arms)
     opt_in = CompareConfig(variants=("pure",), sensor_arms=("recurrent", "stack")).resolved()
     assert [e.name for e in entries(opt_in)][-3:] == ["pure-md-s", "pure-recurrent_ppo-md-s", "stack-md-s"]
-    assert not any(e.name in arms for e in entries(CompareConfig(variants=("pure",)).resolved()))
     with pytest.raises(ValueError, match="sensor_arms holds"):
         CompareConfig(sensor_arms=("lstm",)).resolved()
 
