@@ -224,6 +224,8 @@ MOTOR_DRIVER_HYPERPARAMS: dict[str, dict[str, dict[str, Any]]] = {
 #: validation reward of stack (5 episodes) stays at -34.5k..-35.0k over 40,960 steps and filter's
 #: at -34.9k..-36.8k over 20,480: flat, as pure-md-s is at these budgets (it levels off after
 #: about 1.3M steps); the residual starts at its base controller (zeroed action layer).
+#: RecurrentPPO (``pure`` through ``recurrent_ppo``'s tables, LSTM of 64): 43 steps/s, 17x slower
+#: than pure-md-s: no budget of it fits the default run, so its arm is opt-in.
 SENSOR_ONLY_VARIANTS: tuple[str, ...] = ("residual-force_heading", "stack", "filter")
 _STACK_MOTOR_DRIVER: dict[str, Any] = {**_PURE_MOTOR_DRIVER, "n_timesteps": 40_960, "frame_stack": 10}
 _FILTER_MOTOR_DRIVER: dict[str, Any] = {

@@ -186,7 +186,15 @@ class FilterEstimate:
     def __init__(self, env: Any) -> None:
         from controllers.heading import ForceHeadingController
 
-        self.probe = ForceHeadingController.from_env(env.unwrapped if isinstance(env, VecEnv) else env)
+        if isinstance(env, VecEnv):  # its observations may hold more than the env's: no shape check
+            get = lambda name: env.get_attr(name, indices=[0])[0]  # noqa: E731
+            self.probe = ForceHeadingController(
+                get("base_vehicle"), get("step_dt"), action_mode=get("action_mode"),
+                observation_layout=get("layout"), steering_correction=get("steering_correction"),
+                sensors=get("sensors"),
+            )  # fmt: skip
+        else:
+            self.probe = ForceHeadingController.from_env(env)
         if not self.probe.layout.sensors:
             raise ValueError("the filter estimate needs an env with sensors (gyro and/or pose_fix), got none")
 

@@ -210,3 +210,17 @@ def test_observability_with_memory_adds_its_table_and_a_history_finds_a_lagged_s
     for row in res["r2_memory"].values():
         assert all(np.isfinite(v) and v <= 1.0 for v in row.values())
     assert "+ filter estimate" in ob.markdown(res)
+
+
+def test_the_memory_of_training_is_the_same_on_the_native_and_on_sb3s_vector_env():
+    kw = {**SENSED, "angle_deg": 5.0}
+    memory = {"filter": True, "frame_stack": 3}
+    envs = [make_train_env("HermiesRotate-v0", 2, 0, vec, kw, None, ("tracking_error",), memory)
+            for vec in ("native", "dummy")]  # fmt: skip
+    obs = [v.reset() for v in envs]
+    for _ in range(30):
+        np.testing.assert_allclose(obs[0], obs[1], rtol=1e-5, atol=1e-6)
+        zero = np.zeros((2, envs[0].action_space.shape[0]), np.float32)
+        obs = [v.step(zero)[0] for v in envs]
+    assert obs[0].shape == (2, 3 * (envs[0].unwrapped.observation_space.shape[0] + 2 + 3))
+    assert np.abs(obs[0][:, -3:]).max() > 0  # the filter's estimate moves
