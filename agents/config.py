@@ -266,6 +266,36 @@ MOTOR_DRIVER_HYPERPARAMS: dict[str, dict[str, dict[str, Any]]] = {
     for v, envs in LEGACY_MOTOR_DRIVER_HYPERPARAMS.items()
 }
 
+# ------------------------------------------------------- the sensor group's memory arms
+#: The variants that run only through the sensor interface (``experiments.compare``'s sensor
+#: group, ``-md-s``): the residual on ``force_heading`` (it reads the sensors' observation layout)
+#: and the pure learner given memory: the last 10 observations stacked (``stack``; at 20 Hz, 0.5 s:
+#: one pose-fix period) or the pose filter's estimate of its error against the plan (``filter``:
+#: ``force_heading``'s filter, :class:`agents.features.FilterEstimate`; learning on top of a filter).
+#: Budgets: what the default comparison (10 seeds, about an hour on 2 cores, every arm) can pay,
+#: not what learning needs. Measured on a loaded 2-core machine, HermiesRandom-v0, sensor
+#: interface, seed 0: training steps/s (validation included) stack 525-830, filter 341-451,
+#: residual-force_heading 180 (its base controller runs every step), pure-md-s 733. The
+#: validation reward of stack (5 episodes) stays at -34.5k..-35.0k over 40,960 steps and filter's
+#: at -34.9k..-36.8k over 20,480: flat, as pure-md-s is at these budgets (it levels off after
+#: about 1.3M steps); the residual starts at its base controller (zeroed action layer).
+#: RecurrentPPO (``pure`` through ``recurrent_ppo``'s tables, LSTM of 64): 43 steps/s, 17x slower
+#: than pure-md-s: no budget of it fits the default run, so its arm is opt-in.
+SENSOR_ONLY_VARIANTS: tuple[str, ...] = ("residual-force_heading", "stack", "filter")
+_STACK_MOTOR_DRIVER: dict[str, Any] = {**_PURE_MOTOR_DRIVER, "n_timesteps": 40_960, "frame_stack": 10}
+_FILTER_MOTOR_DRIVER: dict[str, Any] = {
+    **_PURE_MOTOR_DRIVER,
+    "n_timesteps": 20_480,
+    "env_wrapper": [*_PURE_MOTOR_DRIVER["env_wrapper"], {"agents.features.VecFilterEstimate": {}}],
+}
+MOTOR_DRIVER_HYPERPARAMS.update(
+    {
+        "residual-force_heading": {env_id: _residual_motor_driver("force_heading", 8_192) for env_id in ENV_IDS},
+        "stack": {env_id: _STACK_MOTOR_DRIVER for env_id in ENV_IDS},
+        "filter": {env_id: _FILTER_MOTOR_DRIVER for env_id in ENV_IDS},
+    }
+)
+
 #: The tables of each action mode.
 HYPERPARAMS_BY_ACTION_MODE: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
     "torque": PPO_HYPERPARAMS,
@@ -342,7 +372,7 @@ def hyperparams_for(
         raise ValueError(f"action_mode must be one of {list(spec.tables)}, got {action_mode!r}")
     tables = spec.tables[action_mode]
     if variant not in tables:
-        raise ValueError(f"variant must be one of {list(VARIANTS)}, got {variant!r}")
+        raise ValueError(f"variant must be one of {list(tables)} for action_mode {action_mode!r}, got {variant!r}")
     env_id = env_id.split(":")[-1]
     table = tables[variant]
     if env_id not in table:
@@ -387,8 +417,9 @@ _ALLOWED_NEW_KEYS = {
     "policy_kwargs",
     "env_kwargs",
     "env_wrapper",
+    "frame_stack",
 }
-_GENERIC_NEW_KEYS = {"policy_kwargs", "env_kwargs", "env_wrapper"}
+_GENERIC_NEW_KEYS = {"policy_kwargs", "env_kwargs", "env_wrapper", "frame_stack"}
 
 
 def parse_overrides(items: list[str] | tuple[str, ...]) -> dict[str, Any]:
@@ -410,10 +441,10 @@ def residual_spec(hp: dict[str, Any]) -> dict[str, Any] | None:
         short = name.rsplit(".", 1)[-1]
         if short in ("ResidualWrapper", "VecResidual"):
             spec = dict(kwargs or {})
-        elif short not in ("FeaturesWrapper", "VecFeatures"):
+        elif short not in ("FeaturesWrapper", "VecFeatures", "VecFilterEstimate"):
             raise ValueError(
-                f"unsupported env_wrapper {name!r}: only agents.residual.ResidualWrapper and "
-                "agents.features.FeaturesWrapper"
+                f"unsupported env_wrapper {name!r}: only agents.residual.ResidualWrapper, "
+                "agents.features.FeaturesWrapper and agents.features.VecFilterEstimate"
             )
     return spec
 
@@ -552,8 +583,10 @@ class TrainConfig:
         from agents.algorithms import get_algorithm
 
         get_algorithm(self.algo)  # ValueError listing the registered names
-        if self.variant not in VARIANTS:
-            raise ValueError(f"variant must be one of {list(VARIANTS)}, got {self.variant!r}")
+        if self.variant not in VARIANTS + SENSOR_ONLY_VARIANTS:
+            raise ValueError(
+                f"variant must be one of {list(VARIANTS + SENSOR_ONLY_VARIANTS)}, got {self.variant!r}"
+            )
         if self.action_mode not in ACTION_MODES:
             raise ValueError(f"action_mode must be one of {list(ACTION_MODES)}, got {self.action_mode!r}")
         if self.timesteps is not None and self.timesteps < 1:

@@ -117,6 +117,20 @@ SENSOR_INTERFACE: dict[str, Any] = {
 #: The learners of the sensor group (a residual learner would need its base controller to read
 #: the sensors' observation layout; the classical competitor there is ``force_heading``).
 SENSOR_VARIANTS = ("pure",)
+#: The sensor group's memory and residual arms (``agents.config.SENSOR_ONLY_VARIANTS``), by the
+#: name given to ``--sensor-arms``: ``(variant, algo)``. The residual on ``force_heading``, the
+#: pure learner on the last 10 observations and on the pose filter's estimate, and RecurrentPPO's
+#: LSTM policy (opt-in: too slow per step for the default run; not in :data:`DEFAULT_SENSOR_ARMS`).
+SENSOR_ARMS: dict[str, tuple[str, str]] = {
+    "residual-force_heading": ("residual-force_heading", "ppo"),
+    "stack": ("stack", "ppo"),
+    "filter": ("filter", "ppo"),
+    "recurrent": ("pure", "recurrent_ppo"),
+}
+#: None by default: every arm is opt-in (``--sensor-arms residual-force_heading stack filter``).
+#: At the budgets the default run can pay, their validation curves are flat (agents.config's
+#: SENSOR_ONLY_VARIANTS note), and the existing runs' arm lists stay as they are.
+DEFAULT_SENSOR_ARMS: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -192,6 +206,13 @@ def entries(cfg: CompareConfig) -> list[Entry]:
             Entry(f"{_learner(v, cfg.algo)}-md-s", "motor_driver", variant=v, algo=cfg.algo, sensing=True)
             for v in cfg.variants
             if v in SENSOR_VARIANTS
+        ]
+        arms = [SENSOR_ARMS[a] for a in cfg.sensor_arms]
+        names = {e.name for e in out}
+        out += [
+            Entry(f"{_learner(v, a)}-md-s", "motor_driver", variant=v, algo=a, sensing=True)
+            for v, a in arms
+            if f"{_learner(v, a)}-md-s" not in names
         ]
     return out
 
@@ -270,6 +291,10 @@ class CompareConfig:
     """The asymmetric actor-critic PPO learner ``pure-asym-md`` in the ``-md`` group, with ``--algo
     ppo`` and the pure variant (``agents.asymmetric``: its critic also reads the privileged pose
     error and its reward grades the true pose; the deployed actor reads only the robot's values)."""
+    sensor_arms: tuple[Literal["residual-force_heading", "stack", "filter", "recurrent"], ...] | None = None
+    """The sensor group's memory and residual arms (:data:`SENSOR_ARMS`: ``residual-force_heading-md-s``,
+    ``stack-md-s``, ``filter-md-s``, ``pure-recurrent_ppo-md-s``), each opt-in; default
+    :data:`DEFAULT_SENSOR_ARMS` (none)."""
 
     def resolved(self) -> CompareConfig:
         q = self.quick
@@ -298,12 +323,23 @@ class CompareConfig:
             model_cap_mb=self.model_cap_mb,
             extra_arms=tuple(map(_algorithm_name, self.extra_arms)),
             asymmetric=self.asymmetric,
+            sensor_arms=_sensor_arms(self),
         )
 
 
 def _algorithm_name(name: str) -> str:
     get_algorithm(name)  # raises the ValueError naming the registered ones
     return name
+
+
+def _sensor_arms(cfg: CompareConfig) -> tuple[str, ...]:
+    """``cfg.sensor_arms`` checked, or its default (:data:`DEFAULT_SENSOR_ARMS`)."""
+    if cfg.sensor_arms is None:
+        return DEFAULT_SENSOR_ARMS
+    unknown = [a for a in cfg.sensor_arms if a not in SENSOR_ARMS]
+    if unknown:
+        raise ValueError(f"sensor_arms holds {unknown}; allowed: {list(SENSOR_ARMS)}")
+    return tuple(cfg.sensor_arms)
 
 
 def _controller_name(name: str) -> str:
