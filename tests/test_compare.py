@@ -87,7 +87,7 @@ def test_publish_copies_the_records_and_the_models_under_the_cap(tiny, tmp_path)
     out, training = tiny
     full = publish(out, tmp_path / "all")
     sizes = [m["bytes"] for m in full["models"]]
-    assert len(sizes) == 2 and full["models_left_out"] == [] and full["models_bytes"] == sum(sizes)
+    assert len(sizes) == len(training["runs"]) == 3 and full["models_left_out"] == [] and full["models_bytes"] == sum(sizes)
     for run in training["runs"]:
         d = tmp_path / "all" / "runs" / run["policy"] / f"seed{run['seed']}"
         cfg = json.loads((d / "config.json").read_text())
@@ -98,7 +98,7 @@ def test_publish_copies_the_records_and_the_models_under_the_cap(tiny, tmp_path)
         line.startswith("torch==") for line in lock
     )
     capped = publish(out, tmp_path / "capped", model_cap_bytes=min(sizes))
-    assert len(capped["models"]) == 1 and len(capped["models_left_out"]) == 1
+    assert len(capped["models"]) == 1 and len(capped["models_left_out"]) == len(sizes) - 1
     left = capped["models_left_out"][0]
     assert not (tmp_path / "capped" / left["dir"] / "model.zip").exists()
     assert (tmp_path / "capped" / left["dir"] / "config.json").is_file()
@@ -130,12 +130,14 @@ def test_robot_rewards_zero_the_privileged_terms_and_are_named():
     full = compare.reward_record(cfg.resolved())
     assert full == {
         "robot_rewards": False,
-        "privileged_terms_on": {"pure-md": ["slip"], "pure-md-s": ["slip"]},
+        "privileged_terms_on": {
+            "pure-md": ["slip"], "pure-asym-md": ["slip", "true_rotation", "true_position"], "pure-md-s": ["slip"],
+        },  # fmt: skip
     }
     assert "`slip`" in compare.reward_markdown(full)
     cfg.robot_rewards = True
     robot = compare.reward_record(cfg.resolved())
-    assert robot["robot_rewards"] and robot["privileged_terms_on"] == {"pure-md": [], "pure-md-s": []}
+    assert robot["robot_rewards"] and robot["privileged_terms_on"] == {"pure-md": [], "pure-asym-md": [], "pure-md-s": []}
     assert all(tc.robot_rewards for _, tc in compare.train_configs(cfg.resolved()))
 
 
