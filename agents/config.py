@@ -251,10 +251,11 @@ def _wide(hp: dict[str, Any], n_timesteps: int) -> dict[str, Any]:
 #: cut from the legacy 0.2-2M to what the 10-seed default run affords on 2 cores
 #: (docs/ppo_hyperparameter_sweeps.md, "Cost of the comparison's arms"). The residual arms'
 #: curves level off early (residual-force after about 115k steps); pure-md's does not: at 300k
-#: its validation ratio error is about 2 %, against 0.04 % after 1.3M steps of the legacy table.
+#: its validation ratio error is about 2 % (1.1 % at 532k), against 0.04 % after 1.3M steps of the
+#: legacy table; 400k is the budget the 10-seed default affords beside pure-asym-md and pure-md-s.
 WIDE_BUDGETS: dict[str, dict[str, int]] = {
     "torque": {"pure": 200_000, "residual-independent": 150_000, "residual-force": 100_000},
-    "motor_driver": {"pure": 300_000, "residual-independent": 150_000, "residual-force": 150_000},
+    "motor_driver": {"pure": 400_000, "residual-independent": 150_000, "residual-force": 150_000},
 }
 PPO_HYPERPARAMS = {
     v: {env_id: _wide(hp, WIDE_BUDGETS["torque"][v]) for env_id, hp in envs.items()}

@@ -192,6 +192,8 @@ def entries(cfg: CompareConfig) -> list[Entry]:
     out = []
     for mode in cfg.action_modes:
         out += [Entry(f"{c}{_suffix(mode)}", mode, controller=c) for c in _classical(cfg, False)]
+        if mode not in cfg.learner_action_modes:
+            continue
         out += [
             Entry(f"{_learner(v, cfg.algo)}{_suffix(mode)}", mode, variant=v, algo=cfg.algo)
             for v in cfg.variants
@@ -207,7 +209,7 @@ def entries(cfg: CompareConfig) -> list[Entry]:
             for v in cfg.variants
             if v in SENSOR_VARIANTS
         ]
-        arms = [SENSOR_ARMS[a] for a in cfg.sensor_arms]
+        arms = [SENSOR_ARMS[a] for a in _sensor_arms(cfg)]  # also for an unresolved config
         names = {e.name for e in out}
         out += [
             Entry(f"{_learner(v, a)}-md-s", "motor_driver", variant=v, algo=a, sensing=True)
@@ -236,6 +238,11 @@ class CompareConfig:
     """PPO variants to train and compare."""
     action_modes: tuple[Literal["torque", "motor_driver"], ...] = ("torque", "motor_driver")
     """Action interfaces: each gets its classical controllers and every variant (``-md``: motor_driver)."""
+    learner_action_modes: tuple[Literal["torque", "motor_driver"], ...] = ("motor_driver",)
+    """The action interfaces (of ``action_modes``) whose learners are trained and compared; default
+    the Motor Driver only: with the same recipe the torque interface learns about 8x worse (the
+    README's controlled comparison) and its 100 Hz validation and evaluation cost as much as every
+    ``-md`` learner together. ``torque motor_driver``: the torque learners too, as before."""
     sensor_group: bool = True
     """The sensor group (``-md-s``): ``force_heading`` and the pure learner through the motor-driver
     interface with a gyro, pose fixes and the steering correction (:data:`SENSOR_INTERFACE`)."""
@@ -305,6 +312,7 @@ class CompareConfig:
             seeds=self.seeds or (2 if q else DEFAULT_SEEDS),
             variants=tuple(self.variants),
             action_modes=tuple(self.action_modes),
+            learner_action_modes=_learner_action_modes(self),
             sensor_group=self.sensor_group,
             controllers=tuple(map(_controller_name, arms)),
             timesteps=self.timesteps or (QUICK_TIMESTEPS if q else None),
@@ -325,6 +333,15 @@ class CompareConfig:
             asymmetric=self.asymmetric,
             sensor_arms=_sensor_arms(self),
         )
+
+
+def _learner_action_modes(cfg: CompareConfig) -> tuple[str, ...]:
+    """``cfg.learner_action_modes`` checked against the action modes it may choose from."""
+    modes = tuple(cfg.learner_action_modes)
+    unknown = [m for m in modes if m not in ("torque", "motor_driver")]
+    if unknown:
+        raise ValueError(f"learner_action_modes holds {unknown}; allowed: ['torque', 'motor_driver']")
+    return modes
 
 
 def _algorithm_name(name: str) -> str:

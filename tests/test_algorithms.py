@@ -305,8 +305,9 @@ def test_an_algorithm_registered_from_outside_trains_loads_and_evaluates(tmp_pat
 def test_the_comparison_names_and_trains_its_learners_with_the_algorithm():
     from experiments.compare import CompareConfig, entries, train_configs
 
-    ppo = CompareConfig(quick=True, seeds=1).resolved()
-    sac = CompareConfig(quick=True, seeds=1, algo="sac").resolved()
+    both = ("torque", "motor_driver")  # the torque learners too (opt-in)
+    ppo = CompareConfig(quick=True, seeds=1, learner_action_modes=both).resolved()
+    sac = CompareConfig(quick=True, seeds=1, algo="sac", learner_action_modes=both).resolved()
     names = [e.name for e in entries(ppo) if e.learner and e.algo == "ppo"]  # pure-asym-md: PPO only
     assert "pure" in names and "pure-md" in names and "pure-md-s" in names  # PPO's names kept
     sac_names = [e.name for e in entries(sac) if e.learner]

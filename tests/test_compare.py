@@ -18,7 +18,15 @@ def tiny(tmp_path_factory):
 
 
 def test_entries_name_each_interface():
-    cfg = compare.CompareConfig(variants=("pure", "residual-force")).resolved()
+    default = compare.CompareConfig(variants=("pure", "residual-force")).resolved()
+    assert [e.name for e in compare.entries(default)] == [
+        "independent", "force",  # the torque learners are opt-in (learner_action_modes)
+        "independent-md", "force-md", "pure-md", "residual-force-md", "pure-asym-md",
+        "force_heading-md-s", "pure-md-s",
+    ]  # fmt: skip
+    cfg = compare.CompareConfig(
+        variants=("pure", "residual-force"), learner_action_modes=("torque", "motor_driver")
+    ).resolved()
     names = [e.name for e in compare.entries(cfg)]
     assert names == [
         "independent", "force", "pure", "residual-force",
@@ -111,6 +119,8 @@ def test_default_seeds_are_ten():
     assert compare.CompareConfig().resolved().seeds == 10
     assert compare.CompareConfig(quick=True).resolved().seeds == 2
     assert compare.CompareConfig(seeds=4).resolved().seeds == 4
+    with pytest.raises(ValueError, match="learner_action_modes"):
+        compare.CompareConfig(learner_action_modes=("wheels",)).resolved()
 
 
 # ------------------------------------------------------------ robot rewards (issue 18 item 5)
