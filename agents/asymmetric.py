@@ -201,10 +201,10 @@ def _asym_tables() -> dict[str, dict[str, dict[str, Any]]]:
 #: 25.6 % untrained, 4.3 % at 200k, 2.5 % at 307k, 1.3 % at 467k, 0.90 % at 504k; true rotation
 #: error 98 / 44 / 1.8 / 4.7 / 2.1 %; final position 3.19 / 1.25 / 0.17 / 0.11 / 0.105 m. Still
 #: falling at 500k (the symmetric ``pure-md`` levels off from 1.3M); 1,156 s per 500k run at
-#: 436 steps/s on a machine loaded by seven others. Budget 400k: the same as ``pure-md``'s, so
+#: 436 steps/s on a machine loaded by seven others. Budget 1M: the same as ``pure-md``'s, so
 #: that the two differ only in what the critic and the reward see, and what the 10-seed default
 #: comparison affords on 2 cores.
-ASYM_BUDGET = 400_000
+ASYM_BUDGET = 1_000_000
 ASYM_TABLES = _asym_tables()
 
 if "asym" not in ALGORITHMS:

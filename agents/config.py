@@ -252,10 +252,13 @@ def _wide(hp: dict[str, Any], n_timesteps: int) -> dict[str, Any]:
 #: (docs/ppo_hyperparameter_sweeps.md, "Cost of the comparison's arms"). The residual arms'
 #: curves level off early (residual-force after about 115k steps); pure-md's does not: at 300k
 #: its validation ratio error is about 2 % (1.1 % at 532k), against 0.04 % after 1.3M steps of the
-#: legacy table; 400k is the budget the 10-seed default affords beside pure-asym-md and pure-md-s.
+#: legacy table. 1M: on the idle machine the wide table trains at 6-9k steps/s per run with two
+#: runs at a time (the sensor group's pure-md-s, 400k steps: 6,193-8,893 steps/s, validation
+#: ratio error still 4-36 % there), so a 10-seed default affords 1M for pure-md, pure-md-s and
+#: pure-asym-md in about 45 minutes of training on 2 cores.
 WIDE_BUDGETS: dict[str, dict[str, int]] = {
     "torque": {"pure": 200_000, "residual-independent": 150_000, "residual-force": 100_000},
-    "motor_driver": {"pure": 400_000, "residual-independent": 150_000, "residual-force": 150_000},
+    "motor_driver": {"pure": 1_000_000, "residual-independent": 150_000, "residual-force": 150_000},
 }
 PPO_HYPERPARAMS = {
     v: {env_id: _wide(hp, WIDE_BUDGETS["torque"][v]) for env_id, hp in envs.items()}
