@@ -8,7 +8,8 @@ Runs the eight cases (experiment 1: 120 deg about (2 m, 2 m); experiment 2:
 on the calibrated ``HERMIES_III`` preset, prints the simulated table beside the
 report's, with what the robot could not measure (true rotation or distance
 against the plan, final position error), and writes ``table3.json``,
-``table3.csv`` and the figures (PNG) into ``--out``; ``--video`` also writes
+``table3.csv``, ``predictions.json`` / ``.csv`` (every force-on prediction with its band) and
+the figures (PNG) into ``--out``; ``--video`` also writes
 ``video_cases_1_3.gif``, cases 1 and 3 animated side by side.
 
 The controllers run as the report's Wheel Driver, at 20 Hz by default, sending their
@@ -102,11 +103,27 @@ def summary_lines(results: list[CaseResult]) -> list[str]:
     return lines
 
 
+def prediction_rows(results: list[CaseResult]) -> list[dict[str, Any]]:
+    """Each force-on prediction of this run (``predictions.json`` / ``.csv``): its key and label,
+    this run's value and its band across the equally good fits of the last calibration
+    (``band_low`` / ``band_high``; None before any calibration) and whether this run lies in it."""
+    sim = predictions_of({r.case.number: r for r in results})
+    found = calibration_bands()
+    bands = found[0] if found else {}
+    rows = []
+    for key, label in PREDICTIONS:
+        b = bands.get(key)
+        rows.append({
+            "key": key, "label": label, "this_run": float(sim[key]),
+            "band_low": float(b[0]) if b else None, "band_high": float(b[1]) if b else None,
+            "in_band": bool(b[0] <= sim[key] <= b[1]) if b else None,
+        })  # fmt: skip
+    return rows
+
+
 def prediction_lines(results: list[CaseResult]) -> list[str]:
     """Each force-on prediction of this run beside its band across the equally good fits of the
     last calibration (the default preset's run is one of them at the report's loops)."""
-    by = {r.case.number: r for r in results}
-    sim = predictions_of(by)
     found = calibration_bands()
     lines = []
     if found is None:
@@ -114,10 +131,10 @@ def prediction_lines(results: list[CaseResult]) -> list[str]:
     bands, default = found if found else ({}, "?")
     head = f"{'prediction (not fitted)':<54} {'this run':>9}   band across the equally good fits"
     lines += [head, "-" * len(head)]
-    for key, label in PREDICTIONS:
-        b = bands.get(key)
-        cell = f"[{b[0]:+8.2f}, {b[1]:+8.2f}]" if b else "-"
-        lines.append(f"{label:<54} {sim[key]:+9.2f}   {cell}")
+    for row in prediction_rows(results):
+        ok = row["band_low"] is not None
+        cell = f"[{row['band_low']:+8.2f}, {row['band_high']:+8.2f}]" if ok else "-"
+        lines.append(f"{row['label']:<54} {row['this_run']:+9.2f}   {cell}")
     b = bands.get("case3_ratio_error_pct")
     if b:
         n = bands.get("fits", ["?"])[0]
@@ -494,7 +511,10 @@ def main(argv: list[str] | None = None) -> list[CaseResult]:
     rows = [r.row() for r in results]
     write_json_atomic(args.out / "table3.json", rows)
     write_csv_atomic(args.out / "table3.csv", rows)
-    written = [args.out / "table3.json", args.out / "table3.csv"]
+    predictions = prediction_rows(results)
+    write_json_atomic(args.out / "predictions.json", predictions)
+    write_csv_atomic(args.out / "predictions.csv", predictions)
+    written = [args.out / n for n in ("table3.json", "table3.csv", "predictions.json", "predictions.csv")]
     if not args.no_figures:
         written += make_figures(results, args.out)
     if args.video:

@@ -1,6 +1,7 @@
 """A quick version of the report's reproduction, and the evaluation script end to end."""
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -113,7 +114,7 @@ def test_calibration_coordinates_and_loss():
 
 def test_reproduce_paper_runs_the_reports_loops_and_prints_the_bands(tmp_path, capsys):
     from experiments import reproduce_paper
-    from experiments.hypotheses import calibration_bands
+    from experiments.hypotheses import PREDICTIONS, calibration_bands
 
     results = reproduce_paper.main(["--out", str(tmp_path), "--no-figures"])
     out = capsys.readouterr().out
@@ -136,6 +137,14 @@ def test_reproduce_paper_runs_the_reports_loops_and_prints_the_bands(tmp_path, c
     # this run is the default preset's fit at the calibration's loops: inside its own band
     case3 = by[3].episode.metrics["ratio_error_pct"]
     assert lo - 1e-6 <= case3 <= hi + 1e-6
+    # every printed prediction is written with its band (predictions.json)
+    predictions = {p["key"]: p for p in json.loads((tmp_path / "predictions.json").read_text())}
+    assert set(predictions) == {key for key, _ in PREDICTIONS}
+    p3 = predictions["case3_ratio_error_pct"]
+    assert (p3["band_low"], p3["band_high"]) == (lo, hi) and p3["in_band"] is True
+    assert math.isclose(p3["this_run"], case3)
+    for p in predictions.values():
+        assert p["band_low"] is None or p["in_band"] == (p["band_low"] <= p["this_run"] <= p["band_high"])
 
 
 def test_reproduce_paper_rejects_the_integer_driver_with_the_slow_loop(capsys):
