@@ -168,10 +168,11 @@ class HermiesEnv(gym.Env):
 
     * v0: initial version. The default ``physics_hz`` is 100 Hz (one implicit physics
       step per control step) since the batch-first core; it was 1000 Hz. Against 4000 Hz
-      physics, Table 3's metrics move by at most 0.019 points of ratio error, 0.079 points
-      of rotation error and 7 mm of final position; random tasks' by up to 0.46 points of
-      ratio error and 2.2 points of rotation error (the README's convergence table,
-      ``python -m experiments.convergence``; ``physics_hz=500`` for better).
+      physics, Table 3's metrics move by at most 0.017 points of ratio error, 0.029 points
+      of rotation error and 6.4 mm of final position; random tasks' by up to 0.28 points of
+      ratio error, 1.3 points of rotation error and 2.9 cm (the casters' Coulomb swivel
+      friction; the README's convergence table, ``python -m experiments.convergence``;
+      ``physics_hz=500`` or ``swivel_model="regularised"`` for better).
     * v1: the defaults a standard learner learns from (``hermies_env.ENV_VERSIONS["v1"]``; the
       physics, the tasks, the spaces' meaning and ``-v0`` are unchanged). (1) The observation
       ends with the ``tracking_error`` block (per wheel, planned minus encoder distance, m,
@@ -186,7 +187,7 @@ class HermiesEnv(gym.Env):
       hyperparameters, 8 sub-envs, ``VecNormalize``, 300k steps, seed 0, Rotate through the
       Motor Driver): v1 -2.06 % ratio error, -21 % true rotation error, 1.29 m from the goal;
       v0, same seed and budget: -3.24 %, -53 %, 3.09 m. Better, not yet the 1 % a tuned learner
-      reaches (the project's table: -0.68 % at the same budget). A kwarg passed to
+      reaches (the project's legacy table: -0.76 % at the same budget, seed 0). A kwarg passed to
       ``gym.make`` replaces the version's default of that name as a whole.
     """
 
