@@ -58,6 +58,8 @@ __all__ = [
     "ENV_IDS",
     "PPO_HYPERPARAMS",
     "TUNED_HYPERPARAMS",
+    "SENSOR_INTERFACE",
+    "TUNABLE_VARIANTS",
     "VARIANTS",
     "TrainConfig",
     "hyperparams_for",
@@ -276,31 +278,48 @@ MOTOR_DRIVER_HYPERPARAMS: dict[str, dict[str, dict[str, Any]]] = {
 #: and the pure learner given memory: the last 10 observations stacked (``stack``; at 20 Hz, 0.5 s:
 #: one pose-fix period) or the pose filter's estimate of its error against the plan (``filter``:
 #: ``force_heading``'s filter, :class:`agents.features.FilterEstimate`; learning on top of a filter).
-#: Budgets: what the default comparison (10 seeds, about an hour on 2 cores, every arm) can pay,
-#: not what learning needs. Measured on a loaded 2-core machine, HermiesRandom-v0, sensor
-#: interface, seed 0: training steps/s (validation included) stack 525-830, filter 341-451,
-#: residual-force_heading 180 (its base controller runs every step), pure-md-s 733. The
-#: validation reward of stack (5 episodes) stays at -34.5k..-35.0k over 40,960 steps and filter's
-#: at -34.9k..-36.8k over 20,480: flat, as pure-md-s is at these budgets (it levels off after
-#: about 1.3M steps); the residual starts at its base controller (zeroed action layer).
-#: RecurrentPPO (``pure`` through ``recurrent_ppo``'s tables, LSTM of 64): 43 steps/s, 17x slower
-#: than pure-md-s: no budget of it fits the default run, so its arm is opt-in.
+#: Every one trains with :data:`WIDE_BATCH`'s shape; budgets (:data:`SENSOR_ONLY_BUDGETS`): the
+#: residual's as the other residuals' (150k: it starts at its base controller, zeroed action
+#: layer), the memory learners' as ``pure-md-s``'s (1M). Measured on the idle 2-core machine,
+#: HermiesRandom-v0, sensor interface, seed 0, 150k steps, one run beside another: training
+#: steps/s (validation included) residual-force_heading 4,834 (its base controller runs every
+#: step, batched), stack and filter: docs/ppo_hyperparameter_sweeps.md ("Sensor arms, wide").
+#: (Before the wide shape, 16 sub-envs on a loaded machine: stack 525-830, filter 341-451,
+#: residual-force_heading 180.) RecurrentPPO (``pure`` through ``recurrent_ppo``'s tables, LSTM
+#: of 64): 43 steps/s on the loaded machine, 17x slower than pure-md-s then: its arm is opt-in.
 SENSOR_ONLY_VARIANTS: tuple[str, ...] = ("residual-force_heading", "stack", "filter")
-_STACK_MOTOR_DRIVER: dict[str, Any] = {**_PURE_MOTOR_DRIVER, "n_timesteps": 40_960, "frame_stack": 10}
+SENSOR_ONLY_BUDGETS: dict[str, int] = {"residual-force_heading": 150_000, "stack": 1_000_000, "filter": 1_000_000}
+_STACK_MOTOR_DRIVER: dict[str, Any] = {**_PURE_MOTOR_DRIVER, "frame_stack": 10}
 _FILTER_MOTOR_DRIVER: dict[str, Any] = {
     **_PURE_MOTOR_DRIVER,
-    "n_timesteps": 20_480,
     "env_wrapper": [*_PURE_MOTOR_DRIVER["env_wrapper"], {"agents.features.VecFilterEstimate": {}}],
+}
+_SENSOR_ONLY_TABLES: dict[str, dict[str, Any]] = {
+    "residual-force_heading": _residual_motor_driver("force_heading", 0),
+    "stack": _STACK_MOTOR_DRIVER,
+    "filter": _FILTER_MOTOR_DRIVER,
 }
 MOTOR_DRIVER_HYPERPARAMS.update(
     {
-        "residual-force_heading": {env_id: _residual_motor_driver("force_heading", 8_192) for env_id in ENV_IDS},
-        "stack": {env_id: _STACK_MOTOR_DRIVER for env_id in ENV_IDS},
-        "filter": {env_id: _FILTER_MOTOR_DRIVER for env_id in ENV_IDS},
+        v: {env_id: _wide(hp, SENSOR_ONLY_BUDGETS[v]) for env_id in ENV_IDS}
+        for v, hp in _SENSOR_ONLY_TABLES.items()
     }
 )
 
 #: The tables of each action mode.
+#: Every variant with a table, the ones :func:`load_tuned_hyperparams` accepts entries of.
+TUNABLE_VARIANTS: tuple[str, ...] = VARIANTS + SENSOR_ONLY_VARIANTS
+#: The comparison's sensor interface (``experiments.compare``'s sensor group, ``-md-s``): the
+#: Motor Driver at the report's 20 Hz Wheel Driver, a yaw-rate gyro, pose fixes at 2 Hz
+#: (``hermies_env.sensors``' datasheet defaults) and a steering correction of up to 0.05 rad per
+#: wheel. The :data:`SENSOR_ONLY_VARIANTS` train and are tuned through it.
+SENSOR_INTERFACE: dict[str, Any] = {
+    "action_mode": "motor_driver",
+    "wheel_driver_hz": 20.0,
+    "sensors": ("gyro", "pose_fix"),
+    "steering_correction": 0.05,
+}
+
 HYPERPARAMS_BY_ACTION_MODE: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
     "torque": PPO_HYPERPARAMS,
     "motor_driver": MOTOR_DRIVER_HYPERPARAMS,
@@ -473,19 +492,20 @@ def load_tuned_hyperparams(path: str | Path = TUNED_HYPERPARAMS_PATH) -> dict[st
     if not path.is_file():
         return {}
     tuned = json.loads(path.read_text())
+    variants = TUNABLE_VARIANTS
     for key, value in tuned.items():
-        if key in VARIANTS:
+        if key in variants:
             _check_tuned_modes(path, key, value)
         elif key.replace("_", "").isalnum() and isinstance(value, dict) and key != "ppo":
             for variant, modes in value.items():  # another algorithm's: {algo: {variant: {mode: entry}}}
-                if variant not in VARIANTS:
+                if variant not in variants:
                     raise ValueError(
-                        f"{path}: {key}: variant must be one of {list(VARIANTS)}, got {variant!r}"
+                        f"{path}: {key}: variant must be one of {list(variants)}, got {variant!r}"
                     )
                 _check_tuned_modes(path, variant, modes)
         else:
             raise ValueError(
-                f"{path}: a top-level key must be a variant of {list(VARIANTS)} (PPO's entries) "
+                f"{path}: a top-level key must be a variant of {list(variants)} (PPO's entries) "
                 f"or another algorithm's name, got {key!r}"
             )
     return tuned
@@ -511,9 +531,11 @@ def merge_tuned_hyperparams(
     entries, keyed by variant) by the entries with the tuned overrides applied, in place; the
     other env ids keep their entries. ``allowed``: the keys an override may add (PPO's)."""
     for variant, modes in tuned.items():
-        if variant not in VARIANTS:
+        if variant not in TUNABLE_VARIANTS:
             continue  # another algorithm's entries (agents.algorithms merges them)
         for mode, entry in modes.items():
+            if variant not in tables[mode]:
+                raise ValueError(f"no {mode} table of variant {variant!r} for its tuned entry")
             table = tables[mode][variant]
             env_id = entry["env_id"].split(":")[-1]
             if env_id not in table:

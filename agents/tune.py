@@ -100,8 +100,10 @@ from optuna.trial import FrozenTrial, TrialState
 from stable_baselines3.common.callbacks import BaseCallback
 
 from agents.config import (
+    SENSOR_INTERFACE,
+    SENSOR_ONLY_VARIANTS,
+    TUNABLE_VARIANTS,
     TUNED_HYPERPARAMS_PATH,
-    VARIANTS,
     TrainConfig,
     hyperparams_for,
     load_tuned_hyperparams,
@@ -143,9 +145,13 @@ PRUNER_STARTUP_TRIALS = 5
 SAMPLER_STARTUP_TRIALS = 10
 
 
+#: The rollout's shape (``--shape table`` holds these at the table's values).
+SHAPE_PARAMS = ("n_steps", "batch_size")
+
+
 def _ppo_space(variant: str, action_mode: str) -> dict[str, BaseDistribution]:
     """PPO's search (the module docstring's table)."""
-    kind = "pure" if variant == "pure" else "residual"
+    kind = "residual" if variant.startswith("residual") else "pure"
     low, high = LOG_STD_RANGES[(action_mode, kind)]
     return {
         "learning_rate": FloatDistribution(1e-5, 1e-3, log=True),
@@ -180,6 +186,7 @@ _SAC_SPACE: dict[str, BaseDistribution] = {
 #: (:func:`overrides_from_params`). Add an entry for a registered algorithm to tune it.
 SEARCH_SPACES: dict[str, Callable[[str, str], dict[str, BaseDistribution]]] = {
     "ppo": _ppo_space,
+    "asym": _ppo_space,  # agents.asymmetric: PPO whose critic also reads the privileged pose
     "recurrent_ppo": lambda variant, mode: {
         **_ppo_space(variant, mode),
         "lstm_hidden_size": CategoricalDistribution([32, 64, 128, 256]),
@@ -195,17 +202,41 @@ SEARCH_SPACES: dict[str, Callable[[str, str], dict[str, BaseDistribution]]] = {
 _POLICY_PARAMS = ("log_std_init", "lstm_hidden_size", "n_quantiles")
 
 
-def search_space(variant: str, action_mode: str, algo: str = "ppo") -> dict[str, BaseDistribution]:
-    """The distributions of the search of ``algo`` (:data:`SEARCH_SPACES`), by parameter name."""
-    if variant not in VARIANTS:
-        raise ValueError(f"variant must be one of {list(VARIANTS)}, got {variant!r}")
+def _table_shape_space(space: dict[str, BaseDistribution]) -> dict[str, BaseDistribution]:
+    """``space`` for a rollout held at the table's shape (``--shape table``): without
+    :data:`SHAPE_PARAMS`; PPO's ``gamma`` also offers the motor-driver table's 0.98 and 0.95,
+    ``n_epochs`` 5..20 and ``net_width`` 64..256 (a wide batch's update is most of its step's cost:
+    no 3 epochs, no 32-wide nets)."""
+    out = {k: d for k, d in space.items() if k not in SHAPE_PARAMS}
+    if "gae_lambda" in out:  # PPO's family
+        out["gamma"] = CategoricalDistribution([0.95, 0.98, 0.99, 0.995, 0.999])
+        out["n_epochs"] = CategoricalDistribution([5, 10, 20])
+        out["net_width"] = CategoricalDistribution([64, 128, 256])
+    return out
+
+
+def search_space(
+    variant: str, action_mode: str, algo: str = "ppo", shape: str = "search"
+) -> dict[str, BaseDistribution]:
+    """The distributions of the search of ``algo`` (:data:`SEARCH_SPACES`), by parameter name;
+    ``shape="table"``: the rollout's shape held at the table's (:func:`_table_shape_space`)."""
+    if variant not in TUNABLE_VARIANTS:
+        raise ValueError(f"variant must be one of {list(TUNABLE_VARIANTS)}, got {variant!r}")
+    if shape not in ("search", "table"):
+        raise ValueError(f"shape must be 'search' or 'table', got {shape!r}")
+    if variant in SENSOR_ONLY_VARIANTS and action_mode != "motor_driver":
+        raise ValueError(
+            f"variant {variant!r} runs through the sensor interface only: action_mode must be "
+            f"motor_driver, got {action_mode!r}"
+        )
     if action_mode not in ("torque", "motor_driver"):
         raise ValueError(f"action_mode must be torque or motor_driver, got {action_mode!r}")
     if algo not in SEARCH_SPACES:
         raise ValueError(
             f"algo must be one of {list(SEARCH_SPACES)} (those with a search space), got {algo!r}"
         )
-    return SEARCH_SPACES[algo](variant, action_mode)
+    space = SEARCH_SPACES[algo](variant, action_mode)
+    return _table_shape_space(space) if shape == "table" else space
 
 
 def _net_arch(base: dict[str, Any], width: int) -> Any:
@@ -281,8 +312,11 @@ class TuneConfig:
     """Settings of ``python -m experiments.tune`` (defaults: a real study; on 2 cores about 35 min
     for pure, 1.5 h for residual-force, less with pruning)."""
 
-    variant: Literal["pure", "residual-independent", "residual-force"] = "pure"
-    """The variant to tune."""
+    variant: Literal[
+        "pure", "residual-independent", "residual-force", "residual-force_heading", "stack", "filter"
+    ] = "pure"
+    """The variant to tune (``residual-force_heading``, ``stack``, ``filter``: through the
+    sensor interface, ``agents.config.SENSOR_INTERFACE``, as the comparison trains them)."""
     algo: str = "ppo"
     """The learning algorithm (:data:`agents.algorithms.ALGORITHMS`, with a search space in
     :data:`SEARCH_SPACES`): ppo, sac, td3, recurrent_ppo, tqc."""
@@ -327,6 +361,10 @@ class TuneConfig:
     """A sentence on the study for its summary and its tuned entry (e.g. why it is small)."""
     vec: Literal["native", "dummy", "subproc"] | None = None
     """Training vector env; default native when hermies_env.vector is available."""
+    shape: Literal["search", "table"] = "search"
+    """``search``: the rollout's shape (``n_steps``, ``batch_size``) is searched too; ``table``: it
+    is held at the table's (the wide batch chosen for throughput, ``agents.config.WIDE_BATCH``),
+    and the learning parameters are searched (:func:`search_space`)."""
 
     def __post_init__(self) -> None:
         if self.trials < 0:
@@ -343,7 +381,7 @@ class TuneConfig:
             raise ValueError(f"jobs must be >= 1, got {self.jobs}")
         if self.serial and self.ray_address is not None:
             raise ValueError("serial runs without Ray: do not pass ray_address with it")
-        search_space(self.variant, self.action_mode, self.algo)  # validates all three
+        search_space(self.variant, self.action_mode, self.algo, self.shape)  # validates all four
 
     @property
     def study_name(self) -> str:
@@ -376,14 +414,23 @@ class TuneConfig:
 
     def space(self) -> dict[str, BaseDistribution]:
         """The study's search space (:func:`search_space`)."""
-        return search_space(self.variant, self.action_mode, self.algo)
+        return search_space(self.variant, self.action_mode, self.algo, self.shape)
+
+    @property
+    def sensor_kwargs(self) -> dict[str, Any]:
+        """The sensor interface's env kwargs for a sensor-only variant (``{}`` for the others)."""
+        if self.variant not in SENSOR_ONLY_VARIANTS:
+            return {}
+        return {k: v for k, v in SENSOR_INTERFACE.items() if k != "action_mode"}
 
     def settings(self) -> dict[str, Any]:
         """What makes two calls the same study (stored in it, checked on resume; ``algo`` only
         for the algorithms other than PPO, whose studies predate it)."""
         algo = {} if self.algo == "ppo" else {"algo": self.algo}
+        shape = {} if self.shape == "search" else {"shape": self.shape}  # older studies: searched
         return {
             **algo,
+            **shape,
             "variant": self.variant,
             "action_mode": self.action_mode,
             "env": self.env.split(":")[-1],
@@ -607,6 +654,7 @@ def trial_spec(cfg: TuneConfig, trial: optuna.Trial, completed: tuple[FrozenTria
         vec=cfg.vec,
         n_envs=cfg.n_envs,
         env_kwarg=cfg.env_kwarg,
+        env_kwargs=cfg.sensor_kwargs,
         hyperparams=as_cli_overrides(overrides),
         eval_freq=cfg.eval_freq,
         n_eval_episodes=cfg.n_eval_episodes,

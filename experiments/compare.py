@@ -92,6 +92,7 @@ from agents.comparison import (
     profile_thresholds,
 )
 from agents.config import BUDGET_NOTE, VARIANTS, TrainConfig, hyperparams_for, privileged_terms
+from agents.config import SENSOR_INTERFACE as AGENT_SENSOR_INTERFACE
 from agents.evaluation import run_episode
 from agents.io import save_figure_atomic, write_csv_atomic, write_json_atomic, write_text_atomic
 from agents.parallel import run_trials
@@ -106,14 +107,11 @@ TRAIN_ENV = "HermiesRandom-v0"
 #: and the classical ``-md`` controllers'.
 MOTOR_DRIVER_INTERFACE: dict[str, Any] = {"action_mode": "motor_driver", "wheel_driver_hz": 20.0}
 
-#: The sensor group's interface (``-md-s``): the motor-driver interface plus a yaw-rate gyro,
-#: pose fixes at 2 Hz (``hermies_env.sensors``' datasheet defaults) and a steering correction
-#: of up to 0.05 rad per wheel, for ``force_heading`` and the learners that see the sensors.
-SENSOR_INTERFACE: dict[str, Any] = {
-    **MOTOR_DRIVER_INTERFACE,
-    "sensors": ("gyro", "pose_fix"),
-    "steering_correction": 0.05,
-}
+#: The sensor group's interface (``-md-s``, ``agents.config.SENSOR_INTERFACE``): the motor-driver
+#: interface plus a yaw-rate gyro, pose fixes at 2 Hz (``hermies_env.sensors``' datasheet defaults)
+#: and a steering correction of up to 0.05 rad per wheel, for ``force_heading`` and the learners
+#: that see the sensors.
+SENSOR_INTERFACE: dict[str, Any] = {**MOTOR_DRIVER_INTERFACE, **AGENT_SENSOR_INTERFACE}
 #: The learners of the sensor group (a residual learner would need its base controller to read
 #: the sensors' observation layout; the classical competitor there is ``force_heading``).
 SENSOR_VARIANTS = ("pure",)
@@ -127,10 +125,10 @@ SENSOR_ARMS: dict[str, tuple[str, str]] = {
     "filter": ("filter", "ppo"),
     "recurrent": ("pure", "recurrent_ppo"),
 }
-#: None by default: every arm is opt-in (``--sensor-arms residual-force_heading stack filter``).
-#: At the budgets the default run can pay, their validation curves are flat (agents.config's
-#: SENSOR_ONLY_VARIANTS note), and the existing runs' arm lists stay as they are.
-DEFAULT_SENSOR_ARMS: tuple[str, ...] = ()
+#: The residual on ``force_heading`` runs by default (wide table, 150k steps: as cheap per step
+#: as the other residuals); the memory arms are opt-in (``--sensor-arms stack filter recurrent``):
+#: at 1M steps each, ten seeds of them would double the default run.
+DEFAULT_SENSOR_ARMS: tuple[str, ...] = ("residual-force_heading",)
 
 
 @dataclass(frozen=True)
@@ -300,8 +298,9 @@ class CompareConfig:
     error and its reward grades the true pose; the deployed actor reads only the robot's values)."""
     sensor_arms: tuple[Literal["residual-force_heading", "stack", "filter", "recurrent"], ...] | None = None
     """The sensor group's memory and residual arms (:data:`SENSOR_ARMS`: ``residual-force_heading-md-s``,
-    ``stack-md-s``, ``filter-md-s``, ``pure-recurrent_ppo-md-s``), each opt-in; default
-    :data:`DEFAULT_SENSOR_ARMS` (none)."""
+    ``stack-md-s``, ``filter-md-s``, ``pure-recurrent_ppo-md-s``); default
+    :data:`DEFAULT_SENSOR_ARMS` (``residual-force_heading``, when ``variants`` holds a residual);
+    ``--sensor-arms`` with no names: none."""
 
     def resolved(self) -> CompareConfig:
         q = self.quick
@@ -350,9 +349,11 @@ def _algorithm_name(name: str) -> str:
 
 
 def _sensor_arms(cfg: CompareConfig) -> tuple[str, ...]:
-    """``cfg.sensor_arms`` checked, or its default (:data:`DEFAULT_SENSOR_ARMS`)."""
+    """``cfg.sensor_arms`` checked, or its default (:data:`DEFAULT_SENSOR_ARMS`; the residual on
+    ``force_heading`` when ``cfg.variants`` holds a residual variant, as the other groups' residuals)."""
     if cfg.sensor_arms is None:
-        return DEFAULT_SENSOR_ARMS
+        residuals = any(v.startswith("residual") for v in (cfg.variants or VARIANTS))
+        return tuple(a for a in DEFAULT_SENSOR_ARMS if residuals or not a.startswith("residual"))
     unknown = [a for a in cfg.sensor_arms if a not in SENSOR_ARMS]
     if unknown:
         raise ValueError(f"sensor_arms holds {unknown}; allowed: {list(SENSOR_ARMS)}")

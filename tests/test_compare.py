@@ -22,7 +22,7 @@ def test_entries_name_each_interface():
     assert [e.name for e in compare.entries(default)] == [
         "independent", "force",  # the torque learners are opt-in (learner_action_modes)
         "independent-md", "force-md", "pure-md", "residual-force-md", "pure-asym-md",
-        "force_heading-md-s", "pure-md-s",
+        "force_heading-md-s", "pure-md-s", "residual-force_heading-md-s",
     ]  # fmt: skip
     cfg = compare.CompareConfig(
         variants=("pure", "residual-force"), learner_action_modes=("torque", "motor_driver")
@@ -31,7 +31,7 @@ def test_entries_name_each_interface():
     assert names == [
         "independent", "force", "pure", "residual-force",
         "independent-md", "force-md", "pure-md", "residual-force-md", "pure-asym-md",
-        "force_heading-md-s", "pure-md-s",  # the sensor group: no residual learner there
+        "force_heading-md-s", "pure-md-s", "residual-force_heading-md-s",  # the sensor group's residual
     ]  # fmt: skip
     by_name = {e.name: e for e in compare.entries(cfg)}
     md = by_name["force-md"]

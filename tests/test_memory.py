@@ -156,10 +156,13 @@ def test_residual_force_heading_at_zero_correction_is_force_heading():
 
 
 # ------------------------------------------------------------ the arms, end to end
-def test_the_sensor_group_holds_the_memory_and_residual_arms_when_asked():
+def test_the_sensor_group_holds_the_residual_by_default_and_the_memory_arms_when_asked():
     arms = ["residual-force_heading-md-s", "stack-md-s", "filter-md-s"]
     names = [e.name for e in entries(CompareConfig().resolved())]
-    assert not any(a in names for a in [*arms, "pure-recurrent_ppo-md-s"])  # opt-in
+    assert names[-3:] == ["force_heading-md-s", "pure-md-s", "residual-force_heading-md-s"]  # default
+    assert not any(a in names for a in [*arms[1:], "pure-recurrent_ppo-md-s"])  # opt-in
+    none = [e.name for e in entries(CompareConfig(sensor_arms=()).resolved())]
+    assert none[-2:] == ["force_heading-md-s", "pure-md-s"]
     asked = CompareConfig(sensor_arms=("residual-force_heading", "stack", "filter")).resolved()
     by_name = {e.name: e for e in entries(asked)}
     assert [e.name for e in entries(asked)][-5:] == ["force_heading-md-s", "pure-md-s", *arms]
