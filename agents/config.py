@@ -30,7 +30,10 @@ Tuned hyperparameters
 ---------------------
 ``agents/tuned_hyperparams.json`` (written by ``python -m experiments.tune --write-best``)
 holds the best overrides of the Optuna studies, one entry per variant and action mode; they
-are merged into these tables at import (:func:`merge_tuned_hyperparams`).
+are merged into these tables at import (:func:`merge_tuned_hyperparams`). Its ``controllers``
+key holds the gains of the classical controllers' studies (``python -m experiments.tune_gains
+--write-best``), which the comparison's controllers and residual bases are built with
+(:func:`tuned_controller_kwargs`).
 
 Wide batches and the budget of the comparison (``python -m experiments.compare``)
 -------------------------------------------------------------------------------
@@ -51,12 +54,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+from controllers.heading import HeadingGains
 from hermies_env import ACTION_MODES, ENV_IDS
 
 __all__ = [
     "BUDGET_NOTE",
+    "CONTROLLER_GAINS",
     "ENV_IDS",
+    "MOTOR_DRIVER_INTERFACE",
     "PPO_HYPERPARAMS",
+    "SENSOR_INTERFACE",
     "TUNED_HYPERPARAMS",
     "VARIANTS",
     "TrainConfig",
@@ -66,6 +73,7 @@ __all__ = [
     "merge_tuned_hyperparams",
     "residual_spec",
     "train_env_seed",
+    "tuned_controller_kwargs",
 ]
 
 Variant = Literal["pure", "residual-independent", "residual-force"]
@@ -84,6 +92,21 @@ VALIDATION_SEED_BASE = 1_000_000
 #: Seeds of the comparison's held-out and stress sets (test), never used in training or validation.
 HELD_OUT_SEED_BASE = 2_000_000
 STRESS_SEED_BASE = 3_000_000
+
+# ---------------------------------------------------------------------- interfaces
+#: The motor-driver interface of the comparison: the ``-md`` learners' (their tables' env kwargs)
+#: and the classical ``-md`` controllers'.
+MOTOR_DRIVER_INTERFACE: dict[str, Any] = {"action_mode": "motor_driver", "wheel_driver_hz": 20.0}
+
+#: The comparison's sensor group's interface (``-md-s``): the motor-driver interface plus a
+#: yaw-rate gyro, pose fixes at 2 Hz (``hermies_env.sensors``' datasheet defaults) and a steering
+#: correction of up to 0.05 rad per wheel, for ``force_heading`` and the learners that see the
+#: sensors; ``force_heading``'s gains are tuned through it (:mod:`agents.gains`).
+SENSOR_INTERFACE: dict[str, Any] = {
+    **MOTOR_DRIVER_INTERFACE,
+    "sensors": ("gyro", "pose_fix"),
+    "steering_correction": 0.05,
+}
 
 
 def train_env_seed(seed: int, n_envs: int, resume_index: int = 0) -> int:
@@ -466,8 +489,11 @@ def load_tuned_hyperparams(path: str | Path = TUNED_HYPERPARAMS_PATH) -> dict[st
     An entry holds ``env_id`` (the table entry it replaces), ``overrides`` (zoo-style, applied
     as :func:`hyperparams_for` applies ``--hyperparams``) and the study's record (``study``,
     ``storage``, ``trial``, ``value``, ``date``, ``timesteps_per_trial``, ``note``).
-    Raises ``ValueError`` for an unknown variant or action mode or an entry without
-    ``env_id`` or ``overrides``.
+    Another algorithm's entries are under its name (``{algo: {variant: {action_mode: entry}}}``),
+    the classical controllers' gains under ``controllers`` (``{controller: entry}``,
+    :func:`_check_tuned_controllers`). Raises ``ValueError`` for an unknown variant or action
+    mode or an entry without ``env_id`` or ``overrides``, and for a controllers entry that
+    :func:`_check_tuned_controllers` refuses.
     """
     path = Path(path)
     if not path.is_file():
@@ -476,6 +502,8 @@ def load_tuned_hyperparams(path: str | Path = TUNED_HYPERPARAMS_PATH) -> dict[st
     for key, value in tuned.items():
         if key in VARIANTS:
             _check_tuned_modes(path, key, value)
+        elif key == CONTROLLERS_KEY:
+            _check_tuned_controllers(path, value)
         elif key.replace("_", "").isalnum() and isinstance(value, dict) and key != "ppo":
             for variant, modes in value.items():  # another algorithm's: {algo: {variant: {mode: entry}}}
                 if variant not in VARIANTS:
@@ -485,10 +513,78 @@ def load_tuned_hyperparams(path: str | Path = TUNED_HYPERPARAMS_PATH) -> dict[st
                 _check_tuned_modes(path, variant, modes)
         else:
             raise ValueError(
-                f"{path}: a top-level key must be a variant of {list(VARIANTS)} (PPO's entries) "
-                f"or another algorithm's name, got {key!r}"
+                f"{path}: a top-level key must be a variant of {list(VARIANTS)} (PPO's entries), "
+                f"{CONTROLLERS_KEY!r} (the controllers' gains) or another algorithm's name, got {key!r}"
             )
     return tuned
+
+
+#: The top-level key of the tuned file under which the classical controllers' gains are.
+CONTROLLERS_KEY = "controllers"
+#: The constructor keywords of the classical controllers that a gains study tunes, and the frozen
+#: dataclass each holds (:mod:`agents.gains`): an entry's ``heading_gains`` is a
+#: :class:`~controllers.heading.HeadingGains`'s fields.
+CONTROLLER_GAINS: dict[str, type] = {"heading_gains": HeadingGains}
+#: The keys of a controllers entry beside its gains: the study's record.
+CONTROLLER_RECORD_KEYS = frozenset(
+    {"study", "storage", "trial", "value", "default_value", "objective", "env_id",
+     "n_eval_episodes", "n_trials", "date", "note"}
+)  # fmt: skip
+
+
+def _check_tuned_controllers(path: Path, entries: Any) -> None:
+    """A ``controllers`` value: ``{name: entry}``, ``name`` a registered controller whose
+    constructor takes each of the entry's gains keywords (:data:`CONTROLLER_GAINS`), each a dict of
+    that dataclass's fields that builds it; the other keys are the study's record
+    (:data:`CONTROLLER_RECORD_KEYS`). Raises ``ValueError`` naming the field, the value and what
+    is allowed."""
+    import inspect
+
+    from controllers import CONTROLLERS
+
+    if not isinstance(entries, dict):
+        raise ValueError(f"{path}: {CONTROLLERS_KEY} must map controller names to entries, got {entries!r}")
+    for name, entry in entries.items():
+        where = f"{path}: {CONTROLLERS_KEY}.{name}"
+        if name not in CONTROLLERS:
+            raise ValueError(
+                f"{path}: {CONTROLLERS_KEY}: controller must be one of {list(CONTROLLERS)}, got {name!r}"
+            )
+        if not isinstance(entry, dict):
+            raise ValueError(f"{where} must be a dict, got {entry!r}")
+        unknown = set(entry) - set(CONTROLLER_GAINS) - CONTROLLER_RECORD_KEYS
+        if unknown:
+            raise ValueError(
+                f"{where}: unknown key(s) {sorted(unknown)}; allowed: the gains {sorted(CONTROLLER_GAINS)} "
+                f"and the record {sorted(CONTROLLER_RECORD_KEYS)}"
+            )
+        accepted = inspect.signature(CONTROLLERS[name]).parameters
+        for key in set(entry) & set(CONTROLLER_GAINS):
+            if key not in accepted:
+                raise ValueError(
+                    f"{where}: {key} is not a keyword of {CONTROLLERS[name].__name__} (it takes {list(accepted)})"
+                )
+            _gains_of(where, key, entry[key])
+
+
+def _gains_of(where: str, key: str, values: Any) -> Any:
+    """The :data:`CONTROLLER_GAINS` dataclass ``key`` built from ``values`` (a dict of its fields);
+    ``ValueError`` naming the field, the value and the allowed fields."""
+    from dataclasses import fields
+
+    cls = CONTROLLER_GAINS[key]
+    names = [f.name for f in fields(cls)]
+    if not isinstance(values, dict):
+        raise ValueError(f"{where}: {key} must be a dict of {cls.__name__}'s fields {names}, got {values!r}")
+    for field_name, value in values.items():
+        if field_name not in names:
+            raise ValueError(
+                f"{where}: {key}.{field_name} = {value!r} is not a field of {cls.__name__}; allowed: {names}"
+            )
+    try:
+        return cls(**values)
+    except ValueError as e:
+        raise ValueError(f"{where}: {key}: {e}") from None
 
 
 def _check_tuned_modes(path: Path, variant: str, modes: dict[str, Any]) -> None:
@@ -524,6 +620,19 @@ def merge_tuned_hyperparams(
 #: The entries of :data:`TUNED_HYPERPARAMS_PATH`, already merged into the tables.
 TUNED_HYPERPARAMS = load_tuned_hyperparams()
 merge_tuned_hyperparams(TUNED_HYPERPARAMS)
+
+
+def tuned_controller_kwargs(name: str, tuned: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The constructor keywords of classical controller ``name`` from its study's entry in
+    ``tuned`` (default :data:`TUNED_HYPERPARAMS`, read at the call), e.g. ``{"heading_gains":
+    HeadingGains(...)}``; ``{}`` when there is no entry (the class defaults hold). The comparison,
+    ``experiments.evaluate`` and the residual bases build their controllers with these."""
+    tuned = TUNED_HYPERPARAMS if tuned is None else tuned
+    entry = tuned.get(CONTROLLERS_KEY, {}).get(name)
+    if entry is None:
+        return {}
+    where = f"{CONTROLLERS_KEY}.{name}"
+    return {key: _gains_of(where, key, entry[key]) for key in CONTROLLER_GAINS if key in entry}
 
 
 # ------------------------------------------------------------------- the training run

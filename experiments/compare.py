@@ -91,7 +91,16 @@ from agents.comparison import (
     paired_rows,
     profile_thresholds,
 )
-from agents.config import BUDGET_NOTE, VARIANTS, TrainConfig, hyperparams_for, privileged_terms
+from agents.config import (
+    BUDGET_NOTE,
+    MOTOR_DRIVER_INTERFACE,
+    SENSOR_INTERFACE,
+    VARIANTS,
+    TrainConfig,
+    hyperparams_for,
+    privileged_terms,
+    tuned_controller_kwargs,
+)
 from agents.evaluation import run_episode
 from agents.io import save_figure_atomic, write_csv_atomic, write_json_atomic, write_text_atomic
 from agents.parallel import run_trials
@@ -102,18 +111,10 @@ from controllers import controller_class, controller_info, controller_names
 
 TRAIN_ENV = "HermiesRandom-v0"
 
-#: The motor-driver interface of the comparison: the ``-md`` learners' (their tables' env kwargs)
-#: and the classical ``-md`` controllers'.
-MOTOR_DRIVER_INTERFACE: dict[str, Any] = {"action_mode": "motor_driver", "wheel_driver_hz": 20.0}
+# MOTOR_DRIVER_INTERFACE (``-md``) and SENSOR_INTERFACE (the sensor group's, ``-md-s``: a gyro, pose
+# fixes at 2 Hz and a steering correction of up to 0.05 rad) are agents.config's, imported above:
+# the tuning of force_heading's gains (agents.gains) runs through the same interface.
 
-#: The sensor group's interface (``-md-s``): the motor-driver interface plus a yaw-rate gyro,
-#: pose fixes at 2 Hz (``hermies_env.sensors``' datasheet defaults) and a steering correction
-#: of up to 0.05 rad per wheel, for ``force_heading`` and the learners that see the sensors.
-SENSOR_INTERFACE: dict[str, Any] = {
-    **MOTOR_DRIVER_INTERFACE,
-    "sensors": ("gyro", "pose_fix"),
-    "steering_correction": 0.05,
-}
 #: The learners of the sensor group (a residual learner would need its base controller to read
 #: the sensors' observation layout; the classical competitor there is ``force_heading``).
 SENSOR_VARIANTS = ("pure",)
@@ -540,8 +541,8 @@ def expected(cfg: CompareConfig, sets: list[EvalSet]) -> Estimate:
 # ---------------------------------------------------------------------- evaluation
 def _policy_factory(controller: str | None, model_dir: str | None):
     if model_dir is None:
-        cls = controller_class(controller)
-        return lambda env: cls.from_env(env)
+        cls, kwargs = controller_class(controller), tuned_controller_kwargs(controller)
+        return lambda env: cls.from_env(env, **kwargs)  # the tuned gains of agents/tuned_hyperparams.json
 
     def make(env):
         from agents.training import load_policy
