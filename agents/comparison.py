@@ -37,7 +37,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from agents.config import HELD_OUT_SEED_BASE, STRESS_SEED_BASE, VALIDATION_SEED_BASE
+from agents.config import HELD_OUT_SEED_BASE, STRESS_SEED_BASE, VALIDATION_SEED_BASE, tuned_controller_kwargs
 from agents.evaluation import Episode
 from agents.rollouts import evaluate_batch, make_eval_vec_env
 from agents.stats import (
@@ -310,15 +310,15 @@ def classical_validation_rewards(
     """Mean reward of each classical controller ``names`` (default: the registry's compared ones
     without sensors, ``independent`` and ``force``) on the first ``n_episodes`` validation seeds of
     ``env_id`` with ``env_kwargs`` (a learner's training kwargs: its interface and reward
-    weights), the references drawn beside that learner's curves."""
+    weights), the references drawn beside that learner's curves; each with its tuned gains if any."""
     seeds = [VALIDATION_SEED_BASE + k for k in range(n_episodes)]
     out = {}
     for name in controller_names(compared=True, sensors=False) if names is None else names:
-        cls = controller_class(name)
+        cls, kwargs = controller_class(name), tuned_controller_kwargs(name)
         venv = make_eval_vec_env(env_id, len(seeds), **(env_kwargs or {}))
         try:
             out[name] = float(
-                np.mean([e.total_reward for e in evaluate_batch(cls.from_env(venv), venv, seeds)])
+                np.mean([e.total_reward for e in evaluate_batch(cls.from_env(venv, **kwargs), venv, seeds)])
             )
         finally:
             venv.close()

@@ -174,7 +174,9 @@ class FilterEstimate:
 
     The filter (:class:`controllers.estimation.PoseFilter`: gyro, odometry and the delayed pose
     fixes) is the one :class:`controllers.heading.ForceHeadingController` runs, with the env's
-    sensors as its noise model, and the error is the one its heading loop feeds back: the plan's
+    sensors as its noise model and its tuned gains if any (:func:`agents.config.tuned_controller_kwargs`;
+    the filter reads only ``odometry_noise`` of them, which the gains study holds), and the error is
+    the one its heading loop feeds back: the plan's
     pose minus the estimate, in the estimated vehicle frame (along-track m, cross-track m, yaw rad;
     without pose fixes the position part is 0). A probe controller runs beside the learner and
     only its filter's output is used (its action is discarded). ``compute(obs, starts)`` advances
@@ -184,17 +186,19 @@ class FilterEstimate:
     size = FILTER_ESTIMATE_SIZE
 
     def __init__(self, env: Any) -> None:
+        from agents.config import tuned_controller_kwargs
         from controllers.heading import ForceHeadingController
 
+        tuned = tuned_controller_kwargs("force_heading")
         if isinstance(env, VecEnv):  # its observations may hold more than the env's: no shape check
             get = lambda name: env.get_attr(name, indices=[0])[0]  # noqa: E731
             self.probe = ForceHeadingController(
                 get("base_vehicle"), get("step_dt"), action_mode=get("action_mode"),
                 observation_layout=get("layout"), steering_correction=get("steering_correction"),
-                sensors=get("sensors"),
+                sensors=get("sensors"), **tuned,
             )  # fmt: skip
         else:
-            self.probe = ForceHeadingController.from_env(env)
+            self.probe = ForceHeadingController.from_env(env, **tuned)
         if not self.probe.layout.sensors:
             raise ValueError("the filter estimate needs an env with sensors (gyro and/or pose_fix), got none")
 

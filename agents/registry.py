@@ -46,12 +46,15 @@ def make_policy(spec: str | Path, env: gym.Env, **kwargs: Any):
     """A registered controller's name (for ``env``'s nominal vehicle), a path to a trained model,
     or ``"pkg.module:factory"`` (:func:`policy_from_import`).
 
-    ``kwargs`` go to the controller (e.g. ``integer=True``). Raises ``ValueError``
-    for anything else, naming what is allowed.
+    A controller gets its tuned gains (:func:`agents.config.tuned_controller_kwargs`: the ones the
+    comparison runs) and ``kwargs`` (e.g. ``integer=True``; they win over the tuned ones). Raises
+    ``ValueError`` for anything else, naming what is allowed.
     """
     name = str(spec)
     if name in CONTROLLERS:
-        return CONTROLLERS[name].from_env(env, **kwargs)
+        from agents.config import tuned_controller_kwargs
+
+        return CONTROLLERS[name].from_env(env, **{**tuned_controller_kwargs(name), **kwargs})
     path = Path(name)
     if path.exists():
         from agents.training import load_policy

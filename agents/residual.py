@@ -5,8 +5,9 @@ The learned policy outputs a correction ``c`` in ``[-1, 1]^N``; the vehicle rece
     a = clip(a_base + scale * clip(c, -1, 1), -1, 1)
 
 with ``a_base`` the base controller's torque fractions (``"independent"``,
-``"force"`` or, through the sensor interface, ``"force_heading"``, :mod:`controllers`) for the
-same observation, and ``scale`` (default
+``"force"`` or, through the sensor interface, ``"force_heading"``, :mod:`controllers`; built
+with the tuned gains of ``agents/tuned_hyperparams.json`` when it has them,
+:func:`agents.config.tuned_controller_kwargs`) for the same observation, and ``scale`` (default
 0.2: at most 20 % of each wheel's torque limit) the bound of the correction.
 With ``c = 0`` the vehicle gets exactly ``a_base``: the wrapped env behaves as the
 base controller does. The learner observes the env's observation followed by
@@ -32,6 +33,7 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
+from agents.config import tuned_controller_kwargs
 from controllers import CONTROLLERS, WheelPolicy, controller_info, make_controller
 from hermies_env.vehicle import VehicleSpec
 
@@ -50,9 +52,16 @@ def make_base_controller(
     base: str, vehicle: VehicleSpec, dt: float, action_mode: str = "torque"
 ) -> WheelPolicy:
     """The base controller ``base`` (a name of :data:`controllers.CONTROLLERS`) for a nominal vehicle,
-    commanding as the env's ``action_mode`` says."""
+    commanding as the env's ``action_mode`` says, with its tuned gains if any
+    (:func:`agents.config.tuned_controller_kwargs`)."""
     _check_base(base)
-    return make_controller(base, vehicle, dt, action_mode=action_mode)
+    return make_controller(base, vehicle, dt, action_mode=action_mode, **tuned_controller_kwargs(base))
+
+
+def _base_from_env(base: str, env: Any) -> WheelPolicy:
+    """The base controller ``base`` for ``env`` (``from_env``), with its tuned gains if any."""
+    _check_base(base)
+    return CONTROLLERS[base].from_env(env, **tuned_controller_kwargs(base))
 
 
 class ResidualAction:
@@ -97,12 +106,13 @@ class ResidualAction:
 
         A base controller that reads the sensors (``force_heading``) is built with
         ``from_env``, which gives it the env's observation layout, sensors and steering
-        correction; the others for the env's nominal vehicle, as :meth:`from_spec` does.
+        correction; the others for the env's nominal vehicle, as :meth:`from_spec` does. Either
+        has the tuned gains of ``agents/tuned_hyperparams.json`` when it has them.
         """
         base = spec["base"]
         _check_base(base)
         if controller_info(base).sensors:
-            controller = CONTROLLERS[base].from_env(env)
+            controller = _base_from_env(base, env)
             return cls(controller, spec.get("scale", DEFAULT_SCALE), spec.get("observe_base_action", True))
         get = _attr_reader(env)
         return cls.from_spec(spec, get("base_vehicle"), get("step_dt"), get("action_mode"))
@@ -169,8 +179,9 @@ class ResidualWrapper(gym.Wrapper):
     | ``scale`` | 0.2 | bound of the correction, fraction of the torque limit, in (0, 2] |
     | ``observe_base_action`` | ``True`` | append the base action to the observation |
 
-    The base controller is reset at every ``reset``; ``info["base_action"]``
-    holds the base action the correction was added to.
+    The base controller (with its tuned gains, :func:`agents.config.tuned_controller_kwargs`)
+    is reset at every ``reset``; ``info["base_action"]`` holds the base action the correction
+    was added to.
     """
 
     def __init__(
@@ -181,8 +192,7 @@ class ResidualWrapper(gym.Wrapper):
         observe_base_action: bool = True,
     ) -> None:
         super().__init__(env)
-        _check_base(base)
-        controller = CONTROLLERS[base].from_env(env)
+        controller = _base_from_env(base, env)
         self.base = base
         self.residual = ResidualAction(controller, scale, observe_base_action)
         self.observation_space = self.residual.observation_space(env.observation_space)
