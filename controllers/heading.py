@@ -45,6 +45,10 @@ class HeadingGains:
     yaw error, one (slower: the fixes come at a few Hz with centimetres of noise) for
     the position error. The defaults come from the search of
     ``python -m experiments.sensor_controller --search`` (its figures are in the README).
+    A :class:`ForceHeadingController` constructed directly keeps these defaults; the comparison
+    runs ``agents/tuned_hyperparams.json``'s gains (its ``controllers`` key, written by
+    ``python -m experiments.tune_gains --write-best``) when the file has them, as do
+    ``experiments.evaluate --policy force_heading`` and the residual learners on this base.
 
     Attributes
     ----------
