@@ -575,7 +575,9 @@ def _gains_of(where: str, key: str, values: Any) -> Any:
     cls = CONTROLLER_GAINS[key]
     names = [f.name for f in fields(cls)]
     if not isinstance(values, dict):
-        raise ValueError(f"{where}: {key} must be a dict of {cls.__name__}'s fields {names}, got {values!r}")
+        raise ValueError(
+            f"{where}: {key} must be a dict of the fields of {cls.__name__} {names}, got {values!r}"
+        )
     for field_name, value in values.items():
         if field_name not in names:
             raise ValueError(
