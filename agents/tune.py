@@ -28,6 +28,15 @@ and ``gradient_steps`` {4, 8, 16, 32} (per sub-env step), ``learning_starts`` {1
 and ``top_quantiles_to_drop_per_net`` {0, 1, 2, 3, 5}. Each holds its table's values
 (:mod:`agents.algorithms`).
 
+``--shape table`` holds the rollout's shape (``n_steps``, ``batch_size``; ``n_envs`` always) at
+the table's, the wide batch chosen for throughput (``agents.config.WIDE_BATCH``), and searches the
+learning parameters: PPO's table above without those two, ``gamma`` from {0.95, 0.98, 0.99, 0.995,
+0.999} (the motor-driver tables' 0.98 inside), ``n_epochs`` {5, 10, 20}, ``net_width`` {64, 128,
+256}. ``asym`` (:mod:`agents.asymmetric`) searches PPO's space. The sensor-only variants
+(``residual-force_heading``, ``stack``, ``filter``) train and validate through
+``agents.config.SENSOR_INTERFACE``, as the comparison runs them; ``pure-md-s`` shares ``pure``'s
+motor-driver table, so its study is ``pure-md``'s.
+
 Every other hyperparameter (``n_envs``, the normalisation, the residual wrapper, ...) is the
 table's (:func:`agents.config.hyperparams_for`). The first trial of a new study is the table's
 own values (enqueued), so the study always ranks the hand-set configuration too.

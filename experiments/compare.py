@@ -93,6 +93,9 @@ from agents.comparison import (
 )
 from agents.config import (
     BUDGET_NOTE,
+    CONTROLLERS_KEY,
+    SENSOR_ONLY_VARIANTS,
+    TUNED_HYPERPARAMS,
     MOTOR_DRIVER_INTERFACE,
     SENSOR_INTERFACE,
     VARIANTS,
@@ -452,6 +455,59 @@ def reward_markdown(record: dict[str, Any] | None) -> str:
             f"\n- `{p}`: {', '.join(t) or 'none'}" for p, t in record["privileged_terms_on"].items()
         )
     return "\n## Reward\n\n" + text + "\n"
+
+
+def tuning_record(cfg: CompareConfig) -> dict[str, Any]:
+    """Where each compared policy's table or gains came from (``training.json``'s ``tuning``): per
+    policy ``learner`` and the study entry of ``agents/tuned_hyperparams.json`` it ran with (study,
+    trial, value, trials, steps per trial, date; none of these for a table or gains as written);
+    ``shared_with`` names the arm whose study a learner shares its table with (``pure-md-s``:
+    ``pure-md``'s)."""
+    tuned = TUNED_HYPERPARAMS
+    keys = ("study", "trial", "value", "n_trials", "timesteps_per_trial", "n_eval_episodes", "date")
+    out: dict[str, Any] = {}
+    for e in entries(cfg):
+        if e.learner:
+            where = tuned if e.algo == "ppo" else tuned.get(e.algo, {})
+            entry = where.get(e.variant, {}).get(e.action_mode)
+        else:
+            entry = tuned.get(CONTROLLERS_KEY, {}).get(e.controller)
+        record = {"learner": e.learner, **{k: entry[k] for k in keys if k in (entry or {})}}
+        if not e.learner:
+            record["controller"] = e.controller
+        if entry is not None and e.learner and e.sensing and e.variant not in SENSOR_ONLY_VARIANTS:
+            record["shared_with"] = e.name[: -len("-s")]  # the same table through the encoders
+        out[e.name] = record
+    return out
+
+
+def tuning_markdown(record: dict[str, Any] | None) -> str:
+    """The ``## Tuning`` section of comparison.md from :func:`tuning_record` ('' for an older run)."""
+    if record is None:
+        return ""
+    lines = [
+        "",
+        "## Tuning",
+        "",
+        "The table or gains each policy ran with: an Optuna study's best trial, scored on the validation "
+        "seeds (1,000,000+) only, from `agents/tuned_hyperparams.json` (the studies: `docs/tuning/`), "
+        "or as written.",
+        "",
+        "| policy | source | trials | steps per trial |",
+        "|---|---|---|---|",
+    ]
+    for name, r in record.items():
+        if "study" not in r:
+            report = r.get("controller") in ("force", "independent")
+            source = "the table as written" if r["learner"] else "the report's gains" if report else "its defaults"
+            lines.append(f"| `{name}` | {source} | - | - |")
+            continue
+        shared = f" (the table of `{r['shared_with']}`)" if "shared_with" in r else ""
+        steps = f"{r['timesteps_per_trial']:,}" if "timesteps_per_trial" in r else "-"
+        lines.append(
+            f"| `{name}` | study `{r['study']}`, trial {r['trial']}{shared} | {r.get('n_trials', '-')} | {steps} |"
+        )
+    return "\n".join(lines) + "\n"
 
 
 def _check_existing(tc: TrainConfig) -> None:
@@ -951,6 +1007,7 @@ def run(cfg: CompareConfig) -> dict[str, Any]:
         "validation_reference_rewards": references,
         "learning_curves": learning_curve_records(cfg, runs),
         "reward": reward_record(cfg),
+        "tuning": tuning_record(cfg),
         "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(cfg).items()},
         "argv": sys.argv[1:],
     }
@@ -987,6 +1044,7 @@ def render(cfg: CompareConfig, out: Path, results: dict[str, Any]) -> str:
     md = markdown_report(_policy_names(cfg), rows, sets, training["runs"], cfg.seeds, training["total_wall_s"],
                          budget, results["paired"], results["conditions"])  # fmt: skip
     md += reward_markdown(training.get("reward"))
+    md += tuning_markdown(training.get("tuning"))
     write_text_atomic(out / "comparison.md", md)
     print(md)
     return md

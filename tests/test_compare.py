@@ -248,3 +248,23 @@ def test_the_example_policy_file_scores_as_force_md(tiny, monkeypatch):
                  if r["policy"] == "force-md" and r["set"] == "table3"}  # fmt: skip
     for row in result["rows"]:
         assert row["iqm"] == pytest.approx(committed[row["metric"]]["iqm"], abs=1e-12)
+
+
+def test_the_tuning_record_names_each_policys_study_or_its_source(monkeypatch):
+    tuned = {
+        "pure": {"motor_driver": {"env_id": "HermiesRandom-v0", "overrides": {}, "study": "pure-motor_driver",
+                                  "trial": 3, "value": -1.0, "n_trials": 16, "timesteps_per_trial": 250_000}},
+        "controllers": {"force_heading": {"heading_gains": {}, "study": "gains-force_heading", "trial": 15,
+                                          "value": -2.0, "n_trials": 16}},
+    }  # fmt: skip
+    monkeypatch.setattr(compare, "TUNED_HYPERPARAMS", tuned)
+    record = compare.tuning_record(compare.CompareConfig().resolved())
+    assert record["pure-md"]["study"] == "pure-motor_driver" and record["pure-md"]["trial"] == 3
+    assert record["pure-md-s"]["shared_with"] == "pure-md"  # the same table, tuned through the encoders
+    assert record["force_heading-md-s"]["study"] == "gains-force_heading"
+    assert "study" not in record["residual-force-md"] and "study" not in record["force-md"]
+    md = compare.tuning_markdown(record)
+    assert "| `force-md` | the report's gains | - | - |" in md
+    assert "| `pure-md` | study `pure-motor_driver`, trial 3 | 16 | 250,000 |" in md
+    assert "| `residual-force-md` | the table as written | - | - |" in md
+    assert compare.tuning_markdown(None) == ""

@@ -288,3 +288,47 @@ def test_a_study_through_ray_equals_the_serial_study(tmp_path, ray):
         pb = PPO.load(b / "model.zip", device="cpu").policy.state_dict()
         for key in pa:
             assert (pa[key] == pb[key]).all(), key
+
+
+# ------------------------------------------- the equal-tuning studies (issue 18 item 3)
+@pytest.mark.parametrize(
+    "variant, algo",
+    [("pure", "ppo"), ("pure", "asym"), ("residual-force", "ppo"), ("residual-independent", "ppo"),
+     ("residual-force_heading", "ppo")],
+)  # fmt: skip
+def test_a_table_shape_study_holds_the_rollout_and_starts_at_the_table_itself(variant, algo):
+    """``--shape table``: no rollout-shape parameter is searched, and every searched parameter of
+    the default comparison's tables lies in the space, so the enqueued first trial is the table."""
+    space = search_space(variant, "motor_driver", algo, "table")
+    assert not {"n_steps", "batch_size"} & set(space)
+    hp = hyperparams_for(variant, "HermiesRandom-v0", None, "motor_driver", algo)
+    params = params_from_hyperparams(hp, space)
+    assert set(params) == set(space), set(space) - set(params)
+    rebuilt = hyperparams_for(
+        variant, "HermiesRandom-v0", overrides_from_params(params, hp, hp["n_envs"]), "motor_driver", algo
+    )
+    rate = lambda e: {**e, "learning_rate": float(str(e["learning_rate"]).removeprefix("lin_"))}  # noqa: E731
+    assert rate(rebuilt) == rate(hp)
+    assert (rebuilt["n_envs"], rebuilt["n_steps"], rebuilt["batch_size"]) == (128, 32, 1024)
+
+
+def test_a_sensor_only_variant_is_tuned_through_the_sensor_interface(tmp_path):
+    with pytest.raises(ValueError, match="sensor interface only"):
+        search_space("residual-force_heading", "torque")
+    with pytest.raises(ValueError, match="shape must be"):
+        search_space("pure", "motor_driver", "ppo", "wide")
+    cfg = _tiny(tmp_path, "rfh", variant="residual-force_heading", action_mode="motor_driver", shape="table")
+    assert cfg.sensor_kwargs == {"wheel_driver_hz": 20.0, "sensors": ("gyro", "pose_fix"), "steering_correction": 0.05}
+    assert cfg.settings()["shape"] == "table" and "shape" not in _tiny(tmp_path, "p").settings()
+    spec = trial_spec(cfg, optuna.create_study().ask(cfg.space()))
+    assert spec.config.env_kwargs["sensors"] == ("gyro", "pose_fix")
+    assert "sensors" not in trial_spec(_tiny(tmp_path, "q"), optuna.create_study().ask(search_space("pure", "torque"))).config.env_kwargs
+    path = tmp_path / "tuned.json"
+    entry = {"env_id": "HermiesRandom-v0", "overrides": {"gamma": 0.99}}
+    path.write_text(json.dumps({"residual-force_heading": {"motor_driver": entry}}))
+    tables = copy.deepcopy(HYPERPARAMS_BY_ACTION_MODE)
+    merge_tuned_hyperparams(load_tuned_hyperparams(path), tables)
+    assert tables["motor_driver"]["residual-force_heading"]["HermiesRandom-v0"]["gamma"] == 0.99
+    path.write_text(json.dumps({"residual-force_heading": {"torque": entry}}))
+    with pytest.raises(ValueError, match="no torque table of variant 'residual-force_heading'"):
+        merge_tuned_hyperparams(load_tuned_hyperparams(path), copy.deepcopy(HYPERPARAMS_BY_ACTION_MODE))
