@@ -77,7 +77,7 @@ __all__ = [
     "tuned_controller_kwargs",
 ]
 
-Variant = Literal["pure", "residual-independent", "residual-force"]
+Variant = Literal["pure", "residual-independent", "residual-force", "residual-force_heading", "stack", "filter"]
 ActionMode = Literal["torque", "motor_driver"]
 VecKind = Literal["native", "dummy", "subproc"]
 
@@ -654,7 +654,10 @@ class TrainConfig:
 
     variant: Variant = "pure"
     """pure: the policy outputs the wheel torques; residual-independent / residual-force:
-    a bounded correction to that classical controller."""
+    a bounded correction to that classical controller; residual-force_heading, stack, filter:
+    through the sensors only (``--env-kwarg "sensors=('gyro', 'pose_fix')"
+    steering_correction=0.05``: the residual on force_heading, the last 10 observations, the pose
+    filter's estimate appended)."""
     env: str = "HermiesRandom-v0"
     """A registered env id (``hermies_env`` ids need no prefix)."""
     action_mode: ActionMode = "torque"
@@ -742,6 +745,11 @@ class TrainConfig:
             raise ValueError(f"env_kwarg action_mode={mode!r} contradicts action_mode={self.action_mode!r}")
         if self.action_mode != "torque":  # the envs' default stays implicit
             self.env_kwargs["action_mode"] = self.action_mode
+        if self.variant in ("residual-force_heading", "filter") and not self.env_kwargs.get("sensors"):
+            raise ValueError(
+                f"variant {self.variant!r} reads force_heading's filter, which needs the sensors: pass "
+                "env_kwarg \"sensors=('gyro', 'pose_fix')\" (and steering_correction=0.05, as the comparison)"
+            )
         if self.robot_rewards:
             named = privileged_terms(self.env_kwargs.get("reward_weights"), named_only=True)
             if named:

@@ -1,6 +1,6 @@
 """Train a policy (pure or residual; PPO, SAC, TD3, RecurrentPPO or TQC) on a Hermies env.
 
-    python -m experiments.train --variant {pure,residual-independent,residual-force} \\
+    python -m experiments.train --variant {pure,residual-independent,residual-force,residual-force_heading,stack,filter} \\
         --env ID --timesteps N --seed S [--algo {ppo,sac,td3,recurrent_ppo,tqc}] [--out DIR] \\
         [--vec {native,dummy,subproc}] [--resume] [--env-kwarg KEY=VALUE ...] [--hyperparams KEY:VALUE ...]
 
