@@ -305,7 +305,8 @@ class CompareConfig:
     sensor_arms: tuple[Literal["residual-force_heading", "stack", "filter", "recurrent"], ...] | None = None
     """The sensor group's memory and residual arms (:data:`SENSOR_ARMS`: ``residual-force_heading-md-s``,
     ``stack-md-s``, ``filter-md-s``, ``pure-recurrent_ppo-md-s``); default
-    :data:`DEFAULT_SENSOR_ARMS` (``residual-force_heading``, when ``variants`` holds a residual);
+    :data:`DEFAULT_SENSOR_ARMS` (``residual-force_heading``, when ``variants`` holds a residual and
+    ``algo`` is ppo);
     ``--sensor-arms`` with no names: none."""
 
     def resolved(self) -> CompareConfig:
@@ -356,9 +357,12 @@ def _algorithm_name(name: str) -> str:
 
 def _sensor_arms(cfg: CompareConfig) -> tuple[str, ...]:
     """``cfg.sensor_arms`` checked, or its default (:data:`DEFAULT_SENSOR_ARMS`; the residual on
-    ``force_heading`` when ``cfg.variants`` holds a residual variant, as the other groups' residuals)."""
+    ``force_heading`` when ``cfg.variants`` holds a residual variant, as the other groups' residuals,
+    and the learners are PPO's)."""
     if cfg.sensor_arms is None:
-        residuals = any(v.startswith("residual") for v in (cfg.variants or VARIANTS))
+        if cfg.algo != "ppo":  # the sensor arms are PPO's
+            return ()
+        residuals = any(v.startswith("residual") for v in cfg.variants)
         return tuple(a for a in DEFAULT_SENSOR_ARMS if residuals or not a.startswith("residual"))
     unknown = [a for a in cfg.sensor_arms if a not in SENSOR_ARMS]
     if unknown:

@@ -308,7 +308,9 @@ def test_the_comparison_names_and_trains_its_learners_with_the_algorithm():
     both = ("torque", "motor_driver")  # the torque learners too (opt-in)
     ppo = CompareConfig(quick=True, seeds=1, learner_action_modes=both).resolved()
     sac = CompareConfig(quick=True, seeds=1, algo="sac", learner_action_modes=both).resolved()
-    names = [e.name for e in entries(ppo) if e.learner and e.algo == "ppo"]  # pure-asym-md: PPO only
+    names = [e.name for e in entries(ppo) if e.learner and e.algo == "ppo" and "heading" not in e.name]  # PPO only:
+    assert "residual-force_heading-md-s" in [e.name for e in entries(ppo)]  # pure-asym-md and the sensor residual
+    assert "residual-force_heading-md-s" not in [e.name for e in entries(sac)]
     assert "pure" in names and "pure-md" in names and "pure-md-s" in names  # PPO's names kept
     sac_names = [e.name for e in entries(sac) if e.learner]
     assert sac_names == [n.replace("pure", "pure-sac").replace("residual-force", "residual-force-sac")
