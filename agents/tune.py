@@ -869,6 +869,12 @@ def _settings_lines(study: optuna.Study, cfg: TuneConfig, finished: list[FrozenT
     ]
 
 
+def _env_kwarg_flags(cfg: TuneConfig) -> str:
+    """`` --env-kwarg ...`` of a sensor-only variant's interface ('' for the others)."""
+    items = [f"{k}={v!r}" for k, v in cfg.sensor_kwargs.items() if k != "wheel_driver_hz"]
+    return " --env-kwarg " + " ".join(f'"{i}"' for i in items) if items else ""
+
+
 def _best_lines(
     study: optuna.Study, cfg: TuneConfig, complete: list[FrozenTrial], written: Path | None, algo: str
 ) -> list[str]:
@@ -889,7 +895,7 @@ def _best_lines(
         f"Its final episode metrics (mean absolute): {metrics}.",
         "",
         f"Train with it: `python -m experiments.train{algo} --variant "
-        f"{cfg.variant} --action-mode {cfg.action_mode} --hyperparams "
+        f"{cfg.variant} --action-mode {cfg.action_mode}{_env_kwarg_flags(cfg)} --hyperparams "
         + " ".join(f'"{item}"' for item in as_cli_overrides(overrides))
         + "`",
         "",
