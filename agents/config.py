@@ -293,6 +293,16 @@ MOTOR_DRIVER_HYPERPARAMS: dict[str, dict[str, dict[str, Any]]] = {
     v: {env_id: _wide(hp, WIDE_BUDGETS["motor_driver"][v]) for env_id, hp in envs.items()}
     for v, envs in LEGACY_MOTOR_DRIVER_HYPERPARAMS.items()
 }
+#: The wide ``pure`` motor-driver table's env kwargs: the report's 20 Hz Wheel Driver and the env's
+#: default reward weights. The legacy table's weights (``tracking`` 10, ``ratio`` 0.2) were chosen on
+#: one seed-0 episode of Table 3's experiment 1; redone on the validation seeds (issue 18 item 3:
+#: 250k steps, a quarter of the budget, with the tuned hyperparameters, seeds 0 and 1, 16
+#: validation episodes; docs/tuning/README.md, "Features and reward weights") the default weights
+#: gave a mean validation ratio error of 4.21 % (4.58, 3.85) against 5.80 % (5.85, 5.76), and the
+#: ``tracking_error`` feature stays (without it 49.9 %).
+PURE_MOTOR_DRIVER_ENV_KWARGS: dict[str, Any] = {"wheel_driver_hz": 20.0}
+for _hp in MOTOR_DRIVER_HYPERPARAMS["pure"].values():
+    _hp["env_kwargs"] = dict(PURE_MOTOR_DRIVER_ENV_KWARGS)
 
 # ------------------------------------------------------- the sensor group's memory arms
 #: The variants that run only through the sensor interface (``experiments.compare``'s sensor
@@ -311,9 +321,12 @@ MOTOR_DRIVER_HYPERPARAMS: dict[str, dict[str, dict[str, Any]]] = {
 #: of 64): 43 steps/s on the loaded machine, 17x slower than pure-md-s then: its arm is opt-in.
 SENSOR_ONLY_VARIANTS: tuple[str, ...] = ("residual-force_heading", "stack", "filter")
 SENSOR_ONLY_BUDGETS: dict[str, int] = {"residual-force_heading": 150_000, "stack": 1_000_000, "filter": 1_000_000}
-_STACK_MOTOR_DRIVER: dict[str, Any] = {**_PURE_MOTOR_DRIVER, "frame_stack": 10}
+_STACK_MOTOR_DRIVER: dict[str, Any] = {
+    **_PURE_MOTOR_DRIVER, "env_kwargs": dict(PURE_MOTOR_DRIVER_ENV_KWARGS), "frame_stack": 10
+}
 _FILTER_MOTOR_DRIVER: dict[str, Any] = {
     **_PURE_MOTOR_DRIVER,
+    "env_kwargs": dict(PURE_MOTOR_DRIVER_ENV_KWARGS),
     "env_wrapper": [*_PURE_MOTOR_DRIVER["env_wrapper"], {"agents.features.VecFilterEstimate": {}}],
 }
 _SENSOR_ONLY_TABLES: dict[str, dict[str, Any]] = {

@@ -110,7 +110,8 @@ def test_the_cli_trains_through_the_motor_driver_and_evaluate_reads_it(tmp_path,
     # experiments.evaluate builds the model's interface from config.json and evaluates it
     report = evaluate_main(["--policy", str(out), "--env", "HermiesRotate-v0", "--episodes", "1",
                             "--seed", str(VALIDATION_SEED_BASE), "--env-kwarg", "angle_deg=10.0",
-                            "--env-kwarg", f"reward_weights={cfg['env_kwargs']['reward_weights']!r}"])  # fmt: skip
+                            *(["--env-kwarg", f"reward_weights={cfg['env_kwargs']['reward_weights']!r}"]
+                              if "reward_weights" in cfg["env_kwargs"] else [])])  # fmt: skip
     # ... and scores what the training's last evaluation saw on the same validation seed
     with np.load(out / "evaluations.npz") as ev:
         assert list(ev["timesteps"]) == [0, 512]

@@ -88,7 +88,7 @@ def test_the_committed_cost_table_loads_and_names_the_default_arms(tmp_path):
 
 
 def test_the_legacy_tables_keep_the_shapes_the_wide_batches_replaced():
-    from agents.config import TUNED_HYPERPARAMS, VARIANTS, _with_overrides, hyperparams_for, legacy_hyperparams_for
+    from agents.config import PURE_MOTOR_DRIVER_ENV_KWARGS, TUNED_HYPERPARAMS, VARIANTS, _with_overrides, hyperparams_for, legacy_hyperparams_for
 
     old = legacy_hyperparams_for("pure", "HermiesRandom-v0", "motor_driver")
     assert (old["n_envs"], old["n_steps"], old["batch_size"]) == (16, 256, 256)
@@ -101,6 +101,9 @@ def test_the_legacy_tables_keep_the_shapes_the_wide_batches_replaced():
             tuned = TUNED_HYPERPARAMS.get(v, {}).get(mode)  # a study's learning parameters
             if tuned is not None:
                 legacy = _with_overrides(legacy, tuned["overrides"], None)
+            if (mode, v) == ("motor_driver", "pure"):  # the reward weights redone on validation seeds
+                assert new["env_kwargs"] == PURE_MOTOR_DRIVER_ENV_KWARGS
+                legacy = {**legacy, "env_kwargs": new["env_kwargs"]}
             assert new["n_envs"] * new["n_steps"] >= legacy["n_envs"] * legacy["n_steps"]
             assert {k: val for k, val in new.items() if k not in ("n_envs", "n_steps", "batch_size",
                     "learning_rate", "n_timesteps")} == {k: val for k, val in legacy.items() if k not in (

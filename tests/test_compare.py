@@ -152,7 +152,7 @@ def test_robot_rewards_zero_the_privileged_terms_and_are_named():
 
 
 def test_robot_rewards_train_without_slip(tmp_path):
-    from agents.config import TrainConfig
+    from agents.config import TrainConfig, robot_reward_weights
     from agents.training import train
 
     tc = TrainConfig(variant="pure", action_mode="motor_driver", timesteps=256, n_envs=2, robot_rewards=True,
@@ -161,12 +161,11 @@ def test_robot_rewards_train_without_slip(tmp_path):
     train(tc)
     cfg = json.loads((tmp_path / "run" / "config.json").read_text())
     assert cfg["config"]["robot_rewards"] is True
-    assert cfg["env_kwargs"]["reward_weights"] == {
-        "ratio": 0.2,
-        "tracking": 10.0,
-        "effort": 0.05,
+    assert cfg["env_kwargs"]["reward_weights"] == {  # the env's default weights, slip off
+        **robot_reward_weights(None),
         "slip": 0.0,
     }
+    assert cfg["env_kwargs"]["reward_weights"]["slip"] == 0.0
 
 
 # ------------------------------------------- a benchmark anyone can score (issue 18 item 7)

@@ -39,10 +39,7 @@ def test_the_motor_driver_table_is_wide_with_a_utd_below_one_on_ppos_interface(a
     assert (
         hp["env_kwargs"]
         == ppo["env_kwargs"]
-        == {
-            "wheel_driver_hz": 20.0,
-            "reward_weights": {"tracking": 10.0, "ratio": 0.2},
-        }
+        == {"wheel_driver_hz": 20.0}  # the env's default reward weights (agents.config.PURE_MOTOR_DRIVER_ENV_KWARGS)
     )
     assert hp["env_wrapper"] == ppo["env_wrapper"]
     assert not {"n_steps", "n_epochs", "gae_lambda", "clip_range"} & set(hp)
@@ -117,7 +114,8 @@ def test_the_table_trains_on_the_native_vec_env_and_loads_and_evaluates(tmp_path
     # experiments.evaluate scores what the training's last validation saw on the same seed
     report = evaluate_main(["--policy", str(out), "--env", "HermiesRotate-v0", "--episodes", "1",
                             "--seed", str(VALIDATION_SEED_BASE), "--env-kwarg", "angle_deg=10.0",
-                            "--env-kwarg", f"reward_weights={record['env_kwargs']['reward_weights']!r}"])  # fmt: skip
+                            *(["--env-kwarg", f"reward_weights={record['env_kwargs']['reward_weights']!r}"]
+                              if "reward_weights" in record["env_kwargs"] else [])])  # fmt: skip
     assert report["per_episode"][0]["reward"] == pytest.approx(final, rel=1e-6)
 
 
