@@ -28,6 +28,7 @@ __all__ = [
     "ARM_COSTS_PATH",
     "Estimate",
     "Progress",
+    "costs_from_runs",
     "expected_time",
     "format_duration",
     "load_costs",
@@ -35,6 +36,39 @@ __all__ = [
 ]
 
 ARM_COSTS_PATH = Path(__file__).with_name("arm_costs.json")
+
+
+def costs_from_runs(
+    runs: Iterable[dict[str, Any]], validations: int, parallel_slowdown: float
+) -> dict[str, dict[str, float]]:
+    """``train_steps_per_s`` and ``validation_s`` per arm from a comparison's recorded runs
+    (``training.json``'s ``runs``: ``policy``, ``timesteps``, ``wall_clock_s``,
+    ``eval_wall_clock_s``), run ``jobs`` at a time: the median over each arm's runs of the
+    training steps per second (validation left out) times ``parallel_slowdown``, and of the
+    seconds per validation (``validations`` of them, plus the untrained one) divided by it, so
+    that :func:`expected_time` at that ``jobs`` reproduces the measured runs."""
+    if validations < 0 or not parallel_slowdown > 0:
+        raise ValueError(
+            f"validations must be >= 0 and parallel_slowdown > 0, got {validations} and {parallel_slowdown}"
+        )
+    by_arm: dict[str, list[tuple[float, float]]] = {}
+    for r in runs:
+        train_s = float(r["wall_clock_s"]) - float(r["eval_wall_clock_s"])
+        if train_s <= 0:
+            raise ValueError(f"run {r.get('policy')} seed {r.get('seed')}: no training time recorded")
+        by_arm.setdefault(r["policy"], []).append(
+            (float(r["timesteps"]) / train_s, float(r["eval_wall_clock_s"]) / (validations + 1))
+        )
+
+    def median(xs: list[float]) -> float:
+        xs = sorted(xs)
+        n = len(xs)
+        return xs[n // 2] if n % 2 else 0.5 * (xs[n // 2 - 1] + xs[n // 2])
+
+    return {
+        "train_steps_per_s": {a: round(median([v[0] for v in vs]) * parallel_slowdown) for a, vs in by_arm.items()},
+        "validation_s": {a: round(median([v[1] for v in vs]) / parallel_slowdown, 2) for a, vs in by_arm.items()},
+    }
 
 
 def load_costs(path: str | Path = ARM_COSTS_PATH) -> dict[str, Any]:

@@ -161,3 +161,21 @@ def test_the_cost_split_reads_the_profile_by_function():
     assert t["physics"] == 2.0 and t["step_envs"] == 2.5 and t["step_wait"] == 3.5
     assert t["reset_env"] == 0.9 and t["resets_in_step"] == pytest.approx(0.6)  # not the first reset
     assert t["rollouts"] == 4.0 and t["update"] == 5.0
+
+
+def test_the_cost_table_is_the_committed_runs_measured():
+    """agents/arm_costs.json's Motor Driver arms are what the committed default run measured
+    (docs/results/training.json through costs_from_runs, two runs at a time)."""
+    from pathlib import Path
+
+    from agents.schedule import costs_from_runs, load_costs
+
+    root = Path(__file__).resolve().parents[1]
+    training = json.loads((root / "docs" / "results" / "training.json").read_text())
+    costs = load_costs()
+    measured = costs_from_runs(training["runs"], 4, costs["parallel_slowdown"])
+    for arm, steps in measured["train_steps_per_s"].items():
+        assert abs(costs["train_steps_per_s"][arm] - steps) <= 1, arm
+        assert abs(costs["validation_s"][arm] - measured["validation_s"][arm]) <= 0.011, arm
+    with pytest.raises(ValueError, match="parallel_slowdown"):
+        costs_from_runs([], 4, 0.0)
