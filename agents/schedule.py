@@ -66,8 +66,12 @@ def costs_from_runs(
         return xs[n // 2] if n % 2 else 0.5 * (xs[n // 2 - 1] + xs[n // 2])
 
     return {
-        "train_steps_per_s": {a: round(median([v[0] for v in vs]) * parallel_slowdown) for a, vs in by_arm.items()},
-        "validation_s": {a: round(median([v[1] for v in vs]) / parallel_slowdown, 2) for a, vs in by_arm.items()},
+        "train_steps_per_s": {
+            a: round(median([v[0] for v in vs]) * parallel_slowdown) for a, vs in by_arm.items()
+        },
+        "validation_s": {
+            a: round(median([v[1] for v in vs]) / parallel_slowdown, 2) for a, vs in by_arm.items()
+        },
     }
 
 

@@ -94,10 +94,10 @@ from agents.comparison import (
 from agents.config import (
     BUDGET_NOTE,
     CONTROLLERS_KEY,
-    SENSOR_ONLY_VARIANTS,
-    TUNED_HYPERPARAMS,
     MOTOR_DRIVER_INTERFACE,
     SENSOR_INTERFACE,
+    SENSOR_ONLY_VARIANTS,
+    TUNED_HYPERPARAMS,
     VARIANTS,
     TrainConfig,
     hyperparams_for,

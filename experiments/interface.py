@@ -115,7 +115,11 @@ def markdown(args: Args, summary: dict[str, Any], wall: float) -> str:
     ]
     for mode in MODES:
         cells = [summary["iqm"][mode][m] for m in METRICS]
-        lines.append(f"| {mode} | " + " | ".join(f"{c['point']:.3g} [{c['low']:.3g}, {c['high']:.3g}]" for c in cells) + " |")
+        lines.append(
+            f"| {mode} | "
+            + " | ".join(f"{c['point']:.3g} [{c['low']:.3g}, {c['high']:.3g}]" for c in cells)
+            + " |"
+        )
     d = [summary["paired_torque_minus_motor_driver"][m] for m in METRICS]
     lines.append("| torque - motor_driver, paired | " + " | ".join(f"{c['point']:+.3g} [{c['low']:+.3g}, {c['high']:+.3g}]" for c in d) + " |")  # fmt: skip
     return "\n".join(lines) + "\n"

@@ -88,7 +88,14 @@ def test_the_committed_cost_table_loads_and_names_the_default_arms(tmp_path):
 
 
 def test_the_legacy_tables_keep_the_shapes_the_wide_batches_replaced():
-    from agents.config import PURE_MOTOR_DRIVER_ENV_KWARGS, TUNED_HYPERPARAMS, VARIANTS, _with_overrides, hyperparams_for, legacy_hyperparams_for
+    from agents.config import (
+        PURE_MOTOR_DRIVER_ENV_KWARGS,
+        TUNED_HYPERPARAMS,
+        VARIANTS,
+        _with_overrides,
+        hyperparams_for,
+        legacy_hyperparams_for,
+    )
 
     old = legacy_hyperparams_for("pure", "HermiesRandom-v0", "motor_driver")
     assert (old["n_envs"], old["n_steps"], old["batch_size"]) == (16, 256, 256)
