@@ -180,7 +180,8 @@ def test_a_tuned_entry_replaces_only_its_table_entry(tmp_path):
     merge_tuned_hyperparams(load_tuned_hyperparams(path), tables)
     want = hyperparams_for("pure", "HermiesRandom-v0", overrides, "motor_driver")
     assert tables["motor_driver"]["pure"]["HermiesRandom-v0"] == want
-    assert want["policy_kwargs"]["net_arch"] == {"pi": [64, 64], "vf": [64, 64]}  # merged, not replaced
+    table = HYPERPARAMS_BY_ACTION_MODE["motor_driver"]["pure"]["HermiesRandom-v0"]
+    assert want["policy_kwargs"]["net_arch"] == table["policy_kwargs"]["net_arch"]  # merged, not replaced
     for mode, variant, env_id in [
         ("torque", "pure", "HermiesRandom-v0"),
         ("motor_driver", "pure", "HermiesRotate-v0"),
