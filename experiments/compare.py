@@ -244,8 +244,9 @@ class CompareConfig:
     """Action interfaces: each gets its classical controllers and every variant (``-md``: motor_driver)."""
     learner_action_modes: tuple[Literal["torque", "motor_driver"], ...] = ("motor_driver",)
     """The action interfaces (of ``action_modes``) whose learners are trained and compared; default
-    the Motor Driver only: with the same recipe the torque interface learns about 8x worse (the
-    README's controlled comparison) and its 100 Hz validation and evaluation cost as much as every
+    the Motor Driver only: with the same recipe the torque interface fails to drive in 2 of 10
+    seeds where the Motor Driver fails in none (the README's controlled comparison,
+    ``experiments.interface``), and its 100 Hz validation and evaluation cost as much as every
     ``-md`` learner together. ``torque motor_driver``: the torque learners too, as before."""
     sensor_group: bool = True
     """The sensor group (``-md-s``): ``force_heading`` and the pure learner through the motor-driver
