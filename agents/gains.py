@@ -88,6 +88,7 @@ from agents.tune import (
     _sampler,
     _sorted,
     finished_trials,
+    open_stored_study,
 )
 from controllers import controller_class, controller_names
 from controllers.heading import HeadingGains
@@ -293,24 +294,7 @@ def _run(cfg: GainsConfig, study: optuna.Study, trial: optuna.Trial) -> None:
 def open_study(cfg: GainsConfig) -> optuna.Study:
     """The study of ``cfg`` in its storage, created or loaded; raises ``ValueError`` if the stored
     study was run with other settings (:meth:`GainsConfig.settings`), naming them."""
-    url = cfg.storage_url
-    if url.startswith("sqlite:///"):
-        Path(url.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
-    study = optuna.create_study(
-        storage=url, study_name=cfg.study_name, direction="maximize", sampler=_sampler(cfg.seed, 0),
-        load_if_exists=True,
-    )  # fmt: skip
-    settings = cfg.settings()
-    saved = study.user_attrs.get("settings")
-    if saved is None:
-        study.set_user_attr("settings", settings)
-    elif saved != settings:
-        diff = {k: (saved.get(k), v) for k, v in settings.items() if saved.get(k) != v}
-        raise ValueError(
-            f"the study {cfg.study_name!r} in {url} was run with other settings "
-            f"(setting: (stored, requested)): {diff}; pass the stored ones, or another --storage"
-        )
-    return study
+    return open_stored_study(cfg.storage_url, cfg.study_name, cfg.seed, cfg.settings())
 
 
 def optimize(cfg: GainsConfig, log: Callable[[str], None] = print) -> optuna.Study:

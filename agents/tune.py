@@ -604,25 +604,36 @@ def _final_evaluation(path: Path) -> tuple[float, dict[str, float]]:
 def open_study(cfg: TuneConfig) -> optuna.Study:
     """The study of ``cfg`` in its storage, created or loaded; raises ``ValueError`` if the stored
     study was run with other settings (:meth:`TuneConfig.settings`)."""
-    url = cfg.storage_url
+    return open_stored_study(cfg.storage_url, cfg.study_name, cfg.seed, cfg.settings(), cfg.pruner())
+
+
+def open_stored_study(
+    url: str,
+    name: str,
+    seed: int,
+    settings: dict[str, Any],
+    pruner: optuna.pruners.BasePruner | None = None,
+) -> optuna.Study:
+    """A maximising study named ``name`` in the storage at ``url`` (a SQLite file's folder is
+    made), created or loaded, with ``settings`` stored on creation; raises ``ValueError`` naming
+    the settings that differ from the stored ones (this study and ``agents.gains``' alike)."""
     if url.startswith("sqlite:///"):
         Path(url.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
     study = optuna.create_study(
         storage=url,
-        study_name=cfg.study_name,
+        study_name=name,
         direction="maximize",
-        sampler=_sampler(cfg.seed, 0),
-        pruner=cfg.pruner(),
+        sampler=_sampler(seed, 0),
+        pruner=pruner,
         load_if_exists=True,
     )
-    settings = cfg.settings()
     saved = study.user_attrs.get("settings")
     if saved is None:
         study.set_user_attr("settings", settings)
     elif saved != settings:
         diff = {k: (saved.get(k), v) for k, v in settings.items() if saved.get(k) != v}
         raise ValueError(
-            f"the study {cfg.study_name!r} in {url} was run with other settings "
+            f"the study {name!r} in {url} was run with other settings "
             f"(setting: (stored, requested)): {diff}; pass the stored ones, or another --storage"
         )
     return study
