@@ -87,6 +87,7 @@ from agents.tune import (
     _requeue_interrupted,
     _sampler,
     _sorted,
+    failed_trial_lines,
     finished_trials,
     open_stored_study,
 )
@@ -479,11 +480,4 @@ def _trial_lines(cfg: GainsConfig, finished: list[FrozenTrial]) -> list[str]:
             f"{t.user_attrs.get('wall_clock_s', math.nan):.1f}", *(_fmt(t.params.get(n, "-")) for n in names),
         ]  # fmt: skip
         lines.append("| " + " | ".join(cells) + " |")
-    lines.append("")
-    failed = [t for t in finished if t.state == TrialState.FAIL]
-    if failed:
-        lines += [
-            "Failed trials: " + "; ".join(f"{t.number}: {t.user_attrs.get('error')}" for t in failed),
-            "",
-        ]
-    return lines
+    return [*lines, "", *failed_trial_lines(finished)]

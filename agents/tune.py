@@ -943,14 +943,16 @@ def _trial_lines(cfg: TuneConfig, finished: list[FrozenTrial], top: int) -> list
             *(_fmt(t.params.get(n, "-")) for n in names),
         ]  # fmt: skip
         lines.append("| " + " | ".join(cells) + " |")
-    lines.append("")
+    return [*lines, "", *failed_trial_lines(finished)]
+
+
+def failed_trial_lines(finished: list[FrozenTrial]) -> list[str]:
+    """A summary's line naming the failed trials and their errors, and a blank line (none if no
+    trial failed)."""
     failed = [t for t in finished if t.state == TrialState.FAIL]
-    if failed:
-        lines += [
-            "Failed trials: " + "; ".join(f"{t.number}: {t.user_attrs.get('error')}" for t in failed),
-            "",
-        ]
-    return lines
+    if not failed:
+        return []
+    return ["Failed trials: " + "; ".join(f"{t.number}: {t.user_attrs.get('error')}" for t in failed), ""]
 
 
 def _importance_lines(study: optuna.Study, complete: list[FrozenTrial]) -> list[str]:
