@@ -93,6 +93,7 @@ from __future__ import annotations
 
 import math
 import os
+import shlex
 import shutil
 import time
 from collections.abc import Callable
@@ -308,6 +309,13 @@ def params_from_hyperparams(hp: dict[str, Any], space: dict[str, BaseDistributio
         elif isinstance(dist, FloatDistribution) and dist.low <= float(value) <= dist.high:
             out[name] = float(value)
     return out
+
+
+def command_line(module: str, args: list[str]) -> str:
+    """``python -m module ARGS`` as a study's summary records it: ``--note`` and its text left out
+    (the note is printed below the command)."""
+    shown = [a for a, prev in zip(args, ["", *args]) if a != "--note" and prev != "--note"]
+    return f"python -m {module} " + shlex.join(shown)
 
 
 def as_cli_overrides(overrides: dict[str, Any]) -> tuple[str, ...]:

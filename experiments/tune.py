@@ -18,14 +18,13 @@ The search space, objective, pruning and determinism: ``agents/tune.py``.
 
 from __future__ import annotations
 
-import shlex
 import sys
 import time
 
 import tyro
 
 from agents.io import write_text_atomic
-from agents.tune import TuneConfig, finished_trials, optimize, summary_markdown, write_best
+from agents.tune import TuneConfig, command_line, finished_trials, optimize, summary_markdown, write_best
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -39,8 +38,7 @@ def main(argv: list[str] | None = None) -> None:
         written = cfg.best_path
         print(f"[tune] best trial {entry['trial']} (value {entry['value']:.4g}) written into {written}")
     summary = cfg.docs / f"{cfg.study_name}.md"
-    shown = [a for a, prev in zip(args, ["", *args]) if a != "--note" and prev != "--note"]  # the note: below
-    command = "python -m experiments.tune " + shlex.join(shown)
+    command = command_line("experiments.tune", args)
     write_text_atomic(summary, summary_markdown(study, cfg, written, command))
     print(
         f"[tune] {cfg.study_name}: {len(finished_trials(study))} finished trials in {cfg.storage_url}; "

@@ -15,7 +15,6 @@ controller. The search space, objective and determinism: ``agents/gains.py``.
 
 from __future__ import annotations
 
-import shlex
 import sys
 import time
 
@@ -23,7 +22,7 @@ import tyro
 
 from agents.gains import GainsConfig, optimize, summary_markdown, write_best
 from agents.io import write_text_atomic
-from agents.tune import finished_trials
+from agents.tune import command_line, finished_trials
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -40,8 +39,7 @@ def main(argv: list[str] | None = None) -> None:
             f"[tune_gains] best trial {entry['trial']} (value {entry['value']:.4g}{defaults}) written into {written}"
         )
     summary = cfg.docs / f"{cfg.study_name}.md"
-    shown = [a for a, prev in zip(args, ["", *args]) if a != "--note" and prev != "--note"]  # the note: below
-    command = "python -m experiments.tune_gains " + shlex.join(shown)
+    command = command_line("experiments.tune_gains", args)
     write_text_atomic(summary, summary_markdown(study, cfg, written, command, time.perf_counter() - t0))
     print(
         f"[tune_gains] {cfg.study_name}: {len(finished_trials(study))} finished trials in {cfg.storage_url}; "
