@@ -336,10 +336,11 @@ register_algorithm(AlgorithmSpec(
 def _merge_tuned(spec: AlgorithmSpec) -> None:
     """Merge ``agents/tuned_hyperparams.json``'s entries of ``spec`` (``{name: {variant: {mode:
     entry}}}``) into its tables; PPO's are merged by :mod:`agents.config` itself."""
-    from agents.config import TUNED_HYPERPARAMS, _allowed_new_keys, merge_tuned_hyperparams
+    from agents.config import TUNED_HYPERPARAMS, UNTUNED_ENTRIES, _allowed_new_keys, merge_tuned_hyperparams
 
     if spec.name != "ppo" and spec.name in TUNED_HYPERPARAMS:
-        merge_tuned_hyperparams(TUNED_HYPERPARAMS[spec.name], spec.tables, _allowed_new_keys(spec))
+        untuned = UNTUNED_ENTRIES.setdefault(spec.name, {})
+        merge_tuned_hyperparams(TUNED_HYPERPARAMS[spec.name], spec.tables, _allowed_new_keys(spec), untuned)
 
 
 for _spec in ALGORITHMS.values():

@@ -68,6 +68,7 @@ __all__ = [
     "TUNED_HYPERPARAMS",
     "VARIANTS",
     "TrainConfig",
+    "entry_applies",
     "hyperparams_for",
     "legacy_hyperparams_for",
     "load_tuned_hyperparams",
@@ -75,9 +76,12 @@ __all__ = [
     "residual_spec",
     "train_env_seed",
     "tuned_controller_kwargs",
+    "untuned_hyperparams_for",
 ]
 
-Variant = Literal["pure", "residual-independent", "residual-force", "residual-force_heading", "stack", "filter"]
+Variant = Literal[
+    "pure", "residual-independent", "residual-force", "residual-force_heading", "stack", "filter"
+]
 ActionMode = Literal["torque", "motor_driver"]
 VecKind = Literal["native", "dummy", "subproc"]
 
@@ -320,9 +324,15 @@ for _hp in MOTOR_DRIVER_HYPERPARAMS["pure"].values():
 #: residual-force_heading 180.) RecurrentPPO (``pure`` through ``recurrent_ppo``'s tables, LSTM
 #: of 64): 43 steps/s on the loaded machine, 17x slower than pure-md-s then: its arm is opt-in.
 SENSOR_ONLY_VARIANTS: tuple[str, ...] = ("residual-force_heading", "stack", "filter")
-SENSOR_ONLY_BUDGETS: dict[str, int] = {"residual-force_heading": 150_000, "stack": 1_000_000, "filter": 1_000_000}
+SENSOR_ONLY_BUDGETS: dict[str, int] = {
+    "residual-force_heading": 150_000,
+    "stack": 1_000_000,
+    "filter": 1_000_000,
+}
 _STACK_MOTOR_DRIVER: dict[str, Any] = {
-    **_PURE_MOTOR_DRIVER, "env_kwargs": dict(PURE_MOTOR_DRIVER_ENV_KWARGS), "frame_stack": 10
+    **_PURE_MOTOR_DRIVER,
+    "env_kwargs": dict(PURE_MOTOR_DRIVER_ENV_KWARGS),
+    "frame_stack": 10,
 }
 _FILTER_MOTOR_DRIVER: dict[str, Any] = {
     **_PURE_MOTOR_DRIVER,
@@ -419,7 +429,9 @@ def hyperparams_for(
         raise ValueError(f"action_mode must be one of {list(spec.tables)}, got {action_mode!r}")
     tables = spec.tables[action_mode]
     if variant not in tables:
-        raise ValueError(f"variant must be one of {list(tables)} for action_mode {action_mode!r}, got {variant!r}")
+        raise ValueError(
+            f"variant must be one of {list(tables)} for action_mode {action_mode!r}, got {variant!r}"
+        )
     env_id = env_id.split(":")[-1]
     table = tables[variant]
     if env_id not in table:
@@ -619,16 +631,30 @@ def _check_tuned_modes(path: Path, variant: str, modes: dict[str, Any]) -> None:
         missing = {"env_id", "overrides"} - set(entry)
         if missing:
             raise ValueError(f"{path}: the entry of {variant}/{mode} lacks {sorted(missing)}")
+        kept = entry.get("confirmation", {}).get("kept", "tuned")
+        if kept not in ("tuned", "table"):
+            raise ValueError(
+                f"{path}: {variant}/{mode}: confirmation.kept must be 'tuned' or 'table', got {kept!r}"
+            )
+
+
+def entry_applies(entry: dict[str, Any]) -> bool:
+    """Whether a tuned entry replaces its table: yes unless its confirmation at the final budget
+    (:mod:`agents.confirm`) kept the table (``entry["confirmation"]["kept"] == "table"``)."""
+    return entry.get("confirmation", {}).get("kept", "tuned") == "tuned"
 
 
 def merge_tuned_hyperparams(
     tuned: dict[str, dict[str, dict[str, Any]]],
     tables: dict[str, dict[str, dict[str, dict[str, Any]]]] = HYPERPARAMS_BY_ACTION_MODE,
     allowed: set[str] | None = None,
+    untuned: dict[tuple[str, str, str], dict[str, Any]] | None = None,
 ) -> None:
     """Replace the table entries that ``tuned`` names (:func:`load_tuned_hyperparams`; its PPO
     entries, keyed by variant) by the entries with the tuned overrides applied, in place; the
-    other env ids keep their entries. ``allowed``: the keys an override may add (PPO's)."""
+    other env ids keep their entries, and so does an entry whose confirmation kept the table
+    (:func:`entry_applies`). ``allowed``: the keys an override may add (PPO's). ``untuned``:
+    filled with a copy of every replaced entry, keyed ``(action_mode, variant, env_id)``."""
     for variant, modes in tuned.items():
         if variant not in TUNABLE_VARIANTS:
             continue  # another algorithm's entries (agents.algorithms merges them)
@@ -639,12 +665,34 @@ def merge_tuned_hyperparams(
             env_id = entry["env_id"].split(":")[-1]
             if env_id not in table:
                 raise ValueError(f"no hyperparameters for env {env_id!r}; known: {sorted(table)}")
+            if not entry_applies(entry):
+                continue
+            if untuned is not None:
+                untuned[(mode, variant, env_id)] = _deep_copy(table[env_id])
             table[env_id] = _with_overrides(table[env_id], entry["overrides"], allowed)
 
 
 #: The entries of :data:`TUNED_HYPERPARAMS_PATH`, already merged into the tables.
 TUNED_HYPERPARAMS = load_tuned_hyperparams()
-merge_tuned_hyperparams(TUNED_HYPERPARAMS)
+#: Per algorithm, the table entries as written that a tuned entry replaced
+#: (:func:`untuned_hyperparams_for`), keyed ``(action_mode, variant, env_id)``.
+UNTUNED_ENTRIES: dict[str, dict[tuple[str, str, str], dict[str, Any]]] = {"ppo": {}}
+merge_tuned_hyperparams(TUNED_HYPERPARAMS, untuned=UNTUNED_ENTRIES["ppo"])
+
+
+def untuned_hyperparams_for(
+    variant: str, env_id: str, action_mode: str = "torque", algo: str = "ppo"
+) -> dict[str, Any]:
+    """A copy of the table entry of ``variant`` on ``env_id`` as written, before its tuned entry
+    replaced it (the study's trial 0); :func:`hyperparams_for` when no tuned entry applies."""
+    key = (action_mode, variant, env_id.split(":")[-1])
+    from agents.algorithms import get_algorithm
+
+    get_algorithm(algo)  # validates the name (and merges the other algorithms' entries)
+    entry = UNTUNED_ENTRIES.get(algo, {}).get(key)
+    return (
+        _deep_copy(entry) if entry is not None else hyperparams_for(variant, env_id, None, action_mode, algo)
+    )
 
 
 def tuned_controller_kwargs(name: str, tuned: dict[str, Any] | None = None) -> dict[str, Any]:

@@ -1,0 +1,327 @@
+"""Confirm a study's winner at the final budget before the comparison uses it.
+
+A study (:mod:`agents.tune`) scores its trials at a quarter of the arm's final budget. That is a
+bet that the order of the tables at 250k steps is their order at 1M. For ``pure`` through the
+Motor Driver, the bet lost: the tuned table's held-out IQM ratio error at 1M was 1.39 %, against
+0.48 % for the hand-set table in the run before. The confirmation tests the bet for each tuned
+entry of ``agents/tuned_hyperparams.json``:
+
+- two candidates, ``table`` (the entry as written, the study's trial 0,
+  :func:`agents.config.untuned_hyperparams_for`) and ``tuned`` (the study's best trial);
+- each trained for the **final budget** (the table's ``n_timesteps``, the comparison's) on
+  training seeds of its own (default 100, 101, 102: not the comparison's 0-9), with the
+  comparison's env kwargs;
+- scored as the study scores: the mean validation reward of the final evaluation (16 episodes,
+  seeds 1,000,000+), averaged over the seeds. Nothing is scored on Table 3, held-out or stress.
+
+The tuned entry is kept when its mean is at least the table's. Otherwise the entry stays in the
+file with the record ``confirmation.kept = "table"``, and :mod:`agents.config` no longer applies it
+(:func:`agents.config.entry_applies`). ``python -m experiments.confirm --write`` records the outcome
+either way. Every arm's entry gets the same test, so the tuning stays equal.
+
+The runs resume: a call again trains only what is missing. The result is a function of the
+configuration (each training run seeds itself), serial or on Ray alike.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from agents.config import (
+    SENSOR_INTERFACE,
+    SENSOR_ONLY_VARIANTS,
+    TUNED_HYPERPARAMS_PATH,
+    TrainConfig,
+    hyperparams_for,
+    load_tuned_hyperparams,
+    untuned_hyperparams_for,
+)
+from agents.io import write_json_atomic
+from agents.parallel import run_trials
+from agents.training import METRICS, train
+from agents.tune import as_cli_overrides
+
+__all__ = [
+    "CANDIDATES",
+    "ConfirmConfig",
+    "candidate_hyperparams",
+    "confirm",
+    "confirmation_markdown",
+    "summarise",
+    "write_confirmation",
+]
+
+#: The two candidates of a confirmation, in the order they are reported.
+CANDIDATES = ("table", "tuned")
+
+
+@dataclass
+class ConfirmConfig:
+    """Settings of ``python -m experiments.confirm``."""
+
+    variant: Literal[
+        "pure", "residual-independent", "residual-force", "residual-force_heading", "stack", "filter"
+    ] = "pure"
+    """The variant whose tuned entry is confirmed."""
+    algo: str = "ppo"
+    """The learning algorithm of the entry (``asym``: the asymmetric actor-critic's)."""
+    action_mode: Literal["torque", "motor_driver"] = "motor_driver"
+    """The entry's action mode."""
+    seeds: tuple[int, ...] = (100, 101, 102)
+    """Training seeds of each candidate (0..999; not the comparison's 0-9 by default)."""
+    timesteps: int | None = None
+    """Environment steps per run; default the table's ``n_timesteps``, the comparison's budget."""
+    evaluations: int = 4
+    """Evaluations on the validation seeds per run, the last one scored."""
+    n_eval_episodes: int = 16
+    """Validation episodes per evaluation (the studies' 16)."""
+    env: str = "HermiesRandom-v0"
+    """The env the entry was tuned on."""
+    jobs: int | None = None
+    """Runs at a time (Ray tasks of one CPU each); default min(2, CPU count)."""
+    serial: bool = False
+    """Run one after another in this process, without Ray (same results)."""
+    ray_address: str | None = None
+    """Join the Ray cluster at this address; default a local Ray on this machine's cores."""
+    out: Path | None = None
+    """Directory of the runs; default ``results/confirm/{study}``."""
+    docs: Path = Path("docs/tuning")
+    """Directory of the confirmation's page, ``{study}-confirmation.md``."""
+    write: bool = False
+    """Record the outcome in the entry of ``--best-path`` (``confirmation``); a table that wins
+    makes the entry inactive."""
+    best_path: Path = TUNED_HYPERPARAMS_PATH
+    """The tuned-hyperparameters file."""
+
+    def __post_init__(self) -> None:
+        if not self.seeds:
+            raise ValueError("seeds must name at least one training seed, got ()")
+        bad = [s for s in self.seeds if not 0 <= s <= 999]
+        if bad:
+            raise ValueError(f"seeds must be in 0..999, got {bad}")
+        if len(set(self.seeds)) != len(self.seeds):
+            raise ValueError(f"seeds must differ, got {list(self.seeds)}")
+        if self.timesteps is not None and self.timesteps < 1:
+            raise ValueError(f"timesteps must be >= 1, got {self.timesteps}")
+        if self.evaluations < 1:
+            raise ValueError(f"evaluations must be >= 1, got {self.evaluations}")
+        if self.n_eval_episodes < 1:
+            raise ValueError(f"n_eval_episodes must be >= 1, got {self.n_eval_episodes}")
+        if self.jobs is not None and self.jobs < 1:
+            raise ValueError(f"jobs must be >= 1, got {self.jobs}")
+        if self.serial and self.ray_address is not None:
+            raise ValueError("serial runs without Ray: do not pass ray_address with it")
+
+    @property
+    def study_name(self) -> str:
+        """The study's name, as :class:`agents.tune.TuneConfig` names it."""
+        name = f"{self.variant}-{self.action_mode}"
+        return name if self.algo == "ppo" else f"{self.algo}-{name}"
+
+    @property
+    def out_dir(self) -> Path:
+        return Path(self.out) if self.out is not None else Path("results") / "confirm" / self.study_name
+
+    def entry(self, tuned: dict[str, Any] | None = None) -> dict[str, Any]:
+        """The tuned entry being confirmed (from ``best_path`` unless ``tuned`` is given); raises
+        ``ValueError`` when there is none."""
+        tuned = load_tuned_hyperparams(self.best_path) if tuned is None else tuned
+        where = tuned if self.algo == "ppo" else tuned.get(self.algo, {})
+        entry = where.get(self.variant, {}).get(self.action_mode)
+        if entry is None:
+            raise ValueError(
+                f"no tuned entry of {self.variant}/{self.action_mode} (algo {self.algo}) in {self.best_path}: "
+                "run experiments.tune with --write-best first"
+            )
+        if entry["env_id"].split(":")[-1] != self.env.split(":")[-1]:
+            raise ValueError(f"the tuned entry is for env {entry['env_id']!r}, not {self.env!r}")
+        return entry
+
+    def budget(self) -> int:
+        if self.timesteps is not None:
+            return self.timesteps
+        return int(
+            untuned_hyperparams_for(self.variant, self.env, self.action_mode, self.algo)["n_timesteps"]
+        )
+
+
+def candidate_hyperparams(cfg: ConfirmConfig, entry: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Per candidate, the overrides (over today's table, :func:`agents.config.hyperparams_for`)
+    that make its hyperparameters: the table as written, or it with the entry's overrides."""
+    from agents.algorithms import get_algorithm
+    from agents.config import _allowed_new_keys, _with_overrides
+
+    table = untuned_hyperparams_for(cfg.variant, cfg.env, cfg.action_mode, cfg.algo)
+    targets = {
+        "table": table,
+        "tuned": _with_overrides(table, entry["overrides"], _allowed_new_keys(get_algorithm(cfg.algo))),
+    }
+    out = {}
+    for name, target in targets.items():
+        overrides = {k: target[k] for k in entry["overrides"] if k in target}
+        got = hyperparams_for(cfg.variant, cfg.env, overrides, cfg.action_mode, cfg.algo)
+        if got != target:
+            diff = sorted(k for k in set(got) | set(target) if got.get(k) != target.get(k))
+            raise RuntimeError(f"the {name} candidate's overrides do not rebuild its table (keys {diff})")
+        out[name] = overrides
+    return out
+
+
+def _train_config(cfg: ConfirmConfig, candidate: str, seed: int, overrides: dict[str, Any]) -> TrainConfig:
+    budget = cfg.budget()
+    sensors = (
+        {k: v for k, v in SENSOR_INTERFACE.items() if k != "action_mode"}
+        if cfg.variant in SENSOR_ONLY_VARIANTS
+        else {}
+    )
+    return TrainConfig(
+        algo=cfg.algo,
+        variant=cfg.variant,
+        env=cfg.env,
+        action_mode=cfg.action_mode,
+        timesteps=budget,
+        seed=seed,
+        out=cfg.out_dir / candidate / f"seed{seed}",
+        env_kwargs=sensors,
+        hyperparams=as_cli_overrides(overrides),
+        eval_freq=max(budget // cfg.evaluations, 1),
+        n_eval_episodes=cfg.n_eval_episodes,
+        checkpoint_freq=max(budget // cfg.evaluations, 1),
+        progress_bar=False,
+        resume=True,
+    )
+
+
+def _run(item: tuple[str, int, TrainConfig]) -> dict[str, Any]:
+    """Train (or resume) one run and return its final validation score."""
+    candidate, seed, config = item
+    t0 = time.perf_counter()
+    result = train(config)
+    with np.load(config.model_dir() / "evaluations.npz") as data:
+        value = float(np.mean(data["results"][-1]))
+        metrics = {}
+        for m in METRICS:
+            vals = np.abs(np.asarray(data[f"metric_{m}"][-1], dtype=float))
+            metrics[m] = float(np.nanmean(vals)) if np.isfinite(vals).any() else math.nan
+    return {
+        "candidate": candidate,
+        "seed": seed,
+        "value": value,
+        "metrics": metrics,
+        "timesteps": int(result.timesteps),
+        "wall_clock_s": time.perf_counter() - t0,
+        "resumed": bool(result.skipped or result.resumed),
+    }
+
+
+def summarise(runs: list[dict[str, Any]], cfg: ConfirmConfig, entry: dict[str, Any]) -> dict[str, Any]:
+    """The confirmation record: per candidate the seeds' values, their mean and the mean metrics;
+    ``kept``: ``tuned`` when its mean is at least the table's, else ``table``."""
+    record: dict[str, Any] = {
+        "date": datetime.now(UTC).strftime("%Y-%m-%d"),
+        "timesteps": cfg.budget(),
+        "seeds": list(cfg.seeds),
+        "n_eval_episodes": cfg.n_eval_episodes,
+        "objective": "final mean validation reward, mean over the seeds",
+        "study_trial": entry.get("trial"),
+    }
+    for name in CANDIDATES:
+        mine = sorted((r for r in runs if r["candidate"] == name), key=lambda r: r["seed"])
+        record[name] = {
+            "values": [r["value"] for r in mine],
+            "mean": float(np.mean([r["value"] for r in mine])),
+            "metrics": {m: float(np.nanmean([r["metrics"][m] for r in mine])) for m in METRICS},
+            "wall_clock_s": float(sum(r["wall_clock_s"] for r in mine)),
+        }
+    record["kept"] = "tuned" if record["tuned"]["mean"] >= record["table"]["mean"] else "table"
+    return record
+
+
+def confirm(cfg: ConfirmConfig, log: Callable[[str], None] = print) -> dict[str, Any]:
+    """Train both candidates on every seed (resuming what exists) and return :func:`summarise`'s
+    record."""
+    entry = cfg.entry()
+    overrides = candidate_hyperparams(cfg, entry)
+    items = [(c, s, _train_config(cfg, c, s, overrides[c])) for c in CANDIDATES for s in cfg.seeds]
+    log(
+        f"[confirm] {cfg.study_name}: {len(items)} runs of {cfg.budget():,} steps "
+        f"(table and trial {entry.get('trial')}, seeds {list(cfg.seeds)}) in {cfg.out_dir}"
+    )
+
+    def report(i: int, r: dict[str, Any]) -> None:
+        done = " (already trained)" if r["resumed"] else ""
+        log(
+            f"[confirm] {r['candidate']} seed {r['seed']}: value {r['value']:.4g} in {r['wall_clock_s']:.0f} s{done}"
+        )
+
+    jobs = cfg.jobs or None
+    runs = run_trials(
+        _run, items, jobs=jobs or min(2, len(items)), serial=cfg.serial, ray_address=cfg.ray_address,
+        on_result=report,
+    )  # fmt: skip
+    return summarise(runs, cfg, entry)
+
+
+def write_confirmation(cfg: ConfirmConfig, record: dict[str, Any], path: Path | None = None) -> None:
+    """Store ``record`` as the entry's ``confirmation`` in the tuned file (atomic)."""
+    path = Path(path or cfg.best_path)
+    tuned = load_tuned_hyperparams(path)
+    cfg.entry(tuned)  # it exists
+    where = tuned if cfg.algo == "ppo" else tuned[cfg.algo]
+    where[cfg.variant][cfg.action_mode]["confirmation"] = record
+    write_json_atomic(path, tuned)
+
+
+def confirmation_markdown(
+    cfg: ConfirmConfig, record: dict[str, Any], command: str, written: Path | None
+) -> str:
+    """The confirmation's page: the setting, per seed and candidate the final validation reward,
+    the means, the mean metrics and the outcome."""
+    budget = " (the comparison's budget)" if cfg.timesteps is None else ""
+    lines = [
+        f"# Confirmation of the study `{cfg.study_name}` at the final budget",
+        "",
+        f"Written by `{command}` on {record['date']}. The protocol: `agents/confirm.py`.",
+        "",
+        f"Both candidates train for {record['timesteps']:,} steps{budget} on training seeds "
+        f"{', '.join(map(str, record['seeds']))} and are scored on the last evaluation's mean reward over "
+        f"{record['n_eval_episodes']} validation episodes (seeds 1,000,000+). `table` is the table as written "
+        f"(the study's trial 0), `tuned` the study's best trial ({record['study_trial']}). Higher is better.",
+        "",
+        "| candidate | " + " | ".join(f"seed {s}" for s in record["seeds"]) + " | mean | ratio error (%) | rotation error (%) | position error (m) | training s |",
+        "|---|" + "---|" * (len(record["seeds"]) + 5),
+    ]  # fmt: skip
+    for name in CANDIDATES:
+        r = record[name]
+        m = r["metrics"]
+        lines.append(
+            f"| `{name}` | " + " | ".join(f"{v:.4g}" for v in r["values"]) + f" | **{r['mean']:.4g}** | "
+            f"{m['ratio_error_pct']:.3g} | {m['rotation_error_pct']:.3g} | {m['final_position_error_m']:.3g} | "
+            f"{r['wall_clock_s']:.0f} |"
+        )
+    lines += [
+        "",
+        "The metrics are mean absolute values over the seeds' final validation episodes.",
+        "",
+    ]
+    kept = record["kept"]
+    if kept == "tuned":
+        lines.append(
+            "**Kept: the tuned entry.** Its mean is at least the table's, so the comparison trains with it."
+        )
+    else:
+        lines.append(
+            "**Kept: the table.** The study's best trial loses at the final budget, so its entry stays in the "
+            "file as a record and is no longer applied (`agents.config.entry_applies`)."
+        )
+    if written is not None:
+        lines += ["", f"Recorded as the entry's `confirmation` in `{written}`."]
+    return "\n".join(lines) + "\n"
