@@ -164,9 +164,10 @@ def candidate_hyperparams(cfg: ConfirmConfig, entry: dict[str, Any]) -> dict[str
         "table": table,
         "tuned": _with_overrides(table, entry["overrides"], _allowed_new_keys(get_algorithm(cfg.algo))),
     }
+    today = hyperparams_for(cfg.variant, cfg.env, None, cfg.action_mode, cfg.algo)
     out = {}
     for name, target in targets.items():
-        overrides = {k: target[k] for k in entry["overrides"] if k in target}
+        overrides = {k: v for k, v in target.items() if k in entry["overrides"] or today.get(k) != v}
         got = hyperparams_for(cfg.variant, cfg.env, overrides, cfg.action_mode, cfg.algo)
         if got != target:
             diff = sorted(k for k in set(got) | set(target) if got.get(k) != target.get(k))

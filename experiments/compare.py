@@ -205,7 +205,9 @@ def entries(cfg: CompareConfig) -> list[Entry]:
         if mode == "motor_driver" and cfg.asymmetric and cfg.algo == "ppo" and "pure" in cfg.variants:
             out.append(Entry("pure-asym-md", mode, variant="pure", algo="asym"))
         if mode == "motor_driver":  # the other algorithm families' arms (--extra-arms)
-            out += [Entry(f"pure-{a}-md", mode, variant="pure", algo=a) for a in cfg.extra_arms if a != cfg.algo]
+            out += [
+                Entry(f"pure-{a}-md", mode, variant="pure", algo=a) for a in cfg.extra_arms if a != cfg.algo
+            ]
     if cfg.sensor_group:
         out += [Entry(f"{c}-md-s", "motor_driver", controller=c, sensing=True) for c in _classical(cfg, True)]
         out += [
@@ -478,6 +480,12 @@ def tuning_record(cfg: CompareConfig) -> dict[str, Any]:
         else:
             entry = tuned.get(CONTROLLERS_KEY, {}).get(e.controller)
         record = {"learner": e.learner, **{k: entry[k] for k in keys if k in (entry or {})}}
+        if entry is not None and "confirmation" in entry:  # agents.confirm: the final-budget test
+            c = entry["confirmation"]
+            record["confirmation"] = {
+                "kept": c["kept"], "timesteps": c["timesteps"], "seeds": c["seeds"],
+                "table_mean": c["table"]["mean"], "tuned_mean": c["tuned"]["mean"],
+            }  # fmt: skip
         if not e.learner:
             record["controller"] = e.controller
         if entry is not None and e.learner and e.sensing and e.variant not in SENSOR_ONLY_VARIANTS:
@@ -496,22 +504,34 @@ def tuning_markdown(record: dict[str, Any] | None) -> str:
         "",
         "The table or gains each policy ran with: an Optuna study's best trial, scored on the validation "
         "seeds (1,000,000+) only, from `agents/tuned_hyperparams.json` (the studies: `docs/tuning/`), "
-        "or as written.",
+        "or as written. A learner's best trial was then confirmed at the final budget against the table "
+        "as written (`agents/confirm.py`: mean final validation reward over the seeds shown); where the "
+        "table won, the policy ran with the table.",
         "",
-        "| policy | source | trials | steps per trial |",
-        "|---|---|---|---|",
+        "| policy | source | trials | steps per trial | confirmation: table / tuned (steps, seeds) |",
+        "|---|---|---|---|---|",
     ]
     for name, r in record.items():
+        c = r.get("confirmation")
+        confirmation = (
+            f"{c['table_mean']:.4g} / {c['tuned_mean']:.4g} ({c['timesteps']:,}, {len(c['seeds'])}): "
+            f"kept the {c['kept']}"
+            if c
+            else "-"
+        )
         if "study" not in r:
             report = r.get("controller") in ("force", "independent")
-            source = "the table as written" if r["learner"] else "the report's gains" if report else "its defaults"
-            lines.append(f"| `{name}` | {source} | - | - |")
+            source = (
+                "the table as written" if r["learner"] else "the report's gains" if report else "its defaults"
+            )
+            lines.append(f"| `{name}` | {source} | - | - | - |")
             continue
         shared = f" (the table of `{r['shared_with']}`)" if "shared_with" in r else ""
         steps = f"{r['timesteps_per_trial']:,}" if "timesteps_per_trial" in r else "-"
-        lines.append(
-            f"| `{name}` | study `{r['study']}`, trial {r['trial']}{shared} | {r.get('n_trials', '-')} | {steps} |"
-        )
+        source = f"study `{r['study']}`, trial {r['trial']}{shared}"
+        if c and c["kept"] == "table":
+            source = f"the table as written{shared} (study `{r['study']}`'s trial {r['trial']} lost its confirmation)"
+        lines.append(f"| `{name}` | {source} | {r.get('n_trials', '-')} | {steps} | {confirmation} |")
     return "\n".join(lines) + "\n"
 
 

@@ -47,7 +47,14 @@ def test_compare_trains_and_evaluates_through_the_motor_driver(tiny):
     out, training = tiny
     rows = json.loads((out / "comparison.json").read_text())
     policies = {r["policy"] for r in rows}
-    assert policies == {"independent-md", "force-md", "pure-md", "pure-asym-md", "force_heading-md-s", "pure-md-s"}
+    assert policies == {
+        "independent-md",
+        "force-md",
+        "pure-md",
+        "pure-asym-md",
+        "force_heading-md-s",
+        "pure-md-s",
+    }
     assert [r["policy"] for r in training["runs"]] == ["pure-md", "pure-asym-md", "pure-md-s"]
     assert all(r["action_mode"] == "motor_driver" for r in training["runs"])
     cfg = json.loads((out / "runs" / "pure-md" / "seed0" / "config.json").read_text())
@@ -95,7 +102,11 @@ def test_publish_copies_the_records_and_the_models_under_the_cap(tiny, tmp_path)
     out, training = tiny
     full = publish(out, tmp_path / "all")
     sizes = [m["bytes"] for m in full["models"]]
-    assert len(sizes) == len(training["runs"]) == 3 and full["models_left_out"] == [] and full["models_bytes"] == sum(sizes)
+    assert (
+        len(sizes) == len(training["runs"]) == 3
+        and full["models_left_out"] == []
+        and full["models_bytes"] == sum(sizes)
+    )
     for run in training["runs"]:
         d = tmp_path / "all" / "runs" / run["policy"] / f"seed{run['seed']}"
         cfg = json.loads((d / "config.json").read_text())
@@ -141,13 +152,19 @@ def test_robot_rewards_zero_the_privileged_terms_and_are_named():
     assert full == {
         "robot_rewards": False,
         "privileged_terms_on": {
-            "pure-md": ["slip"], "pure-asym-md": ["slip", "true_rotation", "true_position"], "pure-md-s": ["slip"],
+            "pure-md": ["slip"],
+            "pure-asym-md": ["slip", "true_rotation", "true_position"],
+            "pure-md-s": ["slip"],
         },  # fmt: skip
     }
     assert "`slip`" in compare.reward_markdown(full)
     cfg.robot_rewards = True
     robot = compare.reward_record(cfg.resolved())
-    assert robot["robot_rewards"] and robot["privileged_terms_on"] == {"pure-md": [], "pure-asym-md": [], "pure-md-s": []}
+    assert robot["robot_rewards"] and robot["privileged_terms_on"] == {
+        "pure-md": [],
+        "pure-asym-md": [],
+        "pure-md-s": [],
+    }
     assert all(tc.robot_rewards for _, tc in compare.train_configs(cfg.resolved()))
 
 
@@ -263,7 +280,25 @@ def test_the_tuning_record_names_each_policys_study_or_its_source(monkeypatch):
     assert record["force_heading-md-s"]["study"] == "gains-force_heading"
     assert "study" not in record["residual-force-md"] and "study" not in record["force-md"]
     md = compare.tuning_markdown(record)
-    assert "| `force-md` | the report's gains | - | - |" in md
-    assert "| `pure-md` | study `pure-motor_driver`, trial 3 | 16 | 250,000 |" in md
-    assert "| `residual-force-md` | the table as written | - | - |" in md
+    assert "| `force-md` | the report's gains | - | - | - |" in md
+    assert "| `pure-md` | study `pure-motor_driver`, trial 3 | 16 | 250,000 | - |" in md
+    assert "| `residual-force-md` | the table as written | - | - | - |" in md
     assert compare.tuning_markdown(None) == ""
+
+
+def test_the_tuning_record_says_when_a_confirmation_kept_the_table(monkeypatch):
+    confirmation = {"kept": "table", "timesteps": 1_000_000, "seeds": [100, 101, 102],
+                    "table": {"mean": -120.0}, "tuned": {"mean": -150.0}}  # fmt: skip
+    tuned = {
+        "pure": {"motor_driver": {"env_id": "HermiesRandom-v0", "overrides": {}, "study": "pure-motor_driver",
+                                  "trial": 3, "value": -1.0, "n_trials": 16, "timesteps_per_trial": 250_000,
+                                  "confirmation": confirmation}},
+    }  # fmt: skip
+    monkeypatch.setattr(compare, "TUNED_HYPERPARAMS", tuned)
+    record = compare.tuning_record(compare.CompareConfig().resolved())
+    assert record["pure-md"]["confirmation"]["kept"] == "table"
+    md = compare.tuning_markdown(record)
+    assert (
+        "| `pure-md` | the table as written (study `pure-motor_driver`'s trial 3 lost its confirmation) | 16 | "
+        "250,000 | -120 / -150 (1,000,000, 3): kept the table |"
+    ) in md

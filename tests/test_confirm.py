@@ -1,0 +1,159 @@
+"""The confirmation of a tuned entry at the final budget (agents.confirm): its candidates rebuild
+the table as written and the tuned table, the record keeps the better one, and an entry whose
+table won is no longer applied."""
+
+from __future__ import annotations
+
+import copy
+import json
+
+import pytest
+
+from agents.config import (
+    HYPERPARAMS_BY_ACTION_MODE,
+    TUNED_HYPERPARAMS,
+    entry_applies,
+    hyperparams_for,
+    load_tuned_hyperparams,
+    merge_tuned_hyperparams,
+    untuned_hyperparams_for,
+)
+from agents.confirm import (
+    ConfirmConfig,
+    candidate_hyperparams,
+    confirm,
+    confirmation_markdown,
+    summarise,
+    write_confirmation,
+)
+from agents.training import METRICS
+
+ENV = "HermiesRandom-v0"
+OVERRIDES = {"learning_rate": "lin_3e-4", "n_epochs": 5, "policy_kwargs": {"log_std_init": -0.5}}
+
+
+def _entry(**extra):
+    return {"env_id": ENV, "overrides": copy.deepcopy(OVERRIDES), "trial": 7, **extra}
+
+
+def _confirmation(kept: str) -> dict:
+    return {"kept": kept, "timesteps": 1000, "seeds": [100], "table": {"mean": -1.0}, "tuned": {"mean": -2.0}}
+
+
+def test_a_merge_records_the_replaced_entry_and_skips_one_whose_table_won():
+    tables = copy.deepcopy(HYPERPARAMS_BY_ACTION_MODE)
+    before = copy.deepcopy(tables["motor_driver"]["pure"][ENV])
+    untuned: dict = {}
+    merge_tuned_hyperparams({"pure": {"motor_driver": _entry()}}, tables, untuned=untuned)
+    assert untuned[("motor_driver", "pure", ENV)] == before
+    assert tables["motor_driver"]["pure"][ENV]["n_epochs"] == 5
+
+    tables = copy.deepcopy(HYPERPARAMS_BY_ACTION_MODE)
+    untuned = {}
+    lost = _entry(confirmation=_confirmation("table"))
+    assert (
+        not entry_applies(lost)
+        and entry_applies(_entry())
+        and entry_applies(_entry(confirmation=_confirmation("tuned")))
+    )
+    merge_tuned_hyperparams({"pure": {"motor_driver": lost}}, tables, untuned=untuned)
+    assert tables["motor_driver"]["pure"][ENV] == before and untuned == {}
+
+
+def test_a_confirmation_that_keeps_neither_is_refused_by_name(tmp_path):
+    path = tmp_path / "tuned.json"
+    path.write_text(json.dumps({"pure": {"motor_driver": _entry(confirmation=_confirmation("both"))}}))
+    with pytest.raises(
+        ValueError, match=r"pure/motor_driver: confirmation.kept must be 'tuned' or 'table', got 'both'"
+    ):
+        load_tuned_hyperparams(path)
+
+
+@pytest.mark.parametrize("variant", ["pure", "residual-force"])
+def test_the_candidates_rebuild_the_table_as_written_and_the_tuned_table(variant):
+    cfg = ConfirmConfig(variant=variant)
+    entry = _entry()
+    overrides = candidate_hyperparams(cfg, entry)
+    table = untuned_hyperparams_for(variant, ENV, "motor_driver")
+    assert hyperparams_for(variant, ENV, overrides["table"], "motor_driver") == table
+    tuned = hyperparams_for(variant, ENV, overrides["tuned"], "motor_driver")
+    assert tuned["n_epochs"] == 5 and tuned["learning_rate"] == "lin_3e-4"
+    assert tuned["policy_kwargs"]["log_std_init"] == -0.5
+    assert tuned["policy_kwargs"]["net_arch"] == table["policy_kwargs"]["net_arch"]  # merged, not replaced
+    assert {k: v for k, v in tuned.items() if k not in OVERRIDES} == {
+        k: v for k, v in table.items() if k not in OVERRIDES
+    }
+
+
+def test_the_table_as_written_is_what_the_committed_entry_replaced():
+    entry = TUNED_HYPERPARAMS.get("pure", {}).get("motor_driver")
+    if entry is None or not entry_applies(entry):
+        pytest.skip("no applied tuned entry of pure/motor_driver")
+    table = untuned_hyperparams_for("pure", ENV, "motor_driver")
+    assert table != hyperparams_for("pure", ENV, None, "motor_driver")
+    assert hyperparams_for("pure", ENV, entry["overrides"], "motor_driver") == hyperparams_for(
+        "pure", ENV, None, "motor_driver"
+    )
+
+
+def _runs(table: list[float], tuned: list[float]) -> list[dict]:
+    metrics = dict.fromkeys(METRICS, 1.0)
+    return [
+        {"candidate": c, "seed": 100 + i, "value": v, "metrics": metrics, "wall_clock_s": 1.0}
+        for c, values in (("table", table), ("tuned", tuned))
+        for i, v in enumerate(values)
+    ]
+
+
+def test_the_record_keeps_the_tuned_entry_unless_the_table_beats_its_mean():
+    cfg = ConfirmConfig(seeds=(100, 101), timesteps=1000)
+    lost = summarise(_runs([-10.0, -20.0], [-5.0, -30.0]), cfg, _entry())
+    assert lost["table"]["mean"] == -15.0 and lost["tuned"]["mean"] == -17.5 and lost["kept"] == "table"
+    tie = summarise(_runs([-10.0, -20.0], [-20.0, -10.0]), cfg, _entry())
+    assert tie["kept"] == "tuned"
+    md = confirmation_markdown(cfg, lost, "python -m experiments.confirm", None)
+    assert "| `table` | -10 | -20 | **-15** |" in md and "**Kept: the table.**" in md
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"seeds": ()}, "seeds must name at least one"),
+        ({"seeds": (1000,)}, r"seeds must be in 0..999, got \[1000\]"),
+        ({"seeds": (1, 1)}, "seeds must differ"),
+        ({"timesteps": 0}, "timesteps must be >= 1, got 0"),
+        ({"n_eval_episodes": 0}, "n_eval_episodes must be >= 1, got 0"),
+    ],
+)
+def test_bad_settings_are_refused_by_name(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        ConfirmConfig(**kwargs)
+
+
+def test_a_missing_entry_is_refused_with_what_to_run(tmp_path):
+    path = tmp_path / "tuned.json"
+    path.write_text("{}")
+    with pytest.raises(ValueError, match="no tuned entry of pure/motor_driver .* --write-best"):
+        ConfirmConfig(best_path=path).entry()
+
+
+def test_a_small_confirmation_trains_both_candidates_records_and_resumes(tmp_path):
+    path = tmp_path / "tuned.json"
+    path.write_text(json.dumps({"residual-force": {"motor_driver": _entry()}}))
+    cfg = ConfirmConfig(
+        variant="residual-force", seeds=(100,), timesteps=1024, evaluations=1, n_eval_episodes=1,
+        serial=True, out=tmp_path / "runs", best_path=path,
+    )  # fmt: skip
+    record = confirm(cfg, log=lambda _: None)
+    assert record["timesteps"] == 1024 and record["kept"] in ("table", "tuned")
+    for name in ("table", "tuned"):
+        assert (
+            len(record[name]["values"]) == 1
+            and (tmp_path / "runs" / name / "seed100" / "evaluations.npz").is_file()
+        )
+    write_confirmation(cfg, record)
+    stored = load_tuned_hyperparams(path)["residual-force"]["motor_driver"]
+    assert stored["confirmation"]["kept"] == record["kept"] and stored["overrides"] == OVERRIDES
+    again = confirm(cfg, log=lambda _: None)  # resumed: nothing trains again, the same scores
+    assert again["table"]["values"] == record["table"]["values"]
+    assert again["tuned"]["values"] == record["tuned"]["values"]
