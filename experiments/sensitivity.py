@@ -14,6 +14,7 @@ trained policies given (on the first ``--policy-draws`` draws), and writes into 
 
 from __future__ import annotations
 
+import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -56,13 +57,27 @@ class Args:
     """Output directory; default results/sensitivity (results/sensitivity_quick with --quick)."""
 
 
+def policy_name(path: Path) -> str:
+    """A trained policy's arm name: its run directory's name, or for a ``seedN`` directory (the
+    comparison's ``runs/{policy}/seedN``) the policy's, ``{policy}@seedN``."""
+    path = Path(path)
+    if re.fullmatch(r"seed\d+", path.name) and path.parent.name:
+        return f"{path.parent.name}@{path.name}"
+    return path.name
+
+
 def arms(args: Args) -> list[Arm]:
-    """The classical arms of the comparison (its entries' names and interfaces), then the policies."""
+    """The classical arms of the comparison (its entries' names and interfaces), then the policies.
+    Raises ``ValueError`` when two arms would share a name."""
     cfg = CompareConfig(variants=(), controllers=args.controllers)
     out = [Arm(e.name, controller=e.controller, interface=e.interface) for e in entries(cfg)]
     for path in args.policy:
         kwargs = policy_env_kwargs(path)
-        out.append(Arm(path.name, model_dir=str(path), interface=kwargs, subset=args.policy_draws))
+        out.append(Arm(policy_name(path), model_dir=str(path), interface=kwargs, subset=args.policy_draws))
+    names = [a.name for a in out]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ValueError(f"--policy: two arms are named {twice}; give run directories with distinct names")
     return out
 
 

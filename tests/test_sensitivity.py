@@ -122,3 +122,20 @@ def test_cli_quick_path_on_a_tiny_design(tmp_path):
     assert row["draws"] == 2 and row["min"] == pytest.approx(min(per_draw))
     assert row["max"] == pytest.approx(max(per_draw)) and row["max"] > row["min"]  # the trail moves it
     assert len(stored[0]["metrics"]["independent"]["table3"]["rotation_error_pct"]) == 4
+
+
+def test_a_comparison_run_directory_names_its_policy_and_names_must_differ():
+    from pathlib import Path
+
+    from experiments.sensitivity import policy_name
+
+    assert policy_name(Path("docs/results/runs/pure-md/seed0")) == "pure-md@seed0"
+    assert policy_name(Path("results/train/my_run")) == "my_run"
+    assert policy_name(Path("seed3")) == "seed3"
+    from experiments.sensitivity import Args, arms
+
+    run = Path(__file__).parent.parent / "docs" / "results" / "runs" / "pure-md" / "seed0"
+    named = arms(Args(controllers=("independent",), policy=(run,)))
+    assert [a.name for a in named] == ["independent", "independent-md", "pure-md@seed0"]
+    with pytest.raises(ValueError, match=r"two arms are named \['pure-md@seed0'\]"):
+        arms(Args(controllers=("independent",), policy=(run, run)))
