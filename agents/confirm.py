@@ -25,7 +25,6 @@ configuration (each training run seeds itself), serial or on Ray alike.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -47,7 +46,7 @@ from agents.config import (
 from agents.io import write_json_atomic
 from agents.parallel import run_trials
 from agents.training import METRICS, train
-from agents.tune import as_cli_overrides
+from agents.tune import as_cli_overrides, final_evaluation
 
 __all__ = [
     "CANDIDATES",
@@ -206,12 +205,7 @@ def _run(item: tuple[str, int, TrainConfig]) -> dict[str, Any]:
     candidate, seed, config = item
     t0 = time.perf_counter()
     result = train(config)
-    with np.load(config.model_dir() / "evaluations.npz") as data:
-        value = float(np.mean(data["results"][-1]))
-        metrics = {}
-        for m in METRICS:
-            vals = np.abs(np.asarray(data[f"metric_{m}"][-1], dtype=float))
-            metrics[m] = float(np.nanmean(vals)) if np.isfinite(vals).any() else math.nan
+    value, metrics = final_evaluation(config.model_dir() / "evaluations.npz")
     return {
         "candidate": candidate,
         "seed": seed,

@@ -580,7 +580,7 @@ def run_trial(spec: TrialSpec) -> TrialOutcome:
     try:
         result = train(spec.config, callbacks=[callback])
         attrs["timesteps"] = result.timesteps
-        value, attrs["final_metrics"] = _final_evaluation(out / "evaluations.npz")
+        value, attrs["final_metrics"] = final_evaluation(out / "evaluations.npz")
     except optuna.TrialPruned as e:
         state, attrs["pruned"] = "pruned", str(e)
     except Exception as e:  # a diverging run (NaN actions) fails its trial, not the study
@@ -597,7 +597,7 @@ def _overrides_of(config: TrainConfig) -> dict[str, Any]:
     return parse_overrides(config.hyperparams)
 
 
-def _final_evaluation(path: Path) -> tuple[float, dict[str, float]]:
+def final_evaluation(path: Path) -> tuple[float, dict[str, float]]:
     """Mean validation reward of the last evaluation, and its mean absolute episode metrics."""
     with np.load(path) as data:
         value = float(np.mean(data["results"][-1]))
