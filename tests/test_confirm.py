@@ -85,15 +85,20 @@ def test_the_candidates_rebuild_the_table_as_written_and_the_tuned_table(variant
     }
 
 
-def test_the_table_as_written_is_what_the_committed_entry_replaced():
-    entry = TUNED_HYPERPARAMS.get("pure", {}).get("motor_driver")
-    if entry is None or not entry_applies(entry):
-        pytest.skip("no applied tuned entry of pure/motor_driver")
-    table = untuned_hyperparams_for("pure", ENV, "motor_driver")
-    assert table != hyperparams_for("pure", ENV, None, "motor_driver")
-    assert hyperparams_for("pure", ENV, entry["overrides"], "motor_driver") == hyperparams_for(
-        "pure", ENV, None, "motor_driver"
-    )
+@pytest.mark.parametrize(
+    "variant", ["pure", "residual-independent", "residual-force", "residual-force_heading"]
+)
+def test_a_committed_entry_applies_exactly_when_its_confirmation_kept_it(variant):
+    entry = TUNED_HYPERPARAMS.get(variant, {}).get("motor_driver")
+    if entry is None:
+        pytest.skip(f"no tuned entry of {variant}/motor_driver")
+    table = untuned_hyperparams_for(variant, ENV, "motor_driver")
+    today = hyperparams_for(variant, ENV, None, "motor_driver")
+    if entry_applies(entry):
+        assert today != table and hyperparams_for(variant, ENV, entry["overrides"], "motor_driver") == today
+    else:  # the table won its confirmation: today's table is the table as written
+        assert entry["confirmation"]["table"]["mean"] > entry["confirmation"]["tuned"]["mean"]
+        assert today == table and hyperparams_for(variant, ENV, entry["overrides"], "motor_driver") != today
 
 
 def _runs(table: list[float], tuned: list[float]) -> list[dict]:
