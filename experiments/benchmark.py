@@ -561,9 +561,16 @@ def _time_to_quality(cap_s: float, tmp: Path) -> dict:
     ttq: dict = {"target_ratio_error_pct": QUALITY_RATIO_ERROR_PCT, "cap_s": cap_s}
     for table in ("legacy", "new"):
         ttq[table] = train_run(table, None, tmp / f"ttq_{table}", cap_s=cap_s, eval_freq=20_480)
-        t = ttq[table]["seconds_to_quality"]
+        r = ttq[table]
+        t = r["seconds_to_quality"]
+        best = min(c[2] for c in r["curve"])
+        why = (
+            f"{cap_s:.0f} s"
+            if r["wall_clock_s"] >= cap_s
+            else f"its budget ({r['timesteps']:,} steps, {r['wall_clock_s']:.0f} s)"
+        )
         print(f"pure-md, {table} table: " + (f"{t:.0f} s to a validation ratio error <= 0.2 %" if t is not None
-              else f"not at 0.2 % within {cap_s:.0f} s"))  # fmt: skip
+              else f"not at 0.2 % within {why}; its best validation ratio error {best:.3g} %"))  # fmt: skip
     a, b = ttq["legacy"]["seconds_to_quality"], ttq["new"]["seconds_to_quality"]
     ttq["speedup"] = a / b if a and b else None
     return ttq

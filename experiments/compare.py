@@ -530,7 +530,8 @@ def tuning_markdown(record: dict[str, Any] | None) -> str:
         steps = f"{r['timesteps_per_trial']:,}" if "timesteps_per_trial" in r else "-"
         source = f"study `{r['study']}`, trial {r['trial']}{shared}"
         if c and c["kept"] == "table":
-            source = f"the table as written{shared} (study `{r['study']}`'s trial {r['trial']} lost its confirmation)"
+            of = f", `{r['shared_with']}`'s" if "shared_with" in r else ""
+            source = f"the table as written{of} (study `{r['study']}`'s trial {r['trial']} lost its confirmation)"
         lines.append(f"| `{name}` | {source} | {r.get('n_trials', '-')} | {steps} | {confirmation} |")
     return "\n".join(lines) + "\n"
 

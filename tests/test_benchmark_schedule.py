@@ -93,6 +93,7 @@ def test_the_legacy_tables_keep_the_shapes_the_wide_batches_replaced():
         TUNED_HYPERPARAMS,
         VARIANTS,
         _with_overrides,
+        entry_applies,
         hyperparams_for,
         legacy_hyperparams_for,
     )
@@ -106,7 +107,7 @@ def test_the_legacy_tables_keep_the_shapes_the_wide_batches_replaced():
             assert (new["n_envs"] * new["n_steps"]) % new["batch_size"] == 0
             legacy = legacy_hyperparams_for(v, "HermiesRandom-v0", mode)
             tuned = TUNED_HYPERPARAMS.get(v, {}).get(mode)  # a study's learning parameters
-            if tuned is not None:
+            if tuned is not None and entry_applies(tuned):  # (unless its confirmation kept the table)
                 legacy = _with_overrides(legacy, tuned["overrides"], None)
             if (mode, v) == ("motor_driver", "pure"):  # the reward weights redone on validation seeds
                 assert new["env_kwargs"] == PURE_MOTOR_DRIVER_ENV_KWARGS
