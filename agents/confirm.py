@@ -99,8 +99,17 @@ class ConfirmConfig:
     makes the entry inactive."""
     best_path: Path = TUNED_HYPERPARAMS_PATH
     """The tuned-hyperparameters file."""
+    sensing: bool = False
+    """Train through the sensor interface (``agents.config.SENSOR_INTERFACE``), as the ``-md-s``
+    arm of an encoder variant does (``pure``: ``pure-md-s``, which shares ``pure``'s table). Its
+    result is reported, not written: the entry is the encoder arm's too."""
 
     def __post_init__(self) -> None:
+        if self.sensing and self.write and self.variant not in SENSOR_ONLY_VARIANTS:
+            raise ValueError(
+                f"write: the {self.variant} entry is shared by the encoder and the sensor arms; a confirmation "
+                "through the sensors (sensing) is reported on its page, not written into the entry"
+            )
         if not self.seeds:
             raise ValueError("seeds must name at least one training seed, got ()")
         bad = [s for s in self.seeds if not 0 <= s <= 999]
@@ -126,8 +135,14 @@ class ConfirmConfig:
         return name if self.algo == "ppo" else f"{self.algo}-{name}"
 
     @property
+    def page_name(self) -> str:
+        """The confirmation's name for its runs and page: the study's, ``-s`` through the sensors."""
+        through = "-s" if self.sensing and self.variant not in SENSOR_ONLY_VARIANTS else ""
+        return f"{self.study_name}{through}"
+
+    @property
     def out_dir(self) -> Path:
-        return Path(self.out) if self.out is not None else Path("results") / "confirm" / self.study_name
+        return Path(self.out) if self.out is not None else Path("results") / "confirm" / self.page_name
 
     def entry(self, tuned: dict[str, Any] | None = None) -> dict[str, Any]:
         """The tuned entry being confirmed (from ``best_path`` unless ``tuned`` is given); raises
@@ -179,7 +194,7 @@ def _train_config(cfg: ConfirmConfig, candidate: str, seed: int, overrides: dict
     budget = cfg.budget()
     sensors = (
         {k: v for k, v in SENSOR_INTERFACE.items() if k != "action_mode"}
-        if cfg.variant in SENSOR_ONLY_VARIANTS
+        if cfg.variant in SENSOR_ONLY_VARIANTS or cfg.sensing
         else {}
     )
     return TrainConfig(
@@ -282,7 +297,8 @@ def confirmation_markdown(
     the means, the mean metrics and the outcome."""
     budget = " (the comparison's budget)" if cfg.timesteps is None else ""
     lines = [
-        f"# Confirmation of the study `{cfg.study_name}` at the final budget",
+        f"# Confirmation of the study `{cfg.study_name}` at the final budget"
+        + (" through the sensors" if cfg.page_name != cfg.study_name else ""),
         "",
         f"Written by `{command}` on {record['date']}. The protocol: `agents/confirm.py`.",
         "",
@@ -308,7 +324,13 @@ def confirmation_markdown(
         "",
     ]
     kept = record["kept"]
-    if kept == "tuned":
+    if cfg.page_name != cfg.study_name:  # through the sensors, for an entry the encoder arm shares
+        better = "the tuned entry" if kept == "tuned" else "the table"
+        lines.append(
+            f"**Better through the sensors: {better}.** Not written: the entry is shared with the encoder "
+            "arm, and that arm's confirmation decides whether it applies."
+        )
+    elif kept == "tuned":
         lines.append(
             "**Kept: the tuned entry.** Its mean is at least the table's, so the comparison trains with it."
         )

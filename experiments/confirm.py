@@ -31,12 +31,12 @@ def main(argv: list[str] | None = None) -> None:
     if cfg.write:
         write_confirmation(cfg, record)
         written = cfg.best_path
-    page = cfg.docs / f"{cfg.study_name}-confirmation.md"
+    page = cfg.docs / f"{cfg.page_name}-confirmation.md"
     write_text_atomic(
         page, confirmation_markdown(cfg, record, command_line("experiments.confirm", args), written)
     )
     print(
-        f"[confirm] {cfg.study_name}: table {record['table']['mean']:.4g}, tuned {record['tuned']['mean']:.4g}: "
+        f"[confirm] {cfg.page_name}: table {record['table']['mean']:.4g}, tuned {record['tuned']['mean']:.4g}: "
         f"kept the {record['kept']}; page {page}; {time.perf_counter() - t0:.0f} s"
     )
 

@@ -162,3 +162,27 @@ def test_a_small_confirmation_trains_both_candidates_records_and_resumes(tmp_pat
     again = confirm(cfg, log=lambda _: None)  # resumed: nothing trains again, the same scores
     assert again["table"]["values"] == record["table"]["values"]
     assert again["tuned"]["values"] == record["tuned"]["values"]
+
+
+def test_a_confirmation_through_the_sensors_trains_there_and_is_not_written_for_a_shared_entry(tmp_path):
+    cfg = ConfirmConfig(variant="pure", sensing=True, out=tmp_path)
+    assert cfg.page_name == "pure-motor_driver-s" and cfg.out_dir == tmp_path
+    from agents.confirm import _train_config
+
+    tc = _train_config(cfg, "table", 100, {})
+    assert (
+        tuple(tc.env_kwargs["sensors"]) == ("gyro", "pose_fix")
+        and tc.env_kwargs["steering_correction"] == 0.05
+    )
+    assert "sensors" not in _train_config(ConfirmConfig(variant="pure"), "table", 100, {}).env_kwargs
+    with pytest.raises(ValueError, match="shared by the encoder and the sensor arms"):
+        ConfirmConfig(variant="pure", sensing=True, write=True)
+    assert (
+        ConfirmConfig(variant="residual-force_heading", sensing=True).page_name
+        == "residual-force_heading-motor_driver"
+    )
+    md = confirmation_markdown(cfg, summarise(_runs([-1.0], [-2.0]), cfg, _entry()), "cmd", None)
+    assert md.startswith(
+        "# Confirmation of the study `pure-motor_driver` at the final budget through the sensors"
+    )
+    assert "**Better through the sensors: the table.** Not written" in md
