@@ -631,17 +631,22 @@ def _check_tuned_modes(path: Path, variant: str, modes: dict[str, Any]) -> None:
         missing = {"env_id", "overrides"} - set(entry)
         if missing:
             raise ValueError(f"{path}: the entry of {variant}/{mode} lacks {sorted(missing)}")
-        kept = entry.get("confirmation", {}).get("kept", "tuned")
+        kept = _kept(entry)
         if kept not in ("tuned", "table"):
             raise ValueError(
                 f"{path}: {variant}/{mode}: confirmation.kept must be 'tuned' or 'table', got {kept!r}"
             )
 
 
+def _kept(entry: dict[str, Any]) -> str:
+    """What a tuned entry's confirmation kept (``"tuned"`` when it has none)."""
+    return entry.get("confirmation", {}).get("kept", "tuned")
+
+
 def entry_applies(entry: dict[str, Any]) -> bool:
     """Whether a tuned entry replaces its table: yes unless its confirmation at the final budget
     (:mod:`agents.confirm`) kept the table (``entry["confirmation"]["kept"] == "table"``)."""
-    return entry.get("confirmation", {}).get("kept", "tuned") == "tuned"
+    return _kept(entry) == "tuned"
 
 
 def merge_tuned_hyperparams(

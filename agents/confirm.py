@@ -35,7 +35,6 @@ from typing import Any, Literal
 import numpy as np
 
 from agents.config import (
-    SENSOR_INTERFACE,
     SENSOR_ONLY_VARIANTS,
     TUNED_HYPERPARAMS_PATH,
     TrainConfig,
@@ -46,7 +45,7 @@ from agents.config import (
 from agents.io import write_json_atomic
 from agents.parallel import run_trials
 from agents.training import METRICS, train
-from agents.tune import as_cli_overrides, final_evaluation
+from agents.tune import as_cli_overrides, final_evaluation, sensor_env_kwargs, study_name
 
 __all__ = [
     "CANDIDATES",
@@ -130,9 +129,8 @@ class ConfirmConfig:
 
     @property
     def study_name(self) -> str:
-        """The study's name, as :class:`agents.tune.TuneConfig` names it."""
-        name = f"{self.variant}-{self.action_mode}"
-        return name if self.algo == "ppo" else f"{self.algo}-{name}"
+        """The study's name (:func:`agents.tune.study_name`)."""
+        return study_name(self.variant, self.action_mode, self.algo)
 
     @property
     def page_name(self) -> str:
@@ -192,11 +190,7 @@ def candidate_hyperparams(cfg: ConfirmConfig, entry: dict[str, Any]) -> dict[str
 
 def _train_config(cfg: ConfirmConfig, candidate: str, seed: int, overrides: dict[str, Any]) -> TrainConfig:
     budget = cfg.budget()
-    sensors = (
-        {k: v for k, v in SENSOR_INTERFACE.items() if k != "action_mode"}
-        if cfg.variant in SENSOR_ONLY_VARIANTS or cfg.sensing
-        else {}
-    )
+    sensors = sensor_env_kwargs() if cfg.variant in SENSOR_ONLY_VARIANTS or cfg.sensing else {}
     return TrainConfig(
         algo=cfg.algo,
         variant=cfg.variant,
@@ -272,9 +266,8 @@ def confirm(cfg: ConfirmConfig, log: Callable[[str], None] = print) -> dict[str,
             f"[confirm] {r['candidate']} seed {r['seed']}: value {r['value']:.4g} in {r['wall_clock_s']:.0f} s{done}"
         )
 
-    jobs = cfg.jobs or None
     runs = run_trials(
-        _run, items, jobs=jobs or min(2, len(items)), serial=cfg.serial, ray_address=cfg.ray_address,
+        _run, items, jobs=cfg.jobs or min(2, len(items)), serial=cfg.serial, ray_address=cfg.ray_address,
         on_result=report,
     )  # fmt: skip
     return summarise(runs, cfg, entry)

@@ -324,6 +324,19 @@ def as_cli_overrides(overrides: dict[str, Any]) -> tuple[str, ...]:
 
 
 # ----------------------------------------------------------------------- settings
+def study_name(variant: str, action_mode: str, algo: str = "ppo") -> str:
+    """A study's name: ``{variant}-{action_mode}`` for PPO, ``{algo}-{variant}-{action_mode}`` for
+    the other algorithms (the studies and their confirmations, :mod:`agents.confirm`)."""
+    name = f"{variant}-{action_mode}"
+    return name if algo == "ppo" else f"{algo}-{name}"
+
+
+def sensor_env_kwargs() -> dict[str, Any]:
+    """The sensor interface's env kwargs beyond the action mode (``agents.config.SENSOR_INTERFACE``),
+    with which a study or a confirmation trains through the sensors."""
+    return {k: v for k, v in SENSOR_INTERFACE.items() if k != "action_mode"}
+
+
 @dataclass
 class TuneConfig:
     """Settings of ``python -m experiments.tune`` (defaults: a real study; on 2 cores about 35 min
@@ -402,9 +415,8 @@ class TuneConfig:
 
     @property
     def study_name(self) -> str:
-        """``{variant}-{action_mode}`` for PPO, ``{algo}-{variant}-{action_mode}`` for the others."""
-        name = f"{self.variant}-{self.action_mode}"
-        return name if self.algo == "ppo" else f"{self.algo}-{name}"
+        """:func:`study_name` of this study's variant, action mode and algorithm."""
+        return study_name(self.variant, self.action_mode, self.algo)
 
     @property
     def storage_url(self) -> str:
@@ -436,9 +448,7 @@ class TuneConfig:
     @property
     def sensor_kwargs(self) -> dict[str, Any]:
         """The sensor interface's env kwargs for a sensor-only variant (``{}`` for the others)."""
-        if self.variant not in SENSOR_ONLY_VARIANTS:
-            return {}
-        return {k: v for k, v in SENSOR_INTERFACE.items() if k != "action_mode"}
+        return sensor_env_kwargs() if self.variant in SENSOR_ONLY_VARIANTS else {}
 
     def settings(self) -> dict[str, Any]:
         """What makes two calls the same study (stored in it, checked on resume; ``algo`` only
