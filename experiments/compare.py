@@ -10,7 +10,9 @@ another algorithm carries its name after the variant (``pure-sac``, ``pure-sac-m
 ``pure-sac-md-s``); PPO's names are as below.
 ``--extra-arms sac`` (or ``tqc``, ...) adds one more learner to the ``-md`` group, the pure
 variant through the Motor Driver with that algorithm's table (``pure-sac-md``), beside the
-``--algo`` learners; opt-in (its cost: ``agents/offpolicy_config.py``).
+``--algo`` learners; opt-in (its cost: ``agents/offpolicy_config.py``). ``--sensor-arms``
+adds the sensor group's memory arms (``stack``, ``filter``, ``recurrent``) beside its default
+residual on ``force_heading``. ``--quick`` runs every one of these arms unless told otherwise.
 
 1. Trains (or loads, or resumes) every PPO variant through every action mode for ``--seeds``
    training seeds (default 10; ``--quick``: 2) on ``HermiesRandom-v0`` (``agents.config``: the tables per action mode,
@@ -47,8 +49,8 @@ over seeds x conditions, each with a 95 % two-stage bootstrap interval (whole tr
 whole conditions resampled); verdicts from paired differences on the shared conditions with
 rliable's probability of improvement and a Bonferroni level; rliable's performance profiles of
 the errors. Signed errors enter as absolute values. ``--quick`` (2 seeds, a few
-thousand steps, small sets) finishes within 10 minutes and writes every file; its numbers
-only show that the pipeline works.
+thousand steps, small sets, every arm: the opt-in memory arms and SAC too) finishes within 10
+minutes and writes every file; its numbers only show that the pipeline works.
 
 ``--robot-rewards`` trains every learner on the reward terms the robot could compute (the
 privileged terms of ``hermies_env.REWARD_TABLE``, ``slip``, weighted 0); ``comparison.md``'s
@@ -135,6 +137,10 @@ SENSOR_ARMS: dict[str, tuple[str, str]] = {
 #: as the other residuals); the memory arms are opt-in (``--sensor-arms stack filter recurrent``):
 #: at 1M steps each, ten seeds of them would double the default run.
 DEFAULT_SENSOR_ARMS: tuple[str, ...] = ("residual-force_heading",)
+#: ``--quick`` checks the whole pipeline, so by default it runs every opt-in arm too: every
+#: :data:`SENSOR_ARMS` entry and these ``--extra-arms`` (``--sensor-arms``/``--extra-arms`` with no
+#: names: none).
+QUICK_EXTRA_ARMS: tuple[str, ...] = ("sac",)
 
 
 @dataclass(frozen=True)
@@ -297,10 +303,12 @@ class CompareConfig:
     ``--model-cap-mb`` into this directory (``agents.results.publish``; e.g. docs/results)."""
     model_cap_mb: float = 5.0
     """``--publish``: the cap on the copied models' total size, MB (seed 0 of every learner first)."""
-    extra_arms: tuple[str, ...] = ()
+    extra_arms: tuple[str, ...] | None = None
     """More learner arms in the ``-md`` group, one per algorithm named (``sac`` adds ``pure-sac-md``:
     the pure variant through the Motor Driver with that algorithm's table, beside the ``--algo``
-    learners); opt-in (their cost: agents/offpolicy_config.py)."""
+    learners); opt-in (their cost: agents/offpolicy_config.py): default none, and with ``--quick``
+    :data:`QUICK_EXTRA_ARMS` (``sac``, when ``variants`` holds ``pure``); ``--extra-arms`` with no
+    names: none."""
     asymmetric: bool = True
     """The asymmetric actor-critic PPO learner ``pure-asym-md`` in the ``-md`` group, with ``--algo
     ppo`` and the pure variant (``agents.asymmetric``: its critic also reads the privileged pose
@@ -309,7 +317,7 @@ class CompareConfig:
     """The sensor group's memory and residual arms (:data:`SENSOR_ARMS`: ``residual-force_heading-md-s``,
     ``stack-md-s``, ``filter-md-s``, ``pure-recurrent_ppo-md-s``); default
     :data:`DEFAULT_SENSOR_ARMS` (``residual-force_heading``, when ``variants`` holds a residual and
-    ``algo`` is ppo);
+    ``algo`` is ppo), and with ``--quick`` all four (the residual as before);
     ``--sensor-arms`` with no names: none."""
 
     def resolved(self) -> CompareConfig:
@@ -338,7 +346,7 @@ class CompareConfig:
             robot_rewards=self.robot_rewards,
             publish=self.publish,
             model_cap_mb=self.model_cap_mb,
-            extra_arms=tuple(map(_algorithm_name, self.extra_arms)),
+            extra_arms=_extra_arms(self),
             asymmetric=self.asymmetric,
             sensor_arms=_sensor_arms(self),
         )
@@ -358,15 +366,25 @@ def _algorithm_name(name: str) -> str:
     return name
 
 
+def _extra_arms(cfg: CompareConfig) -> tuple[str, ...]:
+    """``cfg.extra_arms`` checked, or its default (none; :data:`QUICK_EXTRA_ARMS` with ``quick``)."""
+    if cfg.extra_arms is None:  # the extra arms are pure learners
+        return QUICK_EXTRA_ARMS if cfg.quick and "pure" in cfg.variants else ()
+    return tuple(map(_algorithm_name, cfg.extra_arms))
+
+
 def _sensor_arms(cfg: CompareConfig) -> tuple[str, ...]:
-    """``cfg.sensor_arms`` checked, or its default (:data:`DEFAULT_SENSOR_ARMS`; the residual on
-    ``force_heading`` when ``cfg.variants`` holds a residual variant, as the other groups' residuals,
-    and the learners are PPO's)."""
+    """``cfg.sensor_arms`` checked, or its default (:data:`DEFAULT_SENSOR_ARMS`, every
+    :data:`SENSOR_ARMS` entry with ``quick``; the residual on ``force_heading`` only when
+    ``cfg.variants`` holds a residual variant, as the other groups' residuals, the memory arms
+    only when it holds ``pure``, and only when the learners are PPO's)."""
     if cfg.sensor_arms is None:
         if cfg.algo != "ppo":  # the sensor arms are PPO's
             return ()
         residuals = any(v.startswith("residual") for v in cfg.variants)
-        return tuple(a for a in DEFAULT_SENSOR_ARMS if residuals or not a.startswith("residual"))
+        default = tuple(SENSOR_ARMS) if cfg.quick else DEFAULT_SENSOR_ARMS
+        wanted = {v: residuals if v.startswith("residual") else "pure" in cfg.variants for v, _ in SENSOR_ARMS.values()}
+        return tuple(a for a in default if wanted[SENSOR_ARMS[a][0]])
     unknown = [a for a in cfg.sensor_arms if a not in SENSOR_ARMS]
     if unknown:
         raise ValueError(f"sensor_arms holds {unknown}; allowed: {list(SENSOR_ARMS)}")

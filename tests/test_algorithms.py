@@ -307,7 +307,9 @@ def test_the_comparison_names_and_trains_its_learners_with_the_algorithm():
     from experiments.compare import CompareConfig, entries, train_configs
 
     both = ("torque", "motor_driver")  # the torque learners too (opt-in)
-    ppo = CompareConfig(quick=True, seeds=1, learner_action_modes=both).resolved()
+    ppo = CompareConfig(
+        quick=True, seeds=1, learner_action_modes=both, sensor_arms=("residual-force_heading",), extra_arms=()
+    ).resolved()
     sac = CompareConfig(quick=True, seeds=1, algo="sac", learner_action_modes=both).resolved()
     names = [e.name for e in entries(ppo) if e.learner and e.algo == "ppo" and "heading" not in e.name]  # PPO only:
     assert "residual-force_heading-md-s" in [e.name for e in entries(ppo)]  # pure-asym-md and the sensor residual

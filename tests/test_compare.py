@@ -13,6 +13,7 @@ def tiny(tmp_path_factory):
     cfg = compare.CompareConfig(
         quick=True, out=out, seeds=1, variants=("pure",), action_modes=("motor_driver",),
         timesteps=1024, held_out=1, stress=1, jobs=1, bootstrap_reps=200, progress_bar=False,
+        sensor_arms=(), extra_arms=(),  # the opt-in arms have tests of their own
     )  # fmt: skip
     return out, compare.run(cfg)
 
@@ -126,6 +127,27 @@ def test_publish_copies_the_records_and_the_models_under_the_cap(tiny, tmp_path)
     assert (tmp_path / "re" / "comparison.md").read_bytes() == (out / "comparison.md").read_bytes()
 
 
+def test_quick_runs_every_arm_and_the_default_run_the_default_ones():
+    """``--quick`` checks the whole pipeline: the opt-in memory arms and SAC are in it unless
+    named otherwise; the default run keeps them opt-in."""
+    quick = [e.name for e in compare.entries(compare.CompareConfig(quick=True).resolved())]
+    for arm in ("pure-sac-md", "residual-force_heading-md-s", "stack-md-s", "filter-md-s", "pure-recurrent_ppo-md-s"):
+        assert quick.count(arm) == 1, arm
+    full = [e.name for e in compare.entries(compare.CompareConfig().resolved())]
+    assert set(quick) - set(full) == {"pure-sac-md", "stack-md-s", "filter-md-s", "pure-recurrent_ppo-md-s"}
+    bare = compare.CompareConfig(quick=True, sensor_arms=(), extra_arms=()).resolved()
+    assert (bare.sensor_arms, bare.extra_arms) == ((), ())
+    assert "stack-md-s" not in [e.name for e in compare.entries(bare)]
+    only_pure = compare.CompareConfig(quick=True, variants=("pure",)).resolved()
+    assert only_pure.sensor_arms == ("stack", "filter", "recurrent")  # no residual without residual variants
+    residual = compare.CompareConfig(quick=True, variants=("residual-force",)).resolved()
+    assert (residual.sensor_arms, residual.extra_arms) == (("residual-force_heading",), ())  # no pure arms
+    import tyro
+
+    cli = tyro.cli(compare.CompareConfig, args=["--quick", "--extra-arms", "--sensor-arms", "stack"])
+    assert (cli.resolved().extra_arms, cli.resolved().sensor_arms) == ((), ("stack",))
+
+
 def test_default_seeds_are_ten():
     assert compare.CompareConfig().resolved().seeds == 10
     assert compare.CompareConfig(quick=True).resolved().seeds == 2
@@ -147,7 +169,9 @@ def test_robot_rewards_zero_the_privileged_terms_and_are_named():
     with pytest.raises(ValueError, match=r"robot_rewards=True .* \['slip'\]"):
         TrainConfig(robot_rewards=True, env_kwargs={"reward_weights": {"slip": 0.5}})
     TrainConfig(robot_rewards=True, env_kwargs={"reward_weights": {"slip": 0.0, "ratio": 1.0}})  # allowed
-    cfg = compare.CompareConfig(quick=True, variants=("pure",), action_modes=("motor_driver",))
+    cfg = compare.CompareConfig(
+        quick=True, variants=("pure",), action_modes=("motor_driver",), sensor_arms=(), extra_arms=()
+    )
     full = compare.reward_record(cfg.resolved())
     assert full == {
         "robot_rewards": False,

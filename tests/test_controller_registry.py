@@ -100,7 +100,7 @@ def test_evaluate_on_a_table3_case(registered):
 def test_the_comparison_runs_it_as_a_classical_arm(registered):
     cfg = compare.CompareConfig(
         quick=True, variants=(), action_modes=("motor_driver",), sensor_group=False,
-        controllers=("independent", NAME), jobs=1, eval_envs=4,
+        controllers=("independent", NAME), jobs=1, eval_envs=4, extra_arms=(),
     ).resolved()  # fmt: skip
     assert [e.name for e in compare.entries(cfg)] == ["independent-md", f"{NAME}-md"]
     table3 = [s for s in evaluation_sets(1, 1) if s.name == "table3"]

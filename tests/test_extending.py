@@ -192,7 +192,7 @@ def test_the_comparison_runs_the_new_controller_and_algorithm(extended, tmp_path
     out = tmp_path / "compare"
     compare.main(
         ["--quick", "--algo", "a2c_ext", "--variants", "pure", "--action-modes", "motor_driver"]
-        + ["--controllers", "independent", "soft_force", "--no-sensor-group", "--seeds", "1"]
+        + ["--controllers", "independent", "soft_force", "--no-sensor-group", "--extra-arms", "--seeds", "1"]
         + ["--jobs", "1", "--timesteps", "256", "--held-out", "2", "--stress", "1"]
         + ["--bootstrap-reps", "200", "--out", str(out)]
     )
