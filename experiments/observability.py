@@ -27,6 +27,13 @@ the pose filter's estimate (``force_heading``'s filter, :class:`agents.features.
 gyro, odometry and the delayed fixes) added to the full one-step set. These are what the
 ``stack-md-s`` and ``filter-md-s`` learners get.
 
+``--probe DIR`` (a trained recurrent model, e.g. a comparison's
+``runs/pure-recurrent_ppo-md-s/seed0``) adds a linear probe of its memory: the policy drives the
+same held-out conditions through its own interface, and a ridge regression from its LSTM state
+(the actor's ``h`` and ``c``) to each pose error is fitted and scored as above, beside the
+one-step observation's quadratic regression and the last 5 observations on the same runs (the
+probe's baselines: a state that encodes the error scores above them).
+
 Writes ``observability.json`` and ``observability.md`` into ``--out``.
 """
 
@@ -79,6 +86,9 @@ class Args:
     """The history lengths of the memory table."""
     policy: str = "force"
     """The classical controller that drives the recorded runs."""
+    probe: Path | None = None
+    """A trained recurrent model directory whose LSTM state is probed (linearly) for the pose
+    error, on runs it drives itself (default: no probe)."""
     out: Path | None = Path("results/observability")
     """Output directory (``None``: print only)."""
 
@@ -100,13 +110,74 @@ def record(policy_name: str, seed: int) -> tuple[np.ndarray, np.ndarray, Any, np
         rows.append(o)
         start, done = False, terminated or truncated
     obs = np.asarray(rows, dtype=np.float64)
-    truth, plan = obs[:, layout.slices["true_pose"]], obs[:, layout.slices["plan_pose"]]
+    # the observation before step k predicts the error after it: the true pose observed after the
+    # step against the plan's pose for the end of the step, which the observation before it holds
+    # (``plan_pose`` is the plan for the end of the next step)
+    errors = pose_errors(obs[1:, layout.slices["true_pose"]], obs[:-1, layout.slices["plan_pose"]])
+    return obs[:-1], errors, layout, np.asarray(estimates, dtype=np.float64)
+
+
+def pose_errors(truth: np.ndarray, plan: np.ndarray) -> np.ndarray:
+    """(T, 3) the yaw error (deg) and the position error along and across the planned heading (m)
+    of the poses ``truth`` (T, 3) against ``plan`` (T, 3)."""
     dyaw = np.angle(np.exp(1j * (truth[:, 2] - plan[:, 2])))
     d = truth[:, :2] - plan[:, :2]
     c, s = np.cos(plan[:, 2]), np.sin(plan[:, 2])
-    errors = np.stack([np.degrees(dyaw), c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
-    # the observation before step k predicts the error after it: drop the last observation, the first error
-    return obs[:-1], errors[1:], layout, np.asarray(estimates, dtype=np.float64)
+    return np.stack([np.degrees(dyaw), c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
+
+
+def record_recurrent(model_dir: Path, seed: int) -> tuple[np.ndarray, np.ndarray, Any, np.ndarray]:
+    """One episode driven by the recurrent model in ``model_dir`` through its own interface: its
+    observations ``(T, D)`` before each step, the true pose errors ``(T, 3)`` after it (from the
+    simulation, which the policy does not observe), the layout, and the model's LSTM state
+    ``(T, 2 * layers * units)`` (``h`` then ``c``) after reading each observation."""
+    from agents.registry import policy_env_kwargs
+    from agents.training import load_policy
+
+    env = gym.make(ENV_ID, **policy_env_kwargs(model_dir))
+    policy = load_policy(model_dir, env)
+    sim = env.unwrapped.simulation
+    o, _ = env.reset(seed=seed)
+    policy.reset()
+    obs, errors, states = [], [], []
+    state, start, done = None, True, False
+    while not done:
+        action, state = policy.predict(o, state=state, episode_start=np.array([start]))
+        if state is None:
+            raise ValueError(f"{model_dir} is not a recurrent model: it returns no hidden state")
+        obs.append(o)
+        states.append(np.concatenate([np.asarray(x, dtype=np.float64).reshape(-1) for x in state]))
+        o, _, terminated, truncated, _ = env.step(action)
+        k = int(sim.episode[0]["k"])  # the tick the step ended at, and the plan's pose for it
+        errors.append(pose_errors(sim.fleet.body[0]["pose"][None, :], sim.plan_pose[0, k]["pose"][None, :])[0])
+        start, done = False, terminated or truncated
+    layout = env.unwrapped.layout
+    env.close()
+    return np.asarray(obs, dtype=np.float64), np.asarray(errors), layout, np.asarray(states)
+
+
+def probe_r2(model_dir: Path, seeds: list[int]) -> dict[str, dict[str, float]]:
+    """Held-out R^2 per target on the runs the recurrent model drives (fitted on the first half of
+    ``seeds``, scored on the second): its LSTM state by a linear ridge probe, and on the same steps
+    the one-step observation (quadratic, as above) and the last 5 observations."""
+    recorded = [record_recurrent(model_dir, s) for s in seeds]
+    layout = recorded[0][2]
+    blocks = tuple(b for added in OBSERVATION_SETS.values() for b in added if b in layout.slices)
+    half = len(recorded) // 2
+    fit, test = recorded[:half], recorded[half:]
+    y_test = np.concatenate([r[1] for r in test])
+    one = [design(r[0], layout, blocks) for r in recorded]
+    width = one[0].shape[1]
+    inputs = {
+        "one step (what the policy observes)": (one, None),
+        "the last 5 observations": ([lagged(x, 5) for x in one], width),
+        "the LSTM state (linear probe)": ([r[3] for r in recorded], 0),
+    }
+    out = {}
+    for name, (xs, w) in inputs.items():
+        r2, _ = ridge_r2(xs[:half], [r[1] for r in fit], np.concatenate(xs[half:]), y_test, width=w)
+        out[name] = {t: float(v) for t, v in zip(TARGETS, r2, strict=True)}
+    return out
 
 
 def lagged(x: np.ndarray, history: int) -> np.ndarray:
@@ -218,8 +289,10 @@ def run(args: Args) -> dict[str, Any]:
         "ridge": ridges,
         "r2_memory": {k: v[0] for k, v in memory.items()},
         "ridge_memory": {k: v[1] for k, v in memory.items()},
-        "wall_s": time.perf_counter() - t0,
     }
+    if args.probe is not None:
+        out["probe"] = {"model": str(args.probe), "r2": probe_r2(Path(args.probe), seeds)}
+    out["wall_s"] = time.perf_counter() - t0
     return out
 
 
@@ -263,6 +336,15 @@ def markdown(res: dict[str, Any]) -> str:
         rows += (
             "\nWith memory (the full set above; the history's earlier steps linear, the filter's "
             "estimate from `force_heading`'s filter):\n\n" + head + mem
+        )
+    if "probe" in res:
+        probe = "".join(
+            f"| {name} | " + " | ".join(f"{v:.2f}" for v in r2.values()) + " |\n"
+            for name, r2 in res["probe"]["r2"].items()
+        )
+        rows += (
+            f"\nThe recurrent policy's memory (`{res['probe']['model']}` driving the same conditions "
+            "through its own interface; its LSTM state linear, the observations as above):\n\n" + head + probe
         )
     return (
         f"`{res['policy']}` through the motor-driver interface on {res['steps_fit'] + res['steps_scored']:,} steps "

@@ -182,6 +182,56 @@ def test_observability_runs_end_to_end(tmp_path):
         observability.run(observability.Args(episodes=1))
 
 
+def test_observability_errors_are_the_true_pose_against_the_plan_at_the_end_of_each_step():
+    """The recorded error after step i is the simulation's pose at its end against the plan's pose
+    for that tick (the observation's ``plan_pose`` is already the next step's)."""
+    from controllers import CONTROLLERS
+    import gymnasium as gym
+
+    from experiments import observability as ob
+
+    seed = 1_000_003
+    obs, errors, layout, _ = ob.record("force", seed)
+    env = gym.make(ob.ENV_ID, **ob.ENV_KWARGS)
+    sim = env.unwrapped.simulation
+    o, _ = env.reset(seed=seed)
+    policy, start, done = CONTROLLERS["force"].from_env(env), True, False
+    while not done:
+        o, _, terminated, truncated, _ = env.step(policy.predict(o, episode_start=np.array([start]))[0])
+        start, done = False, terminated or truncated
+    k = int(sim.episode[0]["k"])
+    hold = k // len(errors)
+    assert hold * len(errors) == k and hold == 5  # 20 Hz steps of the 100 Hz ticks
+    direct = ob.pose_errors(sim.history[0, hold : k + 1 : hold], sim.plan_pose[0, hold : k + 1 : hold]["pose"])
+    np.testing.assert_allclose(errors, direct, atol=1e-4)  # the observation is float32
+    stale = ob.pose_errors(obs[1:, layout.slices["true_pose"]], obs[1:, layout.slices["plan_pose"]])
+    assert np.abs(stale[:, 1] - direct[:-1, 1]).max() > 0.005  # a step's planned motion apart
+
+
+def test_observability_probes_a_recurrent_policys_memory_on_runs_it_drives(tmp_path):
+    pytest.importorskip("sb3_contrib")
+    from agents.config import SENSOR_INTERFACE, TrainConfig
+    from agents.training import train
+    from experiments import observability
+
+    run = train(TrainConfig(
+        algo="recurrent_ppo", variant="pure", env="HermiesRandom-v0", action_mode="motor_driver",
+        timesteps=128, seed=0, out=tmp_path / "rec", n_envs=2, env_kwargs=dict(SENSOR_INTERFACE),
+        hyperparams=("n_steps:64", "batch_size:64", "n_epochs:1"), n_eval_episodes=1, eval_freq=128,
+        progress_bar=False,
+    ))  # fmt: skip
+    obs, errors, layout, states = observability.record_recurrent(run.model_dir, 1_000_001)
+    assert len(obs) == len(errors) == len(states) > 20
+    assert obs.shape[1] == layout.size and states.shape[1] == 2 * 64  # h and c of one LSTM layer of 64
+    assert not np.allclose(states[1:], states[:-1])  # the state moves: the policy remembers
+    assert np.abs(errors[:, 0]).max() < 180.0 and np.isfinite(errors).all()
+    res = observability.run(observability.Args(episodes=4, out=None, probe=run.model_dir))
+    probe = res["probe"]["r2"]
+    assert list(probe) == ["one step (what the policy observes)", "the last 5 observations", "the LSTM state (linear probe)"]
+    assert all(np.isfinite(v) and v <= 1.0 for row in probe.values() for v in row.values())
+    assert "linear probe" in observability.markdown(res)
+
+
 def test_benchmark_measures_each_classical_controller_at_both_batch_sizes():
     from experiments.benchmark import controller_costs
 
