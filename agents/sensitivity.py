@@ -13,7 +13,8 @@ Spearman rank correlation with each unknown (:func:`sensitivity_rows`; the unkno
 ranked by ``|rho|``); and, for pairs of arms, who wins per draw on the true rotation and the
 final position error (:func:`verdict_rows`): a verdict holds across the band when the same
 arm wins in every draw, and otherwise depends on the unknown that best predicts the sign of
-the difference.
+the difference; per learner over its training seeds (:func:`learner_verdicts`), whether every
+seed's verdict is the same.
 """
 
 from __future__ import annotations
@@ -269,8 +270,9 @@ def verdict_rows(
 ) -> list[dict[str, Any]]:
     """Per pair of arms ``(a, b)``, set and metric of :data:`VERDICT_METRICS`: over the draws both
     ran, how often ``a``'s set mean is below ``b``'s, the difference's band, and the verdict:
-    ``"a"`` / ``"b"`` wins across the band (every draw), or ``"depends"`` with the unknown whose
-    Spearman rho with the difference ``a - b`` is strongest (``on``, ``rho``)."""
+    ``"a"`` / ``"b"`` wins across the band (lower in every draw), ``"tie"`` (equal in every draw),
+    or ``"depends"`` with the unknown whose Spearman rho with the difference ``a - b`` is
+    strongest (``on``, ``rho``)."""
     arms = _arm_names(results)
     pairs = list(combinations(arms, 2)) if pairs is None else list(pairs)
     x = _unknown_columns(results)
@@ -283,21 +285,57 @@ def verdict_rows(
                 if not ok.any():
                     continue
                 d = diff[ok]
-                wins = int((d < 0).sum())
+                wins, losses = int((d < 0).sum()), int((d > 0).sum())
                 if wins == d.size:
                     verdict, on, rho = a, "", math.nan
-                elif wins == 0:
+                elif losses == d.size:
                     verdict, on, rho = b, "", math.nan
+                elif wins == losses == 0:
+                    verdict, on, rho = "tie", "", math.nan
                 else:
                     verdict = "depends"
                     on, rho, _ = rank_unknowns({k: v[ok] for k, v in x.items()}, d)[0]
                 rows.append(
                     {
                         "a": a, "b": b, "set": set_name, "metric": metric, "draws": int(d.size),
-                        "a_wins": wins, "diff_min": float(d.min()), "diff_median": float(np.median(d)),
+                        "a_wins": wins, "b_wins": losses, "diff_min": float(d.min()), "diff_median": float(np.median(d)),
                         "diff_max": float(d.max()), "verdict": verdict, "on": on, "rho": rho,
                     }
                 )  # fmt: skip
+    return rows
+
+
+def learner_verdicts(verdicts: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """The verdicts of :func:`verdict_rows` per learner over its training seeds: for the policy
+    arms named ``P@seedN`` (``experiments.sensitivity``'s names for a comparison's run
+    directories) against every arm without a seed, per set and metric, how many of ``P``'s seeds
+    win across the band, lose across it, or depend on an unknown, and the draws won over all
+    seeds. The learner's verdict holds across the band when every seed's does (``verdict``:
+    ``P``, the other arm, or ``"depends"``). Learners with one seed are left out."""
+    groups: dict[tuple[str, str, str, str], list[tuple[int, int, int, str]]] = {}
+    for r in verdicts:
+        for me, other, mine, theirs in ((r["a"], r["b"], "a_wins", "b_wins"), (r["b"], r["a"], "b_wins", "a_wins")):
+            if "@" not in me or "@" in other:
+                continue
+            outcome = "wins" if r["verdict"] == me else "loses" if r["verdict"] == other else "depends"
+            key = (me.split("@")[0], other, r["set"], r["metric"])
+            groups.setdefault(key, []).append((int(r[mine]), int(r[theirs]), int(r["draws"]), outcome))
+    rows = []
+    for (learner, other, set_name, metric), seeds in groups.items():
+        if len(seeds) < 2:
+            continue
+        outcomes = [o for *_, o in seeds]
+        n = len(seeds)
+        verdict = learner if outcomes.count("wins") == n else other if outcomes.count("loses") == n else "depends"
+        rows.append(
+            {
+                "learner": learner, "vs": other, "set": set_name, "metric": metric, "seeds": n,
+                "seeds_winning": outcomes.count("wins"), "seeds_losing": outcomes.count("loses"),
+                "seeds_depending": outcomes.count("depends"), "draws_won": sum(w for w, *_ in seeds),
+                "draws_lost": sum(v for _, v, *_ in seeds), "draws": sum(d for *_, d, _ in seeds),
+                "verdict": verdict,
+            }
+        )  # fmt: skip
     return rows
 
 
@@ -340,12 +378,30 @@ def markdown(sens: Sequence[Mapping[str, Any]], verdicts: Sequence[Mapping[str, 
     for v in verdicts:
         if v["verdict"] == "depends":
             verdict = f"depends on {v['on']} (rho {v['rho']:+.2f})"
+        elif v["verdict"] == "tie":
+            verdict = "equal in every draw"
         else:
             verdict = f"{v['verdict']} across the band"
         lines.append(
             f"| {v['set']} | {v['metric']} | {v['a']} vs {v['b']} | {v['a_wins']}/{v['draws']} | "
             f"{_fmt(v['diff_min'])} / {_fmt(v['diff_median'])} / {_fmt(v['diff_max'])} | {verdict} |"
         )
+    per_learner = learner_verdicts(verdicts)
+    if per_learner:
+        lines += [
+            "",
+            "Per learner over its training seeds (the verdicts above of each seed's policy against the "
+            "arms without a seed; across the band when every seed's verdict is):\n",
+            "| set | metric | learner vs b | seeds: win / lose / depend | draws won / lost | verdict |",
+            "|---|---|---|---|---|---|",
+        ]
+        for v in per_learner:
+            verdict = "depends" if v["verdict"] == "depends" else f"{v['verdict']} across the band"
+            lines.append(
+                f"| {v['set']} | {v['metric']} | {v['learner']} vs {v['vs']} | {v['seeds_winning']} / "
+                f"{v['seeds_losing']} / {v['seeds_depending']} of {v['seeds']} | {v['draws_won']} / "
+                f"{v['draws_lost']} of {v['draws']} | {verdict} |"
+            )
     return "\n".join(lines) + "\n"
 
 

@@ -212,7 +212,7 @@ def entries(cfg: CompareConfig) -> list[Entry]:
             out.append(Entry("pure-asym-md", mode, variant="pure", algo="asym"))
         if mode == "motor_driver":  # the other algorithm families' arms (--extra-arms)
             out += [
-                Entry(f"pure-{a}-md", mode, variant="pure", algo=a) for a in cfg.extra_arms if a != cfg.algo
+                Entry(f"pure-{a}-md", mode, variant="pure", algo=a) for a in _extra_arms(cfg) if a != cfg.algo
             ]
     if cfg.sensor_group:
         out += [Entry(f"{c}-md-s", "motor_driver", controller=c, sensing=True) for c in _classical(cfg, True)]

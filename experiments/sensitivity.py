@@ -9,7 +9,9 @@ interfaces (``experiments.compare``'s entries: torque, ``-md``, ``-md-s``) and w
 trained policies given (on the first ``--policy-draws`` draws), and writes into ``--out``:
 ``draws/draw_NNNN.json`` (one per draw, as it completes: a rerun resumes), ``sensitivity.md``
 (the band of every metric, the unknowns it moves with, and the verdicts across the band),
-``sensitivity.csv``, ``verdicts.csv``, ``sensitivity.json`` and ``sensitivity.png``.
+``sensitivity.csv``, ``verdicts.csv``, ``sensitivity.json`` and ``sensitivity.png``; with several
+seeds of a learner (``runs/P/seed0 runs/P/seed1 ...``), ``learner_verdicts.csv`` and a table of
+its verdicts over the seeds.
 """
 
 from __future__ import annotations
@@ -24,7 +26,16 @@ import tyro
 
 from agents.io import save_figure_atomic, write_csv_atomic, write_json_atomic, write_text_atomic
 from agents.registry import policy_env_kwargs
-from agents.sensitivity import Arm, design, figure, markdown, run_design, sensitivity_rows, verdict_rows
+from agents.sensitivity import (
+    Arm,
+    design,
+    figure,
+    learner_verdicts,
+    markdown,
+    run_design,
+    sensitivity_rows,
+    verdict_rows,
+)
 from experiments.compare import CompareConfig, entries
 from hermies_env.unknowns import UNKNOWNS
 
@@ -108,10 +119,13 @@ def main(argv: list[str] | None = None) -> dict:
     write_text_atomic(out / "sensitivity.md", text)
     write_csv_atomic(out / "sensitivity.csv", sens)
     write_csv_atomic(out / "verdicts.csv", verdicts)
+    per_learner = learner_verdicts(verdicts)
+    if per_learner:
+        write_csv_atomic(out / "learner_verdicts.csv", per_learner)
     summary = {
         "draws": draws, "unknowns": list(names), "held_out": held_out, "method": args.method,
         "swivel_model": args.swivel_model, "arms": [a.name for a in compared],
-        "sensitivity": sens, "verdicts": verdicts,
+        "sensitivity": sens, "verdicts": verdicts, "learner_verdicts": per_learner,
     }  # fmt: skip
     write_json_atomic(out / "sensitivity.json", summary)
     save_figure_atomic(figure(results, sens), out / "sensitivity.png", dpi=120, bbox_inches="tight")
