@@ -285,6 +285,11 @@ class CompareConfig:
     """Bootstrap replicates; default 10,000 (2,000 with --quick)."""
     progress_bar: bool = True
     """SB3's progress bar during training."""
+    hyperparams: tuple[str, ...] = ()
+    """Hyperparameter overrides for every learner's table, as ``experiments.train --hyperparams``
+    takes them (``KEY:VALUE``, Python literals: ``"n_epochs:5"``, ``"env_wrapper:[...]"``,
+    ``"env_kwargs:{'reward_weights': {...}}"``); recorded in each run's ``config.json``, and a run
+    directory made with others is refused."""
     train_overrides: dict[str, Any] = field(default_factory=dict)
     """(library use) extra TrainConfig fields for every run."""
     algo: str = "ppo"
@@ -341,6 +346,7 @@ class CompareConfig:
             eval_envs=self.eval_envs,
             bootstrap_reps=self.bootstrap_reps or (2_000 if q else 10_000),
             progress_bar=self.progress_bar,
+            hyperparams=_checked_hyperparams(self.hyperparams),
             train_overrides=dict(self.train_overrides),
             algo=self.algo,
             robot_rewards=self.robot_rewards,
@@ -364,6 +370,14 @@ def _learner_action_modes(cfg: CompareConfig) -> tuple[str, ...]:
 def _algorithm_name(name: str) -> str:
     get_algorithm(name)  # raises the ValueError naming the registered ones
     return name
+
+
+def _checked_hyperparams(items: tuple[str, ...]) -> tuple[str, ...]:
+    """``items`` as ``--hyperparams`` takes them; ``ValueError`` naming one that does not parse."""
+    from agents.config import parse_overrides
+
+    parse_overrides(tuple(items))
+    return tuple(items)
 
 
 def _extra_arms(cfg: CompareConfig) -> tuple[str, ...]:
@@ -440,6 +454,8 @@ def train_configs(cfg: CompareConfig) -> list[tuple[Entry, TrainConfig]]:
                     n_envs=QUICK_N_ENVS,
                     eval_freq=max(budget // 3, 1),
                 )
+            if cfg.hyperparams:  # after --quick's, so that they win
+                extra["hyperparams"] = (*extra.get("hyperparams", ()), *cfg.hyperparams)
             if e.sensing:
                 extra["env_kwargs"] = e.sensor_kwargs
             if cfg.robot_rewards:
@@ -1085,6 +1101,10 @@ def render(cfg: CompareConfig, out: Path, results: dict[str, Any]) -> str:
                            out / "learning_curves.png")  # fmt: skip
     figure_trajectories(cfg, results["trajectories"], out / "trajectories.png")
     budget = QUICK_BUDGET_NOTE if cfg.quick else BUDGET_NOTE.strip()
+    if cfg.timesteps and not cfg.quick:
+        budget += f" Every run here had `--timesteps {cfg.timesteps:,}` instead."
+    if cfg.hyperparams:
+        budget += " Every learner's table with `--hyperparams` " + ", ".join(f"`{h}`" for h in cfg.hyperparams) + "."
     md = markdown_report(_policy_names(cfg), rows, sets, training["runs"], cfg.seeds, training["total_wall_s"],
                          budget, results["paired"], results["conditions"])  # fmt: skip
     md += reward_markdown(training.get("reward"))

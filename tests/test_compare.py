@@ -148,6 +148,17 @@ def test_quick_runs_every_arm_and_the_default_run_the_default_ones():
     assert (cli.resolved().extra_arms, cli.resolved().sensor_arms) == ((), ("stack",))
 
 
+def test_hyperparams_reach_every_learners_run_after_quicks():
+    cfg = compare.CompareConfig(quick=True, seeds=1, hyperparams=("n_epochs:3", "n_steps:32")).resolved()
+    runs = compare.train_configs(cfg)
+    assert runs and all(tc.hyperparams[-2:] == ("n_epochs:3", "n_steps:32") for _, tc in runs)
+    ppo = next(tc for e, tc in runs if e.name == "pure-md")
+    assert ppo.hyperparams[: -2] == compare.QUICK_HYPERPARAMS_BY_ALGO["ppo"]  # --quick's come first
+    assert all(tc.hyperparams == () for _, tc in compare.train_configs(compare.CompareConfig(seeds=1).resolved()))
+    with pytest.raises(ValueError, match="KEY:VALUE"):
+        compare.CompareConfig(hyperparams=("n_epochs=3",)).resolved()
+
+
 def test_default_seeds_are_ten():
     assert compare.CompareConfig().resolved().seeds == 10
     assert compare.CompareConfig(quick=True).resolved().seeds == 2
