@@ -473,8 +473,10 @@ def reward_record(cfg: CompareConfig) -> dict[str, Any]:
     """Which reward the learners trained on (``training.json``'s ``reward``): ``robot_rewards`` and,
     per learner, the privileged reward terms that were on (none with ``--robot-rewards``)."""
     on: dict[str, list[str]] = {}
+    from agents.config import parse_overrides
+
     for e, tc in train_configs(cfg)[:: max(cfg.seeds, 1)]:
-        hp = hyperparams_for(e.variant, TRAIN_ENV, action_mode=e.action_mode, algo=e.algo)
+        hp = hyperparams_for(e.variant, TRAIN_ENV, parse_overrides(tc.hyperparams), e.action_mode, e.algo)
         weights = tc.env_kwargs.get("reward_weights", hp.get("env_kwargs", {}).get("reward_weights"))
         on[e.name] = [] if tc.robot_rewards else privileged_terms(weights)
     return {"robot_rewards": cfg.robot_rewards, "privileged_terms_on": on}

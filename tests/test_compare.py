@@ -157,6 +157,13 @@ def test_hyperparams_reach_every_learners_run_after_quicks():
     assert all(tc.hyperparams == () for _, tc in compare.train_configs(compare.CompareConfig(seeds=1).resolved()))
     with pytest.raises(ValueError, match="KEY:VALUE"):
         compare.CompareConfig(hyperparams=("n_epochs=3",)).resolved()
+    # the reward record reads the overridden weights
+    weights = {"ratio": 0.02, "tracking": 1.0, "effort": 0.05, "slip": 0.0, "true_rotation": 10.0}
+    pose = compare.CompareConfig(
+        seeds=1, variants=("pure",), action_modes=("motor_driver",), sensor_group=False, asymmetric=False,
+        hyperparams=(f"env_kwargs:{{'wheel_driver_hz': 20.0, 'reward_weights': {weights}}}",),
+    ).resolved()  # fmt: skip
+    assert compare.reward_record(pose)["privileged_terms_on"] == {"pure-md": ["true_rotation"]}
 
 
 def test_default_seeds_are_ten():
