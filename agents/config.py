@@ -322,7 +322,8 @@ for _hp in MOTOR_DRIVER_HYPERPARAMS["pure"].values():
 #: step, batched), stack and filter: docs/ppo_hyperparameter_sweeps.md ("Sensor arms, wide").
 #: (Before the wide shape, 16 sub-envs on a loaded machine: stack 525-830, filter 341-451,
 #: residual-force_heading 180.) RecurrentPPO (``pure`` through ``recurrent_ppo``'s tables, LSTM
-#: of 64): 43 steps/s on the loaded machine, 17x slower than pure-md-s then: its arm is opt-in.
+#: of 64, the wide shape): 3,127 steps/s alone (16k steps, seed 0), 1,415 a run with two at a time
+#: (median of ten 1M runs), a fifth of pure-md-s: its arm is opt-in (README, "The memory arms").
 SENSOR_ONLY_VARIANTS: tuple[str, ...] = ("residual-force_heading", "stack", "filter")
 SENSOR_ONLY_BUDGETS: dict[str, int] = {
     "residual-force_heading": 150_000,

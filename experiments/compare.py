@@ -126,7 +126,8 @@ SENSOR_VARIANTS = ("pure",)
 #: The sensor group's memory and residual arms (``agents.config.SENSOR_ONLY_VARIANTS``), by the
 #: name given to ``--sensor-arms``: ``(variant, algo)``. The residual on ``force_heading``, the
 #: pure learner on the last 10 observations and on the pose filter's estimate, and RecurrentPPO's
-#: LSTM policy (opt-in: too slow per step for the default run; not in :data:`DEFAULT_SENSOR_ARMS`).
+#: LSTM policy (opt-in: a fifth of ``pure-md-s``'s training speed, ten seeds of it an hour of the
+#: 2-core machine; not in :data:`DEFAULT_SENSOR_ARMS`).
 SENSOR_ARMS: dict[str, tuple[str, str]] = {
     "residual-force_heading": ("residual-force_heading", "ppo"),
     "stack": ("stack", "ppo"),
