@@ -314,7 +314,10 @@ def learner_verdicts(verdicts: Sequence[Mapping[str, Any]]) -> list[dict[str, An
     ``P``, the other arm, or ``"depends"``). Learners with one seed are left out."""
     groups: dict[tuple[str, str, str, str], list[tuple[int, int, int, str]]] = {}
     for r in verdicts:
-        for me, other, mine, theirs in ((r["a"], r["b"], "a_wins", "b_wins"), (r["b"], r["a"], "b_wins", "a_wins")):
+        for me, other, mine, theirs in (
+            (r["a"], r["b"], "a_wins", "b_wins"),
+            (r["b"], r["a"], "b_wins", "a_wins"),
+        ):
             if "@" not in me or "@" in other:
                 continue
             outcome = "wins" if r["verdict"] == me else "loses" if r["verdict"] == other else "depends"
@@ -326,7 +329,9 @@ def learner_verdicts(verdicts: Sequence[Mapping[str, Any]]) -> list[dict[str, An
             continue
         outcomes = [o for *_, o in seeds]
         n = len(seeds)
-        verdict = learner if outcomes.count("wins") == n else other if outcomes.count("loses") == n else "depends"
+        verdict = (
+            learner if outcomes.count("wins") == n else other if outcomes.count("loses") == n else "depends"
+        )
         rows.append(
             {
                 "learner": learner, "vs": other, "set": set_name, "metric": metric, "seeds": n,

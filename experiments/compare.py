@@ -398,7 +398,10 @@ def _sensor_arms(cfg: CompareConfig) -> tuple[str, ...]:
             return ()
         residuals = any(v.startswith("residual") for v in cfg.variants)
         default = tuple(SENSOR_ARMS) if cfg.quick else DEFAULT_SENSOR_ARMS
-        wanted = {v: residuals if v.startswith("residual") else "pure" in cfg.variants for v, _ in SENSOR_ARMS.values()}
+        wanted = {
+            v: residuals if v.startswith("residual") else "pure" in cfg.variants
+            for v, _ in SENSOR_ARMS.values()
+        }
         return tuple(a for a in default if wanted[SENSOR_ARMS[a][0]])
     unknown = [a for a in cfg.sensor_arms if a not in SENSOR_ARMS]
     if unknown:
@@ -568,7 +571,9 @@ def tuning_markdown(record: dict[str, Any] | None) -> str:
         source = f"study `{r['study']}`, trial {r['trial']}{shared}"
         if c and c["kept"] == "table":
             of = f", `{r['shared_with']}`'s" if "shared_with" in r else ""
-            source = f"the table as written{of} (study `{r['study']}`'s trial {r['trial']} lost its confirmation)"
+            source = (
+                f"the table as written{of} (study `{r['study']}`'s trial {r['trial']} lost its confirmation)"
+            )
         lines.append(f"| `{name}` | {source} | {r.get('n_trials', '-')} | {steps} | {confirmation} |")
     return "\n".join(lines) + "\n"
 
@@ -1107,7 +1112,11 @@ def render(cfg: CompareConfig, out: Path, results: dict[str, Any]) -> str:
     if cfg.timesteps and not cfg.quick:
         budget += f" Every run here had `--timesteps {cfg.timesteps:,}` instead."
     if cfg.hyperparams:
-        budget += " Every learner's table with `--hyperparams` " + ", ".join(f"`{h}`" for h in cfg.hyperparams) + "."
+        budget += (
+            " Every learner's table with `--hyperparams` "
+            + ", ".join(f"`{h}`" for h in cfg.hyperparams)
+            + "."
+        )
     md = markdown_report(_policy_names(cfg), rows, sets, training["runs"], cfg.seeds, training["total_wall_s"],
                          budget, results["paired"], results["conditions"])  # fmt: skip
     md += reward_markdown(training.get("reward"))

@@ -149,7 +149,9 @@ def record_recurrent(model_dir: Path, seed: int) -> tuple[np.ndarray, np.ndarray
         states.append(np.concatenate([np.asarray(x, dtype=np.float64).reshape(-1) for x in state]))
         o, _, terminated, truncated, _ = env.step(action)
         k = int(sim.episode[0]["k"])  # the tick the step ended at, and the plan's pose for it
-        errors.append(pose_errors(sim.fleet.body[0]["pose"][None, :], sim.plan_pose[0, k]["pose"][None, :])[0])
+        errors.append(
+            pose_errors(sim.fleet.body[0]["pose"][None, :], sim.plan_pose[0, k]["pose"][None, :])[0]
+        )
         start, done = False, terminated or truncated
     layout = env.unwrapped.layout
     env.close()

@@ -131,7 +131,13 @@ def test_quick_runs_every_arm_and_the_default_run_the_default_ones():
     """``--quick`` checks the whole pipeline: the opt-in memory arms and SAC are in it unless
     named otherwise; the default run keeps them opt-in."""
     quick = [e.name for e in compare.entries(compare.CompareConfig(quick=True).resolved())]
-    for arm in ("pure-sac-md", "residual-force_heading-md-s", "stack-md-s", "filter-md-s", "pure-recurrent_ppo-md-s"):
+    for arm in (
+        "pure-sac-md",
+        "residual-force_heading-md-s",
+        "stack-md-s",
+        "filter-md-s",
+        "pure-recurrent_ppo-md-s",
+    ):
         assert quick.count(arm) == 1, arm
     full = [e.name for e in compare.entries(compare.CompareConfig().resolved())]
     assert set(quick) - set(full) == {"pure-sac-md", "stack-md-s", "filter-md-s", "pure-recurrent_ppo-md-s"}
@@ -153,8 +159,10 @@ def test_hyperparams_reach_every_learners_run_after_quicks():
     runs = compare.train_configs(cfg)
     assert runs and all(tc.hyperparams[-2:] == ("n_epochs:3", "n_steps:32") for _, tc in runs)
     ppo = next(tc for e, tc in runs if e.name == "pure-md")
-    assert ppo.hyperparams[: -2] == compare.QUICK_HYPERPARAMS_BY_ALGO["ppo"]  # --quick's come first
-    assert all(tc.hyperparams == () for _, tc in compare.train_configs(compare.CompareConfig(seeds=1).resolved()))
+    assert ppo.hyperparams[:-2] == compare.QUICK_HYPERPARAMS_BY_ALGO["ppo"]  # --quick's come first
+    assert all(
+        tc.hyperparams == () for _, tc in compare.train_configs(compare.CompareConfig(seeds=1).resolved())
+    )
     with pytest.raises(ValueError, match="KEY:VALUE"):
         compare.CompareConfig(hyperparams=("n_epochs=3",)).resolved()
     # the reward record reads the overridden weights

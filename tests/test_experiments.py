@@ -185,9 +185,9 @@ def test_observability_runs_end_to_end(tmp_path):
 def test_observability_errors_are_the_true_pose_against_the_plan_at_the_end_of_each_step():
     """The recorded error after step i is the simulation's pose at its end against the plan's pose
     for that tick (the observation's ``plan_pose`` is already the next step's)."""
-    from controllers import CONTROLLERS
     import gymnasium as gym
 
+    from controllers import CONTROLLERS
     from experiments import observability as ob
 
     seed = 1_000_003
@@ -202,7 +202,9 @@ def test_observability_errors_are_the_true_pose_against_the_plan_at_the_end_of_e
     k = int(sim.episode[0]["k"])
     hold = k // len(errors)
     assert hold * len(errors) == k and hold == 5  # 20 Hz steps of the 100 Hz ticks
-    direct = ob.pose_errors(sim.history[0, hold : k + 1 : hold], sim.plan_pose[0, hold : k + 1 : hold]["pose"])
+    direct = ob.pose_errors(
+        sim.history[0, hold : k + 1 : hold], sim.plan_pose[0, hold : k + 1 : hold]["pose"]
+    )
     np.testing.assert_allclose(errors, direct, atol=1e-4)  # the observation is float32
     stale = ob.pose_errors(obs[1:, layout.slices["true_pose"]], obs[1:, layout.slices["plan_pose"]])
     assert np.abs(stale[:, 1] - direct[:-1, 1]).max() > 0.005  # a step's planned motion apart
@@ -227,7 +229,11 @@ def test_observability_probes_a_recurrent_policys_memory_on_runs_it_drives(tmp_p
     assert np.abs(errors[:, 0]).max() < 180.0 and np.isfinite(errors).all()
     res = observability.run(observability.Args(episodes=4, out=None, probe=run.model_dir))
     probe = res["probe"]["r2"]
-    assert list(probe) == ["one step (what the policy observes)", "the last 5 observations", "the LSTM state (linear probe)"]
+    assert list(probe) == [
+        "one step (what the policy observes)",
+        "the last 5 observations",
+        "the LSTM state (linear probe)",
+    ]
     assert all(np.isfinite(v) and v <= 1.0 for row in probe.values() for v in row.values())
     assert "linear probe" in observability.markdown(res)
 

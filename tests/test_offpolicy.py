@@ -131,7 +131,8 @@ def test_the_comparison_adds_the_sac_arm_in_the_md_group_with_its_algorithm():
     assert with_sac == [*names[: last_md_learner + 1], "pure-sac-md", *names[last_md_learner + 1 :]]
     arm = next(e for e in entries(cfg) if e.name == "pure-sac-md")
     assert (arm.algo, arm.variant, arm.action_mode, arm.sensing) == ("sac", "pure", "motor_driver", False)
-    assert all(e.algo == "ppo" for e in entries(cfg) if e.learner and e.name not in ("pure-sac-md", "pure-asym-md", "pure-recurrent_ppo-md-s"))
+    others = ("pure-sac-md", "pure-asym-md", "pure-recurrent_ppo-md-s")
+    assert all(e.algo == "ppo" for e in entries(cfg) if e.learner and e.name not in others)
     tcs = {e.name: tc for e, tc in train_configs(cfg)}
     assert tcs["pure-sac-md"].algo == "sac" and tcs["pure-md"].algo == "ppo"
     assert str(tcs["pure-sac-md"].out).endswith("runs/pure-sac-md/seed0")

@@ -88,7 +88,13 @@ def test_learner_verdicts_hold_only_when_every_seed_agrees():
     draws = design({k: UNKNOWNS[k] for k in ("caster_trail", "kp")}, 8, "sobol", seed=2)
     results = []
     for i, v in enumerate(draws):
-        rot = {"b": 2.0, "c": 9.0, "P@seed0": 1.0, "P@seed1": 1.5, "P@seed2": 1.0 + 2.0 * (v["kp"] > draws[0]["kp"])}
+        rot = {
+            "b": 2.0,
+            "c": 9.0,
+            "P@seed0": 1.0,
+            "P@seed1": 1.5,
+            "P@seed2": 1.0 + 2.0 * (v["kp"] > draws[0]["kp"]),
+        }
         cells = {}
         for arm, r in rot.items():
             metrics = {m.key: [1.0] for m in S.METRICS}
@@ -99,7 +105,12 @@ def test_learner_verdicts_hold_only_when_every_seed_agrees():
     rows = {(r["learner"], r["vs"], r["set"], r["metric"]): r for r in S.learner_verdicts(verdicts)}
     vs_b = rows[("P", "b", "table3", "rotation_error_pct")]
     above = sum(d["kp"] > draws[0]["kp"] for d in draws)
-    assert (vs_b["seeds"], vs_b["seeds_winning"], vs_b["seeds_depending"], vs_b["verdict"]) == (3, 2, 1, "depends")
+    assert (vs_b["seeds"], vs_b["seeds_winning"], vs_b["seeds_depending"], vs_b["verdict"]) == (
+        3,
+        2,
+        1,
+        "depends",
+    )
     assert (vs_b["draws_won"], vs_b["draws_lost"], vs_b["draws"]) == (3 * 8 - above, above, 3 * 8)
     assert rows[("P", "c", "held_out", "rotation_error_pct")]["verdict"] == "P"
     # b listed first in a pair (b vs P@seedN): the same counts, seen from P
@@ -107,7 +118,9 @@ def test_learner_verdicts_hold_only_when_every_seed_agrees():
     assert not any(k[1].startswith("P@") for k in rows)  # seeds of one learner are not compared
     ties = rows[("P", "b", "table3", "final_position_error_m")]  # every metric equal: no wins, no losses
     assert (ties["draws_won"], ties["draws_lost"], ties["verdict"]) == (0, 0, "depends")
-    assert "Per learner over its training seeds" in S.markdown(sensitivity_rows(results), verdicts, len(results))
+    assert "Per learner over its training seeds" in S.markdown(
+        sensitivity_rows(results), verdicts, len(results)
+    )
     one = [r for r in verdicts if "seed1" not in r["a"] + r["b"] and "seed2" not in r["a"] + r["b"]]
     assert S.learner_verdicts(one) == []  # one seed: nothing to aggregate
 
