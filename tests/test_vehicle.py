@@ -40,7 +40,9 @@ def test_four_wheel_numbering():
 @given(
     st.floats(0.0, 300.0),
     st.floats(-0.5, 0.5),
-    st.floats(-0.4, 0.4),
+    # inside the support polygon: the loads are bilinear in mass and offset, and at the box's
+    # corners (300 kg, +-0.5, +-0.35 m) the least one is 4.4 N; at +-0.375 m a caster lifts
+    st.floats(-0.35, 0.35),
 )
 def test_static_loads_balance_weight_and_moments(mass, ox, oy):
     v = dataclasses.replace(HERMIES_III, payload=Payload(mass=mass, offset=(ox, oy)))
