@@ -828,6 +828,13 @@ class TrainConfig:
         """The id without the ``hermies_env:`` prefix."""
         return self.env.split(":")[-1]
 
+    def resolved_hyperparams(self) -> dict[str, Any]:
+        """The run's hyperparameters: its variant's table for its env, action mode and algorithm,
+        with the tuned entry and the ``hyperparams`` overrides applied (:func:`hyperparams_for`)."""
+        return hyperparams_for(
+            self.variant, self.env_id, parse_overrides(self.hyperparams), self.action_mode, self.algo
+        )
+
     def model_dir(self) -> Path:
         """``out``, or ``results/train/{variant}[-{action_mode}][-{algo}]/{env}/seed{S}`` (PPO: no
         algorithm suffix)."""

@@ -50,8 +50,6 @@ from agents.algorithms import AlgorithmSpec, get_algorithm
 from agents.config import (
     VALIDATION_SEED_BASE,
     TrainConfig,
-    hyperparams_for,
-    parse_overrides,
     residual_spec,
     robot_reward_weights,
     train_env_seed,
@@ -584,9 +582,7 @@ def train(config: TrainConfig, verbose: int = 0, callbacks: Sequence[BaseCallbac
     training env is closed; the run directory keeps its last checkpoint).
     """
     out = config.model_dir()
-    hp = hyperparams_for(
-        config.variant, config.env_id, parse_overrides(config.hyperparams), config.action_mode, config.algo
-    )
+    hp = config.resolved_hyperparams()
     timesteps = int(config.timesteps if config.timesteps is not None else hp["n_timesteps"])
     if is_finished(out, timesteps) and config.resume:
         return _result_from_config(out, skipped=True)

@@ -103,6 +103,7 @@ from agents.config import (
     VARIANTS,
     TrainConfig,
     hyperparams_for,
+    parse_overrides,
     privileged_terms,
     tuned_controller_kwargs,
 )
@@ -329,6 +330,7 @@ class CompareConfig:
     def resolved(self) -> CompareConfig:
         q = self.quick
         arms = controller_names(compared=True) if self.controllers is None else self.controllers
+        parse_overrides(self.hyperparams)  # ValueError naming an override that does not parse
         return CompareConfig(
             quick=q,
             out=self.out or Path("results") / ("compare_quick" if q else "compare"),
@@ -347,7 +349,7 @@ class CompareConfig:
             eval_envs=self.eval_envs,
             bootstrap_reps=self.bootstrap_reps or (2_000 if q else 10_000),
             progress_bar=self.progress_bar,
-            hyperparams=_checked_hyperparams(self.hyperparams),
+            hyperparams=tuple(self.hyperparams),
             train_overrides=dict(self.train_overrides),
             algo=self.algo,
             robot_rewards=self.robot_rewards,
@@ -371,14 +373,6 @@ def _learner_action_modes(cfg: CompareConfig) -> tuple[str, ...]:
 def _algorithm_name(name: str) -> str:
     get_algorithm(name)  # raises the ValueError naming the registered ones
     return name
-
-
-def _checked_hyperparams(items: tuple[str, ...]) -> tuple[str, ...]:
-    """``items`` as ``--hyperparams`` takes them; ``ValueError`` naming one that does not parse."""
-    from agents.config import parse_overrides
-
-    parse_overrides(tuple(items))
-    return tuple(items)
 
 
 def _extra_arms(cfg: CompareConfig) -> tuple[str, ...]:
@@ -477,10 +471,8 @@ def reward_record(cfg: CompareConfig) -> dict[str, Any]:
     """Which reward the learners trained on (``training.json``'s ``reward``): ``robot_rewards`` and,
     per learner, the privileged reward terms that were on (none with ``--robot-rewards``)."""
     on: dict[str, list[str]] = {}
-    from agents.config import parse_overrides
-
     for e, tc in train_configs(cfg)[:: max(cfg.seeds, 1)]:
-        hp = hyperparams_for(e.variant, TRAIN_ENV, parse_overrides(tc.hyperparams), e.action_mode, e.algo)
+        hp = tc.resolved_hyperparams()
         weights = tc.env_kwargs.get("reward_weights", hp.get("env_kwargs", {}).get("reward_weights"))
         on[e.name] = [] if tc.robot_rewards else privileged_terms(weights)
     return {"robot_rewards": cfg.robot_rewards, "privileged_terms_on": on}
@@ -583,10 +575,8 @@ def _check_existing(tc: TrainConfig) -> None:
     path = tc.model_dir() / "config.json"
     if not path.is_file():
         return
-    from agents.config import parse_overrides
-
     saved = json.loads(path.read_text())
-    wanted = hyperparams_for(tc.variant, tc.env_id, parse_overrides(tc.hyperparams), tc.action_mode, tc.algo)
+    wanted = tc.resolved_hyperparams()
     if json.loads(json.dumps(saved.get("hyperparams"))) != json.loads(json.dumps(wanted)):
         raise ValueError(
             f"{tc.model_dir()} holds a run with other hyperparameters (a --quick run?): use another --out"

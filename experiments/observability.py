@@ -139,7 +139,7 @@ def record_recurrent(model_dir: Path, seed: int) -> tuple[np.ndarray, np.ndarray
     sim = env.unwrapped.simulation
     o, _ = env.reset(seed=seed)
     policy.reset()
-    obs, errors, states = [], [], []
+    obs, ticks, states = [], [], []
     state, start, done = None, True, False
     while not done:
         action, state = policy.predict(o, state=state, episode_start=np.array([start]))
@@ -148,14 +148,13 @@ def record_recurrent(model_dir: Path, seed: int) -> tuple[np.ndarray, np.ndarray
         obs.append(o)
         states.append(np.concatenate([np.asarray(x, dtype=np.float64).reshape(-1) for x in state]))
         o, _, terminated, truncated, _ = env.step(action)
-        k = int(sim.episode[0]["k"])  # the tick the step ended at, and the plan's pose for it
-        errors.append(
-            pose_errors(sim.fleet.body[0]["pose"][None, :], sim.plan_pose[0, k]["pose"][None, :])[0]
-        )
+        ticks.append(int(sim.episode[0]["k"]))  # the tick the step ended at
         start, done = False, terminated or truncated
+    # the pose after each step, from the simulation's history, against the plan's pose for that tick
+    errors = pose_errors(sim.pose_history(0)[ticks], sim.plan_pose[0, ticks]["pose"])
     layout = env.unwrapped.layout
     env.close()
-    return np.asarray(obs, dtype=np.float64), np.asarray(errors), layout, np.asarray(states)
+    return np.asarray(obs, dtype=np.float64), errors, layout, np.asarray(states)
 
 
 def probe_r2(model_dir: Path, seeds: list[int]) -> dict[str, dict[str, float]]:
