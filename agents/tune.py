@@ -93,6 +93,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import shlex
 import shutil
 import time
@@ -117,6 +118,7 @@ from agents.config import (
     TrainConfig,
     hyperparams_for,
     load_tuned_hyperparams,
+    parse_overrides,
 )
 from agents.io import write_json_atomic
 from agents.parallel import run_trials
@@ -365,6 +367,13 @@ class TuneConfig:
     """The env the trials train and validate on (the comparison's)."""
     env_kwarg: tuple[str, ...] = ()
     """Env kwargs as KEY=VALUE Python literals, as for ``experiments.train``."""
+    hyperparams: tuple[str, ...] = ()
+    """Overrides of the table the study starts from, ``KEY:VALUE`` as ``experiments.train
+    --hyperparams`` takes them: trial 0 is the table with them, and every trial's parameters go
+    on top of them (e.g. another interface's recipe, ``experiments.interface``)."""
+    name: str | None = None
+    """The study's name (its storage, run directory and summary file); default
+    ``{variant}-{action_mode}`` (``{algo}-...`` for the other algorithms)."""
     n_envs: int | None = None
     """Sub-envs per training run; default the table's ``n_envs``."""
     seed: int = 0
@@ -412,11 +421,16 @@ class TuneConfig:
         if self.serial and self.ray_address is not None:
             raise ValueError("serial runs without Ray: do not pass ray_address with it")
         search_space(self.variant, self.action_mode, self.algo, self.shape)  # validates all four
+        if self.name is not None and not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", self.name):
+            raise ValueError(
+                f"name must be letters, digits, '_', '.' and '-' (a file name), got {self.name!r}"
+            )
+        self.base_hyperparams()  # the overrides parse and apply, or the error names them
 
     @property
     def study_name(self) -> str:
-        """:func:`study_name` of this study's variant, action mode and algorithm."""
-        return study_name(self.variant, self.action_mode, self.algo)
+        """``name``, or :func:`study_name` of this study's variant, action mode and algorithm."""
+        return self.name or study_name(self.variant, self.action_mode, self.algo)
 
     @property
     def storage_url(self) -> str:
@@ -435,8 +449,22 @@ class TuneConfig:
         return max(self.timesteps // self.evaluations, 1)
 
     def base_hyperparams(self) -> dict[str, Any]:
-        """The table entry the trials override."""
-        return hyperparams_for(self.variant, self.env, None, self.action_mode, self.algo)
+        """The table entry the trials override (with ``hyperparams`` applied)."""
+        return hyperparams_for(self.variant, self.env, self.base_overrides(), self.action_mode, self.algo)
+
+    def base_overrides(self) -> dict[str, Any]:
+        """``hyperparams`` parsed (``{}`` without them)."""
+        return parse_overrides(self.hyperparams)
+
+    def trial_overrides(self, params: dict[str, Any]) -> dict[str, Any]:
+        """A trial's overrides of the table: ``hyperparams`` with the trial's ``params`` on top
+        (:func:`overrides_from_params`; ``policy_kwargs`` entries merge)."""
+        base = self.base_overrides()
+        trial = overrides_from_params(params, self.base_hyperparams(), self.resolved_n_envs())
+        out = {**base, **trial}
+        if "policy_kwargs" in base and "policy_kwargs" in trial:
+            out["policy_kwargs"] = {**base["policy_kwargs"], **trial["policy_kwargs"]}
+        return out
 
     def resolved_n_envs(self) -> int:
         return int(self.n_envs if self.n_envs is not None else self.base_hyperparams()["n_envs"])
@@ -455,9 +483,11 @@ class TuneConfig:
         for the algorithms other than PPO, whose studies predate it)."""
         algo = {} if self.algo == "ppo" else {"algo": self.algo}
         shape = {} if self.shape == "search" else {"shape": self.shape}  # older studies: searched
+        base = {"hyperparams": list(self.hyperparams)} if self.hyperparams else {}
         return {
             **algo,
             **shape,
+            **base,
             "variant": self.variant,
             "action_mode": self.action_mode,
             "env": self.env.split(":")[-1],
@@ -680,7 +710,7 @@ def _requeue_interrupted(study: optuna.Study, log: Callable[[str], None]) -> Non
 def trial_spec(cfg: TuneConfig, trial: optuna.Trial, completed: tuple[FrozenTrial, ...] = ()) -> TrialSpec:
     """The :class:`TrialSpec` of an asked ``trial``: its training run (in ``cfg.out_dir / trialNNNN``)
     with the trial's overrides, and ``cfg``'s pruner over the ``completed`` trials."""
-    overrides = overrides_from_params(trial.params, cfg.base_hyperparams(), cfg.resolved_n_envs())
+    overrides = cfg.trial_overrides(trial.params)
     config = TrainConfig(
         algo=cfg.algo,
         variant=cfg.variant,

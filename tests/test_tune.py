@@ -19,6 +19,7 @@ from agents.config import (  # noqa: E402
     hyperparams_for,
     load_tuned_hyperparams,
     merge_tuned_hyperparams,
+    parse_overrides,
 )
 from agents.parallel import run_trials  # noqa: E402
 from agents.tune import (  # noqa: E402
@@ -319,11 +320,20 @@ def test_a_sensor_only_variant_is_tuned_through_the_sensor_interface(tmp_path):
     with pytest.raises(ValueError, match="shape must be"):
         search_space("pure", "motor_driver", "ppo", "wide")
     cfg = _tiny(tmp_path, "rfh", variant="residual-force_heading", action_mode="motor_driver", shape="table")
-    assert cfg.sensor_kwargs == {"wheel_driver_hz": 20.0, "sensors": ("gyro", "pose_fix"), "steering_correction": 0.05}
+    assert cfg.sensor_kwargs == {
+        "wheel_driver_hz": 20.0,
+        "sensors": ("gyro", "pose_fix"),
+        "steering_correction": 0.05,
+    }
     assert cfg.settings()["shape"] == "table" and "shape" not in _tiny(tmp_path, "p").settings()
     spec = trial_spec(cfg, optuna.create_study().ask(cfg.space()))
     assert spec.config.env_kwargs["sensors"] == ("gyro", "pose_fix")
-    assert "sensors" not in trial_spec(_tiny(tmp_path, "q"), optuna.create_study().ask(search_space("pure", "torque"))).config.env_kwargs
+    assert (
+        "sensors"
+        not in trial_spec(
+            _tiny(tmp_path, "q"), optuna.create_study().ask(search_space("pure", "torque"))
+        ).config.env_kwargs
+    )
     path = tmp_path / "tuned.json"
     entry = {"env_id": "HermiesRandom-v0", "overrides": {"gamma": 0.99}}
     path.write_text(json.dumps({"residual-force_heading": {"motor_driver": entry}}))
@@ -333,3 +343,33 @@ def test_a_sensor_only_variant_is_tuned_through_the_sensor_interface(tmp_path):
     path.write_text(json.dumps({"residual-force_heading": {"torque": entry}}))
     with pytest.raises(ValueError, match="no torque table of variant 'residual-force_heading'"):
         merge_tuned_hyperparams(load_tuned_hyperparams(path), copy.deepcopy(HYPERPARAMS_BY_ACTION_MODE))
+
+
+def test_a_study_can_start_from_overrides_of_the_table_under_a_name_of_its_own(tmp_path):
+    """``hyperparams``: trial 0 is the table with them and every trial keeps them (its own
+    parameters on top, policy_kwargs merged); they and ``name`` make the study another one."""
+    base = (
+        "gamma:0.995",
+        "policy_kwargs:{'log_std_init': -2.5, 'activation_fn': 'tanh'}",
+        "n_epochs:3",
+        "vf_coef:0.4",
+    )
+    cfg = replace(_tiny(tmp_path, "o", hyperparams=base), name="interface-torque")
+    assert cfg.study_name == "interface-torque" and cfg.base_hyperparams()["gamma"] == 0.995
+    assert (
+        cfg.settings()["hyperparams"] == list(base) and "hyperparams" not in _tiny(tmp_path, "p").settings()
+    )
+    params = {"net_width": 32, "log_std_init": -2.0}
+    over = cfg.trial_overrides(params)
+    assert over["gamma"] == 0.995 and over["n_epochs"] == 3
+    assert over["policy_kwargs"]["activation_fn"] == "tanh" and over["policy_kwargs"]["log_std_init"] == -2.0
+    assert over["policy_kwargs"]["net_arch"] == {"pi": [32, 32], "vf": [32, 32]}
+    spec = trial_spec(cfg, optuna.create_study().ask(cfg.space()))
+    assert spec.config.out.parent == tmp_path / "o"
+    assert parse_overrides(spec.config.hyperparams)["vf_coef"] == 0.4  # not searched: kept
+    first = params_from_hyperparams(cfg.base_hyperparams(), cfg.space())  # trial 0
+    assert (first["gamma"], first["n_epochs"], first["log_std_init"]) == (0.995, 3, -2.5)
+    with pytest.raises(ValueError, match="name must be"):
+        replace(_tiny(tmp_path, "q"), name="a/b")
+    with pytest.raises(ValueError, match="not_a_key"):
+        _tiny(tmp_path, "r", hyperparams=("not_a_key:1",))
