@@ -18,6 +18,7 @@ import numpy as np
 
 from agents.evaluation import run_episode
 from controllers import controller_class, report_controller
+from hermies_env.unknowns import UNKNOWNS, unknown_env_kwargs
 
 #: The metrics compared, with the unit of their deviation.
 METRICS = {
@@ -64,9 +65,15 @@ def random_runs(n: int, seed: int = 0, env_kwargs: tuple[tuple[str, object], ...
     ]
 
 
-def run_metrics(run: Run, physics_hz: float) -> dict[str, float]:
-    """The episode metrics of ``run`` at ``physics_hz``."""
-    env = gym.make(run.env_id, physics_hz=physics_hz, **dict(run.env_kwargs))
+def run_metrics(run: Run, physics_hz: float, toe_shift: float = 0.0) -> dict[str, float]:
+    """The episode metrics of ``run`` at ``physics_hz``; ``toe_shift`` (rad) added to the second
+    wheel's toe (``hermies_env.unknowns``' ``toe_2``: on a randomised task, to its drawn steering
+    offset), a perturbation for :func:`conditioning`."""
+    kwargs = dict(run.env_kwargs)
+    if toe_shift:
+        toe = UNKNOWNS["toe_2"].default + toe_shift
+        kwargs = unknown_env_kwargs({"toe_2": toe}, run.env_id, **kwargs)
+    env = gym.make(run.env_id, physics_hz=physics_hz, **kwargs)
     policy = controller_class(run.controller).from_env(env)
     episode = run_episode(policy, env, seed=run.seed)
     env.close()
@@ -109,6 +116,35 @@ def convergence_study(
     return {"rates": rates, "reference_hz": ref, "runs": results, "deviation": deviation}
 
 
+def conditioning(
+    study: dict, runs: Sequence[Run], shift: float, progress: Callable[[str], None] | None = None
+) -> dict:
+    """How well the reference itself is defined: every run of ``study`` again at its reference
+    rate with the second wheel's toe shifted by ``+shift`` and ``-shift`` rad (far below any
+    alignment tolerance), and per group and metric the largest spread over the three episodes.
+
+    A metric that moves by ``x`` under such a shift at the finest rate cannot be pinned down to
+    better than about ``x`` by any rate: the task's outcome is that sensitive (a caster's
+    stick-slip deciding which way it swings). Adds ``"conditioning": {"shift": ..., "runs":
+    {name: {metric: spread}}, "spread": {group: {metric: max spread}}}`` to ``study``."""
+    if not shift > 0.0:
+        raise ValueError(f"shift must be > 0 rad, got {shift!r}")
+    ref = study["reference_hz"]
+    spread: dict[str, dict[str, float]] = {}
+    for run in runs:
+        values = [study["runs"][run.name][ref], run_metrics(run, ref, shift), run_metrics(run, ref, -shift)]
+        spread[run.name] = {m: max(v[m] for v in values) - min(v[m] for v in values) for m in METRICS}
+        if progress is not None:
+            progress(run.name)
+    groups = {}
+    for group, prefix in (("table3", "case"), ("random", "random")):
+        names = [r.name for r in runs if r.name.startswith(prefix)]
+        if names:
+            groups[group] = {m: _max_abs([spread[n][m] for n in names]) for m in METRICS}
+    study["conditioning"] = {"shift": shift, "runs": spread, "spread": groups}
+    return study
+
+
 def _max_abs(values: list[float]) -> float:
     finite = [abs(v) for v in values if math.isfinite(v)]
     return max(finite) if finite else math.nan
@@ -132,6 +168,10 @@ def markdown(study: dict) -> str:
         for hz, dev in study["deviation"][group].items():
             cells = " | ".join(_fmt(dev[m]) for m in METRICS)
             lines.append(f"| {float(hz):g} | {cells} |")
+        cond = study.get("conditioning", {}).get("spread", {}).get(group)
+        if cond is not None:
+            cells = " | ".join(_fmt(cond[m]) for m in METRICS)
+            lines.append(f"| {ref:g}, toe +-{study['conditioning']['shift']:g} rad (spread) | {cells} |")
         lines.append("")
     return "\n".join(lines)
 

@@ -1,13 +1,15 @@
 """The episode metrics against the physics rate (the evidence for the default ``physics_hz``).
 
     python -m experiments.convergence [--rates 100 200 500 1000 4000] [--random 10] [--swivel-model coulomb]
-        [--out results/convergence]
+        [--perturb 1e-7] [--out results/convergence]
 
 Runs Table 3's eight cases and ``--random`` randomised tasks (with both
 classical controllers) at every rate, prints the largest deviation of each
 metric from the finest rate, and writes ``convergence.json`` and
 ``convergence.md`` into ``--out``. ``--swivel-model`` picks the casters' swivel friction
-(``HermiesEnv(swivel_model=...)``: ``coulomb``, v0's, or ``regularised``).
+(``HermiesEnv(swivel_model=...)``: ``coulomb``, v0's, or ``regularised``). ``--perturb``
+adds how well the finest rate itself defines each metric: its spread when a wheel's toe
+moves by a tiny amount.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from typing import Literal
 
 import tyro
 
-from agents.convergence import convergence_study, markdown, random_runs, step_cost, table3_runs
+from agents.convergence import conditioning, convergence_study, markdown, random_runs, step_cost, table3_runs
 from agents.io import write_json_atomic, write_text_atomic
 from hermies_env.config import SWIVEL_MODELS
 
@@ -31,6 +33,10 @@ class Args:
     """Randomised tasks (``HermiesRandom-v0`` seeds 0 .. N-1), each run with both controllers."""
     swivel_model: Literal["coulomb", "regularised"] = "coulomb"
     """The casters' swivel friction model of every env (``HermiesEnv(swivel_model=...)``)."""
+    perturb: float = 0.0
+    """If > 0: the conditioning of the reference, every episode again at the finest rate with
+    the second wheel's toe shifted by +- this many rad (e.g. 1e-7), and the largest spread of each
+    metric (``agents.convergence.conditioning``); 0: not measured."""
     step_cost: bool = False
     """Instead of the study: the env step's cost with each swivel model at 100 Hz, alternated."""
     out: Path = Path("results/convergence")
@@ -41,6 +47,8 @@ def main(argv: list[str] | None = None) -> dict:
     args = tyro.cli(Args, args=argv, description=__doc__)
     if args.random < 0:
         raise SystemExit(f"--random must be >= 0, got {args.random}")
+    if not args.perturb >= 0.0:
+        raise SystemExit(f"--perturb must be >= 0 rad (0: not measured), got {args.perturb}")
     if args.step_cost:
         cost = step_cost(SWIVEL_MODELS)
         for model, times in cost.items():
@@ -56,6 +64,9 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"[{len(done)}/{len(runs)}] {name}", flush=True)
 
     study = convergence_study(args.rates, runs, progress)
+    if args.perturb > 0.0:
+        done.clear()
+        conditioning(study, runs, args.perturb, progress)
     study["swivel_model"] = args.swivel_model
     text = f"Swivel friction: {args.swivel_model}.\n\n" + markdown(study)
     print(text)

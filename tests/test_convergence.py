@@ -83,3 +83,21 @@ def test_regularised_swivel_saves_restores_and_batches_bit_for_bit():
             obs, *_ = e.step(np.ones(e.action_space.shape))
         ends.append(obs)
     assert not np.array_equal(ends[0], ends[1])  # the model is in effect
+
+
+def test_the_conditioning_of_the_reference_is_the_spread_under_a_tiny_toe_shift():
+    """``conditioning``: each run again at the finest rate with the toe shifted both ways; the
+    spread is >= 0, its group maximum is the largest run's, and a real shift moves the episode."""
+    from agents.convergence import conditioning, convergence_study, markdown
+
+    runs = table3_runs()[:1]
+    study = convergence_study([100.0, 200.0], runs)
+    conditioning(study, runs, 1e-7)
+    spread = study["conditioning"]["runs"]["case 1"]
+    assert all(v >= 0.0 for v in spread.values())
+    assert study["conditioning"]["spread"]["table3"] == spread
+    assert "toe +-1e-07 rad (spread)" in markdown(study)
+    moved = run_metrics(runs[0], 200.0, 0.01)  # 10 mrad: a real misalignment moves the ratio
+    assert moved["ratio_error_pct"] != study["runs"]["case 1"][200.0]["ratio_error_pct"]
+    with pytest.raises(ValueError, match="shift must be > 0"):
+        conditioning(study, runs, 0.0)
