@@ -371,6 +371,9 @@ class TuneConfig:
     """Overrides of the table the study starts from, ``KEY:VALUE`` as ``experiments.train
     --hyperparams`` takes them: trial 0 is the table with them, and every trial's parameters go
     on top of them (e.g. another interface's recipe, ``experiments.interface``)."""
+    space_mode: Literal["torque", "motor_driver"] | None = None
+    """The action mode whose search space the study searches; default ``action_mode``'s own
+    (``experiments.interface`` searches both interfaces in one space)."""
     name: str | None = None
     """The study's name (its storage, run directory and summary file); default
     ``{variant}-{action_mode}`` (``{algo}-...`` for the other algorithms)."""
@@ -421,6 +424,7 @@ class TuneConfig:
         if self.serial and self.ray_address is not None:
             raise ValueError("serial runs without Ray: do not pass ray_address with it")
         search_space(self.variant, self.action_mode, self.algo, self.shape)  # validates all four
+        self.space()
         if self.name is not None and not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", self.name):
             raise ValueError(
                 f"name must be letters, digits, '_', '.' and '-' (a file name), got {self.name!r}"
@@ -471,7 +475,7 @@ class TuneConfig:
 
     def space(self) -> dict[str, BaseDistribution]:
         """The study's search space (:func:`search_space`)."""
-        return search_space(self.variant, self.action_mode, self.algo, self.shape)
+        return search_space(self.variant, self.space_mode or self.action_mode, self.algo, self.shape)
 
     @property
     def sensor_kwargs(self) -> dict[str, Any]:

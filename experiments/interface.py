@@ -15,7 +15,8 @@ episodes (seeds 1,000,000 + k, ``--episodes`` of them; the same for every run).
 **Each interface tuned** (``--tune-trials``, default 16; 0: the recipe only): before the runs,
 each interface gets an Optuna study of its own by the protocol of ``docs/tuning/``
 (:mod:`agents.tune`: ``--tune-trials`` trials of a quarter of ``--timesteps`` each, scored on
-the validation seeds, the rollout's shape held, the recipe as trial 0), named
+the validation seeds, the rollout's shape held, the recipe as trial 0, both interfaces in the
+same search space, the Motor Driver's, which holds the recipe), named
 ``interface-{mode}`` (summaries in ``--docs``). Each study's best trial trains as an arm of its
 own, ``{mode}_tuned``, over the same seeds, and replaces the recipe for that interface only if
 its mean final validation reward over the seeds is higher (the protocol's confirmation at the
@@ -94,7 +95,7 @@ def study_config(args: Args, mode: str) -> TuneConfig:
         variant="pure", algo="ppo", action_mode=mode, env="HermiesRandom-v0", trials=args.tune_trials,
         timesteps=max(args.timesteps // 4, 1), evaluations=TUNE_EVALUATIONS, n_eval_episodes=args.episodes,
         hyperparams=as_cli_overrides({**recipe(), "n_timesteps": args.timesteps}), name=f"interface-{mode}",
-        shape="table",
+        shape="table", space_mode="motor_driver",
         storage=f"sqlite:///{args.out / 'tune' / f'interface-{mode}.db'}", out=args.out / "tune" / mode,
         jobs=args.jobs, serial=args.jobs == 1, docs=args.docs,
         note=f"The interface comparison's study of the {mode} interface (experiments.interface): "

@@ -6,6 +6,7 @@ import json
 
 import pytest
 
+from agents.tune import params_from_hyperparams
 from experiments import interface
 
 
@@ -42,6 +43,9 @@ def test_a_tiny_run_writes_its_intervals_and_paired_differences(tmp_path, monkey
 def test_each_interface_gets_a_study_of_its_own_from_the_recipe(tmp_path, monkeypatch):
     """``--tune-trials``: a study per interface (the protocol's settings, the recipe as trial 0),
     its best trial a third arm, kept only where it beats the recipe's validation reward."""
+    for mode in interface.MODES:  # the real recipe lies in the space: each study's trial 0 is it
+        cfg = interface.study_config(interface.Args(tune_trials=16, out=tmp_path), mode)
+        assert set(params_from_hyperparams(cfg.base_hyperparams(), cfg.space())) == set(cfg.space())
     small = {**interface.recipe(), "n_envs": 2, "n_steps": 32, "batch_size": 64, "n_epochs": 1}
     monkeypatch.setattr(interface, "recipe", lambda: small)
     args = interface.Args(
@@ -50,6 +54,7 @@ def test_each_interface_gets_a_study_of_its_own_from_the_recipe(tmp_path, monkey
     cfg = interface.study_config(args, "torque")
     assert (cfg.study_name, cfg.timesteps, cfg.trials, cfg.shape) == ("interface-torque", 64, 3, "table")
     assert cfg.base_hyperparams()["n_envs"] == 2 and cfg.base_hyperparams()["n_timesteps"] == 256
+    assert cfg.space() == interface.study_config(args, "motor_driver").space()  # one space for both
     record = interface.main(["--seeds", "1", "--timesteps", "256", "--episodes", "2", "--jobs", "1",
                              "--tune-trials", "3", "--out", str(tmp_path), "--docs", str(tmp_path / "docs")])  # fmt: skip
     for mode in interface.MODES:
