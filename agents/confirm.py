@@ -45,7 +45,7 @@ from agents.config import (
 from agents.io import write_json_atomic
 from agents.parallel import run_trials
 from agents.training import METRICS, train
-from agents.tune import as_cli_overrides, final_evaluation, sensor_env_kwargs, study_name
+from agents.tune import as_cli_overrides, final_evaluation, relative_path, sensor_env_kwargs, study_name
 
 __all__ = [
     "CANDIDATES",
@@ -333,5 +333,5 @@ def confirmation_markdown(
             "file as a record and is no longer applied (`agents.config.entry_applies`)."
         )
     if written is not None:
-        lines += ["", f"Recorded as the entry's `confirmation` in `{written}`."]
+        lines += ["", f"Recorded as the entry's `confirmation` in `{relative_path(Path(written))}`."]
     return "\n".join(lines) + "\n"

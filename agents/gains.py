@@ -83,13 +83,13 @@ from agents.rollouts import evaluate_batch, make_eval_vec_env
 from agents.tune import (
     SAMPLER_STARTUP_TRIALS,
     _fmt,
-    _relative,
     _requeue_interrupted,
     _sampler,
     _sorted,
     failed_trial_lines,
     finished_trials,
     open_stored_study,
+    relative_path,
 )
 from controllers import controller_class, controller_names
 from controllers.heading import HeadingGains
@@ -453,7 +453,7 @@ def _best_lines(
     lines += [
         "",
         (
-            f"Written into `{_relative(written)}` (`{CONTROLLERS_KEY}.{cfg.controller}`): the comparison, "
+            f"Written into `{relative_path(written)}` (`{CONTROLLERS_KEY}.{cfg.controller}`): the comparison, "
             "`experiments.evaluate` and the residual bases build the controller with these gains."
             if written
             else "Not written into `agents/tuned_hyperparams.json` (run with `--write-best` to do so)."

@@ -848,7 +848,7 @@ def _sorted(d: Any) -> Any:
     return d
 
 
-def _relative(path: Path) -> Path:
+def relative_path(path: Path) -> Path:
     """``path`` relative to the working directory (the repository's root) when inside it."""
     try:
         return Path(path).resolve().relative_to(Path.cwd().resolve())
@@ -963,7 +963,7 @@ def _best_lines(
         + "`",
         "",
         (
-            f"Written into `{_relative(written)}` (merged into `agents/config.py`'s tables at import)."
+            f"Written into `{relative_path(written)}` (merged into `agents/config.py`'s tables at import)."
             if written
             else "Not written into `agents/tuned_hyperparams.json` (run with `--write-best` to do so)."
         ),
