@@ -103,10 +103,7 @@ def convergence_study(
         if progress is not None:
             progress(run.name)
     deviation: dict[str, dict[float, dict[str, float]]] = {}
-    for group, prefix in (("table3", "case"), ("random", "random")):
-        names = [r.name for r in runs if r.name.startswith(prefix)]
-        if not names:
-            continue
+    for group, names in _groups(runs).items():
         deviation[group] = {}
         for hz in rates[:-1]:
             deviation[group][hz] = {
@@ -136,13 +133,21 @@ def conditioning(
         spread[run.name] = {m: max(v[m] for v in values) - min(v[m] for v in values) for m in METRICS}
         if progress is not None:
             progress(run.name)
-    groups = {}
-    for group, prefix in (("table3", "case"), ("random", "random")):
-        names = [r.name for r in runs if r.name.startswith(prefix)]
-        if names:
-            groups[group] = {m: _max_abs([spread[n][m] for n in names]) for m in METRICS}
+    groups = {
+        g: {m: _max_abs([spread[n][m] for n in names]) for m in METRICS} for g, names in _groups(runs).items()
+    }
     study["conditioning"] = {"shift": shift, "runs": spread, "spread": groups}
     return study
+
+
+def _groups(runs: Sequence[Run]) -> dict[str, list[str]]:
+    """The runs' names by group, ``"table3"`` (Table 3's cases) and ``"random"``, the empty ones
+    left out."""
+    out = {
+        g: [r.name for r in runs if r.name.startswith(p)]
+        for g, p in (("table3", "case"), ("random", "random"))
+    }
+    return {g: names for g, names in out.items() if names}
 
 
 def _max_abs(values: list[float]) -> float:

@@ -220,9 +220,7 @@ def markdown(args: Args, summary: dict[str, Any], wall: float, tuned: dict[str, 
             paired(f"{chosen['torque']} - {chosen['motor_driver']}, paired, each tuned", "paired_chosen")
         )
     lines.append("")
-    for mode in MODES:
-        if not args.tune_trials:
-            break
+    for mode in MODES if args.tune_trials else ():
         if tuned is not None and tuned.get(mode) is None:
             lines.append(f"- `{mode}`: its study's best trial is the recipe (trial 0); no tuned arm.")
         else:
