@@ -12,7 +12,9 @@ entry of ``agents/tuned_hyperparams.json``:
   training seeds of its own (default 100, 101, 102: not the comparison's 0-9), with the
   comparison's env kwargs;
 - scored as the study scores: the mean validation reward of the final evaluation (16 episodes,
-  seeds 1,000,000+), averaged over the seeds. Nothing is scored on Table 3, held-out or stress.
+  seeds 1,000,000+), averaged over the seeds, or the study's ``--objective`` metric (the entry's
+  ``objective_metric``, minus its mean absolute value). Nothing is scored on Table 3, held-out or
+  stress.
 
 The tuned entry is kept when its mean is at least the table's. Otherwise the entry stays in the
 file with the record ``confirmation.kept = "table"``, and :mod:`agents.config` no longer applies it
@@ -45,7 +47,14 @@ from agents.config import (
 from agents.io import write_json_atomic
 from agents.parallel import run_trials
 from agents.training import METRICS, train
-from agents.tune import as_cli_overrides, final_evaluation, relative_path, sensor_env_kwargs, study_name
+from agents.tune import (
+    as_cli_overrides,
+    final_evaluation,
+    objective_text,
+    relative_path,
+    sensor_env_kwargs,
+    study_name,
+)
 
 __all__ = [
     "CANDIDATES",
@@ -209,12 +218,18 @@ def _train_config(cfg: ConfirmConfig, candidate: str, seed: int, overrides: dict
     )
 
 
-def _run(item: tuple[str, int, TrainConfig]) -> dict[str, Any]:
-    """Train (or resume) one run and return its final validation score."""
-    candidate, seed, config = item
+def entry_objective(entry: dict[str, Any]) -> str:
+    """What the entry's study maximised (:data:`agents.tune.OBJECTIVES`): ``reward`` unless it
+    names a metric."""
+    return str(entry.get("objective_metric", "reward"))
+
+
+def _run(item: tuple[str, int, TrainConfig, str]) -> dict[str, Any]:
+    """Train (or resume) one run and return its final validation score (of the objective)."""
+    candidate, seed, config, objective = item
     t0 = time.perf_counter()
     result = train(config)
-    value, metrics = final_evaluation(config.model_dir() / "evaluations.npz")
+    value, metrics = final_evaluation(config.model_dir() / "evaluations.npz", objective)
     return {
         "candidate": candidate,
         "seed": seed,
@@ -234,7 +249,8 @@ def summarise(runs: list[dict[str, Any]], cfg: ConfirmConfig, entry: dict[str, A
         "timesteps": cfg.budget(),
         "seeds": list(cfg.seeds),
         "n_eval_episodes": cfg.n_eval_episodes,
-        "objective": "final mean validation reward, mean over the seeds",
+        "objective": f"final {objective_text(entry_objective(entry))}, mean over the seeds",
+        **({} if entry_objective(entry) == "reward" else {"objective_metric": entry_objective(entry)}),
         "study_trial": entry.get("trial"),
     }
     for name in CANDIDATES:
@@ -254,7 +270,8 @@ def confirm(cfg: ConfirmConfig, log: Callable[[str], None] = print) -> dict[str,
     record."""
     entry = cfg.entry()
     overrides = candidate_hyperparams(cfg, entry)
-    items = [(c, s, _train_config(cfg, c, s, overrides[c])) for c in CANDIDATES for s in cfg.seeds]
+    objective = entry_objective(entry)
+    items = [(c, s, _train_config(cfg, c, s, overrides[c]), objective) for c in CANDIDATES for s in cfg.seeds]
     log(
         f"[confirm] {cfg.study_name}: {len(items)} runs of {cfg.budget():,} steps "
         f"(table and trial {entry.get('trial')}, seeds {list(cfg.seeds)}) in {cfg.out_dir}"
@@ -283,6 +300,12 @@ def write_confirmation(cfg: ConfirmConfig, record: dict[str, Any], path: Path | 
     write_json_atomic(path, tuned)
 
 
+def _score_name(record: dict[str, Any]) -> str:
+    """What the record's values are, for its page: "mean reward", or minus a metric's mean."""
+    metric = record.get("objective_metric")
+    return "mean reward" if metric is None else f"minus mean absolute `{metric}`"
+
+
 def confirmation_markdown(
     cfg: ConfirmConfig, record: dict[str, Any], command: str, written: Path | None
 ) -> str:
@@ -296,7 +319,8 @@ def confirmation_markdown(
         f"Written by `{command}` on {record['date']}. The protocol: `agents/confirm.py`.",
         "",
         f"Both candidates train for {record['timesteps']:,} steps{budget} on training seeds "
-        f"{', '.join(map(str, record['seeds']))} and are scored on the last evaluation's mean reward over "
+        f"{', '.join(map(str, record['seeds']))} and are scored on the last evaluation's "
+        f"{_score_name(record)} over "
         f"{record['n_eval_episodes']} validation episodes (seeds 1,000,000+). `table` is the table as written "
         f"(the study's trial 0), `tuned` the study's best trial ({record['study_trial']}). Higher is better.",
         "",

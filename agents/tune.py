@@ -37,8 +37,10 @@ learning parameters: PPO's table above without those two, ``gamma`` from {0.95, 
 ``agents.config.SENSOR_INTERFACE``, as the comparison runs them; ``pure-md-s`` shares ``pure``'s
 motor-driver table, so its study is ``pure-md``'s.
 
-Every other hyperparameter (``n_envs``, the normalisation, the residual wrapper, ...) is the
-table's (:func:`agents.config.hyperparams_for`). The first trial of a new study is the table's
+``--residual-scales V ...`` (a residual variant) adds the correction's bound, the residual
+wrapper's ``scale``, as a categorical parameter over those values (``residual_scale``).
+Every other hyperparameter (``n_envs``, the normalisation, the residual wrapper's base, ...) is
+the table's (:func:`agents.config.hyperparams_for`). The first trial of a new study is the table's
 own values (enqueued), so the study always ranks the hand-set configuration too.
 
 Objective and pruning
@@ -47,7 +49,10 @@ A trial trains ``timesteps`` steps (training seed ``seed``, the same for every t
 evaluated ``evaluations`` times on the validation seeds (1,000,000 + k; never the comparison's
 held-out or stress seeds), plus once untrained. Its value is the **final** evaluation's mean
 validation reward (the model a trial leaves is its final one, as in the comparison); its final
-episode metrics are kept as user attributes. Each evaluation is reported to Optuna at step
+episode metrics are kept as user attributes. ``--objective METRIC`` scores a validation episode
+metric instead, as minus its mean absolute value (e.g. ``rotation_error_pct``: the true
+rotation, which the return ``force_heading``'s gains were chosen on grades, :mod:`agents.gains`).
+It is privileged, as a score on validation seeds may be, and never an input of the policy. Each evaluation is reported to Optuna at step
 ``timesteps_so_far // eval_freq`` (so that trials with other rollout sizes report at the same
 steps) by :class:`PruningCallback`, an SB3 callback inside the training, and Optuna's
 ``MedianPruner`` (after :data:`PRUNER_STARTUP_TRIALS` complete trials and the first 30 % of the
@@ -159,6 +164,60 @@ SAMPLER_STARTUP_TRIALS = 10
 
 #: The rollout's shape (``--shape table`` holds these at the table's values).
 SHAPE_PARAMS = ("n_steps", "batch_size")
+
+#: What a study maximises (``--objective``): ``reward``, the mean validation reward; or one of the
+#: validation episodes' metrics (:data:`agents.training.METRICS`), as minus its mean absolute value
+#: (so that every study maximises). The privileged ones (true rotation and position) are what the
+#: simulator knows and the robot does not: a score for choosing on validation seeds, not an input.
+OBJECTIVES: tuple[str, ...] = ("reward", *METRICS)
+
+#: The search parameter that sets a residual variant's bound (``--residual-scales``): the
+#: ``scale`` of the table's ``agents.residual.ResidualWrapper``.
+RESIDUAL_SCALE = "residual_scale"
+_RESIDUAL_WRAPPER = "agents.residual.ResidualWrapper"
+
+
+def evaluation_score(data: Any, index: int, objective: str = "reward") -> float:
+    """The ``objective`` (:data:`OBJECTIVES`) of evaluation ``index`` of an ``evaluations.npz``
+    (``data``, as ``np.load`` gives it): its mean reward, or minus the mean absolute value of a
+    metric over its episodes (NaN when no episode has the metric)."""
+    if objective == "reward":
+        return float(np.mean(data["results"][index]))
+    vals = np.abs(np.asarray(data[f"metric_{objective}"][index], dtype=float))
+    return -float(np.nanmean(vals)) if np.isfinite(vals).any() else math.nan
+
+
+def objective_text(objective: str) -> str:
+    """How a page names the ``objective``: "mean validation reward" or "minus the mean absolute
+    validation METRIC"."""
+    return (
+        "mean validation reward"
+        if objective == "reward"
+        else f"minus the mean absolute validation `{objective}`"
+    )
+
+
+def _check_objective(objective: str) -> None:
+    if objective not in OBJECTIVES:
+        raise ValueError(f"objective must be one of {list(OBJECTIVES)}, got {objective!r}")
+
+
+def _with_residual_scale(base: dict[str, Any], scale: float) -> list[Any]:
+    """``base``'s ``env_wrapper`` with its residual wrapper's ``scale`` set to ``scale``; raises
+    ``ValueError`` when ``base`` has no residual wrapper."""
+    wrappers = base.get("env_wrapper") or []
+    out, found = [], False
+    for w in wrappers if isinstance(wrappers, list) else [wrappers]:
+        if isinstance(w, dict) and _RESIDUAL_WRAPPER in w:
+            out.append({_RESIDUAL_WRAPPER: {**(w[_RESIDUAL_WRAPPER] or {}), "scale": float(scale)}})
+            found = True
+        else:
+            out.append(w)
+    if not found:
+        raise ValueError(
+            f"{RESIDUAL_SCALE} needs a table whose env_wrapper holds {_RESIDUAL_WRAPPER}, got {wrappers!r}"
+        )
+    return out
 
 
 def _ppo_space(variant: str, action_mode: str) -> dict[str, BaseDistribution]:
@@ -274,6 +333,8 @@ def overrides_from_params(params: dict[str, Any], base: dict[str, Any], n_envs: 
             out[name] = f"lin_{float(value)!r}" if lin else float(value)
         elif name == "net_width":
             policy["net_arch"] = _net_arch(base, int(value))
+        elif name == RESIDUAL_SCALE:
+            out["env_wrapper"] = _with_residual_scale(base, float(value))
         elif name in _POLICY_PARAMS:
             policy[name] = _plain(value)
         else:
@@ -300,6 +361,14 @@ def params_from_hyperparams(hp: dict[str, Any], space: dict[str, BaseDistributio
         **{k: policy.get(k) for k in _POLICY_PARAMS},
         "learning_rate": float(lr[4:]) if isinstance(lr, str) and lr.startswith("lin_") else lr,
         "net_width": net[0] if isinstance(net, list) and len(set(net)) == 1 else None,
+        RESIDUAL_SCALE: next(
+            (
+                (w[_RESIDUAL_WRAPPER] or {}).get("scale")
+                for w in (hp.get("env_wrapper") or [])
+                if isinstance(w, dict) and _RESIDUAL_WRAPPER in w
+            ),
+            None,
+        ),
     }
     out = {}
     for name, dist in space.items():
@@ -407,6 +476,14 @@ class TuneConfig:
     """``search``: the rollout's shape (``n_steps``, ``batch_size``) is searched too; ``table``: it
     is held at the table's (the wide batch chosen for throughput, ``agents.config.WIDE_BATCH``),
     and the learning parameters are searched (:func:`search_space`)."""
+    objective: str = "reward"
+    """What the study maximises (:data:`OBJECTIVES`): ``reward``, the final evaluation's mean
+    validation reward; or a validation episode metric (``ratio_error_pct``,
+    ``rotation_error_pct``, ``final_position_error_m``, ...), as minus its mean absolute value.
+    The pruner and the confirmation score the same way."""
+    residual_scales: tuple[float, ...] = ()
+    """A residual variant: also search the correction's bound (the residual wrapper's ``scale``,
+    a fraction of the Motor Driver's full scale or of the torque limit) among these values."""
 
     def __post_init__(self) -> None:
         if self.trials < 0:
@@ -429,7 +506,20 @@ class TuneConfig:
             raise ValueError(
                 f"name must be letters, digits, '_', '.' and '-' (a file name), got {self.name!r}"
             )
-        self.base_hyperparams()  # the overrides parse and apply, or the error names them
+        _check_objective(self.objective)
+        bad = [v for v in self.residual_scales if not (math.isfinite(v) and 0 < v <= 2)]
+        if bad:
+            raise ValueError(f"residual_scales must lie in (0, 2] (the residual's bound), got {bad}")
+        if len(set(self.residual_scales)) != len(self.residual_scales):
+            raise ValueError(f"residual_scales must differ, got {list(self.residual_scales)}")
+        base = self.base_hyperparams()  # the overrides parse and apply, or the error names them
+        if self.residual_scales:
+            if not self.variant.startswith("residual"):
+                raise ValueError(
+                    f"residual_scales: the variant {self.variant!r} has no residual bound to search "
+                    f"(a residual variant has: {[v for v in TUNABLE_VARIANTS if v.startswith('residual')]})"
+                )
+            _with_residual_scale(base, self.residual_scales[0])
 
     @property
     def study_name(self) -> str:
@@ -474,8 +564,12 @@ class TuneConfig:
         return int(self.n_envs if self.n_envs is not None else self.base_hyperparams()["n_envs"])
 
     def space(self) -> dict[str, BaseDistribution]:
-        """The study's search space (:func:`search_space`)."""
-        return search_space(self.variant, self.space_mode or self.action_mode, self.algo, self.shape)
+        """The study's search space (:func:`search_space`, and the residual's bound among
+        ``residual_scales`` when given)."""
+        space = search_space(self.variant, self.space_mode or self.action_mode, self.algo, self.shape)
+        if self.residual_scales:
+            space[RESIDUAL_SCALE] = CategoricalDistribution(sorted(float(v) for v in self.residual_scales))
+        return space
 
     @property
     def sensor_kwargs(self) -> dict[str, Any]:
@@ -488,10 +582,12 @@ class TuneConfig:
         algo = {} if self.algo == "ppo" else {"algo": self.algo}
         shape = {} if self.shape == "search" else {"shape": self.shape}  # older studies: searched
         base = {"hyperparams": list(self.hyperparams)} if self.hyperparams else {}
+        objective = {} if self.objective == "reward" else {"objective": self.objective}
         return {
             **algo,
             **shape,
             **base,
+            **objective,
             "variant": self.variant,
             "action_mode": self.action_mode,
             "env": self.env.split(":")[-1],
@@ -532,18 +628,21 @@ class PruningCallback(BaseCallback):
     """Report every evaluation of a training run to an Optuna trial; prune when the pruner says so.
 
     Reads the run's ``evaluations.npz`` (written by :class:`agents.training.HeldOutEvalCallback`, which
-    runs before this callback at each rollout start) and reports each new evaluation's mean
-    validation reward at step ``timesteps // eval_freq`` (one report per step: a later
+    runs before this callback at each rollout start) and reports each new evaluation's score
+    (:func:`evaluation_score` of ``objective``: by default the mean validation reward) at step
+    ``timesteps // eval_freq`` (one report per step: a later
     evaluation at the same step is skipped). After a report during training it raises
     ``optuna.TrialPruned`` if ``trial.should_prune()``; the final evaluation (training end) is
     reported but never pruned.
     """
 
-    def __init__(self, trial: optuna.Trial, path: Path, eval_freq: int) -> None:
+    def __init__(self, trial: optuna.Trial, path: Path, eval_freq: int, objective: str = "reward") -> None:
         super().__init__()
+        _check_objective(objective)
         self.trial = trial
         self.path = Path(path)
         self.eval_freq = int(eval_freq)
+        self.objective = objective
         self.reported: dict[int, float] = {}
         """The values reported, by step."""
         self.timesteps: dict[int, int] = {}
@@ -554,14 +653,14 @@ class PruningCallback(BaseCallback):
         if not self.path.is_file():
             return False
         with np.load(self.path) as data:
-            steps, results = data["timesteps"], data["results"]
+            steps = data["timesteps"]
+            scores = [evaluation_score(data, i, self.objective) for i in range(self._seen, len(steps))]
         new = False
-        for t, rewards in zip(steps[self._seen :], results[self._seen :], strict=True):
+        for t, value in zip(steps[self._seen :], scores, strict=True):
             self._seen += 1
             step = int(t) // self.eval_freq
             if self.reported and step <= max(self.reported):
                 continue
-            value = float(np.mean(rewards))
             self.trial.report(value, step)
             self.reported[step], self.timesteps[step] = value, int(t)
             new = True
@@ -590,6 +689,8 @@ class TrialSpec:
     pruner: optuna.pruners.BasePruner
     completed: tuple[FrozenTrial, ...] = ()
     """The study's complete trials when the trial's batch started (the pruner's reference)."""
+    objective: str = "reward"
+    """What the trial is scored on (:data:`OBJECTIVES`)."""
 
 
 @dataclass(frozen=True)
@@ -616,7 +717,7 @@ def run_trial(spec: TrialSpec) -> TrialOutcome:
     out = spec.config.model_dir()
     if out.exists():
         shutil.rmtree(out)
-    callback = PruningCallback(trial, out / "evaluations.npz", spec.eval_freq)
+    callback = PruningCallback(trial, out / "evaluations.npz", spec.eval_freq, spec.objective)
     attrs: dict[str, Any] = {"model_dir": str(out), "overrides": _overrides_of(spec.config)}
     t0 = time.perf_counter()
     state: Literal["complete", "pruned", "fail"] = "complete"
@@ -624,7 +725,7 @@ def run_trial(spec: TrialSpec) -> TrialOutcome:
     try:
         result = train(spec.config, callbacks=[callback])
         attrs["timesteps"] = result.timesteps
-        value, attrs["final_metrics"] = final_evaluation(out / "evaluations.npz")
+        value, attrs["final_metrics"] = final_evaluation(out / "evaluations.npz", spec.objective)
     except optuna.TrialPruned as e:
         state, attrs["pruned"] = "pruned", str(e)
     except Exception as e:  # a diverging run (NaN actions) fails its trial, not the study
@@ -641,10 +742,11 @@ def _overrides_of(config: TrainConfig) -> dict[str, Any]:
     return parse_overrides(config.hyperparams)
 
 
-def final_evaluation(path: Path) -> tuple[float, dict[str, float]]:
-    """Mean validation reward of the last evaluation, and its mean absolute episode metrics."""
+def final_evaluation(path: Path, objective: str = "reward") -> tuple[float, dict[str, float]]:
+    """The last evaluation's score (:func:`evaluation_score`: by default its mean validation
+    reward), and its mean absolute episode metrics."""
     with np.load(path) as data:
-        value = float(np.mean(data["results"][-1]))
+        value = evaluation_score(data, -1, objective)
         metrics = {}
         for m in METRICS:
             vals = np.abs(np.asarray(data[f"metric_{m}"][-1], dtype=float))
@@ -733,7 +835,9 @@ def trial_spec(cfg: TuneConfig, trial: optuna.Trial, completed: tuple[FrozenTria
         checkpoint_freq=cfg.timesteps,
         progress_bar=False,
     )
-    return TrialSpec(trial.number, dict(trial.params), config, cfg.eval_freq, cfg.pruner(), completed)
+    return TrialSpec(
+        trial.number, dict(trial.params), config, cfg.eval_freq, cfg.pruner(), completed, cfg.objective
+    )
 
 
 def _tell(study: optuna.Study, trial: optuna.Trial, outcome: TrialOutcome) -> None:
@@ -820,7 +924,8 @@ def best_entry(study: optuna.Study, cfg: TuneConfig) -> dict[str, Any]:
         "storage": cfg.storage_url,
         "trial": best.number,
         "value": best.value,
-        "objective": "final mean validation reward",
+        "objective": f"final {objective_text(cfg.objective)}",
+        **({} if cfg.objective == "reward" else {"objective_metric": cfg.objective}),
         "date": datetime.now(UTC).strftime("%Y-%m-%d"),
         "timesteps_per_trial": cfg.timesteps,
         "n_trials": len(finished_trials(study)),
@@ -919,7 +1024,7 @@ def _settings_lines(study: optuna.Study, cfg: TuneConfig, finished: list[FrozenT
         f"| env | `{cfg.env}` {' '.join(cfg.env_kwarg)} |",
         f"| budget per trial | {cfg.timesteps:,} env steps ({100 * cfg.timesteps / comparison_budget:.1f} % "
         f"of the comparison's {comparison_budget:,}), {cfg.resolved_n_envs()} sub-envs, training seed {cfg.seed} |",
-        f"| objective | mean validation reward of the final evaluation ({cfg.n_eval_episodes} episodes, "
+        f"| objective | {objective_text(cfg.objective)} of the final evaluation ({cfg.n_eval_episodes} episodes, "
         f"seeds 1,000,000+), maximised |",
         f"| evaluations per trial | {cfg.evaluations} (every {cfg.eval_freq:,} steps) and one untrained |",
         f"| sampler | TPE (multivariate, constant liar), {SAMPLER_STARTUP_TRIALS} random trials first, seed {cfg.seed} |",
@@ -954,7 +1059,7 @@ def _best_lines(
     return [
         "## Best trial",
         "",
-        f"Trial {best.number}: final mean validation reward **{best.value:.4g}**{versus}. "
+        f"Trial {best.number}: final {objective_text(cfg.objective)} **{best.value:.4g}**{versus}. "
         f"Its final episode metrics (mean absolute): {metrics}.",
         "",
         f"Train with it: `python -m experiments.train{algo} --variant "
@@ -981,7 +1086,7 @@ def _trial_lines(cfg: TuneConfig, finished: list[FrozenTrial], top: int) -> list
     lines = [
         f"## Trials (the best {min(top, len(ranked))} of {len(ranked)})",
         "",
-        "Value: the final evaluation's mean validation reward (pruned: the last reported one).",
+        f"Value: the final evaluation's {objective_text(cfg.objective)} (pruned: the last reported one).",
         "",
         "| trial | state | value | steps | wall s | " + " | ".join(names) + " |",
         "|" + "---|" * (5 + len(names)),

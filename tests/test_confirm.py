@@ -186,3 +186,30 @@ def test_a_confirmation_through_the_sensors_trains_there_and_is_not_written_for_
         "# Confirmation of the study `pure-motor_driver` at the final budget through the sensors"
     )
     assert "**Better through the sensors: the table.** Not written" in md
+
+
+def test_an_entry_tuned_on_a_metric_is_confirmed_on_that_metric(tmp_path):
+    """A study's ``--objective`` travels in its entry (``objective_metric``): the confirmation
+    scores each run on minus the metric's mean absolute value, and its page and record say so."""
+    import numpy as np
+
+    path = tmp_path / "tuned.json"
+    entry = _entry(objective_metric="rotation_error_pct")
+    path.write_text(json.dumps({"residual-force": {"motor_driver": entry}}))
+    cfg = ConfirmConfig(
+        variant="residual-force", seeds=(100,), timesteps=1024, evaluations=1, n_eval_episodes=1,
+        serial=True, out=tmp_path / "runs", best_path=path,
+    )  # fmt: skip
+    record = confirm(cfg, log=lambda _: None)
+    assert record["objective_metric"] == "rotation_error_pct"
+    assert record["objective"].startswith("final minus the mean absolute validation `rotation_error_pct`")
+    for name in ("table", "tuned"):
+        with np.load(tmp_path / "runs" / name / "seed100" / "evaluations.npz") as data:
+            rotation = np.abs(np.asarray(data["metric_rotation_error_pct"][-1], dtype=float))
+        assert record[name]["values"] == [pytest.approx(-float(np.nanmean(rotation)))]
+    md = confirmation_markdown(cfg, record, "cmd", None)
+    assert "scored on the last evaluation's minus mean absolute `rotation_error_pct` over 1" in md
+    plain = summarise(_runs([-1.0], [-2.0]), cfg, _entry())
+    assert "objective_metric" not in plain and "mean reward over" in confirmation_markdown(
+        cfg, plain, "c", None
+    )

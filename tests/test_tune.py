@@ -373,3 +373,49 @@ def test_a_study_can_start_from_overrides_of_the_table_under_a_name_of_its_own(t
         replace(_tiny(tmp_path, "q"), name="a/b")
     with pytest.raises(ValueError, match="not_a_key"):
         _tiny(tmp_path, "r", hyperparams=("not_a_key:1",))
+
+
+def test_a_study_can_score_a_validation_metric_and_search_the_residual_bound(tmp_path):
+    """``objective``: a trial's value and reports are minus the metric's mean absolute value over
+    the validation episodes (the study still maximises); ``residual_scales``: the residual
+    wrapper's ``scale`` is a categorical parameter, trial 0 the table's own bound. Both are in
+    the study's settings only when given, and bad values are refused by name."""
+    cfg = _tiny(
+        tmp_path,
+        "pose",
+        variant="residual-force",
+        action_mode="motor_driver",
+        objective="rotation_error_pct",
+        residual_scales=(0.2, 0.05, 0.1),
+    )
+    space = cfg.space()
+    assert space["residual_scale"].choices == (0.05, 0.1, 0.2)
+    assert cfg.settings()["objective"] == "rotation_error_pct"
+    plain = _tiny(tmp_path, "plain", variant="residual-force", action_mode="motor_driver")
+    assert "objective" not in plain.settings() and "residual_scale" not in plain.settings()["search_space"]
+    table_scale = cfg.base_hyperparams()["env_wrapper"][0]["agents.residual.ResidualWrapper"]["scale"]
+    assert params_from_hyperparams(cfg.base_hyperparams(), space)["residual_scale"] == table_scale
+    over = cfg.trial_overrides({"residual_scale": 0.2})
+    (wrapper,) = over["env_wrapper"]
+    assert wrapper["agents.residual.ResidualWrapper"]["scale"] == 0.2
+    assert wrapper["agents.residual.ResidualWrapper"]["base"] == "force"  # the rest of the wrapper kept
+
+    trial = optuna.create_study(direction="maximize").ask(space)
+    outcome = run_trial(trial_spec(cfg, trial))
+    assert outcome.state == "complete"
+    with np.load(trial_spec(cfg, trial).config.model_dir() / "evaluations.npz") as data:
+        rotation = np.abs(np.asarray(data["metric_rotation_error_pct"], dtype=float))
+        reward = np.asarray(data["results"], dtype=float)
+    assert outcome.value == pytest.approx(-np.nanmean(rotation[-1]))
+    assert outcome.value != pytest.approx(float(np.mean(reward[-1])))
+    assert sorted(outcome.intermediate.values()) == sorted((-np.nanmean(rotation, axis=1)).tolist())
+    assert outcome.user_attrs["final_metrics"]["rotation_error_pct"] == pytest.approx(-outcome.value)
+
+    with pytest.raises(ValueError, match="objective must be one of .*'rotation_error_pct'.*got 'pose'"):
+        _tiny(tmp_path, "a", objective="pose")
+    with pytest.raises(ValueError, match=r"residual_scales must lie in \(0, 2\].*\[0.0\]"):
+        _tiny(tmp_path, "b", variant="residual-force", action_mode="motor_driver", residual_scales=(0.0,))
+    with pytest.raises(ValueError, match="residual_scales: the variant 'pure' has no residual bound"):
+        _tiny(tmp_path, "c", residual_scales=(0.1,))
+    with pytest.raises(ValueError, match="residual_scales must differ"):
+        _tiny(tmp_path, "d", variant="residual-force", action_mode="motor_driver", residual_scales=(0.1, 0.1))
