@@ -2,8 +2,8 @@
 
     python -m experiments.tune --variant {pure,residual-independent,residual-force} --trials N \\
         [--algo {ppo,sac,td3,recurrent_ppo,tqc}] [--action-mode {torque,motor_driver}] \\
-        [--timesteps STEPS] [--jobs J] \\
-        [--serial | --ray-address ADDRESS] [--write-best] [--note TEXT]
+        [--timesteps STEPS] [--jobs J] [--objective {reward,rotation_error_pct,...}] \\
+        [--residual-scales V ...] [--serial | --ray-address ADDRESS] [--write-best] [--note TEXT]
 
 Runs the study until it holds N finished trials, as Ray tasks (a local Ray on this machine's
 cores, or the cluster at ``--ray-address``) or, with ``--serial``, one after another here: the
