@@ -1067,13 +1067,22 @@ def _best_lines(
         + " ".join(f'"{item}"' for item in as_cli_overrides(overrides))
         + "`",
         "",
-        (
-            f"Written into `{relative_path(written)}` (merged into `agents/config.py`'s tables at import)."
-            if written
-            else "Not written into `agents/tuned_hyperparams.json` (run with `--write-best` to do so)."
-        ),
+        _written_line(written),
         "",
     ]
+
+
+def _written_line(written: Path | None) -> str:
+    """Where the best trial went: the tables' file (merged at import), another file (not merged),
+    or nowhere."""
+    if written is None:
+        return "Not written into `agents/tuned_hyperparams.json` (run with `--write-best` to do so)."
+    if Path(written).resolve() == TUNED_HYPERPARAMS_PATH.resolve():
+        return f"Written into `{relative_path(written)}` (merged into `agents/config.py`'s tables at import)."
+    return (
+        f"Written into `{relative_path(written)}`, not the tables' `agents/tuned_hyperparams.json`: "
+        "the tables do not use it; train with the overrides above (`--hyperparams`)."
+    )
 
 
 def _trial_lines(cfg: TuneConfig, finished: list[FrozenTrial], top: int) -> list[str]:

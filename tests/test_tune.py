@@ -419,3 +419,23 @@ def test_a_study_can_score_a_validation_metric_and_search_the_residual_bound(tmp
         _tiny(tmp_path, "c", residual_scales=(0.1,))
     with pytest.raises(ValueError, match="residual_scales must differ"):
         _tiny(tmp_path, "d", variant="residual-force", action_mode="motor_driver", residual_scales=(0.1, 0.1))
+
+
+def test_a_studys_page_names_its_objective_and_whether_the_tables_use_its_best(tmp_path):
+    from agents.config import TUNED_HYPERPARAMS_PATH
+    from agents.tune import summary_markdown
+
+    cfg = _tiny(tmp_path, "page", trials=1, serial=True, objective="final_position_error_m")
+    study = optimize(cfg, log=lambda _: None)
+    other = summary_markdown(study, cfg, tmp_path / "elsewhere.json", "cmd")
+    assert "| objective | minus the mean absolute validation `final_position_error_m` of the final" in other
+    assert "Trial 0: final minus the mean absolute validation `final_position_error_m` **-" in other
+    assert "not the tables' `agents/tuned_hyperparams.json`: the tables do not use it" in other
+    assert "(merged into `agents/config.py`'s tables at import)" in summary_markdown(
+        study, cfg, TUNED_HYPERPARAMS_PATH, "cmd"
+    )
+    assert "Not written into" in summary_markdown(study, cfg, None, "cmd")
+    plain = _tiny(tmp_path, "r", trials=1, serial=True)
+    reward = summary_markdown(optimize(plain, log=lambda _: None), plain)
+    assert "| objective | mean validation reward of the final evaluation (1 episodes" in reward
+    assert "Trial 0: final mean validation reward **" in reward and "mean validation reward" not in other
