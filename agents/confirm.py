@@ -341,6 +341,7 @@ def confirmation_markdown(
         "",
     ]
     kept = record["kept"]
+    tables = Path(cfg.best_path).resolve() == TUNED_HYPERPARAMS_PATH.resolve()
     if cfg.page_name != cfg.study_name:  # through the sensors, for an entry the encoder arm shares
         better = "the tuned entry" if kept == "tuned" else "the table"
         lines.append(
@@ -349,7 +350,8 @@ def confirmation_markdown(
         )
     elif kept == "tuned":
         lines.append(
-            "**Kept: the tuned entry.** Its mean is at least the table's, so the comparison trains with it."
+            "**Kept: the tuned entry.** Its mean is at least the table's"
+            + (", so the comparison trains with it." if tables else ".")
         )
     else:
         lines.append(
@@ -358,4 +360,10 @@ def confirmation_markdown(
         )
     if written is not None:
         lines += ["", f"Recorded as the entry's `confirmation` in `{relative_path(Path(written))}`."]
+    if not tables:
+        lines += [
+            "",
+            f"The entry is in `{relative_path(Path(cfg.best_path))}`, not the tables' "
+            "`agents/tuned_hyperparams.json`: the comparison's tables do not use it, whichever was kept.",
+        ]
     return "\n".join(lines) + "\n"

@@ -213,3 +213,14 @@ def test_an_entry_tuned_on_a_metric_is_confirmed_on_that_metric(tmp_path):
     assert "objective_metric" not in plain and "mean reward over" in confirmation_markdown(
         cfg, plain, "c", None
     )
+
+
+def test_a_page_says_when_its_entry_is_not_in_the_tables_file(tmp_path):
+    cfg = ConfirmConfig(variant="residual-force", best_path=tmp_path / "elsewhere.json")
+    md = confirmation_markdown(cfg, summarise(_runs([-1.0], [-0.5]), cfg, _entry()), "cmd", None)
+    assert "not the tables' `agents/tuned_hyperparams.json`: the comparison's tables do not use it" in md
+    assert "**Kept: the tuned entry.** Its mean is at least the table's.\n" in md
+    plain = ConfirmConfig(variant="residual-force")
+    assert "do not use it" not in confirmation_markdown(
+        plain, summarise(_runs([-1.0], [-0.5]), plain, _entry()), "cmd", None
+    )
