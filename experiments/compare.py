@@ -440,7 +440,10 @@ def train_configs(cfg: CompareConfig) -> list[tuple[Entry, TrainConfig]]:
     for e in (e for e in entries(cfg) if e.learner):
         for seed in range(cfg.seeds):
             hp = hyperparams_for(e.variant, TRAIN_ENV, action_mode=e.action_mode, algo=e.algo)
-            budget = cfg.timesteps or int(hp["n_timesteps"])
+            # the budget: --timesteps, else an n_timesteps of --hyperparams, else the table's
+            budget = cfg.timesteps or int(
+                parse_overrides(cfg.hyperparams).get("n_timesteps", hp["n_timesteps"])
+            )
             extra: dict[str, Any] = {
                 "n_eval_episodes": 5 if not cfg.quick else 2,
                 "eval_freq": max(budget // VALIDATIONS_PER_RUN, 1),

@@ -154,6 +154,20 @@ def test_quick_runs_every_arm_and_the_default_run_the_default_ones():
     assert (cli.resolved().extra_arms, cli.resolved().sensor_arms) == ((), ("stack",))
 
 
+def test_an_n_timesteps_override_sets_the_learners_budget_unless_timesteps_is_given():
+    """``--hyperparams n_timesteps:N`` is the budget of every learner's run (it was ignored: the
+    budget came from the table without the overrides); ``--timesteps`` still wins."""
+    base = dict(seeds=1, variants=(), sensor_arms=("residual-force_heading",), asymmetric=False)
+    runs = compare.train_configs(compare.CompareConfig(**base, hyperparams=("n_timesteps:40960",)).resolved())
+    assert runs and all(
+        tc.timesteps == 40960 and tc.eval_freq == 40960 // compare.VALIDATIONS_PER_RUN for _, tc in runs
+    )
+    default = compare.train_configs(compare.CompareConfig(**base).resolved())
+    assert all(tc.timesteps == 150_000 for _, tc in default)
+    both = compare.CompareConfig(**base, hyperparams=("n_timesteps:40960",), timesteps=8192).resolved()
+    assert all(tc.timesteps == 8192 for _, tc in compare.train_configs(both))
+
+
 def test_hyperparams_reach_every_learners_run_after_quicks():
     cfg = compare.CompareConfig(quick=True, seeds=1, hyperparams=("n_epochs:3", "n_steps:32")).resolved()
     runs = compare.train_configs(cfg)
