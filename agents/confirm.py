@@ -50,6 +50,7 @@ from agents.training import METRICS, train
 from agents.tune import (
     as_cli_overrides,
     final_evaluation,
+    is_tables_file,
     objective_text,
     relative_path,
     sensor_env_kwargs,
@@ -244,13 +245,14 @@ def _run(item: tuple[str, int, TrainConfig, str]) -> dict[str, Any]:
 def summarise(runs: list[dict[str, Any]], cfg: ConfirmConfig, entry: dict[str, Any]) -> dict[str, Any]:
     """The confirmation record: per candidate the seeds' values, their mean and the mean metrics;
     ``kept``: ``tuned`` when its mean is at least the table's, else ``table``."""
+    objective = entry_objective(entry)
     record: dict[str, Any] = {
         "date": datetime.now(UTC).strftime("%Y-%m-%d"),
         "timesteps": cfg.budget(),
         "seeds": list(cfg.seeds),
         "n_eval_episodes": cfg.n_eval_episodes,
-        "objective": f"final {objective_text(entry_objective(entry))}, mean over the seeds",
-        **({} if entry_objective(entry) == "reward" else {"objective_metric": entry_objective(entry)}),
+        "objective": f"final {objective_text(objective)}, mean over the seeds",
+        **({} if objective == "reward" else {"objective_metric": objective}),
         "study_trial": entry.get("trial"),
     }
     for name in CANDIDATES:
@@ -341,7 +343,7 @@ def confirmation_markdown(
         "",
     ]
     kept = record["kept"]
-    tables = Path(cfg.best_path).resolve() == TUNED_HYPERPARAMS_PATH.resolve()
+    tables = is_tables_file(cfg.best_path)
     if cfg.page_name != cfg.study_name:  # through the sensors, for an entry the encoder arm shares
         better = "the tuned entry" if kept == "tuned" else "the table"
         lines.append(

@@ -124,6 +124,7 @@ from agents.config import (
     hyperparams_for,
     load_tuned_hyperparams,
     parse_overrides,
+    residual_spec,
 )
 from agents.io import write_json_atomic
 from agents.parallel import run_trials
@@ -172,9 +173,8 @@ SHAPE_PARAMS = ("n_steps", "batch_size")
 OBJECTIVES: tuple[str, ...] = ("reward", *METRICS)
 
 #: The search parameter that sets a residual variant's bound (``--residual-scales``): the
-#: ``scale`` of the table's ``agents.residual.ResidualWrapper``.
+#: ``scale`` of the table's residual wrapper (:func:`agents.config.residual_spec`).
 RESIDUAL_SCALE = "residual_scale"
-_RESIDUAL_WRAPPER = "agents.residual.ResidualWrapper"
 
 
 def evaluation_score(data: Any, index: int, objective: str = "reward") -> float:
@@ -204,20 +204,24 @@ def _check_objective(objective: str) -> None:
 
 def _with_residual_scale(base: dict[str, Any], scale: float) -> list[Any]:
     """``base``'s ``env_wrapper`` with its residual wrapper's ``scale`` set to ``scale``; raises
-    ``ValueError`` when ``base`` has no residual wrapper."""
-    wrappers = base.get("env_wrapper") or []
-    out, found = [], False
-    for w in wrappers if isinstance(wrappers, list) else [wrappers]:
-        if isinstance(w, dict) and _RESIDUAL_WRAPPER in w:
-            out.append({_RESIDUAL_WRAPPER: {**(w[_RESIDUAL_WRAPPER] or {}), "scale": float(scale)}})
-            found = True
-        else:
-            out.append(w)
-    if not found:
+    ``ValueError`` when ``base`` has no residual wrapper (:func:`agents.config.residual_spec`)."""
+    if residual_spec(base) is None:
         raise ValueError(
-            f"{RESIDUAL_SCALE} needs a table whose env_wrapper holds {_RESIDUAL_WRAPPER}, got {wrappers!r}"
+            f"{RESIDUAL_SCALE} needs a table with a residual wrapper, got {base.get('env_wrapper')!r}"
         )
+    out = []
+    for entry in base["env_wrapper"]:
+        name, kwargs = next(iter(entry.items())) if isinstance(entry, dict) else (entry, {})
+        if name.rsplit(".", 1)[-1] in ("ResidualWrapper", "VecResidual"):
+            entry = {name: {**(kwargs or {}), "scale": float(scale)}}
+        out.append(entry)
     return out
+
+
+def is_tables_file(path: Path) -> bool:
+    """Whether ``path`` is the tuned-hyperparameters file the tables merge at import
+    (:data:`agents.config.TUNED_HYPERPARAMS_PATH`)."""
+    return Path(path).resolve() == TUNED_HYPERPARAMS_PATH.resolve()
 
 
 def _ppo_space(variant: str, action_mode: str) -> dict[str, BaseDistribution]:
@@ -361,14 +365,7 @@ def params_from_hyperparams(hp: dict[str, Any], space: dict[str, BaseDistributio
         **{k: policy.get(k) for k in _POLICY_PARAMS},
         "learning_rate": float(lr[4:]) if isinstance(lr, str) and lr.startswith("lin_") else lr,
         "net_width": net[0] if isinstance(net, list) and len(set(net)) == 1 else None,
-        RESIDUAL_SCALE: next(
-            (
-                (w[_RESIDUAL_WRAPPER] or {}).get("scale")
-                for w in (hp.get("env_wrapper") or [])
-                if isinstance(w, dict) and _RESIDUAL_WRAPPER in w
-            ),
-            None,
-        ),
+        RESIDUAL_SCALE: (residual_spec(hp) or {}).get("scale"),
     }
     out = {}
     for name, dist in space.items():
@@ -1077,7 +1074,7 @@ def _written_line(written: Path | None) -> str:
     or nowhere."""
     if written is None:
         return "Not written into `agents/tuned_hyperparams.json` (run with `--write-best` to do so)."
-    if Path(written).resolve() == TUNED_HYPERPARAMS_PATH.resolve():
+    if is_tables_file(written):
         return f"Written into `{relative_path(written)}` (merged into `agents/config.py`'s tables at import)."
     return (
         f"Written into `{relative_path(written)}`, not the tables' `agents/tuned_hyperparams.json`: "
