@@ -10,15 +10,19 @@ The observation is ``[robot-computable blocks | privileged blocks]``: the env's 
 :data:`hermies_env.OBSERVATION_TABLE` marks each privileged or not. :func:`privileged_tail`
 checks that every privileged block comes after every robot-computable one and returns how
 many values they hold; :class:`AsymmetricActorCriticPolicy` (``share_features_extractor=False``)
-gives the actor :class:`RobotObservation`, a features extractor that keeps the leading
-robot-computable values, and the critic the whole observation. :class:`AsymmetricPPO` is SB3's
-PPO with that policy (alias ``"AsymmetricPolicy"``); it reads the split from the env it trains on.
+gives the actor :class:`RobotObservation`, a features extractor that keeps the robot-computable
+values, and the critic the whole observation. :class:`AsymmetricPPO` is SB3's PPO with that policy
+(alias ``"AsymmetricPolicy"``); it reads the split from the env it trains on
+(:func:`observation_split`). Values that a wrapper appends after the env's observation (a
+residual's base action, :mod:`agents.residual`) are the actor's too: the project's base controllers
+read only the robot-computable blocks they name, never ``pose_error``.
 
 Registered as the algorithm ``asym`` (:data:`agents.algorithms.ALGORITHMS`; its tables are
 :data:`ASYM_TABLES`): ``TrainConfig(algo="asym", action_mode="motor_driver")`` trains it on the
 motor-driver interface with the privileged ``pose_error`` block in the critic's observation and
 the privileged ``true_rotation`` and ``true_position`` reward terms on
-(:data:`ASYM_ENV_KWARGS`); ``agents.training.load_policy`` and ``experiments.evaluate`` load it.
+(:data:`ASYM_ENV_KWARGS`; the residual variants: :data:`ASYM_RESIDUAL_ENV_KWARGS`, the pose terms
+over the residual's own reward); ``agents.training.load_policy`` and ``experiments.evaluate`` load it.
 """
 
 from __future__ import annotations
@@ -40,15 +44,18 @@ from agents.algorithms import (
     register_algorithm,
     tables_like,
 )
+from agents.config import _deep_copy
 from hermies_env import OBSERVATION_TABLE
 from hermies_env.observation import ObservationLayout
 
 __all__ = [
     "ASYM_ENV_KWARGS",
+    "ASYM_RESIDUAL_ENV_KWARGS",
     "ASYM_TABLES",
     "AsymmetricActorCriticPolicy",
     "AsymmetricPPO",
     "RobotObservation",
+    "observation_split",
     "privileged_tail",
     "robot_blocks",
 ]
@@ -82,23 +89,47 @@ def privileged_tail(layout: ObservationLayout, obs_dim: int | None = None) -> in
     return layout.size - layout.slices[names[first]].start
 
 
+def observation_split(layout: ObservationLayout, obs_dim: int) -> tuple[int, int]:
+    """``(privileged_size, robot_tail)`` of a learner's observation of ``obs_dim`` values that
+    begins with ``layout``'s: the privileged values at the end of the env's observation
+    (:func:`privileged_tail`) and the robot-computable values a wrapper appended after it (a
+    residual's base action; 0 for the env's own observation).
+
+    ``ValueError`` as :func:`privileged_tail` for the layout, and when ``obs_dim`` is smaller than
+    the layout's size (the learner's observation does not hold the env's).
+    """
+    if isinstance(obs_dim, bool) or int(obs_dim) != obs_dim or int(obs_dim) < layout.size:
+        raise ValueError(
+            f"obs_dim must be an integer >= the env's observation size {layout.size} (the learner's "
+            f"observation begins with the env's), got {obs_dim!r}"
+        )
+    return privileged_tail(layout), int(obs_dim) - layout.size
+
+
 def robot_blocks(layout: ObservationLayout) -> tuple[str, ...]:
     """The robot-computable blocks of ``layout``, in order: all that the deployed actor reads."""
     return tuple(n for n in layout.slices if not OBSERVATION_TABLE[n].privileged)
 
 
 class RobotObservation(BaseFeaturesExtractor):
-    """The first ``robot_size`` values of the (flat) observation: the robot-computable blocks."""
+    """The robot-computable values of the (flat) observation: its first ``robot_size`` values and
+    its last ``robot_tail`` (those a wrapper appended after the privileged blocks; default none)."""
 
-    def __init__(self, observation_space: gym.spaces.Box, robot_size: int) -> None:
+    def __init__(self, observation_space: gym.spaces.Box, robot_size: int, robot_tail: int = 0) -> None:
         n = int(observation_space.shape[0])
-        if not 1 <= robot_size < n:
-            raise ValueError(f"robot_size must lie in [1, {n}), got {robot_size!r}")
-        super().__init__(observation_space, robot_size)
+        if isinstance(robot_tail, bool) or not isinstance(robot_tail, int) or not 0 <= robot_tail < n:
+            raise ValueError(f"robot_tail must be an integer in [0, {n}), got {robot_tail!r}")
+        if not 1 <= robot_size < n - robot_tail:
+            raise ValueError(f"robot_size must lie in [1, {n - robot_tail}), got {robot_size!r}")
+        super().__init__(observation_space, robot_size + robot_tail)
         self.robot_size = int(robot_size)
+        self.robot_tail = int(robot_tail)
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
-        return observations.flatten(1)[:, : self.robot_size]
+        flat = observations.flatten(1)
+        if not self.robot_tail:
+            return flat[:, : self.robot_size]
+        return th.cat([flat[:, : self.robot_size], flat[:, -self.robot_tail :]], dim=1)
 
 
 class AsymmetricMlpExtractor(nn.Module):
@@ -124,30 +155,38 @@ class AsymmetricMlpExtractor(nn.Module):
 
 
 class AsymmetricActorCriticPolicy(ActorCriticPolicy):
-    """SB3's ``ActorCriticPolicy`` whose actor reads the observation without its last
-    ``privileged_size`` values (:class:`RobotObservation`) and whose critic reads all of it.
+    """SB3's ``ActorCriticPolicy`` whose actor reads the observation without the
+    ``privileged_size`` values that end the env's observation (:class:`RobotObservation`; after
+    them come the ``robot_tail`` values a wrapper appended, which the actor reads) and whose
+    critic reads all of it.
 
     The features extractors are not shared (``share_features_extractor`` is always False).
     """
 
-    def __init__(self, *args: Any, privileged_size: int, **kwargs: Any) -> None:
+    def __init__(self, *args: Any, privileged_size: int, robot_tail: int = 0, **kwargs: Any) -> None:
         if isinstance(privileged_size, bool) or not isinstance(privileged_size, int) or privileged_size < 1:
             raise ValueError(f"privileged_size must be an integer >= 1, got {privileged_size!r}")
+        if isinstance(robot_tail, bool) or not isinstance(robot_tail, int) or robot_tail < 0:
+            raise ValueError(f"robot_tail must be an integer >= 0, got {robot_tail!r}")
         self.privileged_size = privileged_size
+        self.robot_tail = robot_tail
         kwargs["share_features_extractor"] = False
         super().__init__(*args, **kwargs)
 
     def _build_mlp_extractor(self) -> None:
-        robot = self.features_dim - self.privileged_size
-        self.pi_features_extractor = RobotObservation(self.observation_space, robot)
+        head = self.features_dim - self.privileged_size - self.robot_tail
+        self.pi_features_extractor = RobotObservation(self.observation_space, head, self.robot_tail)
         self.features_extractor = self.pi_features_extractor
         self.mlp_extractor = AsymmetricMlpExtractor(
-            robot, self.features_dim, self.net_arch, self.activation_fn, self.device
-        )
+            self.pi_features_extractor.features_dim, self.features_dim, self.net_arch, self.activation_fn,
+            self.device,
+        )  # fmt: skip
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         data.update(privileged_size=self.privileged_size)
+        if self.robot_tail:  # a model saved without it loads as before
+            data.update(robot_tail=self.robot_tail)
         del data["share_features_extractor"]
         return data
 
@@ -155,7 +194,8 @@ class AsymmetricActorCriticPolicy(ActorCriticPolicy):
 class AsymmetricPPO(PPO):
     """SB3's PPO with :class:`AsymmetricActorCriticPolicy` (``"AsymmetricPolicy"``). Given an env
     of hermies vehicles, it sets the policy's ``privileged_size`` from the env's layout
-    (:func:`privileged_tail`; ``ValueError`` if the layout does not put the privileged blocks last)."""
+    and its observation (:func:`observation_split`; ``ValueError`` if the layout does not put the
+    privileged blocks last)."""
 
     policy_aliases = {**PPO.policy_aliases, "AsymmetricPolicy": AsymmetricActorCriticPolicy}
 
@@ -165,7 +205,10 @@ class AsymmetricPPO(PPO):
             layout = (
                 env.get_attr("layout", indices=[0])[0] if hasattr(env, "get_attr") else env.unwrapped.layout
             )
-            policy_kwargs["privileged_size"] = privileged_tail(layout, env.observation_space.shape[0])
+            privileged, tail = observation_split(layout, env.observation_space.shape[0])
+            policy_kwargs["privileged_size"] = privileged
+            if tail:
+                policy_kwargs["robot_tail"] = tail
         super().__init__(policy, env, *args, policy_kwargs=policy_kwargs, **kwargs)
 
 
@@ -182,17 +225,34 @@ ASYM_ENV_KWARGS: dict[str, Any] = {
 }
 
 
+#: The residual variants' asymmetric env kwargs: the privileged ``pose_error`` block for the
+#: critic and the pose terms at :data:`ASYM_ENV_KWARGS`' weights, over the residual's own reward
+#: (the env's built-in weights, as PPO's residual tables train on) and its own Wheel Driver rate.
+#: The actor reads the env's robot-computable blocks and the base action the residual appends.
+ASYM_RESIDUAL_ENV_KWARGS: dict[str, Any] = {
+    "observation_blocks": ["pose_error"],
+    "reward_weights": {"true_rotation": 10.0, "true_position": 10.0},
+}
+
+
 def _asym_tables() -> dict[str, dict[str, dict[str, Any]]]:
-    """PPO's motor-driver entries with ``AsymmetricPolicy`` and :data:`ASYM_ENV_KWARGS`; the
-    ``agents.features`` wrapper is dropped (the ``tracking_error`` block replaces it). The
-    residual variants are PPO's as they are: their appended base action makes the learner's
-    observation end with robot values, which :class:`AsymmetricPPO` refuses with a ValueError."""
+    """PPO's motor-driver entries with ``AsymmetricPolicy``: the pure variant with
+    :data:`ASYM_ENV_KWARGS` (the ``agents.features`` wrapper dropped: the ``tracking_error`` block
+    replaces it) and :data:`ASYM_BUDGET`; the residual variants with
+    :data:`ASYM_RESIDUAL_ENV_KWARGS`, their wrapper and their budget. The memory variants
+    (``stack``, ``filter``) are PPO's as they are."""
     tables = {"motor_driver": tables_like("ppo", {}, drop=())["motor_driver"]}
     for hp in tables["motor_driver"]["pure"].values():
         hp["policy"] = "AsymmetricPolicy"
         hp["env_kwargs"] = {**hp.get("env_kwargs", {}), **ASYM_ENV_KWARGS}
         hp.pop("env_wrapper", None)
         hp["n_timesteps"] = ASYM_BUDGET
+    for variant, envs in tables["motor_driver"].items():
+        if not variant.startswith("residual-"):
+            continue
+        for hp in envs.values():
+            hp["policy"] = "AsymmetricPolicy"
+            hp["env_kwargs"] = {**hp.get("env_kwargs", {}), **_deep_copy(ASYM_RESIDUAL_ENV_KWARGS)}
     return tables
 
 

@@ -49,13 +49,16 @@ def _check_base(base: str) -> None:
 
 
 def make_base_controller(
-    base: str, vehicle: VehicleSpec, dt: float, action_mode: str = "torque"
+    base: str, vehicle: VehicleSpec, dt: float, action_mode: str = "torque", **kwargs: Any
 ) -> WheelPolicy:
     """The base controller ``base`` (a name of :data:`controllers.CONTROLLERS`) for a nominal vehicle,
     commanding as the env's ``action_mode`` says, with its tuned gains if any
-    (:func:`agents.config.tuned_controller_kwargs`)."""
+    (:func:`agents.config.tuned_controller_kwargs`); ``kwargs`` (e.g. ``observation_layout``) go
+    to its constructor."""
     _check_base(base)
-    return make_controller(base, vehicle, dt, action_mode=action_mode, **tuned_controller_kwargs(base))
+    return make_controller(
+        base, vehicle, dt, action_mode=action_mode, **{**tuned_controller_kwargs(base), **kwargs}
+    )
 
 
 def _base_from_env(base: str, env: Any) -> WheelPolicy:
@@ -90,12 +93,13 @@ class ResidualAction:
 
     @classmethod
     def from_spec(
-        cls, spec: dict[str, Any], vehicle: VehicleSpec, dt: float, action_mode: str = "torque"
+        cls, spec: dict[str, Any], vehicle: VehicleSpec, dt: float, action_mode: str = "torque", **kwargs: Any
     ) -> ResidualAction:
         """The arithmetic of a residual variant's wrapper kwargs (``base``, ``scale``,
-        ``observe_base_action``; :func:`agents.config.residual_spec`) for a nominal vehicle."""
+        ``observe_base_action``; :func:`agents.config.residual_spec`) for a nominal vehicle
+        (``kwargs``: the base controller's, :func:`make_base_controller`)."""
         return cls(
-            make_base_controller(spec["base"], vehicle, dt, action_mode),
+            make_base_controller(spec["base"], vehicle, dt, action_mode, **kwargs),
             spec.get("scale", DEFAULT_SCALE),
             spec.get("observe_base_action", True),
         )
@@ -106,8 +110,10 @@ class ResidualAction:
 
         A base controller that reads the sensors (``force_heading``) is built with
         ``from_env``, which gives it the env's observation layout, sensors and steering
-        correction; the others for the env's nominal vehicle, as :meth:`from_spec` does. Either
-        has the tuned gains of ``agents/tuned_hyperparams.json`` when it has them.
+        correction; the others for the env's nominal vehicle, as :meth:`from_spec` does, and with
+        the env's layout when it has registered blocks (``observation_blocks``, e.g. the
+        asymmetric critic's ``pose_error``), whose values they never read. Either has the tuned
+        gains of ``agents/tuned_hyperparams.json`` when it has them.
         """
         base = spec["base"]
         _check_base(base)
@@ -115,7 +121,9 @@ class ResidualAction:
             controller = _base_from_env(base, env)
             return cls(controller, spec.get("scale", DEFAULT_SCALE), spec.get("observe_base_action", True))
         get = _attr_reader(env)
-        return cls.from_spec(spec, get("base_vehicle"), get("step_dt"), get("action_mode"))
+        layout = get("layout")
+        kwargs = {"observation_layout": layout} if layout.extra else {}
+        return cls.from_spec(spec, get("base_vehicle"), get("step_dt"), get("action_mode"), **kwargs)
 
     def base_action(self, obs: np.ndarray, episode_start: np.ndarray | bool | None) -> np.ndarray:
         """The base controller's action for ``obs`` (one or a batch); advances its integrators."""

@@ -128,12 +128,15 @@ SENSOR_VARIANTS = ("pure",)
 #: name given to ``--sensor-arms``: ``(variant, algo)``. The residual on ``force_heading``, the
 #: pure learner on the last 10 observations and on the pose filter's estimate, and RecurrentPPO's
 #: LSTM policy (opt-in: a fifth of ``pure-md-s``'s training speed, ten seeds of it an hour of the
-#: 2-core machine; not in :data:`DEFAULT_SENSOR_ARMS`).
+#: 2-core machine; not in :data:`DEFAULT_SENSOR_ARMS`), and the residual on ``force_heading``
+#: through the asymmetric actor-critic (``residual-force_heading-asym-md-s``: its critic reads
+#: the privileged pose error and its reward grades the true pose; opt-in, docs/residual_asym/).
 SENSOR_ARMS: dict[str, tuple[str, str]] = {
     "residual-force_heading": ("residual-force_heading", "ppo"),
     "stack": ("stack", "ppo"),
     "filter": ("filter", "ppo"),
     "recurrent": ("pure", "recurrent_ppo"),
+    "residual-asym": ("residual-force_heading", "asym"),
 }
 #: The residual on ``force_heading`` runs by default (wide table, 150k steps: as cheap per step
 #: as the other residuals); the memory arms are opt-in (``--sensor-arms stack filter recurrent``):
@@ -320,11 +323,13 @@ class CompareConfig:
     """The asymmetric actor-critic PPO learner ``pure-asym-md`` in the ``-md`` group, with ``--algo
     ppo`` and the pure variant (``agents.asymmetric``: its critic also reads the privileged pose
     error and its reward grades the true pose; the deployed actor reads only the robot's values)."""
-    sensor_arms: tuple[Literal["residual-force_heading", "stack", "filter", "recurrent"], ...] | None = None
+    sensor_arms: (
+        tuple[Literal["residual-force_heading", "stack", "filter", "recurrent", "residual-asym"], ...] | None
+    ) = None
     """The sensor group's memory and residual arms (:data:`SENSOR_ARMS`: ``residual-force_heading-md-s``,
-    ``stack-md-s``, ``filter-md-s``, ``pure-recurrent_ppo-md-s``); default
-    :data:`DEFAULT_SENSOR_ARMS` (``residual-force_heading``, when ``variants`` holds a residual and
-    ``algo`` is ppo), and with ``--quick`` all four (the residual as before);
+    ``stack-md-s``, ``filter-md-s``, ``pure-recurrent_ppo-md-s``, ``residual-force_heading-asym-md-s``);
+    default :data:`DEFAULT_SENSOR_ARMS` (``residual-force_heading``, when ``variants`` holds a
+    residual and ``algo`` is ppo), and with ``--quick`` all five (the residuals as before);
     ``--sensor-arms`` with no names: none."""
 
     def resolved(self) -> CompareConfig:

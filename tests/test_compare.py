@@ -140,14 +140,16 @@ def test_quick_runs_every_arm_and_the_default_run_the_default_ones():
     ):
         assert quick.count(arm) == 1, arm
     full = [e.name for e in compare.entries(compare.CompareConfig().resolved())]
-    assert set(quick) - set(full) == {"pure-sac-md", "stack-md-s", "filter-md-s", "pure-recurrent_ppo-md-s"}
+    assert set(quick) - set(full) == {
+        "pure-sac-md", "stack-md-s", "filter-md-s", "pure-recurrent_ppo-md-s", "residual-force_heading-asym-md-s"
+    }  # fmt: skip
     bare = compare.CompareConfig(quick=True, sensor_arms=(), extra_arms=()).resolved()
     assert (bare.sensor_arms, bare.extra_arms) == ((), ())
     assert "stack-md-s" not in [e.name for e in compare.entries(bare)]
     only_pure = compare.CompareConfig(quick=True, variants=("pure",)).resolved()
     assert only_pure.sensor_arms == ("stack", "filter", "recurrent")  # no residual without residual variants
     residual = compare.CompareConfig(quick=True, variants=("residual-force",)).resolved()
-    assert (residual.sensor_arms, residual.extra_arms) == (("residual-force_heading",), ())  # no pure arms
+    assert (residual.sensor_arms, residual.extra_arms) == (("residual-force_heading", "residual-asym"), ())  # no pure arms
     import tyro
 
     cli = tyro.cli(compare.CompareConfig, args=["--quick", "--extra-arms", "--sensor-arms", "stack"])

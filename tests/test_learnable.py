@@ -17,6 +17,8 @@ from agents.asymmetric import (  # noqa: E402
     ASYM_ENV_KWARGS,
     AsymmetricActorCriticPolicy,
     AsymmetricPPO,
+    RobotObservation,
+    observation_split,
     privileged_tail,
     robot_blocks,
 )
@@ -140,6 +142,61 @@ def test_the_asym_learner_trains_saves_loads_and_evaluates(tmp_path):
         get_algorithm("asym").tables["motor_driver"]["pure"]["HermiesRandom-v0"]["policy"]
         == "AsymmetricPolicy"
     )
+
+
+# ------------------------------------- the residual: privileged values between robot values
+def test_observation_split_counts_the_values_appended_after_the_layout():
+    layout = ObservationLayout(2, extra=("tracking_error", "pose_error"))
+    assert observation_split(layout, layout.size) == (3, 0)
+    assert observation_split(layout, layout.size + 4) == (3, 4)  # a residual's base action
+    for bad in (layout.size - 1, 3.5, True):
+        with pytest.raises(ValueError, match="obs_dim must be an integer >= the env's observation size"):
+            observation_split(layout, bad)
+    space = gym.spaces.Box(-1.0, 1.0, (10,), np.float32)
+    extractor = RobotObservation(space, 5, robot_tail=2)
+    obs = torch.arange(20.0).reshape(2, 10)
+    assert extractor.features_dim == 7
+    np.testing.assert_array_equal(extractor(obs).numpy(), obs[:, [0, 1, 2, 3, 4, 8, 9]].numpy())
+    with pytest.raises(ValueError, match="robot_tail must be an integer in"):
+        RobotObservation(space, 5, robot_tail=10)
+    with pytest.raises(ValueError, match="robot_size must lie in"):
+        RobotObservation(space, 8, robot_tail=2)
+
+
+def test_the_residual_asym_learner_reads_the_base_action_and_not_the_pose_error(tmp_path):
+    """The residual on force through the asymmetric actor-critic: the privileged block sits between
+    the env's robot values and the appended base action; the actor reads both robot parts and
+    not the block, the critic all of it; the model saves, loads and evaluates."""
+    out = tmp_path / "residual-asym"
+    config = TrainConfig(
+        algo="asym", variant="residual-force", env="HermiesRotate-v0", action_mode="motor_driver", timesteps=512,
+        seed=0, out=out, n_envs=2, env_kwargs=dict(SHORT), n_eval_episodes=1, eval_freq=512,
+        progress_bar=False, hyperparams=("n_steps:128", "batch_size:64", "n_epochs:1"),
+    )  # fmt: skip
+    train(config)
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["env_kwargs"]["observation_blocks"] == ["pose_error"]
+    assert cfg["env_kwargs"]["reward_weights"] == {"true_rotation": 10.0, "true_position": 10.0}
+    env = gym.make(ROTATE, **SHORT, **MD, observation_blocks=("pose_error",))
+    policy = load_policy(out, env)
+    model = policy.model.policy
+    n_base = 4  # the base controller's action, appended after the env's observation
+    assert (model.privileged_size, model.robot_tail) == (3, n_base)
+    size = env.unwrapped.layout.size
+    obs = torch.as_tensor(np.random.default_rng(2).normal(size=(8, size + n_base)), dtype=torch.float32)
+    pose, base = obs.clone(), obs.clone()
+    pose[:, size - 3 : size] += 0.7
+    base[:, -1] += 0.7
+    with torch.no_grad():
+        mean = model.get_distribution(obs).distribution.mean
+        torch.testing.assert_close(mean, model.get_distribution(pose).distribution.mean, rtol=0, atol=0)
+        # the action layer starts at zero (the residual starts at its base): look at the latent
+        latent = model.mlp_extractor.forward_actor(model.pi_features_extractor(obs))
+        assert not torch.equal(latent, model.mlp_extractor.forward_actor(model.pi_features_extractor(base)))
+        assert (model.predict_values(obs) - model.predict_values(pose)).abs().max() > 0
+    report = evaluate_main(["--policy", str(out), "--env", "HermiesRotate-v0", "--episodes", "1",
+                            "--env-kwarg", "angle_deg=10.0"])  # fmt: skip
+    assert np.isfinite(report["per_episode"][0]["reward"])
 
 
 # ------------------------------------------------------------ learnable out of the box
