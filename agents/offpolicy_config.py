@@ -41,6 +41,11 @@ steps, is about the end of the measured curves, still falling there: cheap (at h
 steps/s it costs what 200k PPO steps cost, a tenth of ``pure-md``'s 2M-step run) but not a
 useful policy (PPO's ``pure-md`` levels off at about 0.04 % from 1.3M steps on), so the
 comparison's SAC arm is opt-in (``python -m experiments.compare --extra-arms sac``).
+
+SAC's entry has been tuned by the comparison's protocol since 2026-12-21 (``agents/tuned_hyperparams.json``,
+docs/tuning/README.md, "SAC through the Motor Driver"): learning rate 1.2e-3 and 32 gradient steps
+per vector step (UTD 1). At 100k steps it beat this table on the mean validation reward (-205
+against -512, seeds 100-102) at 6.6x the training time. The table below is what it starts from.
 """
 
 from __future__ import annotations

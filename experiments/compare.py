@@ -417,14 +417,17 @@ def _controller_name(name: str) -> str:
 QUICK_TIMESTEPS = 6_144
 QUICK_HYPERPARAMS = ("n_steps:256", "batch_size:256", "n_epochs:5")
 #: --quick's hyperparameter changes per algorithm (PPO's above; off-policy: updates from the
-#: 512th step on, a small buffer).
+#: 512th step on, a small buffer, and 4 gradient steps per vector step of the 4 sub-envs, an
+#: update-to-data ratio of 1: SAC's tuned table takes 32 a vector step, which at 4 sub-envs
+#: would be 8 per transition and 4 minutes of the smoke test).
+_QUICK_OFFPOLICY = ("learning_starts:512", "batch_size:64", "buffer_size:20000", "gradient_steps:4")
 QUICK_HYPERPARAMS_BY_ALGO: dict[str, tuple[str, ...]] = {
     "ppo": QUICK_HYPERPARAMS,
     "recurrent_ppo": QUICK_HYPERPARAMS,
     "asym": QUICK_HYPERPARAMS,
-    "sac": ("learning_starts:512", "batch_size:64", "buffer_size:20000"),
-    "td3": ("learning_starts:512", "batch_size:64", "buffer_size:20000"),
-    "tqc": ("learning_starts:512", "batch_size:64", "buffer_size:20000"),
+    "sac": _QUICK_OFFPOLICY,
+    "td3": _QUICK_OFFPOLICY,
+    "tqc": _QUICK_OFFPOLICY,
 }
 QUICK_N_ENVS = 4
 #: Validations during a training run after the untrained one (every budget / 4 steps): a

@@ -17,7 +17,7 @@ import pytest
 pytest.importorskip("stable_baselines3")
 pytest.importorskip("sb3_contrib")
 
-from agents.config import VALIDATION_SEED_BASE, TrainConfig, hyperparams_for  # noqa: E402
+from agents.config import VALIDATION_SEED_BASE, TrainConfig, hyperparams_for, untuned_hyperparams_for  # noqa: E402
 from agents.offpolicy_config import (  # noqa: E402
     OFFPOLICY_MOTOR_DRIVER,
     check_offpolicy_hyperparams,
@@ -44,8 +44,12 @@ def test_the_motor_driver_table_is_wide_with_a_utd_below_one_on_ppos_interface(a
     assert hp["env_wrapper"] == ppo["env_wrapper"]
     assert not {"n_steps", "n_epochs", "gae_lambda", "clip_range"} & set(hp)
     # many sub-envs, large batches, fewer gradient steps than transitions, the budget fits the buffer
-    assert hp["n_envs"] >= 32 and hp["batch_size"] >= 512
-    assert update_to_data_ratio(hp) == hp["gradient_steps"] / hp["n_envs"] < 1
+    table = untuned_hyperparams_for("pure", TRAIN, "motor_driver", algo)
+    assert table["n_envs"] >= 32 and table["batch_size"] >= 512
+    assert update_to_data_ratio(table) == table["gradient_steps"] / table["n_envs"] < 1
+    # a tuned entry (docs/tuning: SAC's chose 32 gradient steps a vector step) stays in the study's
+    # space: at most one gradient step per transition
+    assert hp["n_envs"] == table["n_envs"] and update_to_data_ratio(hp) <= 1
     assert hp["buffer_size"] >= hp["n_timesteps"]
     assert hp["n_timesteps"] == OFFPOLICY_MOTOR_DRIVER[algo]["n_timesteps"]
     assert hp["normalize"]["norm_reward"] is False
@@ -131,7 +135,7 @@ def test_the_comparison_adds_the_sac_arm_in_the_md_group_with_its_algorithm():
     assert with_sac == [*names[: last_md_learner + 1], "pure-sac-md", *names[last_md_learner + 1 :]]
     arm = next(e for e in entries(cfg) if e.name == "pure-sac-md")
     assert (arm.algo, arm.variant, arm.action_mode, arm.sensing) == ("sac", "pure", "motor_driver", False)
-    others = ("pure-sac-md", "pure-asym-md", "pure-recurrent_ppo-md-s")
+    others = ("pure-sac-md", "pure-asym-md", "pure-recurrent_ppo-md-s", "residual-force_heading-asym-md-s")
     assert all(e.algo == "ppo" for e in entries(cfg) if e.learner and e.name not in others)
     tcs = {e.name: tc for e, tc in train_configs(cfg)}
     assert tcs["pure-sac-md"].algo == "sac" and tcs["pure-md"].algo == "ppo"
