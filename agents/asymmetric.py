@@ -66,13 +66,13 @@ def privileged_tail(layout: ObservationLayout, obs_dim: int | None = None) -> in
 
     ``ValueError`` when a privileged block comes before a robot-computable one (the actor's
     slice would read it), when there is none, or when ``obs_dim`` (the learner's observation
-    size) is not the layout's (something, e.g. a residual's base action, was appended after it).
+    size) is not the layout's. A learner whose observation has values appended after the env's
+    (a residual's base action) is split by :func:`observation_split`.
     """
     if obs_dim is not None and int(obs_dim) != layout.size:
         raise ValueError(
-            f"the asymmetric actor-critic needs the env's own observation ({layout.size} values), "
-            f"got {obs_dim}: nothing may be appended after the privileged blocks (no residual base "
-            "action, no agents.features)"
+            f"privileged_tail takes the env's own observation ({layout.size} values), got {obs_dim}: "
+            "for one with values appended after it (a residual's base action), use observation_split"
         )
     names = list(layout.slices)
     flags = [OBSERVATION_TABLE[n].privileged for n in names]

@@ -493,14 +493,26 @@ def parse_overrides(items: list[str] | tuple[str, ...]) -> dict[str, Any]:
     return out
 
 
+def wrapper_entry(entry: Any) -> tuple[str, dict[str, Any]]:
+    """``(name, kwargs)`` of one zoo ``env_wrapper`` entry (a name, or ``{name: kwargs}``)."""
+    name, kwargs = next(iter(entry.items())) if isinstance(entry, dict) else (entry, {})
+    return name, dict(kwargs or {})
+
+
+def is_residual_wrapper(name: str) -> bool:
+    """Whether the ``env_wrapper`` name ``name`` is the residual's (``agents.residual``'s
+    ``ResidualWrapper`` or ``VecResidual``, by their class names)."""
+    return name.rsplit(".", 1)[-1] in ("ResidualWrapper", "VecResidual")
+
+
 def residual_spec(hp: dict[str, Any]) -> dict[str, Any] | None:
     """The residual wrapper's kwargs (``base``, ``scale``, ...) of a zoo ``env_wrapper`` entry, or None."""
     spec = None
     for entry in hp.get("env_wrapper") or []:
-        name, kwargs = next(iter(entry.items())) if isinstance(entry, dict) else (entry, {})
+        name, kwargs = wrapper_entry(entry)
         short = name.rsplit(".", 1)[-1]
-        if short in ("ResidualWrapper", "VecResidual"):
-            spec = dict(kwargs or {})
+        if is_residual_wrapper(name):
+            spec = kwargs
         elif short not in ("FeaturesWrapper", "VecFeatures", "VecFilterEstimate"):
             raise ValueError(
                 f"unsupported env_wrapper {name!r}: only agents.residual.ResidualWrapper, "

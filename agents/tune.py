@@ -122,9 +122,11 @@ from agents.config import (
     TUNED_HYPERPARAMS_PATH,
     TrainConfig,
     hyperparams_for,
+    is_residual_wrapper,
     load_tuned_hyperparams,
     parse_overrides,
     residual_spec,
+    wrapper_entry,
 )
 from agents.io import write_json_atomic
 from agents.parallel import run_trials
@@ -211,10 +213,8 @@ def _with_residual_scale(base: dict[str, Any], scale: float) -> list[Any]:
         )
     out = []
     for entry in base["env_wrapper"]:
-        name, kwargs = next(iter(entry.items())) if isinstance(entry, dict) else (entry, {})
-        if name.rsplit(".", 1)[-1] in ("ResidualWrapper", "VecResidual"):
-            entry = {name: {**(kwargs or {}), "scale": float(scale)}}
-        out.append(entry)
+        name, kwargs = wrapper_entry(entry)
+        out.append({name: {**kwargs, "scale": float(scale)}} if is_residual_wrapper(name) else entry)
     return out
 
 
