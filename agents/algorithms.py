@@ -67,7 +67,14 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from agents.config import HYPERPARAMS_BY_ACTION_MODE, VARIANTS, _deep_copy
+from agents.config import (
+    CONTROLLERS_KEY,
+    HYPERPARAMS_BY_ACTION_MODE,
+    SENSING_KEY,
+    TUNABLE_VARIANTS,
+    VARIANTS,
+    _deep_copy,
+)
 from agents.offpolicy_config import OFFPOLICY_MOTOR_DRIVER, check_offpolicy_hyperparams
 
 __all__ = [
@@ -171,9 +178,16 @@ ALGORITHMS: dict[str, AlgorithmSpec] = {}
 def register_algorithm(spec: AlgorithmSpec, *, replace: bool = False) -> AlgorithmSpec:
     """Add ``spec`` to :data:`ALGORITHMS` (``TrainConfig(algo=spec.name)`` trains it) and return it.
 
-    Raises ``ValueError`` if the name is taken (pass ``replace=True`` to redefine it) or if a
-    table lacks a variant of :data:`agents.config.VARIANTS`.
+    Raises ``ValueError`` if the name is taken (pass ``replace=True`` to redefine it), names a
+    section of the tuned file (``controllers``, ``through_sensors``) or a variant, or if a table
+    lacks a variant of :data:`agents.config.VARIANTS`.
     """
+    reserved = (CONTROLLERS_KEY, SENSING_KEY, *TUNABLE_VARIANTS)
+    if spec.name in reserved:
+        raise ValueError(
+            f"algorithm name {spec.name!r} is a key of agents/tuned_hyperparams.json's own; "
+            f"an algorithm may not be named any of {list(reserved)}"
+        )
     if spec.name in ALGORITHMS and not replace:
         raise ValueError(f"algorithm {spec.name!r} is already registered (pass replace=True to redefine it)")
     for mode, table in spec.tables.items():

@@ -63,6 +63,7 @@ __all__ = [
     "ENV_IDS",
     "MOTOR_DRIVER_INTERFACE",
     "PPO_HYPERPARAMS",
+    "SENSING_KEY",
     "SENSOR_INTERFACE",
     "TUNABLE_VARIANTS",
     "TUNED_HYPERPARAMS",
@@ -74,6 +75,7 @@ __all__ = [
     "load_tuned_hyperparams",
     "merge_tuned_hyperparams",
     "residual_spec",
+    "sensing_entry",
     "train_env_seed",
     "tuned_controller_kwargs",
     "untuned_hyperparams_for",
@@ -417,11 +419,14 @@ def hyperparams_for(
     overrides: dict[str, Any] | None = None,
     action_mode: str = "torque",
     algo: str = "ppo",
+    sensing: bool = False,
 ) -> dict[str, Any]:
     """A copy of the hyperparameters of ``variant`` on ``env_id`` (``hermies_env:`` prefix allowed)
     for ``action_mode`` and the algorithm ``algo`` (:data:`agents.algorithms.ALGORITHMS`; PPO's
     are this module's tables), with ``overrides`` applied (zoo style: ``policy_kwargs`` entries
-    merge into the dict).
+    merge into the dict). ``sensing``: for training through the sensor interface, where the
+    variant's sensing entry (:data:`SENSING_KEY`, :func:`sensing_entry`), when one applies, goes
+    over the table before ``overrides``; without one, the table the encoder arm trains with.
     """
     from agents.algorithms import get_algorithm
 
@@ -437,7 +442,11 @@ def hyperparams_for(
     table = tables[variant]
     if env_id not in table:
         raise ValueError(f"no hyperparameters for env {env_id!r}; known: {sorted(table)}")
-    hp = _with_overrides(table[env_id], overrides or {}, _allowed_new_keys(spec))
+    hp = table[env_id]
+    entry = sensing_entry(variant, action_mode, algo) if sensing else None
+    if entry is not None and entry["env_id"].split(":")[-1] == env_id and entry_applies(entry):
+        hp = _with_overrides(hp, entry["overrides"], _allowed_new_keys(spec))
+    hp = _with_overrides(hp, overrides or {}, _allowed_new_keys(spec))
     if spec.check_hyperparams is not None:  # e.g. the off-policy update schedule's bounds
         spec.check_hyperparams(hp)
     return hp
@@ -544,29 +553,65 @@ def load_tuned_hyperparams(path: str | Path = TUNED_HYPERPARAMS_PATH) -> dict[st
     if not path.is_file():
         return {}
     tuned = json.loads(path.read_text())
-    variants = TUNABLE_VARIANTS
+    _check_tuned_sections(path, tuned)
+    through = tuned.get(SENSING_KEY, {})
+    if not isinstance(through, dict):
+        raise ValueError(
+            f"{path}: {SENSING_KEY} must map variants (and algorithms) to entries, got {through!r}"
+        )
+    _check_tuned_sections(path, through, sensing=True)
+    return tuned
+
+
+def _check_tuned_sections(path: Path, tuned: dict[str, Any], sensing: bool = False) -> None:
+    """The PPO entries (by variant), the other algorithms' and, at the top level, the controllers'
+    and the sensing section's, of a tuned file (:func:`load_tuned_hyperparams`)."""
+    variants = SENSING_VARIANTS if sensing else TUNABLE_VARIANTS
+    where = f"{SENSING_KEY}: " if sensing else ""
     for key, value in tuned.items():
         if key in variants:
             _check_tuned_modes(path, key, value)
-        elif key == CONTROLLERS_KEY:
+        elif not sensing and key == CONTROLLERS_KEY:
             _check_tuned_controllers(path, value)
+        elif not sensing and key == SENSING_KEY:
+            continue  # checked by the caller, with this function
+        elif sensing and key in TUNABLE_VARIANTS:
+            raise ValueError(
+                f"{path}: {SENSING_KEY}: {key!r} always trains through the sensors; its entry belongs at the "
+                f"top level. A key here must be a variant of {list(variants)} that also trains through the "
+                "encoders (PPO's entries) or another algorithm's name"
+            )
         elif key.replace("_", "").isalnum() and isinstance(value, dict) and key != "ppo":
             for variant, modes in value.items():  # another algorithm's: {algo: {variant: {mode: entry}}}
                 if variant not in variants:
                     raise ValueError(
-                        f"{path}: {key}: variant must be one of {list(variants)}, got {variant!r}"
+                        f"{path}: {where}{key}: variant must be one of {list(variants)}, got {variant!r}"
                     )
                 _check_tuned_modes(path, variant, modes)
+        elif sensing:
+            raise ValueError(
+                f"{path}: {SENSING_KEY}: a key must be a variant of {list(variants)} that also trains "
+                f"through the encoders (PPO's entries) or another algorithm's name, got {key!r}"
+            )  # e.g. "ppo"
         else:
             raise ValueError(
                 f"{path}: a top-level key must be a variant of {list(VARIANTS)} (PPO's entries), "
-                f"{CONTROLLERS_KEY!r} (the controllers' gains) or another algorithm's name, got {key!r}"
+                f"{CONTROLLERS_KEY!r} (the controllers' gains), {SENSING_KEY!r} (the entries through the "
+                f"sensors) or another algorithm's name, got {key!r}"
             )
-    return tuned
 
 
 #: The top-level key of the tuned file under which the classical controllers' gains are.
 CONTROLLERS_KEY = "controllers"
+#: The top-level key of the tuned file under which the entries for training through the sensor
+#: interface are, for a variant that also trains through the encoders (``pure``: ``pure-md-s``
+#: apart from ``pure-md``). It holds what the top level holds, PPO's entries by variant and the
+#: other algorithms' under their names, and :func:`hyperparams_for` with ``sensing=True`` applies
+#: an entry's overrides over the table the encoder arm trains with.
+SENSING_KEY = "through_sensors"
+#: The variants a sensing entry may name: those that train through the encoders too (the
+#: sensor-only variants' own entries are at the top level).
+SENSING_VARIANTS: tuple[str, ...] = VARIANTS
 #: The constructor keywords of the classical controllers that a gains study tunes, and the frozen
 #: dataclass each holds (:mod:`agents.gains`): an entry's ``heading_gains`` is a
 #: :class:`~controllers.heading.HeadingGains`'s fields.
@@ -675,7 +720,7 @@ def merge_tuned_hyperparams(
     filled with a copy of every replaced entry, keyed ``(action_mode, variant, env_id)``."""
     for variant, modes in tuned.items():
         if variant not in TUNABLE_VARIANTS:
-            continue  # another algorithm's entries (agents.algorithms merges them)
+            continue  # another algorithm's entries (agents.algorithms merges them), the sensing ones
         for mode, entry in modes.items():
             if variant not in tables[mode]:
                 raise ValueError(f"no {mode} table of variant {variant!r} for its tuned entry")
@@ -698,11 +743,26 @@ UNTUNED_ENTRIES: dict[str, dict[tuple[str, str, str], dict[str, Any]]] = {"ppo":
 merge_tuned_hyperparams(TUNED_HYPERPARAMS, untuned=UNTUNED_ENTRIES["ppo"])
 
 
+def sensing_entry(
+    variant: str, action_mode: str, algo: str = "ppo", tuned: dict[str, Any] | None = None
+) -> dict[str, Any] | None:
+    """The entry of ``variant`` through the sensor interface (:data:`SENSING_KEY`) for
+    ``action_mode`` and ``algo`` in ``tuned`` (default :data:`TUNED_HYPERPARAMS`, read at the
+    call), applied or not (:func:`entry_applies`); None when there is none."""
+    section = (TUNED_HYPERPARAMS if tuned is None else tuned).get(SENSING_KEY, {})
+    where = section if algo == "ppo" else section.get(algo, {})
+    return where.get(variant, {}).get(action_mode)
+
+
 def untuned_hyperparams_for(
-    variant: str, env_id: str, action_mode: str = "torque", algo: str = "ppo"
+    variant: str, env_id: str, action_mode: str = "torque", algo: str = "ppo", sensing: bool = False
 ) -> dict[str, Any]:
     """A copy of the table entry of ``variant`` on ``env_id`` as written, before its tuned entry
-    replaced it (the study's trial 0); :func:`hyperparams_for` when no tuned entry applies."""
+    replaced it (the study's trial 0); :func:`hyperparams_for` when no tuned entry applies.
+    ``sensing``: before the sensing entry (:func:`sensing_entry`) replaced it, which is the table
+    the encoder arm trains with, its own tuned entry included."""
+    if sensing and variant not in SENSOR_ONLY_VARIANTS:
+        return hyperparams_for(variant, env_id, None, action_mode, algo)
     key = (action_mode, variant, env_id.split(":")[-1])
     from agents.algorithms import get_algorithm
 
@@ -844,8 +904,16 @@ class TrainConfig:
         """The run's hyperparameters: its variant's table for its env, action mode and algorithm,
         with the tuned entry and the ``hyperparams`` overrides applied (:func:`hyperparams_for`)."""
         return hyperparams_for(
-            self.variant, self.env_id, parse_overrides(self.hyperparams), self.action_mode, self.algo
-        )
+            self.variant, self.env_id, parse_overrides(self.hyperparams), self.action_mode, self.algo,
+            sensing=self.through_sensors,
+        )  # fmt: skip
+
+    @property
+    def through_sensors(self) -> bool:
+        """Whether an encoder variant trains through the sensor interface here (``env_kwargs``
+        names sensors, as the comparison's ``-md-s`` arms): its sensing entry applies
+        (:func:`hyperparams_for`, ``sensing``). The sensor-only variants have tables of their own."""
+        return bool(self.env_kwargs.get("sensors")) and self.variant not in SENSOR_ONLY_VARIANTS
 
     def model_dir(self) -> Path:
         """``out``, or ``results/train/{variant}[-{action_mode}][-{algo}]/{env}/seed{S}`` (PPO: no

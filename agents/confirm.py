@@ -37,11 +37,14 @@ from typing import Any, Literal
 import numpy as np
 
 from agents.config import (
+    SENSING_KEY,
+    SENSING_VARIANTS,
     SENSOR_ONLY_VARIANTS,
     TUNED_HYPERPARAMS_PATH,
     TrainConfig,
     hyperparams_for,
     load_tuned_hyperparams,
+    sensing_entry,
     untuned_hyperparams_for,
 )
 from agents.io import write_json_atomic
@@ -109,16 +112,15 @@ class ConfirmConfig:
     best_path: Path = TUNED_HYPERPARAMS_PATH
     """The tuned-hyperparameters file."""
     sensing: bool = False
-    """Train through the sensor interface (``agents.config.SENSOR_INTERFACE``), as the ``-md-s``
-    arm of an encoder variant does (``pure``: ``pure-md-s``, which shares ``pure``'s table). Its
-    result is reported, not written: the entry is the encoder arm's too."""
+    """Confirm an encoder variant's entry through the sensor interface
+    (``agents.config.SENSOR_INTERFACE``, ``agents.config.SENSING_KEY``), the study ``{name}-s`` of
+    ``experiments.tune --sensing``, as its ``-md-s`` arm trains (``pure``: ``pure-md-s``): the
+    table is the one that arm trains without the entry, the encoder arm's. A sensor-only variant
+    always trains through the sensors, under its own entry: for it this changes nothing."""
 
     def __post_init__(self) -> None:
-        if self.sensing and self.write and self.variant not in SENSOR_ONLY_VARIANTS:
-            raise ValueError(
-                f"write: the {self.variant} entry is shared by the encoder and the sensor arms; a confirmation "
-                "through the sensors (sensing) is reported on its page, not written into the entry"
-            )
+        # a sensor-only variant always trains through the sensors, under its own entry
+        self.sensing = bool(self.sensing) and self.variant in SENSING_VARIANTS
         if not self.seeds:
             raise ValueError("seeds must name at least one training seed, got ()")
         bad = [s for s in self.seeds if not 0 <= s <= 999]
@@ -140,13 +142,12 @@ class ConfirmConfig:
     @property
     def study_name(self) -> str:
         """The study's name (:func:`agents.tune.study_name`)."""
-        return study_name(self.variant, self.action_mode, self.algo)
+        return study_name(self.variant, self.action_mode, self.algo, self.sensing)
 
     @property
     def page_name(self) -> str:
-        """The confirmation's name for its runs and page: the study's, ``-s`` through the sensors."""
-        through = "-s" if self.sensing and self.variant not in SENSOR_ONLY_VARIANTS else ""
-        return f"{self.study_name}{through}"
+        """The confirmation's name for its runs and page: the study's."""
+        return self.study_name
 
     @property
     def out_dir(self) -> Path:
@@ -156,12 +157,16 @@ class ConfirmConfig:
         """The tuned entry being confirmed (from ``best_path`` unless ``tuned`` is given); raises
         ``ValueError`` when there is none."""
         tuned = load_tuned_hyperparams(self.best_path) if tuned is None else tuned
-        where = tuned if self.algo == "ppo" else tuned.get(self.algo, {})
-        entry = where.get(self.variant, {}).get(self.action_mode)
+        if self.sensing:
+            entry = sensing_entry(self.variant, self.action_mode, self.algo, tuned)
+        else:
+            where = tuned if self.algo == "ppo" else tuned.get(self.algo, {})
+            entry = where.get(self.variant, {}).get(self.action_mode)
         if entry is None:
+            through = f" through the sensors ({SENSING_KEY})" if self.sensing else ""
             raise ValueError(
-                f"no tuned entry of {self.variant}/{self.action_mode} (algo {self.algo}) in {self.best_path}: "
-                "run experiments.tune with --write-best first"
+                f"no tuned entry of {self.variant}/{self.action_mode} (algo {self.algo}){through} in "
+                f"{self.best_path}: run experiments.tune with --write-best{' --sensing' if self.sensing else ''} first"
             )
         if entry["env_id"].split(":")[-1] != self.env.split(":")[-1]:
             raise ValueError(f"the tuned entry is for env {entry['env_id']!r}, not {self.env!r}")
@@ -171,7 +176,9 @@ class ConfirmConfig:
         if self.timesteps is not None:
             return self.timesteps
         return int(
-            untuned_hyperparams_for(self.variant, self.env, self.action_mode, self.algo)["n_timesteps"]
+            untuned_hyperparams_for(self.variant, self.env, self.action_mode, self.algo, self.sensing)[
+                "n_timesteps"
+            ]
         )
 
 
@@ -181,16 +188,16 @@ def candidate_hyperparams(cfg: ConfirmConfig, entry: dict[str, Any]) -> dict[str
     from agents.algorithms import get_algorithm
     from agents.config import _allowed_new_keys, _with_overrides
 
-    table = untuned_hyperparams_for(cfg.variant, cfg.env, cfg.action_mode, cfg.algo)
+    table = untuned_hyperparams_for(cfg.variant, cfg.env, cfg.action_mode, cfg.algo, cfg.sensing)
     targets = {
         "table": table,
         "tuned": _with_overrides(table, entry["overrides"], _allowed_new_keys(get_algorithm(cfg.algo))),
     }
-    today = hyperparams_for(cfg.variant, cfg.env, None, cfg.action_mode, cfg.algo)
+    today = hyperparams_for(cfg.variant, cfg.env, None, cfg.action_mode, cfg.algo, cfg.sensing)
     out = {}
     for name, target in targets.items():
         overrides = {k: v for k, v in target.items() if k in entry["overrides"] or today.get(k) != v}
-        got = hyperparams_for(cfg.variant, cfg.env, overrides, cfg.action_mode, cfg.algo)
+        got = hyperparams_for(cfg.variant, cfg.env, overrides, cfg.action_mode, cfg.algo, cfg.sensing)
         if got != target:
             diff = sorted(k for k in set(got) | set(target) if got.get(k) != target.get(k))
             raise RuntimeError(f"the {name} candidate's overrides do not rebuild its table (keys {diff})")
@@ -296,9 +303,7 @@ def write_confirmation(cfg: ConfirmConfig, record: dict[str, Any], path: Path | 
     """Store ``record`` as the entry's ``confirmation`` in the tuned file (atomic)."""
     path = Path(path or cfg.best_path)
     tuned = load_tuned_hyperparams(path)
-    cfg.entry(tuned)  # it exists
-    where = tuned if cfg.algo == "ppo" else tuned[cfg.algo]
-    where[cfg.variant][cfg.action_mode]["confirmation"] = record
+    cfg.entry(tuned)["confirmation"] = record  # the entry in ``tuned``, which exists
     write_json_atomic(path, tuned)
 
 
@@ -316,7 +321,7 @@ def confirmation_markdown(
     budget = " (the comparison's budget)" if cfg.timesteps is None else ""
     lines = [
         f"# Confirmation of the study `{cfg.study_name}` at the final budget"
-        + (" through the sensors" if cfg.page_name != cfg.study_name else ""),
+        + (" through the sensors" if cfg.sensing else ""),
         "",
         f"Written by `{command}` on {record['date']}. The protocol: `agents/confirm.py`.",
         "",
@@ -344,13 +349,7 @@ def confirmation_markdown(
     ]
     kept = record["kept"]
     tables = is_tables_file(cfg.best_path)
-    if cfg.page_name != cfg.study_name:  # through the sensors, for an entry the encoder arm shares
-        better = "the tuned entry" if kept == "tuned" else "the table"
-        lines.append(
-            f"**Better through the sensors: {better}.** Not written: the entry is shared with the encoder "
-            "arm, and that arm's confirmation decides whether it applies."
-        )
-    elif kept == "tuned":
+    if kept == "tuned":
         lines.append(
             "**Kept: the tuned entry.** Its mean is at least the table's"
             + (", so the comparison trains with it." if tables else ".")

@@ -116,6 +116,8 @@ from optuna.trial import FrozenTrial, TrialState
 from stable_baselines3.common.callbacks import BaseCallback
 
 from agents.config import (
+    SENSING_KEY,
+    SENSING_VARIANTS,
     SENSOR_INTERFACE,
     SENSOR_ONLY_VARIANTS,
     TUNABLE_VARIANTS,
@@ -392,11 +394,13 @@ def as_cli_overrides(overrides: dict[str, Any]) -> tuple[str, ...]:
 
 
 # ----------------------------------------------------------------------- settings
-def study_name(variant: str, action_mode: str, algo: str = "ppo") -> str:
+def study_name(variant: str, action_mode: str, algo: str = "ppo", sensing: bool = False) -> str:
     """A study's name: ``{variant}-{action_mode}`` for PPO, ``{algo}-{variant}-{action_mode}`` for
-    the other algorithms (the studies and their confirmations, :mod:`agents.confirm`)."""
+    the other algorithms (the studies and their confirmations, :mod:`agents.confirm`); ``-s`` at
+    the end for an encoder variant's study through the sensors (``sensing``)."""
     name = f"{variant}-{action_mode}"
-    return name if algo == "ppo" else f"{algo}-{name}"
+    name = name if algo == "ppo" else f"{algo}-{name}"
+    return f"{name}-s" if sensing and variant not in SENSOR_ONLY_VARIANTS else name
 
 
 def sensor_env_kwargs() -> dict[str, Any]:
@@ -481,8 +485,16 @@ class TuneConfig:
     residual_scales: tuple[float, ...] = ()
     """A residual variant: also search the correction's bound (the residual wrapper's ``scale``,
     a fraction of the Motor Driver's full scale or of the torque limit) among these values."""
+    sensing: bool = False
+    """Tune an encoder variant through the sensor interface (``agents.config.SENSOR_INTERFACE``),
+    as its ``-md-s`` arm trains (``pure``: ``pure-md-s``): the study ``{name}-s``, starting from the
+    table that arm trains with, whose best ``--write-best`` puts under
+    ``agents.config.SENSING_KEY``, apart from the encoder arm's entry. The sensor-only variants
+    always train through the sensors, under entries of their own: for them it changes nothing."""
 
     def __post_init__(self) -> None:
+        # a sensor-only variant always trains through the sensors, under its own entry
+        self.sensing = bool(self.sensing) and self.variant in SENSING_VARIANTS
         if self.trials < 0:
             raise ValueError(f"trials must be >= 0, got {self.trials}")
         if self.timesteps < 1:
@@ -521,7 +533,7 @@ class TuneConfig:
     @property
     def study_name(self) -> str:
         """``name``, or :func:`study_name` of this study's variant, action mode and algorithm."""
-        return self.name or study_name(self.variant, self.action_mode, self.algo)
+        return self.name or study_name(self.variant, self.action_mode, self.algo, self.sensing)
 
     @property
     def storage_url(self) -> str:
@@ -541,7 +553,9 @@ class TuneConfig:
 
     def base_hyperparams(self) -> dict[str, Any]:
         """The table entry the trials override (with ``hyperparams`` applied)."""
-        return hyperparams_for(self.variant, self.env, self.base_overrides(), self.action_mode, self.algo)
+        return hyperparams_for(
+            self.variant, self.env, self.base_overrides(), self.action_mode, self.algo, self.sensing
+        )
 
     def base_overrides(self) -> dict[str, Any]:
         """``hyperparams`` parsed (``{}`` without them)."""
@@ -570,8 +584,8 @@ class TuneConfig:
 
     @property
     def sensor_kwargs(self) -> dict[str, Any]:
-        """The sensor interface's env kwargs for a sensor-only variant (``{}`` for the others)."""
-        return sensor_env_kwargs() if self.variant in SENSOR_ONLY_VARIANTS else {}
+        """The sensor interface's env kwargs for a sensor-only variant or ``sensing`` (else ``{}``)."""
+        return sensor_env_kwargs() if self.variant in SENSOR_ONLY_VARIANTS or self.sensing else {}
 
     def settings(self) -> dict[str, Any]:
         """What makes two calls the same study (stored in it, checked on resume; ``algo`` only
@@ -580,8 +594,10 @@ class TuneConfig:
         shape = {} if self.shape == "search" else {"shape": self.shape}  # older studies: searched
         base = {"hyperparams": list(self.hyperparams)} if self.hyperparams else {}
         objective = {} if self.objective == "reward" else {"objective": self.objective}
+        sensing = {"sensing": True} if self.sensing else {}
         return {
             **algo,
+            **sensing,
             **shape,
             **base,
             **objective,
@@ -937,7 +953,8 @@ def write_best(study: optuna.Study, cfg: TuneConfig, path: Path | None = None) -
     path = Path(path or cfg.best_path)
     entry = best_entry(study, cfg)
     tuned = load_tuned_hyperparams(path)
-    where = tuned if cfg.algo == "ppo" else tuned.setdefault(cfg.algo, {})  # PPO's: by variant
+    section = tuned.setdefault(SENSING_KEY, {}) if cfg.sensing else tuned
+    where = section if cfg.algo == "ppo" else section.setdefault(cfg.algo, {})  # PPO's: by variant
     where.setdefault(cfg.variant, {})[cfg.action_mode] = entry
     write_json_atomic(path, _sorted(tuned))
     return entry
@@ -979,6 +996,7 @@ def summary_markdown(
     algo = "" if cfg.algo == "ppo" else f" --algo {cfg.algo}"
     command = command or (
         f"python -m experiments.tune{algo} --variant {cfg.variant} --action-mode {cfg.action_mode}"
+        + (" --sensing" if cfg.sensing else "")
     )
     finished = finished_trials(study)
     complete = [t for t in finished if t.state == TrialState.COMPLETE]
@@ -1019,6 +1037,7 @@ def _settings_lines(study: optuna.Study, cfg: TuneConfig, finished: list[FrozenT
         "|---|---|",
         *([f"| algorithm | `{cfg.algo}` |"] if cfg.algo != "ppo" else []),
         f"| env | `{cfg.env}` {' '.join(cfg.env_kwarg)} |",
+        *([f"| interface | through the sensors: {_env_kwarg_flags(cfg).strip()} |"] if cfg.sensing else []),
         f"| budget per trial | {cfg.timesteps:,} env steps ({100 * cfg.timesteps / comparison_budget:.1f} % "
         f"of the comparison's {comparison_budget:,}), {cfg.resolved_n_envs()} sub-envs, training seed {cfg.seed} |",
         f"| objective | {objective_text(cfg.objective)} of the final evaluation ({cfg.n_eval_episodes} episodes, "
@@ -1035,7 +1054,8 @@ def _settings_lines(study: optuna.Study, cfg: TuneConfig, finished: list[FrozenT
 
 
 def _env_kwarg_flags(cfg: TuneConfig) -> str:
-    """`` --env-kwarg ...`` of a sensor-only variant's interface ('' for the others)."""
+    """`` --env-kwarg ...`` of the sensor interface, for a sensor-only variant or a study through
+    the sensors (``''`` for the others)."""
     items = [f"{k}={v!r}" for k, v in cfg.sensor_kwargs.items() if k != "wheel_driver_hz"]
     return " --env-kwarg " + " ".join(f'"{i}"' for i in items) if items else ""
 

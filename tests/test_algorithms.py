@@ -88,6 +88,12 @@ def test_an_unknown_algorithm_is_refused_naming_the_known_ones():
         register_algorithm(get_algorithm("sac"))
     with pytest.raises(ValueError, match="algorithm name"):
         AlgorithmSpec(name="a b", cls="x:Y", policy="MlpPolicy", tables={}, model_keys=())
+    from dataclasses import replace
+
+    for name in ("through_sensors", "controllers", "pure"):  # keys of the tuned file's own
+        with pytest.raises(ValueError, match=f"algorithm name '{name}' is a key of"):
+            register_algorithm(replace(get_algorithm("sac"), name=name))
+        assert name not in ALGORITHMS
 
 
 # ------------------------------------------------------- train, load, evaluate

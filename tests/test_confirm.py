@@ -11,6 +11,7 @@ import pytest
 
 from agents.config import (
     HYPERPARAMS_BY_ACTION_MODE,
+    SENSING_KEY,
     TUNED_HYPERPARAMS,
     entry_applies,
     hyperparams_for,
@@ -164,28 +165,48 @@ def test_a_small_confirmation_trains_both_candidates_records_and_resumes(tmp_pat
     assert again["tuned"]["values"] == record["tuned"]["values"]
 
 
-def test_a_confirmation_through_the_sensors_trains_there_and_is_not_written_for_a_shared_entry(tmp_path):
-    cfg = ConfirmConfig(variant="pure", sensing=True, out=tmp_path)
-    assert cfg.page_name == "pure-motor_driver-s" and cfg.out_dir == tmp_path
+def test_a_confirmation_through_the_sensors_trains_there_and_writes_the_sensing_entry(tmp_path):
+    """``sensing`` confirms an encoder variant's entry through the sensors (``SENSING_KEY``),
+    against the table its ``-md-s`` arm trains with otherwise, and records the outcome there; the
+    encoder arm's entry is left as it was."""
+    path = tmp_path / "tuned.json"
+    encoder = _entry(trial=3)
+    path.write_text(
+        json.dumps({"pure": {"motor_driver": encoder}, SENSING_KEY: {"pure": {"motor_driver": _entry()}}})
+    )
+    cfg = ConfirmConfig(variant="pure", sensing=True, out=tmp_path, best_path=path)
+    assert cfg.study_name == cfg.page_name == "pure-motor_driver-s" and cfg.out_dir == tmp_path
+    assert cfg.entry()["trial"] == 7
     from agents.confirm import _train_config
 
     tc = _train_config(cfg, "table", 100, {})
     assert (
         tuple(tc.env_kwargs["sensors"]) == ("gyro", "pose_fix")
         and tc.env_kwargs["steering_correction"] == 0.05
+        and tc.through_sensors
     )
     assert "sensors" not in _train_config(ConfirmConfig(variant="pure"), "table", 100, {}).env_kwargs
-    with pytest.raises(ValueError, match="shared by the encoder and the sensor arms"):
-        ConfirmConfig(variant="pure", sensing=True, write=True)
-    assert (
-        ConfirmConfig(variant="residual-force_heading", sensing=True).page_name
-        == "residual-force_heading-motor_driver"
-    )
-    md = confirmation_markdown(cfg, summarise(_runs([-1.0], [-2.0]), cfg, _entry()), "cmd", None)
+    # the candidates: the encoder arm's table as it applies today, and it with the entry's overrides
+    overrides = candidate_hyperparams(cfg, cfg.entry())
+    table = hyperparams_for("pure", ENV, None, "motor_driver")
+    assert hyperparams_for("pure", ENV, overrides["table"], "motor_driver", sensing=True) == table
+    tuned = hyperparams_for("pure", ENV, overrides["tuned"], "motor_driver", sensing=True)
+    assert tuned["n_epochs"] == 5 and tuned["policy_kwargs"]["log_std_init"] == -0.5
+    record = summarise(_runs([-1.0], [-2.0]), cfg, cfg.entry())
+    write_confirmation(cfg, record)
+    stored = load_tuned_hyperparams(path)
+    assert stored[SENSING_KEY]["pure"]["motor_driver"]["confirmation"]["kept"] == "table"
+    assert stored["pure"]["motor_driver"] == encoder
+    md = confirmation_markdown(cfg, record, "cmd", path)
     assert md.startswith(
-        "# Confirmation of the study `pure-motor_driver` at the final budget through the sensors"
+        "# Confirmation of the study `pure-motor_driver-s` at the final budget through the sensors"
     )
-    assert "**Better through the sensors: the table.** Not written" in md
+    assert "**Kept: the table.**" in md
+    with pytest.raises(ValueError, match="through the sensors .*--write-best --sensing"):
+        ConfirmConfig(variant="residual-force", sensing=True, best_path=path).entry()
+    # a sensor-only variant always trains through the sensors, under its own entry
+    own = ConfirmConfig(variant="residual-force_heading", sensing=True)
+    assert not own.sensing and own.page_name == "residual-force_heading-motor_driver"
 
 
 def test_an_entry_tuned_on_a_metric_is_confirmed_on_that_metric(tmp_path):

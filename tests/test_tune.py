@@ -15,11 +15,14 @@ optuna = pytest.importorskip("optuna")
 
 from agents.config import (  # noqa: E402
     HYPERPARAMS_BY_ACTION_MODE,
+    SENSING_KEY,
     VARIANTS,
+    TrainConfig,
     hyperparams_for,
     load_tuned_hyperparams,
     merge_tuned_hyperparams,
     parse_overrides,
+    untuned_hyperparams_for,
 )
 from agents.parallel import run_trials  # noqa: E402
 from agents.tune import (  # noqa: E402
@@ -30,6 +33,7 @@ from agents.tune import (  # noqa: E402
     params_from_hyperparams,
     run_trial,
     search_space,
+    study_name,
     trial_spec,
     write_best,
 )
@@ -343,6 +347,62 @@ def test_a_sensor_only_variant_is_tuned_through_the_sensor_interface(tmp_path):
     path.write_text(json.dumps({"residual-force_heading": {"torque": entry}}))
     with pytest.raises(ValueError, match="no torque table of variant 'residual-force_heading'"):
         merge_tuned_hyperparams(load_tuned_hyperparams(path), copy.deepcopy(HYPERPARAMS_BY_ACTION_MODE))
+
+
+def test_an_encoder_variant_is_tuned_through_the_sensors_under_an_entry_of_its_own(tmp_path, monkeypatch):
+    """``sensing``: ``pure``'s study through the sensor interface (``pure-md-s``), starting from the
+    table that arm trains with; its best goes under ``SENSING_KEY``, which only runs through the
+    sensors apply, and ``pure-md``'s entry stays as it was."""
+    import agents.config as config
+
+    cfg = _tiny(
+        tmp_path, "ps", variant="pure", action_mode="motor_driver", shape="table", sensing=True,
+        env="HermiesRandom-v0", env_kwarg=(),
+    )  # fmt: skip
+    assert study_name("pure", "motor_driver", sensing=True) == "pure-motor_driver-s"
+    assert cfg.settings()["sensing"] is True and "sensing" not in _tiny(tmp_path, "p").settings()
+    assert cfg.sensor_kwargs["sensors"] == ("gyro", "pose_fix")
+    assert cfg.base_hyperparams() == hyperparams_for("pure", "HermiesRandom-v0", None, "motor_driver")
+    spec = trial_spec(cfg, optuna.create_study().ask(cfg.space()))
+    assert spec.config.through_sensors and spec.config.env_kwargs["steering_correction"] == 0.05
+    own = _tiny(tmp_path, "st", variant="stack", action_mode="motor_driver", shape="table", sensing=True)
+    assert not own.sensing and own.study_name == "stack-motor_driver"  # always through the sensors
+
+    path = tmp_path / "tuned.json"
+    encoder = {"env_id": "HermiesRandom-v0", "overrides": {"gamma": 0.97}}
+    path.write_text(json.dumps({"pure": {"motor_driver": encoder}}))
+    study = optuna.create_study(study_name=cfg.study_name, direction="maximize")
+    study.add_trial(
+        optuna.trial.create_trial(
+            params={}, distributions={}, value=-1.0, user_attrs={"overrides": {"gamma": 0.99, "n_epochs": 3}}
+        )
+    )
+    write_best(study, cfg, path)
+    tuned = load_tuned_hyperparams(path)
+    assert tuned["pure"]["motor_driver"] == encoder
+    entry = tuned[SENSING_KEY]["pure"]["motor_driver"]
+    assert entry["overrides"] == {"gamma": 0.99, "n_epochs": 3} and entry["study"] == "pure-motor_driver-s"
+
+    monkeypatch.setattr(config, "TUNED_HYPERPARAMS", tuned)
+    plain = hyperparams_for("pure", "HermiesRandom-v0", None, "motor_driver")
+    through = hyperparams_for("pure", "HermiesRandom-v0", {"n_epochs": 7}, "motor_driver", sensing=True)
+    assert (through["gamma"], through["n_epochs"]) == (0.99, 7) and plain["gamma"] != 0.99
+    assert untuned_hyperparams_for("pure", "HermiesRandom-v0", "motor_driver", sensing=True) == plain
+    sensors = {k: v for k, v in cfg.sensor_kwargs.items() if k != "wheel_driver_hz"}
+    run = TrainConfig(variant="pure", action_mode="motor_driver", env_kwargs=sensors)
+    assert run.through_sensors and run.resolved_hyperparams()["gamma"] == 0.99
+    assert TrainConfig(variant="pure", action_mode="motor_driver").resolved_hyperparams() == plain
+    assert not TrainConfig(variant="stack", action_mode="motor_driver", env_kwargs=sensors).through_sensors
+    entry["confirmation"] = {"kept": "table"}  # a table that won: the entry no longer applies
+    assert hyperparams_for("pure", "HermiesRandom-v0", None, "motor_driver", sensing=True) == plain
+
+    for section, match in (({"stack": {}}, "'stack' always trains through the sensors"),
+                           ({"ppo": {}}, "a key must be a variant of .* that also trains through the encoders"),
+                           ({"sac": {"filter": {}}}, "through_sensors: sac: variant must be one of"),
+                           ([], "through_sensors must map variants")):  # fmt: skip
+        path.write_text(json.dumps({SENSING_KEY: section}))
+        with pytest.raises(ValueError, match=match):
+            load_tuned_hyperparams(path)
 
 
 def test_a_study_can_start_from_overrides_of_the_table_under_a_name_of_its_own(tmp_path):
