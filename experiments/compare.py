@@ -102,9 +102,11 @@ from agents.config import (
     TUNED_HYPERPARAMS,
     VARIANTS,
     TrainConfig,
+    entry_applies,
     hyperparams_for,
     parse_overrides,
     privileged_terms,
+    sensing_entry,
     tuned_controller_kwargs,
 )
 from agents.evaluation import run_episode
@@ -447,7 +449,9 @@ def train_configs(cfg: CompareConfig) -> list[tuple[Entry, TrainConfig]]:
     out = []
     for e in (e for e in entries(cfg) if e.learner):
         for seed in range(cfg.seeds):
-            hp = hyperparams_for(e.variant, TRAIN_ENV, action_mode=e.action_mode, algo=e.algo)
+            hp = hyperparams_for(
+                e.variant, TRAIN_ENV, action_mode=e.action_mode, algo=e.algo, sensing=e.sensing
+            )
             # the budget: --timesteps, else an n_timesteps of --hyperparams, else the table's
             budget = cfg.timesteps or int(
                 parse_overrides(cfg.hyperparams).get("n_timesteps", hp["n_timesteps"])
@@ -511,13 +515,19 @@ def tuning_record(cfg: CompareConfig) -> dict[str, Any]:
     """Where each compared policy's table or gains came from (``training.json``'s ``tuning``): per
     policy ``learner`` and the study entry of ``agents/tuned_hyperparams.json`` it ran with (study,
     trial, value, trials, steps per trial, date; none of these for a table or gains as written);
-    ``shared_with`` names the arm whose study a learner shares its table with (``pure-md-s``:
-    ``pure-md``'s)."""
+    ``shared_with`` names the arm whose table a learner through the sensors trains with when it has
+    no entry of its own there (``agents.config.SENSING_KEY``) or that entry lost its confirmation
+    (``pure-md-s``: ``pure-md``'s)."""
     tuned = TUNED_HYPERPARAMS
     keys = ("study", "trial", "value", "n_trials", "timesteps_per_trial", "n_eval_episodes", "date")
     out: dict[str, Any] = {}
     for e in entries(cfg):
-        if e.learner:
+        shares = e.learner and e.sensing and e.variant not in SENSOR_ONLY_VARIANTS
+        own = sensing_entry(e.variant, e.action_mode, e.algo, tuned) if shares else None
+        if own is not None:
+            entry = own
+            shares = not entry_applies(own)
+        elif e.learner:
             where = tuned if e.algo == "ppo" else tuned.get(e.algo, {})
             entry = where.get(e.variant, {}).get(e.action_mode)
         else:
@@ -531,7 +541,7 @@ def tuning_record(cfg: CompareConfig) -> dict[str, Any]:
             }  # fmt: skip
         if not e.learner:
             record["controller"] = e.controller
-        if entry is not None and e.learner and e.sensing and e.variant not in SENSOR_ONLY_VARIANTS:
+        if entry is not None and shares:
             record["shared_with"] = e.name[: -len("-s")]  # the same table through the encoders
         out[e.name] = record
     return out
@@ -868,9 +878,9 @@ def validation_references(cfg: CompareConfig) -> dict[str, dict[str, float]]:
     out: dict[str, dict[str, float]] = {}
     cache: dict[str, dict[str, float]] = {}
     for e in (e for e in entries(cfg) if e.learner):
-        kwargs = hyperparams_for(e.variant, TRAIN_ENV, action_mode=e.action_mode, algo=e.algo).get(
-            "env_kwargs", {}
-        )
+        kwargs = hyperparams_for(
+            e.variant, TRAIN_ENV, action_mode=e.action_mode, algo=e.algo, sensing=e.sensing
+        ).get("env_kwargs", {})
         kwargs = {**kwargs, "action_mode": e.action_mode, **e.sensor_kwargs}
         names = _classical(cfg, False) + (_classical(cfg, True) if e.sensing else ())
         key = json.dumps(kwargs, sort_keys=True, default=str)

@@ -149,7 +149,10 @@ def test_quick_runs_every_arm_and_the_default_run_the_default_ones():
     only_pure = compare.CompareConfig(quick=True, variants=("pure",)).resolved()
     assert only_pure.sensor_arms == ("stack", "filter", "recurrent")  # no residual without residual variants
     residual = compare.CompareConfig(quick=True, variants=("residual-force",)).resolved()
-    assert (residual.sensor_arms, residual.extra_arms) == (("residual-force_heading", "residual-asym"), ())  # no pure arms
+    assert (residual.sensor_arms, residual.extra_arms) == (
+        ("residual-force_heading", "residual-asym"),
+        (),
+    )  # no pure arms
     import tyro
 
     cli = tyro.cli(compare.CompareConfig, args=["--quick", "--extra-arms", "--sensor-arms", "stack"])
@@ -350,6 +353,27 @@ def test_the_tuning_record_names_each_policys_study_or_its_source(monkeypatch):
     assert "| `pure-md` | study `pure-motor_driver`, trial 3 | 16 | 250,000 | - |" in md
     assert "| `residual-force-md` | the table as written | - | - | - |" in md
     assert compare.tuning_markdown(None) == ""
+    # with an entry of its own through the sensors, pure-md-s names its own study
+    own = {"env_id": "HermiesRandom-v0", "overrides": {"gamma": 0.99}, "study": "pure-motor_driver-s",
+           "trial": 14, "value": -441.0, "n_trials": 16, "timesteps_per_trial": 250_000}  # fmt: skip
+    monkeypatch.setattr(
+        compare, "TUNED_HYPERPARAMS", {**tuned, "through_sensors": {"pure": {"motor_driver": own}}}
+    )
+    record = compare.tuning_record(compare.CompareConfig().resolved())
+    assert record["pure-md-s"]["study"] == "pure-motor_driver-s" and "shared_with" not in record["pure-md-s"]
+    assert record["pure-md"]["study"] == "pure-motor_driver"
+    assert (
+        "| `pure-md-s` | study `pure-motor_driver-s`, trial 14 | 16 | 250,000 | - |"
+        in compare.tuning_markdown(record)
+    )
+    own["confirmation"] = {"kept": "table", "timesteps": 1_000_000, "seeds": [100, 101, 102],
+                           "table": {"mean": -90.0}, "tuned": {"mean": -95.0}}  # fmt: skip
+    record = compare.tuning_record(compare.CompareConfig().resolved())
+    assert record["pure-md-s"]["shared_with"] == "pure-md"  # it lost: the encoder arm's table
+    assert (
+        "| `pure-md-s` | the table as written, `pure-md`'s (study `pure-motor_driver-s`'s trial 14 lost its "
+        "confirmation) | 16 | 250,000 | -90 / -95 (1,000,000, 3): kept the table |"
+    ) in compare.tuning_markdown(record)
 
 
 def test_the_tuning_record_says_when_a_confirmation_kept_the_table(monkeypatch):
