@@ -152,10 +152,12 @@ class VecFeatures(VecEnvWrapper):
 def features_spec(hp: dict[str, Any]) -> list[str]:
     """The feature names of a zoo ``env_wrapper`` entry ``agents.features.FeaturesWrapper``
     (``[]`` without one)."""
+    from agents.config import wrapper_entry
+
     for entry in hp.get("env_wrapper") or []:
-        name, kwargs = next(iter(entry.items())) if isinstance(entry, dict) else (entry, {})
+        name, kwargs = wrapper_entry(entry)
         if name.rsplit(".", 1)[-1] in ("FeaturesWrapper", "VecFeatures"):
-            names = (kwargs or {}).get("names", ["tracking_error"])
+            names = kwargs.get("names", ["tracking_error"])
             ObservationFeatures(names, 2)  # the names are checked here, before any env is built
             return list(names)
     return []

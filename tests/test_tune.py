@@ -355,6 +355,10 @@ def test_an_encoder_variant_is_tuned_through_the_sensors_under_an_entry_of_its_o
     sensors apply, and ``pure-md``'s entry stays as it was."""
     import agents.config as config
 
+    # without an entry through the sensors, whatever the tables' file holds
+    monkeypatch.setattr(
+        config, "TUNED_HYPERPARAMS", {k: v for k, v in config.TUNED_HYPERPARAMS.items() if k != SENSING_KEY}
+    )
     cfg = _tiny(
         tmp_path, "ps", variant="pure", action_mode="motor_driver", shape="table", sensing=True,
         env="HermiesRandom-v0", env_kwarg=(),
