@@ -39,7 +39,6 @@ import numpy as np
 from agents.config import (
     SENSING_KEY,
     SENSING_VARIANTS,
-    SENSOR_ONLY_VARIANTS,
     TUNED_HYPERPARAMS_PATH,
     TrainConfig,
     hyperparams_for,
@@ -53,10 +52,10 @@ from agents.training import METRICS, train
 from agents.tune import (
     as_cli_overrides,
     final_evaluation,
+    interface_env_kwargs,
     is_tables_file,
     objective_text,
     relative_path,
-    sensor_env_kwargs,
     study_name,
 )
 
@@ -207,7 +206,7 @@ def candidate_hyperparams(cfg: ConfirmConfig, entry: dict[str, Any]) -> dict[str
 
 def _train_config(cfg: ConfirmConfig, candidate: str, seed: int, overrides: dict[str, Any]) -> TrainConfig:
     budget = cfg.budget()
-    sensors = sensor_env_kwargs() if cfg.variant in SENSOR_ONLY_VARIANTS or cfg.sensing else {}
+    sensors = interface_env_kwargs(cfg.variant, cfg.sensing)
     return TrainConfig(
         algo=cfg.algo,
         variant=cfg.variant,

@@ -409,6 +409,13 @@ def sensor_env_kwargs() -> dict[str, Any]:
     return {k: v for k, v in SENSOR_INTERFACE.items() if k != "action_mode"}
 
 
+def interface_env_kwargs(variant: str, sensing: bool = False) -> dict[str, Any]:
+    """The env kwargs a study or a confirmation of ``variant`` trains with beyond the action mode:
+    the sensor interface's (:func:`sensor_env_kwargs`) for a sensor-only variant or ``sensing``,
+    else ``{}``."""
+    return sensor_env_kwargs() if variant in SENSOR_ONLY_VARIANTS or sensing else {}
+
+
 @dataclass
 class TuneConfig:
     """Settings of ``python -m experiments.tune`` (defaults: a real study; on 2 cores about 35 min
@@ -585,7 +592,7 @@ class TuneConfig:
     @property
     def sensor_kwargs(self) -> dict[str, Any]:
         """The sensor interface's env kwargs for a sensor-only variant or ``sensing`` (else ``{}``)."""
-        return sensor_env_kwargs() if self.variant in SENSOR_ONLY_VARIANTS or self.sensing else {}
+        return interface_env_kwargs(self.variant, self.sensing)
 
     def settings(self) -> dict[str, Any]:
         """What makes two calls the same study (stored in it, checked on resume; ``algo`` only
