@@ -59,7 +59,7 @@ from controllers.constraints import (
 )
 from controllers.motor_driver import TORQUE_FULL_SCALE, IntegerMotorDriver, MotorDriver
 from hermies_env import ACTION_MODES
-from hermies_env.config import action_size
+from hermies_env.config import SETPOINT_REFERENCES, action_size
 from hermies_env.observation import PER_WHEEL_BLOCKS, SCALAR_BLOCKS, Observation, ObservationLayout
 from hermies_env.vehicle import VehicleSpec
 
@@ -234,6 +234,12 @@ class WheelPolicy:
     steering_correction:
         The env's largest steering correction, rad (``None``: its actions have none);
         the actions then end with N correction values. :meth:`from_env` takes the env's.
+    setpoint_reference:
+        What the env measures a Motor Driver action's velocity target from
+        (:data:`~hermies_env.config.SETPOINT_REFERENCES`): ``"absolute"``, or ``"plan"``, where
+        the action holds the setpoint minus the observation's ``plan_velocity`` (a setpoint
+        more than ``velocity_full_scale`` from the plan's is clipped to that distance).
+        :meth:`from_env` takes the env's.
     """
 
     def __init__(
@@ -246,6 +252,7 @@ class WheelPolicy:
         action_mode: str = "torque",
         observation_layout: ObservationLayout | None = None,
         steering_correction: float | None = None,
+        setpoint_reference: str = "absolute",
     ) -> None:
         if not isinstance(vehicle, VehicleSpec):
             raise ValueError(f"vehicle must be a VehicleSpec, got {type(vehicle).__name__}")
@@ -264,7 +271,17 @@ class WheelPolicy:
                 "action_mode='motor_driver' sends setpoints to the env's floating-point Motor Driver: "
                 "it cannot be combined with integer=True"
             )
+        if setpoint_reference not in SETPOINT_REFERENCES:
+            raise ValueError(
+                f"setpoint_reference must be one of {list(SETPOINT_REFERENCES)}, got {setpoint_reference!r}"
+            )
+        if setpoint_reference != "absolute" and action_mode != "motor_driver":
+            raise ValueError(
+                f"setpoint_reference={setpoint_reference!r} needs action_mode='motor_driver', "
+                f"got action_mode={action_mode!r}"
+            )
         self.action_mode = action_mode
+        self.setpoint_reference = setpoint_reference
         self.motor_driver = MotorDriver.from_vehicle(vehicle)
         self.torque_limit = self.motor_driver.torque_limit
         if observation_layout is None:
@@ -314,17 +331,21 @@ class WheelPolicy:
         if hasattr(base, "base_vehicle"):
             vehicle, dt, mode = base.base_vehicle, base.step_dt, base.action_mode
             layout, correction = base.layout, base.steering_correction
+            reference = getattr(base, "setpoint_reference", "absolute")
         elif hasattr(env, "get_attr"):  # a vector env: the sub-envs share one nominal vehicle
             vehicles, dts = env.get_attr("base_vehicle"), env.get_attr("step_dt")
             if any(v != vehicles[0] for v in vehicles) or any(d != dts[0] for d in dts):
                 raise ValueError("the sub-envs of env must share one base_vehicle and step_dt")
             vehicle, dt, mode = vehicles[0], dts[0], env.get_attr("action_mode")[0]
             layout, correction = env.get_attr("layout")[0], env.get_attr("steering_correction")[0]
+            reference = env.get_attr("setpoint_reference")[0]
         else:
             raise ValueError(f"env must be a HermiesEnv or a vector env of them, got {env!r}")
         kwargs.setdefault("action_mode", mode)
         kwargs.setdefault("observation_layout", layout)
         kwargs.setdefault("steering_correction", correction)
+        if kwargs["action_mode"] == "motor_driver":
+            kwargs.setdefault("setpoint_reference", reference)
         policy = cls(vehicle, dt, **kwargs)
         space = getattr(env, "single_observation_space", getattr(env, "observation_space", None))
         shape = getattr(space, "shape", None)
@@ -435,12 +456,17 @@ class WheelPolicy:
         torque, sat = self.motor_driver.saturate(cmd)
         return cmd, torque, sat
 
-    def _action(self, torque: np.ndarray, v_sp: np.ndarray, a_sp: np.ndarray) -> np.ndarray:
+    def _action(
+        self, torque: np.ndarray, v_sp: np.ndarray, a_sp: np.ndarray, plan_velocity: np.ndarray
+    ) -> np.ndarray:
         """The action: ``torque`` as fractions of the limits (``action_mode="torque"``), or the
         setpoint ``v_sp`` with a rate that lets it move by ``a_sp`` this tick (``"motor_driver"``:
-        a margin of 1e-5 of it plus 1e-6 m/s^2 keeps the float32 action from cutting it short)."""
+        a margin of 1e-5 of it plus 1e-6 m/s^2 keeps the float32 action from cutting it short),
+        measured from the observation's ``plan_velocity`` with ``setpoint_reference="plan"``."""
         if self.action_mode == "torque":
             return np.clip(torque / self.torque_limit, -1.0, 1.0).astype(np.float32)
+        if self.setpoint_reference == "plan":
+            v_sp = v_sp - plan_velocity
         rate = np.abs(a_sp) * (1.0 + 1e-5) + 1e-6
         if v_sp.ndim == 1:
             return self.motor_driver.setpoint_action(v_sp, rate)
@@ -515,7 +541,7 @@ class IndependentWheelController(WheelPolicy):
         v_sp, d_sp, tau = obs.plan_velocity, obs.plan_distance, obs.plan_acceleration
         if st.drivers is None:
             cmd, torque, sat = self._float_torque(v_sp, d_sp, tau, obs)
-            actions = self._action(torque, v_sp, tau)
+            actions = self._action(torque, v_sp, tau, obs.plan_velocity)
         else:
             for md, d in zip(st.drivers, obs.encoder_distance, strict=True):
                 md.sense(md.encoder_clicks(d))
@@ -935,7 +961,7 @@ class ForcePositionController(WheelPolicy):
             d_sp = st.d_sp + 0.5 * (v_sp_prev + v_sp) * dt
             d_sp = np.where(s * (v_sp - q_dot) > 0.0, st.d_sp + q_dot * dt, d_sp)
             cmd, torque, sat = self._float_torque(v_sp, d_sp, tau, o)
-            actions = self._action(torque, v_sp, (v_sp - v_sp_prev) / dt)
+            actions = self._action(torque, v_sp, (v_sp - v_sp_prev) / dt, o.plan_velocity)
         else:  # the distance error lives in the integer driver
             d_sp = np.full_like(v_sp, np.nan)
             cmd, torque, sat, actions = self._integer_batch(st.drivers, v_sp)

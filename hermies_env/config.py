@@ -41,6 +41,11 @@ SWIVEL_MODELS = ("coulomb", "regularised")
 #: random tasks' true rotation within 0.17 points of 4 kHz physics at 100 Hz (0.05: 0.33,
 #: 0.02: 0.73; Coulomb: 1.30).
 SWIVEL_SLIP_SPEED = 0.1
+#: What the Motor Driver action's velocity target is measured from (``HermiesEnv(setpoint_reference=...)``):
+#: ``"absolute"``, from zero (value ``a`` asks for ``a * velocity_full_scale``); ``"plan"``, from the
+#: plan's velocity target for the end of the step (the observation's ``plan_velocity``: ``a = 0``
+#: follows the plan, as the independent-wheel controller does).
+SETPOINT_REFERENCES = ("absolute", "plan")
 
 
 @dataclass(frozen=True)
@@ -70,6 +75,8 @@ class EnvConfig:
     swivel_model, swivel_slip:
         The casters' swivel friction (:data:`SWIVEL_MODELS`) and its slip speed, rad/s (0 for
         Coulomb friction).
+    setpoint_reference:
+        What a Motor Driver action's velocity target is measured from (:data:`SETPOINT_REFERENCES`).
     reward_weights:
         The :class:`~hermies_env.rewards.RewardWeights` (registered terms switched on included):
         the env's ``reward_weights`` at construction. An env may take others for its next
@@ -102,6 +109,7 @@ class EnvConfig:
     steering_correction_rate: float
     reward_weights: RewardWeights
     swivel_model: str = "coulomb"
+    setpoint_reference: str = "absolute"
 
     @property
     def swivel_slip(self) -> float:
@@ -132,6 +140,7 @@ class EnvConfig:
         steering_correction_rate: float,
         observation_blocks: tuple[str, ...],
         swivel_model: str = "coulomb",
+        setpoint_reference: str = "absolute",
     ) -> EnvConfig:
         """Check the env's kwargs (:class:`~hermies_env.env.HermiesEnv`'s, which gives their
         defaults and meaning; ``ValueError`` naming the argument, its value and what is
@@ -140,6 +149,15 @@ class EnvConfig:
             raise ValueError(f"action_mode must be one of {list(ACTION_MODES)}, got {action_mode!r}")
         if swivel_model not in SWIVEL_MODELS:
             raise ValueError(f"swivel_model must be one of {list(SWIVEL_MODELS)}, got {swivel_model!r}")
+        if setpoint_reference not in SETPOINT_REFERENCES:
+            raise ValueError(
+                f"setpoint_reference must be one of {list(SETPOINT_REFERENCES)}, got {setpoint_reference!r}"
+            )
+        if setpoint_reference != "absolute" and action_mode != "motor_driver":
+            raise ValueError(
+                f"setpoint_reference={setpoint_reference!r} measures the Motor Driver's velocity target: "
+                f"it needs action_mode='motor_driver', got action_mode={action_mode!r}"
+            )
         dt, substeps = _periods(control_hz, physics_hz)
         if wheel_driver_hz is None:
             wheel_driver_hz = control_hz
@@ -167,7 +185,7 @@ class EnvConfig:
             action_mode=action_mode, action_size=size, observe_ground_truth=bool(observe_ground_truth),
             sensors=suite, observation_blocks=layout.extra, layout=layout, steering_correction=correction,
             steering_correction_rate=rate, reward_weights=RewardWeights.resolve(reward_weights),
-            swivel_model=swivel_model,
+            swivel_model=swivel_model, setpoint_reference=setpoint_reference,
         )  # fmt: skip
 
 

@@ -107,6 +107,7 @@ STEP_OPTIONS = np.dtype(
         ("fix_latency", np.int64),  # control periods from a fix's measurement to its arrival
         ("correction_max", np.float64),  # largest steering correction, rad (0: none)
         ("correction_rate", np.float64),  # the correction's rate limit, rad/s
+        ("setpoint_plan", np.int64),  # 1: the velocity target is measured from the plan's (0: from zero)
         *[(f"o_{name}", np.int64) for name in BUILTIN_BLOCKS],
     ],
     align=True,
@@ -122,6 +123,7 @@ def step_options(config: EnvConfig) -> np.ndarray:
     o["substeps"] = config.substeps
     o["hold"] = config.hold
     o["latency"] = config.latency_ticks
+    o["setpoint_plan"] = config.setpoint_reference == "plan"
     sensors = config.sensors
     if sensors.gyro is not None:
         o["gyro_lsb"] = sensors.gyro.lsb
@@ -452,16 +454,20 @@ def motor_driver_tick(wp, r, sp, rate, dt):
 
 
 @njit(cache=True)
-def command(action, m, wheel, e, opts):
-    """Vehicle ``m``'s commands of one control tick: its motor torques ``e.torque[m]`` (N,), their
-    fractions of the limits (``e.readings[m].action``) and its servos' targets ``e.target[m]``
-    (N,): its plan's steering at the end of the tick, plus its steering correction (``e``:
-    :class:`Episodes`).
+def command(action, m, wheel, e, opts, t):
+    """Vehicle ``m``'s commands of tick ``t`` of its step: its motor torques ``e.torque[m]`` (N,),
+    their fractions of the limits (``e.readings[m].action``) and its servos' targets
+    ``e.target[m]`` (N,): its plan's steering at the end of the tick, plus its steering
+    correction (``e``: :class:`Episodes`).
 
     ``opts.mode`` :data:`TORQUE`: ``action`` (M, N) are torque fractions, clipped to [-1, 1] (the
     motor saturates). :data:`MOTOR_DRIVER`: ``action`` (M, 2N), clipped to [-1, 1], holds per
     wheel the velocity target ``a_i * velocity_full_scale`` and then the setpoint rate
     ``(a_{N+i} + 1) / 2 * rate_full_scale``, which one tick of the Motor Driver turns into torques.
+    With ``opts.setpoint_plan`` the velocity target is ``v_i + a_i * velocity_full_scale``,
+    clipped to +-``velocity_full_scale``, where ``v_i`` is the plan's velocity for the end of the
+    step (the row the observation's ``plan_velocity`` showed: ``min(k0 + hold, n_steps)`` for the
+    step that began at tick ``k0``).
 
     With a steering correction (``opts.correction_max`` c > 0, a :data:`STEP_OPTIONS` record)
     the action has N more values ``a_{B+i}`` (B = N or 2N): wheel ``i``'s correction moves
@@ -475,7 +481,9 @@ def command(action, m, wheel, e, opts):
     base = n if mode == TORQUE else 2 * n
     c_max = opts.correction_max
     c_step = opts.correction_rate * dt
-    row = min(e.episode[m].k + 1, last)
+    ep = e.episode[m]
+    row = min(ep.k + 1, last)
+    end = min(ep.k - t + opts.hold, ep.n_steps)
     for i in range(n):
         wp = wheel[m, i]
         r = readings[m, i]
@@ -484,6 +492,8 @@ def command(action, m, wheel, e, opts):
             tq = a * wp.torque_limit
         else:
             sp = _clip1(action[m, i]) * wp.velocity_full_scale
+            if opts.setpoint_plan:
+                sp = min(max(plan[m, end, i].velocity + sp, -wp.velocity_full_scale), wp.velocity_full_scale)
             rate = 0.5 * (_clip1(action[m, n + i]) + 1.0) * wp.rate_full_scale
             tq = motor_driver_tick(wp, r, sp, rate, dt)
             a = tq / wp.torque_limit
@@ -624,7 +634,7 @@ def vehicle_step(action, m, p, e, opts):
     substeps = opts.substeps
     held = e.held
     for t in range(opts.hold):
-        command(held if t < opts.latency else action, m, p.wheel, e, opts)
+        command(held if t < opts.latency else action, m, p.wheel, e, opts, t)
         ok &= physics_vehicle(
             m, p.handles, p.pointers, p.counts, p.state, p.out, p.records, e.torque, e.target,
             p.wheel, p.caster, p.wheel_state, p.vehicle, p.scratch, p.body, p.caster_state,

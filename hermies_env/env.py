@@ -89,8 +89,13 @@ class HermiesEnv(gym.Env):
     | ``N .. 2N-1`` | setpoint rate ``sp_dot`` of wheel ``i`` | m/s^2 | 0 | ``rate_full_scale`` |
 
     (full scales: the spec's ``MotorDriverGains``, 0.8 m/s and 4 m/s^2 by
-    default). Either way, values outside ``[-1, 1]`` are clipped (the motor and
-    the setpoint saturate); NaN, inf or a wrong shape raise ``ValueError``.
+    default). With ``setpoint_reference="plan"`` (the default of ``-v2`` through the
+    Motor Driver) the velocity target is measured from the plan's instead: value ``a``
+    of wheel ``i`` asks for ``v_i + a * velocity_full_scale``, clipped to
+    ``+-velocity_full_scale``, where ``v_i`` is the plan's velocity for the end of the
+    step (the observation's ``plan_velocity``), so ``a = 0`` follows the plan. Either
+    way, values outside ``[-1, 1]`` are clipped (the motor and the setpoint
+    saturate); NaN, inf or a wrong shape raise ``ValueError``.
 
     With ``steering_correction=c`` (rad) the action gains N values at its end
     (``Box(-1, 1, (2 N,))`` or ``(3 N,)``): value ``a`` of wheel ``i`` asks for a
@@ -163,6 +168,7 @@ class HermiesEnv(gym.Env):
     | ``steering_correction_rate`` | 0.1 | the correction's rate limit, rad/s, > 0 |
     | ``observation_blocks`` | ``()`` | registered blocks to append (:func:`~hermies_env.observation.register_observation_block`) |
     | ``swivel_model`` | ``"coulomb"`` | the casters' swivel friction: ``"coulomb"`` or ``"regularised"`` (:data:`~hermies_env.config.SWIVEL_MODELS`) |
+    | ``setpoint_reference`` | ``"absolute"`` | ``"plan"``: a Motor Driver action's velocity target is measured from the plan's (see Action Space; ``action_mode="motor_driver"`` only) |
 
     ## Version History
 
@@ -189,6 +195,14 @@ class HermiesEnv(gym.Env):
       v0, same seed and budget: -3.24 %, -53 %, 3.09 m. Better, not yet the 1 % a tuned learner
       reaches (the project's legacy table: -0.76 % at the same budget, seed 0). A kwarg passed to
       ``gym.make`` replaces the version's default of that name as a whole.
+    * v2: v1 with, through the Motor Driver, ``setpoint_reference="plan"``: an action's velocity
+      target is measured from the plan's (value ``a`` asks for ``v_plan + a *
+      velocity_full_scale``; see Action Space), so the zero action follows the plan as the
+      independent-wheel controller does. On v1 a policy must first learn to reproduce the
+      plan's velocity from its observation before it can learn to correct it, and PPO's
+      default exploration noise (std 1, the whole velocity range) hides that. Torque actions,
+      the physics, the tasks, the spaces and v0 and v1 are unchanged; controllers built with
+      ``from_env`` send the same setpoints on either version.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
@@ -212,6 +226,7 @@ class HermiesEnv(gym.Env):
         steering_correction_rate: float = DEFAULT_STEERING_CORRECTION_RATE,
         observation_blocks: tuple[str, ...] = (),
         swivel_model: str = "coulomb",
+        setpoint_reference: str = "absolute",
     ) -> None:
         self.base_vehicle = resolve_vehicle(vehicle)
         self.config = EnvConfig.from_kwargs(
@@ -220,7 +235,7 @@ class HermiesEnv(gym.Env):
             action_mode=action_mode, wheel_driver_hz=wheel_driver_hz, wheel_driver_latency=wheel_driver_latency,
             sensors=sensors, sensor_params=sensor_params, steering_correction=steering_correction,
             steering_correction_rate=steering_correction_rate, observation_blocks=observation_blocks,
-            swivel_model=swivel_model,
+            swivel_model=swivel_model, setpoint_reference=setpoint_reference,
         )  # fmt: skip
         self.task = self._check_task(task)
         if randomization is not None and not isinstance(randomization, Randomization):
@@ -410,7 +425,7 @@ def _check_direction(direction: Any) -> int:
 CONFIG_ATTRIBUTES = (
     "action_mode", "control_hz", "physics_hz", "dt", "substeps", "physics_dt", "wheel_driver_hz", "hold",
     "step_dt", "wheel_driver_latency", "latency_ticks", "observe_ground_truth", "sensors", "steering_correction",
-    "steering_correction_rate", "n_wheels", "layout", "action_size", "observation_blocks",
+    "steering_correction_rate", "n_wheels", "layout", "action_size", "observation_blocks", "setpoint_reference",
 )  # fmt: skip
 
 

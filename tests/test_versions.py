@@ -1,4 +1,5 @@
-"""The env versions: one table (hermies_env.ENV_VERSIONS), -v0 unchanged, -v1's defaults everywhere."""
+"""The env versions: one table (hermies_env.ENV_VERSIONS), -v0 unchanged, -v1's and -v2's defaults
+everywhere, and -v2's velocity target measured from the plan's."""
 
 import gymnasium as gym
 import numpy as np
@@ -6,7 +7,16 @@ import pytest
 
 import hermies_env
 from agents.vec_env import make_vec_env
-from hermies_env import ENV_IDS, ENV_IDS_V1, ENV_VERSIONS, LATEST_ENV_IDS, HermiesRotateEnv, env_ids
+from controllers.registry import controller_class
+from hermies_env import (
+    ENV_IDS,
+    ENV_IDS_V1,
+    ENV_IDS_V2,
+    ENV_VERSIONS,
+    LATEST_ENV_IDS,
+    HermiesRotateEnv,
+    env_ids,
+)
 from hermies_env.observation import TRACKING_ERROR_SCALE
 
 #: A short rotation (about 90 steps at 20 Hz, 450 at 100 Hz).
@@ -40,9 +50,12 @@ def assert_same_episode(a, b):
 def test_version_table_and_ids():
     assert ENV_IDS == ("HermiesRotate-v0", "HermiesTranslate-v0", "HermiesRandom-v0")
     assert ENV_IDS_V1 == ("HermiesRotate-v1", "HermiesTranslate-v1", "HermiesRandom-v1")
-    assert LATEST_ENV_IDS == ENV_IDS_V1 == env_ids("v1") and env_ids("v0") == ENV_IDS
+    assert ENV_IDS_V2 == ("HermiesRotate-v2", "HermiesTranslate-v2", "HermiesRandom-v2")
+    assert (
+        LATEST_ENV_IDS == ENV_IDS_V2 == env_ids() and env_ids("v1") == ENV_IDS_V1 and env_ids("v0") == ENV_IDS
+    )
     assert ENV_VERSIONS["v0"] == {}
-    for env_id in (*ENV_IDS, *ENV_IDS_V1):
+    for env_id in (*ENV_IDS, *ENV_IDS_V1, *ENV_IDS_V2):
         spec = gym.spec(env_id)
         assert spec.max_episode_steps == hermies_env.MAX_EPISODE_STEPS and spec.vector_entry_point
     assert gym.spec("HermiesRotate-v0").entry_point == "hermies_env.env:HermiesRotateEnv"
@@ -135,3 +148,79 @@ def test_vector_v1_vehicle_k_is_the_single_v1_env(native):
         for t in range(n_steps):
             o, *_ = single.step(actions[t, k])
             np.testing.assert_array_equal(o, rows[t + 1][k], err_msg=f"vehicle {k}, step {t}")
+
+
+@pytest.mark.parametrize("action_mode", ["torque", "motor_driver"])
+def test_v2_is_v1_with_the_setpoint_measured_from_the_plan(action_mode):
+    env = gym.make("hermies_env:HermiesRotate-v2", action_mode=action_mode, **SHORT)
+    u = env.unwrapped
+    assert u.setpoint_reference == ("plan" if action_mode == "motor_driver" else "absolute")
+    v1 = gym.make("hermies_env:HermiesRotate-v1", action_mode=action_mode, **SHORT)
+    assert env.observation_space == v1.observation_space and env.action_space == v1.action_space
+    if action_mode == "torque":  # nothing changes for torques
+        assert_same_episode(run(env, 60), run(v1, 60))
+    else:
+        extra = {"wheel_driver_hz": 20.0, "setpoint_reference": "plan"}
+        direct = HermiesRotateEnv(action_mode=action_mode, **SHORT, **V1, **extra)
+        assert_same_episode(run(env, 60), run(direct, 60))
+
+
+def test_a_plan_relative_action_is_the_absolute_one_shifted_by_the_plan():
+    """Action ``a`` on -v2 asks for the velocity target that ``a + plan_velocity / full scale`` asks
+    for on -v1 (the same steps to float32 rounding of the action), clipped to the full scale."""
+    rel = gym.make("hermies_env:HermiesRotate-v2", action_mode="motor_driver", **SHORT)
+    ab = gym.make("hermies_env:HermiesRotate-v1", action_mode="motor_driver", **SHORT)
+    full = rel.unwrapped.base_vehicle.wheels[0].gains.velocity_full_scale
+    n = rel.unwrapped.n_wheels
+    o_rel, _ = rel.reset(seed=0)
+    o_ab, _ = ab.reset(seed=0)
+    rng = np.random.default_rng(2)
+    clipped = 0
+    for _ in range(60):
+        a = rng.uniform(-1, 1, 2 * n).astype(np.float32)
+        a[:n] *= 0.3
+        plan_v = rel.unwrapped.layout.split(o_rel).plan_velocity
+        b = a.copy()
+        b[:n] = np.clip(plan_v / full + a[:n], -1.0, 1.0)
+        clipped += int(np.any(np.abs(plan_v / full + a[:n]) > 1.0))
+        o_rel, r_rel, *_ = rel.step(a)
+        o_ab, r_ab, *_ = ab.step(b)
+        np.testing.assert_allclose(o_rel, o_ab, rtol=1e-5, atol=1e-5)
+        assert r_rel == pytest.approx(r_ab, rel=1e-5, abs=1e-6)
+    # the zero action follows the plan: the independent-wheel controller's setpoints exactly
+    pol = controller_class("independent").from_env(rel)
+    obs, _ = rel.reset(seed=0)
+    for _ in range(20):
+        action, _ = pol.predict(obs)
+        np.testing.assert_array_equal(action[:n], np.zeros(n, np.float32))
+        obs, *_ = rel.step(action)
+
+
+@pytest.mark.parametrize("name", ["independent", "force"])
+def test_controllers_act_the_same_through_either_reference(name):
+    """A controller built from a -v2 env sends the setpoint minus the plan's: its episode is its
+    -v1 episode (to the float32 rounding of the actions)."""
+    metrics = []
+    for version in ("v1", "v2"):
+        env = gym.make(f"hermies_env:HermiesRotate-{version}", action_mode="motor_driver", **SHORT)
+        pol = controller_class(name).from_env(env)
+        assert pol.setpoint_reference == ("plan" if version == "v2" else "absolute")
+        obs, _ = env.reset(seed=0)
+        while True:
+            action, _ = pol.predict(obs)
+            obs, _, term, trunc, info = env.step(action)
+            if term or trunc:
+                break
+        metrics.append(info["episode_metrics"])
+    for key in ("ratio_error_pct", "rotation_error_pct", "final_position_error_m"):
+        assert metrics[1][key] == pytest.approx(metrics[0][key], abs=0.02), key
+
+
+def test_setpoint_reference_is_checked():
+    with pytest.raises(ValueError, match="setpoint_reference must be one of"):
+        HermiesRotateEnv(action_mode="motor_driver", setpoint_reference="relative")
+    with pytest.raises(ValueError, match="needs action_mode='motor_driver'"):
+        HermiesRotateEnv(action_mode="torque", setpoint_reference="plan")
+    env = HermiesRotateEnv(action_mode="motor_driver", setpoint_reference="plan")
+    with pytest.raises(ValueError, match="setpoint_reference must be one of"):
+        controller_class("force").from_env(env, setpoint_reference="zero")
