@@ -220,3 +220,24 @@ def test_ppo_defaults_on_v1_learn_to_follow_the_plan_within_two_updates():
     # measured here: ratio error -182.7 % -> -13.8 %, 4.90 m -> 4.43 m from the goal
     assert abs(after["ratio_error_pct"]) < 0.2 * abs(before["ratio_error_pct"]), (before, after)
     assert after["final_position_error_m"] < 0.95 * before["final_position_error_m"], (before, after)
+
+
+def test_an_untrained_policy_on_v2_starts_from_the_plan():
+    """On -v2 the Motor Driver's velocity target is measured from the plan's, so PPO's untrained
+    policy (its action mean near 0) already follows the plan, as the independent-wheel controller
+    does (the report's "force control off": about -5.5 % ratio error on Rotate); on -v1 the same
+    policy stands still or drives anywhere (about -180 %)."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from experiments.learnable import deterministic_episode
+
+    kw = {"action_mode": "motor_driver"}
+    errors = {}
+    for version in ("v1", "v2"):
+        env_id = f"hermies_env:HermiesRotate-{version}"
+        venv = VecNormalize(make_vec_env(env_id, n_envs=1, env_kwargs=kw))
+        model = PPO("MlpPolicy", venv, seed=0, device="cpu")
+        errors[version] = deterministic_episode(model, venv, env_id, **kw)["ratio_error_pct"]
+    assert abs(errors["v2"]) < 8.0 and abs(errors["v1"]) > 50.0, errors

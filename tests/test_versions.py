@@ -121,19 +121,23 @@ def test_user_kwargs_override_version_defaults():
         gym.make("hermies_env:HermiesRotate-v1", observation_blocks=("no_such_block",))
 
 
+@pytest.mark.parametrize("version", ["v1", "v2"])
 @pytest.mark.parametrize("native", [True, False])
-def test_vector_v1_vehicle_k_is_the_single_v1_env(native):
+def test_vector_vehicle_k_is_the_single_env_of_its_version(native, version):
     m, n_steps = 3, 40
     kw = {"action_mode": "motor_driver", **SHORT}
+    reference = "plan" if version == "v2" else "absolute"
     if native:
         venv = gym.make_vec(
-            "hermies_env:HermiesRotate-v1", num_envs=m, vectorization_mode="vector_entry_point", **kw
+            f"hermies_env:HermiesRotate-{version}", num_envs=m, vectorization_mode="vector_entry_point", **kw
         )
         assert venv.unwrapped.envs[0].wheel_driver_hz == 20.0
+        assert venv.unwrapped.envs[0].setpoint_reference == reference
         obs, _ = venv.reset(seed=10)
     else:  # the agents' native SB3 vec env
-        venv = make_vec_env("HermiesRotate-v1", n_envs=m, seed=10, **kw)
+        venv = make_vec_env(f"HermiesRotate-{version}", n_envs=m, seed=10, **kw)
         assert venv.get_attr("wheel_driver_hz") == [20.0] * m
+        assert venv.get_attr("setpoint_reference") == [reference] * m
         obs = venv.reset()
     rng = np.random.default_rng(5)
     actions = rng.uniform(-1, 1, (n_steps, m, 4))
@@ -142,7 +146,7 @@ def test_vector_v1_vehicle_k_is_the_single_v1_env(native):
         out = venv.step(actions[t])
         rows.append(out[0].copy())
     for k in range(m):
-        single = gym.make("hermies_env:HermiesRotate-v1", **kw)
+        single = gym.make(f"hermies_env:HermiesRotate-{version}", **kw)
         o, _ = single.reset(seed=10 + k)
         np.testing.assert_array_equal(o, rows[0][k])
         for t in range(n_steps):
