@@ -7,25 +7,36 @@ continuous-control tasks. Then one deterministic episode on a fresh ``gym.make``
 observations normalised with the training statistics; prints
 ``info["episode_metrics"]["ratio_error_pct"]`` and the other episode metrics::
 
-    python -m experiments.learnable                       # HermiesRotate-v1, motor_driver, 300k steps
-    python -m experiments.learnable --env HermiesRotate-v0 --timesteps 300000 --seed 0
+    python -m experiments.learnable                       # HermiesRotate-v2, motor_driver, 300k steps, seed 0
+    python -m experiments.learnable --env HermiesRotate-v1 --seeds 0 1 2 3 4 --out results/learnable
 
-Nothing of ``agents`` is used: what learns here is what the env itself offers (on ``-v1``: the
-``tracking_error`` observation block, reward weights tracking 10 / ratio 0.2 and, for the
-Motor Driver interface, the report's 20 Hz Wheel Driver). Measured (seed 0, 300k steps, on a
-machine loaded by seven other runs): HermiesRotate-v1 ratio error -2.06 %, true rotation error
--21.4 %, 1.29 m from the goal (1,881 s); HermiesRotate-v0 -3.24 %, -53.3 %, 3.09 m (827 s).
+Several seeds (``--seeds``) end with their summary: the mean absolute ratio error, true rotation
+error and final position error with a 95 % bootstrap interval over the seeds, the median, the
+worst, and how many seeds reach at most 1 % ratio error. With ``--out`` each seed's record is
+written there as it finishes, and a rerun with the same settings reads it instead of training.
+
+Nothing of ``agents`` is in the loop: what learns here is what the env itself offers (on
+``-v1``: the ``tracking_error`` observation block, reward weights tracking 10 / ratio 0.2 and,
+for the Motor Driver interface, the report's 20 Hz Wheel Driver; on ``-v2`` also the velocity
+target measured from the plan's). Measured on this 2-core machine, two runs at a time, seeds
+0-4, 300k steps (237-372 s a run), absolute ratio error per seed: HermiesRotate-v1 2.06 / 0.59
+/ 0.34 / 0.004 / 4.58 %; HermiesRotate-v2 1.20 / 0.43 / 0.71 / 0.50 / 0.55 %; final position
+1.29 / 1.08 / 1.38 / 1.20 / 1.95 m against 1.08 / 0.86 / 0.83 / 0.92 / 0.99 m (the README's
+Versions section). HermiesRotate-v0, seed 0: -3.24 %, -53.3 %, 3.09 m.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import time
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 
-__all__ = ["deterministic_episode", "train_ppo_defaults"]
+__all__ = ["deterministic_episode", "run_seed", "summary", "train_ppo_defaults"]
 
 
 def train_ppo_defaults(
@@ -62,28 +73,103 @@ def deterministic_episode(
             return dict(info["episode_metrics"])
 
 
-def main(argv: list[str] | None = None) -> dict[str, float]:
+#: The episode metrics a summary over seeds reports (absolute values: lower is better).
+SUMMARY_METRICS = ("ratio_error_pct", "rotation_error_pct", "final_position_error_m")
+
+
+def run_seed(
+    env_id: str, timesteps: int, seed: int, n_envs: int, action_mode: str, out: Path | None = None
+) -> dict[str, Any]:
+    """One seed's record (``env``, ``seed``, ``timesteps``, ``seconds``, ``metrics``): read from
+    ``out/{env}_seed{seed}.json`` when a run with the same settings wrote it, else trained,
+    evaluated and (with ``out``) written there atomically."""
+    from agents.io import write_json_atomic
+
+    name = env_id.split(":")[-1]
+    path = None if out is None else out / f"{name}_seed{seed}.json"
+    want = {"env": name, "action_mode": action_mode, "seed": seed, "timesteps": timesteps, "n_envs": n_envs}
+    if path is not None and path.exists():
+        record = json.loads(path.read_text())
+        if {k: record.get(k) for k in want} == want:
+            return record
+    t0 = time.perf_counter()
+    model, venv = train_ppo_defaults(env_id, timesteps, seed, n_envs, action_mode=action_mode)
+    seconds = time.perf_counter() - t0
+    metrics = deterministic_episode(model, venv, env_id, seed, action_mode=action_mode)
+    record = {**want, "seconds": seconds, "metrics": metrics}
+    if path is not None:
+        write_json_atomic(path, record)
+    return record
+
+
+def summary(records: list[dict[str, Any]], threshold: float = 1.0) -> dict[str, Any]:
+    """Over the seeds of ``records``: per metric of :data:`SUMMARY_METRICS` the mean absolute value
+    with a 95 % bootstrap interval over the seeds (``agents.stats.hierarchical_bootstrap_ci``),
+    the median and the worst; and how many seeds reach an absolute ratio error of at most
+    ``threshold`` percent."""
+    from agents.stats import hierarchical_bootstrap_ci
+
+    out: dict[str, Any] = {"seeds": [r["seed"] for r in records]}
+    for key in SUMMARY_METRICS:
+        values = np.abs([r["metrics"][key] for r in records])
+        ci = hierarchical_bootstrap_ci(values[:, None], "mean", resample_tasks=False)
+        out[key] = {
+            "mean": ci.point, "low": ci.low, "high": ci.high,
+            "median": float(np.median(values)), "worst": float(values.max()),
+        }  # fmt: skip
+    ratio = np.abs([r["metrics"]["ratio_error_pct"] for r in records])
+    out["within_threshold"] = {"threshold_pct": threshold, "seeds": int(np.sum(ratio <= threshold))}
+    return out
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--env", default="HermiesRotate-v1", help="a registered id (hermies_env: prefix optional)")
+    p.add_argument("--env", default="HermiesRotate-v2", help="a registered id (hermies_env: prefix optional)")
     p.add_argument("--action-mode", default="motor_driver", choices=("torque", "motor_driver"))
     p.add_argument("--timesteps", type=int, default=300_000)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=None, help="one seed (default 0); or --seeds")
+    p.add_argument("--seeds", type=int, nargs="+", default=None, help="several seeds, then their summary")
     p.add_argument("--n-envs", type=int, default=8)
+    p.add_argument("--out", type=Path, default=None, help="write each seed's record here (a rerun resumes)")
     a = p.parse_args(argv)
     if a.timesteps < 1 or a.n_envs < 1:
         raise ValueError(f"timesteps and n_envs must be >= 1, got {a.timesteps} and {a.n_envs}")
+    if a.seed is not None and a.seeds is not None:
+        raise ValueError(f"give --seed or --seeds, not both (got --seed {a.seed} and --seeds {a.seeds})")
+    seeds = a.seeds if a.seeds is not None else [0 if a.seed is None else a.seed]
+    if len(set(seeds)) != len(seeds) or min(seeds) < 0:
+        raise ValueError(f"seeds must be distinct and >= 0, got {seeds}")
     env_id = a.env if ":" in a.env else f"hermies_env:{a.env}"
-    t0 = time.perf_counter()
-    model, venv = train_ppo_defaults(env_id, a.timesteps, a.seed, a.n_envs, action_mode=a.action_mode)
-    seconds = time.perf_counter() - t0
-    metrics = deterministic_episode(model, venv, env_id, a.seed, action_mode=a.action_mode)
+    records = []
+    for seed in seeds:
+        r = run_seed(env_id, a.timesteps, seed, a.n_envs, a.action_mode, a.out)
+        records.append(r)
+        print(
+            f"{a.env} action_mode={a.action_mode} PPO defaults, {a.n_envs} envs + VecNormalize, "
+            f"{a.timesteps} steps, seed {seed}: {r['seconds']:.0f} s ({a.timesteps / r['seconds']:.0f} steps/s)",
+            flush=True,
+        )
+        for key, value in r["metrics"].items():
+            print(f"  {key}: {value:.4g}")
+    if len(records) == 1:
+        return records[0]["metrics"]
+    result = {"env": a.env, "runs": records, "summary": summary(records)}
+    s = result["summary"]
     print(
-        f"{a.env} action_mode={a.action_mode} PPO defaults, {a.n_envs} envs + VecNormalize, "
-        f"{a.timesteps} steps, seed {a.seed}: {seconds:.0f} s ({a.timesteps / seconds:.0f} steps/s)"
+        f"{a.env}, {len(seeds)} seeds {seeds}: mean of the absolute values [95 % CI over seeds], median, worst"
     )
-    for key, value in metrics.items():
-        print(f"  {key}: {value:.4g}")
-    return metrics
+    for key in SUMMARY_METRICS:
+        m = s[key]
+        print(
+            f"  {key}: {m['mean']:.3g} [{m['low']:.3g}, {m['high']:.3g}], median {m['median']:.3g}, worst {m['worst']:.3g}"
+        )
+    w = s["within_threshold"]
+    print(f"  seeds with at most {w['threshold_pct']:g} % ratio error: {w['seeds']} of {len(seeds)}")
+    if a.out is not None:
+        from agents.io import write_json_atomic
+
+        write_json_atomic(a.out / f"{a.env.split(':')[-1]}_summary.json", result)
+    return result
 
 
 if __name__ == "__main__":

@@ -199,10 +199,13 @@ class HermiesEnv(gym.Env):
       target is measured from the plan's (value ``a`` asks for ``v_plan + a *
       velocity_full_scale``; see Action Space), so the zero action follows the plan as the
       independent-wheel controller does. On v1 a policy must first learn to reproduce the
-      plan's velocity from its observation before it can learn to correct it, and PPO's
-      default exploration noise (std 1, the whole velocity range) hides that. Torque actions,
+      plan's velocity from its observation before it can learn to correct it. Torque actions,
       the physics, the tasks, the spaces and v0 and v1 are unchanged; controllers built with
-      ``from_env`` send the same setpoints on either version.
+      ``from_env`` send the same setpoints on either version. Measured (``python -m
+      experiments.learnable``, as for v1, seeds 0-4): absolute ratio error 1.20 / 0.43 / 0.71 /
+      0.50 / 0.55 % against v1's 2.06 / 0.59 / 0.34 / 0.004 / 4.58 % (at most 1 % in four seeds
+      of five against three), final position 0.83-1.08 m against 1.08-1.95 m, nearer the goal
+      in every seed.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}

@@ -241,3 +241,32 @@ def test_an_untrained_policy_on_v2_starts_from_the_plan():
         model = PPO("MlpPolicy", venv, seed=0, device="cpu")
         errors[version] = deterministic_episode(model, venv, env_id, **kw)["ratio_error_pct"]
     assert abs(errors["v2"]) < 8.0 and abs(errors["v1"]) > 50.0, errors
+
+
+def test_learnable_over_seeds_summarises_and_resumes(tmp_path, monkeypatch):
+    """``--seeds`` trains each seed once (its record written atomically to ``--out``), summarises
+    the absolute errors over the seeds, and a rerun with the same settings reads the records."""
+    import experiments.learnable as learnable
+
+    argv = ["--seeds", "0", "1", "--timesteps", "256", "--n-envs", "2", "--out", str(tmp_path)]
+    first = learnable.main(argv)
+    s = first["summary"]
+    ratio = np.abs([r["metrics"]["ratio_error_pct"] for r in first["runs"]])
+    assert s["seeds"] == [0, 1] and s["ratio_error_pct"]["mean"] == pytest.approx(ratio.mean())
+    assert s["ratio_error_pct"]["low"] <= s["ratio_error_pct"]["mean"] <= s["ratio_error_pct"]["high"]
+    assert s["ratio_error_pct"]["worst"] == pytest.approx(ratio.max())
+    assert s["within_threshold"]["seeds"] == int(np.sum(ratio <= 1.0))
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "HermiesRotate-v2_seed0.json", "HermiesRotate-v2_seed1.json", "HermiesRotate-v2_summary.json"
+    ]  # fmt: skip
+
+    def no_training(*args, **kwargs):
+        raise AssertionError("a finished seed was trained again")
+
+    monkeypatch.setattr(learnable, "train_ppo_defaults", no_training)
+    again = learnable.main(argv)
+    assert again["summary"] == s
+    with pytest.raises(AssertionError, match="trained again"):  # other settings: not the same run
+        learnable.main([*argv[:4], "512", *argv[5:]])
+    with pytest.raises(ValueError, match="not both"):
+        learnable.main(["--seed", "0", "--seeds", "1"])
