@@ -59,7 +59,7 @@ from controllers.constraints import (
 )
 from controllers.motor_driver import TORQUE_FULL_SCALE, IntegerMotorDriver, MotorDriver
 from hermies_env import ACTION_MODES
-from hermies_env.config import SETPOINT_REFERENCES, action_size
+from hermies_env.config import action_size, check_setpoint_reference
 from hermies_env.observation import PER_WHEEL_BLOCKS, SCALAR_BLOCKS, Observation, ObservationLayout
 from hermies_env.vehicle import VehicleSpec
 
@@ -271,15 +271,7 @@ class WheelPolicy:
                 "action_mode='motor_driver' sends setpoints to the env's floating-point Motor Driver: "
                 "it cannot be combined with integer=True"
             )
-        if setpoint_reference not in SETPOINT_REFERENCES:
-            raise ValueError(
-                f"setpoint_reference must be one of {list(SETPOINT_REFERENCES)}, got {setpoint_reference!r}"
-            )
-        if setpoint_reference != "absolute" and action_mode != "motor_driver":
-            raise ValueError(
-                f"setpoint_reference={setpoint_reference!r} needs action_mode='motor_driver', "
-                f"got action_mode={action_mode!r}"
-            )
+        check_setpoint_reference(setpoint_reference, action_mode)
         self.action_mode = action_mode
         self.setpoint_reference = setpoint_reference
         self.motor_driver = MotorDriver.from_vehicle(vehicle)

@@ -149,15 +149,7 @@ class EnvConfig:
             raise ValueError(f"action_mode must be one of {list(ACTION_MODES)}, got {action_mode!r}")
         if swivel_model not in SWIVEL_MODELS:
             raise ValueError(f"swivel_model must be one of {list(SWIVEL_MODELS)}, got {swivel_model!r}")
-        if setpoint_reference not in SETPOINT_REFERENCES:
-            raise ValueError(
-                f"setpoint_reference must be one of {list(SETPOINT_REFERENCES)}, got {setpoint_reference!r}"
-            )
-        if setpoint_reference != "absolute" and action_mode != "motor_driver":
-            raise ValueError(
-                f"setpoint_reference={setpoint_reference!r} measures the Motor Driver's velocity target: "
-                f"it needs action_mode='motor_driver', got action_mode={action_mode!r}"
-            )
+        check_setpoint_reference(setpoint_reference, action_mode)
         dt, substeps = _periods(control_hz, physics_hz)
         if wheel_driver_hz is None:
             wheel_driver_hz = control_hz
@@ -187,6 +179,20 @@ class EnvConfig:
             steering_correction_rate=rate, reward_weights=RewardWeights.resolve(reward_weights),
             swivel_model=swivel_model, setpoint_reference=setpoint_reference,
         )  # fmt: skip
+
+
+def check_setpoint_reference(setpoint_reference: Any, action_mode: str) -> None:
+    """``ValueError`` naming ``setpoint_reference`` unless it is one of :data:`SETPOINT_REFERENCES`,
+    and ``"absolute"`` unless ``action_mode`` is ``"motor_driver"`` (a torque has no setpoint)."""
+    if not isinstance(setpoint_reference, str) or setpoint_reference not in SETPOINT_REFERENCES:
+        raise ValueError(
+            f"setpoint_reference must be one of {list(SETPOINT_REFERENCES)}, got {setpoint_reference!r}"
+        )
+    if setpoint_reference != "absolute" and action_mode != "motor_driver":
+        raise ValueError(
+            f"setpoint_reference={setpoint_reference!r} measures the Motor Driver's velocity target: "
+            f"it needs action_mode='motor_driver', got action_mode={action_mode!r}"
+        )
 
 
 def action_size(n_wheels: int, action_mode: str, steering_correction: bool) -> int:
