@@ -27,7 +27,6 @@ configuration (each training run seeds itself), serial or on Ray alike.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -232,9 +231,10 @@ def entry_objective(entry: dict[str, Any]) -> str:
 
 
 def _run(item: tuple[str, int, TrainConfig, str]) -> dict[str, Any]:
-    """Train (or resume) one run and return its final validation score (of the objective)."""
+    """Train (or resume) one run and return its final validation score (of the objective) and its
+    training wall clock: the run's own over all the calls that trained it (0 s for a call that
+    found it finished would lose what it cost)."""
     candidate, seed, config, objective = item
-    t0 = time.perf_counter()
     result = train(config)
     value, metrics = final_evaluation(config.model_dir() / "evaluations.npz", objective)
     return {
@@ -243,7 +243,7 @@ def _run(item: tuple[str, int, TrainConfig, str]) -> dict[str, Any]:
         "value": value,
         "metrics": metrics,
         "timesteps": int(result.timesteps),
-        "wall_clock_s": time.perf_counter() - t0,
+        "wall_clock_s": float(result.wall_clock_s),
         "resumed": bool(result.skipped or result.resumed),
     }
 

@@ -163,6 +163,8 @@ def test_a_small_confirmation_trains_both_candidates_records_and_resumes(tmp_pat
     again = confirm(cfg, log=lambda _: None)  # resumed: nothing trains again, the same scores
     assert again["table"]["values"] == record["table"]["values"]
     assert again["tuned"]["values"] == record["tuned"]["values"]
+    for name in ("table", "tuned"):  # and what the runs cost, not what the resuming call did
+        assert again[name]["wall_clock_s"] == record[name]["wall_clock_s"] > 0
 
 
 def test_a_confirmation_through_the_sensors_trains_there_and_writes_the_sensing_entry(tmp_path):
