@@ -224,7 +224,9 @@ def test_observability_probes_a_recurrent_policys_memory_on_runs_it_drives(tmp_p
     ))  # fmt: skip
     obs, errors, layout, states = observability.record_recurrent(run.model_dir, 1_000_001)
     assert len(obs) == len(errors) == len(states) > 20
-    assert obs.shape[1] == layout.size and states.shape[1] == 2 * 64  # h and c of one LSTM layer of 64
+    recorded = json.loads((run.model_dir / "config.json").read_text())["hyperparams"]["policy_kwargs"]
+    hidden = recorded["lstm_hidden_size"]  # the table's: 128 through the sensors since its confirmation
+    assert obs.shape[1] == layout.size and states.shape[1] == 2 * hidden  # h and c of one LSTM layer
     assert not np.allclose(states[1:], states[:-1])  # the state moves: the policy remembers
     assert np.abs(errors[:, 0]).max() < 180.0 and np.isfinite(errors).all()
     res = observability.run(observability.Args(episodes=4, out=None, probe=run.model_dir))
