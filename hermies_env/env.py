@@ -192,8 +192,8 @@ class HermiesEnv(gym.Env):
       (``python -m experiments.learnable``: stable-baselines3's PPO with its default
       hyperparameters, 8 sub-envs, ``VecNormalize``, 300k steps, seed 0, Rotate through the
       Motor Driver): v1 -2.06 % ratio error, -21 % true rotation error, 1.29 m from the goal;
-      v0, same seed and budget: -3.24 %, -53 %, 3.09 m. Better, not yet the 1 % a tuned learner
-      reaches (the project's legacy table: -0.76 % at the same budget, seed 0). A kwarg passed to
+      v0, same seed and budget: -3.24 %, -53 %, 3.09 m. Better; seed 0 is one of v1's two seeds
+      of five above 1 % (the v2 entry has all five). A kwarg passed to
       ``gym.make`` replaces the version's default of that name as a whole.
     * v2: v1 with, through the Motor Driver, ``setpoint_reference="plan"``: an action's velocity
       target is measured from the plan's (value ``a`` asks for ``v_plan + a *
