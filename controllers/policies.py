@@ -323,7 +323,7 @@ class WheelPolicy:
         if hasattr(base, "base_vehicle"):
             vehicle, dt, mode = base.base_vehicle, base.step_dt, base.action_mode
             layout, correction = base.layout, base.steering_correction
-            reference = getattr(base, "setpoint_reference", "absolute")
+            reference = base.setpoint_reference
         elif hasattr(env, "get_attr"):  # a vector env: the sub-envs share one nominal vehicle
             vehicles, dts = env.get_attr("base_vehicle"), env.get_attr("step_dt")
             if any(v != vehicles[0] for v in vehicles) or any(d != dts[0] for d in dts):

@@ -36,6 +36,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from agents.io import write_json_atomic
+from agents.stats import hierarchical_bootstrap_ci
+
 __all__ = ["deterministic_episode", "run_seed", "summary", "train_ppo_defaults"]
 
 
@@ -83,8 +86,6 @@ def run_seed(
     """One seed's record (``env``, ``seed``, ``timesteps``, ``seconds``, ``metrics``): read from
     ``out/{env}_seed{seed}.json`` when a run with the same settings wrote it, else trained,
     evaluated and (with ``out``) written there atomically."""
-    from agents.io import write_json_atomic
-
     name = env_id.split(":")[-1]
     path = None if out is None else out / f"{name}_seed{seed}.json"
     want = {"env": name, "action_mode": action_mode, "seed": seed, "timesteps": timesteps, "n_envs": n_envs}
@@ -107,8 +108,6 @@ def summary(records: list[dict[str, Any]], threshold: float = 1.0) -> dict[str, 
     with a 95 % bootstrap interval over the seeds (``agents.stats.hierarchical_bootstrap_ci``),
     the median and the worst; and how many seeds reach an absolute ratio error of at most
     ``threshold`` percent."""
-    from agents.stats import hierarchical_bootstrap_ci
-
     out: dict[str, Any] = {"seeds": [r["seed"] for r in records]}
     for key in SUMMARY_METRICS:
         values = np.abs([r["metrics"][key] for r in records])
@@ -166,8 +165,6 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     w = s["within_threshold"]
     print(f"  seeds with at most {w['threshold_pct']:g} % ratio error: {w['seeds']} of {len(seeds)}")
     if a.out is not None:
-        from agents.io import write_json_atomic
-
         write_json_atomic(a.out / f"{a.env.split(':')[-1]}_summary.json", result)
     return result
 

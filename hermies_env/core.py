@@ -483,7 +483,7 @@ def command(action, m, wheel, e, opts, t):
     c_step = opts.correction_rate * dt
     ep = e.episode[m]
     row = min(ep.k + 1, last)
-    end = min(ep.k - t + opts.hold, ep.n_steps)
+    end = min(ep.k - t + opts.hold, ep.n_steps) if opts.setpoint_plan else 0
     for i in range(n):
         wp = wheel[m, i]
         r = readings[m, i]
