@@ -270,3 +270,54 @@ def test_learnable_over_seeds_summarises_and_resumes(tmp_path, monkeypatch):
         learnable.main([*argv[:4], "512", *argv[5:]])
     with pytest.raises(ValueError, match="not both"):
         learnable.main(["--seed", "0", "--seeds", "1"])
+
+
+def test_cleanrl_recipe_trains_with_cleanrls_settings_and_evaluates_on_frozen_statistics():
+    """``--recipe cleanrl``: SB3's PPO with CleanRL's continuous PPO settings (one env, 2,048-step
+    rollouts in 32 minibatches, the learning rate annealed from 3e-4 to 0, Gymnasium's
+    normalisation wrappers with +-10 clips). The evaluation episode reads the observation
+    statistics training ended with and does not move them, so it is repeatable."""
+    from experiments.learnable import CLEANRL_CLIP, cleanrl_episode, make_cleanrl_env, train_cleanrl
+
+    env_id, kw = "hermies_env:HermiesRotate-v2", {"action_mode": "motor_driver"}
+    model, venv = train_cleanrl(env_id, 2048, seed=0, **kw)
+    assert (model.n_steps, model.batch_size, model.n_epochs, venv.num_envs) == (2048, 64, 10, 1)
+    assert model.lr_schedule(1.0) == pytest.approx(3e-4) and model.lr_schedule(0.5) == pytest.approx(1.5e-4)
+    assert model.vf_coef == 0.25 and model.ent_coef == 0.0 and model.max_grad_norm == 0.5
+
+    trained = venv.envs[0]
+    while not isinstance(trained, gym.wrappers.NormalizeObservation):
+        trained = trained.env
+    assert trained.obs_rms.count > 2048  # the statistics were gathered during training
+    mean, count = trained.obs_rms.mean.copy(), trained.obs_rms.count
+    first = cleanrl_episode(model, venv, env_id, seed=3, **kw)
+    assert cleanrl_episode(model, venv, env_id, seed=3, **kw) == first
+    assert trained.obs_rms.count == count and np.array_equal(trained.obs_rms.mean, mean)
+    assert np.isfinite(first["ratio_error_pct"])
+
+    env = make_cleanrl_env(env_id, **kw)  # observations and rewards within CleanRL's clips
+    env.reset(seed=0)
+    for _ in range(50):
+        obs, reward, *_ = env.step(env.action_space.sample())
+        assert np.abs(obs).max() <= CLEANRL_CLIP and abs(reward) <= CLEANRL_CLIP
+
+
+def test_learnable_recipes_keep_records_apart(tmp_path):
+    """A CleanRL-recipe seed has its own record and summary; a record without a recipe (the ones
+    written before recipes existed) counts as SB3's."""
+    import experiments.learnable as learnable
+
+    argv = ["--seeds", "0", "--timesteps", "64", "--out", str(tmp_path)]
+    learnable.main([*argv, "--n-envs", "2"])
+    learnable.main([*argv, "--recipe", "cleanrl"])  # a 1-seed run writes no summary
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "HermiesRotate-v2_cleanrl_seed0.json", "HermiesRotate-v2_seed0.json"
+    ]  # fmt: skip
+    record = json.loads((tmp_path / "HermiesRotate-v2_seed0.json").read_text())
+    assert record["recipe"] == "sb3"
+    del record["recipe"]
+    (tmp_path / "HermiesRotate-v2_seed0.json").write_text(json.dumps(record))
+    rec = learnable.run_seed("hermies_env:HermiesRotate-v2", 64, 0, 2, "motor_driver", tmp_path)
+    assert rec == record  # read, not trained again
+    with pytest.raises(ValueError, match="recipe must be one of"):
+        learnable.run_seed("hermies_env:HermiesRotate-v2", 64, 0, 2, "motor_driver", tmp_path, "zoo")
