@@ -34,8 +34,10 @@ for the Motor Driver interface, the report's 20 Hz Wheel Driver; on ``-v2`` also
 target measured from the plan's). Measured on this 2-core machine, two runs at a time, seeds
 0-4, 300k steps (237-372 s a run), absolute ratio error per seed: HermiesRotate-v1 2.06 / 0.59
 / 0.34 / 0.004 / 4.58 %; HermiesRotate-v2 1.20 / 0.43 / 0.71 / 0.50 / 0.55 %; final position
-1.29 / 1.08 / 1.38 / 1.20 / 1.95 m against 1.08 / 0.86 / 0.83 / 0.92 / 0.99 m (the README's
-Versions section). HermiesRotate-v0, seed 0: -3.24 %, -53.3 %, 3.09 m.
+1.29 / 1.08 / 1.38 / 1.20 / 1.95 m against 1.08 / 0.86 / 0.83 / 0.92 / 0.99 m; v2 seeds 5-9
+0.54 / 0.03 / 0.17 / 1.33 / 0.32 %. With ``--recipe cleanrl`` on HermiesRotate-v2, seeds 0-4
+(413-533 s a run): 0.008 / 0.046 / 0.067 / 0.027 / 0.018 %, final position 0.93 m on every seed
+(the README's Versions section). HermiesRotate-v0, seed 0: -3.24 %, -53.3 %, 3.09 m.
 """
 
 from __future__ import annotations
