@@ -205,7 +205,8 @@ class HermiesEnv(gym.Env):
       experiments.learnable``, as for v1, seeds 0-4): absolute ratio error 1.20 / 0.43 / 0.71 /
       0.50 / 0.55 % against v1's 2.06 / 0.59 / 0.34 / 0.004 / 4.58 % (at most 1 % in four seeds
       of five against three), final position 0.83-1.08 m against 1.08-1.95 m, nearer the goal
-      in every seed.
+      in every seed; seeds 5-9 0.54 / 0.03 / 0.17 / 1.33 / 0.32 % (8 of 10 at most 1 %). With
+      CleanRL's PPO settings (``--recipe cleanrl``, seeds 0-4) every seed is at 0.07 % or less.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
