@@ -11,12 +11,12 @@ observations normalised with the training statistics; prints
     python -m experiments.learnable --env HermiesRotate-v1 --seeds 0 1 2 3 4 --out results/learnable
     python -m experiments.learnable --recipe cleanrl --seeds 0 1 2 3 4 --out results/learnable
 
-``--recipe cleanrl`` trains with CleanRL's continuous PPO settings instead (``ppo_continuous_action.py``:
-one env, 2,048-step rollouts, 32 minibatches, 10 epochs, a learning rate of 3e-4 annealed to 0,
-and Gymnasium's wrappers for the normalisation: ``NormalizeObservation`` with the observations
-clipped to +-10, ``NormalizeReward`` with the rewards clipped to +-10; SB3 clips the actions as
-CleanRL's ``ClipAction`` does), through
-SB3's PPO, whose defaults already are CleanRL's network (separate 64x64 tanh actor and critic,
+``--recipe cleanrl`` trains with CleanRL's continuous PPO settings instead
+(``ppo_continuous_action.py``: one env, 2,048-step rollouts, 32 minibatches, 10 epochs, a
+learning rate of 3e-4 annealed to 0, and Gymnasium's wrappers for the normalisation:
+``NormalizeObservation`` with the observations clipped to +-10, ``NormalizeReward`` with the
+rewards clipped to +-10; SB3 clips the actions as CleanRL's ``ClipAction`` does), through SB3's
+PPO, whose defaults already are CleanRL's network (separate 64x64 tanh actor and critic,
 orthogonal initialisation, 0.01 on the actor's last layer, a state-independent log-std from 0);
 :data:`CLEANRL_PPO` lists the settings. Two differences stay: CleanRL's value loss is
 ``0.5 * max(unclipped, clipped)``, SB3's the unclipped squared error, so ``vf_coef`` is 0.25 for
