@@ -142,6 +142,14 @@ def train_cleanrl(
     return model, venv
 
 
+def _observation_normalizer(env: gym.Env) -> gym.wrappers.NormalizeObservation:
+    """The ``NormalizeObservation`` wrapper in ``env``'s chain (by type: ``get_wrapper_attr``
+    would find ``NormalizeReward``'s ``update_running_mean`` first)."""
+    while not isinstance(env, gym.wrappers.NormalizeObservation):
+        env = env.env
+    return env
+
+
 def _episode(model: Any, env: gym.Env, normalize: Any, seed: int) -> dict[str, float]:
     obs, _ = env.reset(seed=seed)
     while True:
@@ -166,14 +174,9 @@ def cleanrl_episode(model: Any, venv: Any, env_id: str, seed: int = 0, **env_kwa
     """The episode metrics of one deterministic episode of ``model`` on a fresh
     :func:`make_cleanrl_env`, its observation statistics those of ``venv``'s first sub-env at the
     end of training, frozen."""
-    trained = venv.envs[0]
-    while not isinstance(trained, gym.wrappers.NormalizeObservation):
-        trained = trained.env
     env = make_cleanrl_env(env_id, **env_kwargs)
-    frozen = env
-    while not isinstance(frozen, gym.wrappers.NormalizeObservation):
-        frozen = frozen.env
-    frozen.obs_rms = copy.deepcopy(trained.obs_rms)
+    frozen = _observation_normalizer(env)
+    frozen.obs_rms = copy.deepcopy(_observation_normalizer(venv.envs[0]).obs_rms)
     frozen.update_running_mean = False
     return _episode(model, env, lambda obs: obs, seed)
 
