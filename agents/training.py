@@ -64,7 +64,7 @@ from agents.features import (
     features_spec,
     memory_spec,
 )
-from agents.io import atomic_path, write_json_atomic
+from agents.io import atomic_path, json_default, write_json_atomic
 from agents.residual import ResidualAction, ResidualWrapper, VecResidual
 from agents.rollouts import DeterministicActor, evaluate_batch, make_eval_vec_env, native_available
 from hermies_env import full_env_id
@@ -584,12 +584,13 @@ def train(config: TrainConfig, verbose: int = 0, callbacks: Sequence[BaseCallbac
     out = config.model_dir()
     hp = config.resolved_hyperparams()
     timesteps = int(config.timesteps if config.timesteps is not None else hp["n_timesteps"])
-    if is_finished(out, timesteps) and config.resume:
-        return _result_from_config(out, skipped=True)
     for key, value in hp.get("env_kwargs", {}).items():  # the zoo's env_kwargs; the config's win
         config.env_kwargs.setdefault(key, value)
     if config.robot_rewards:  # the privileged terms off, the table's other weights kept
         config.env_kwargs["reward_weights"] = robot_reward_weights(config.env_kwargs.get("reward_weights"))
+    _check_same_run(out, config, hp)
+    if is_finished(out, timesteps) and config.resume:
+        return _result_from_config(out, skipped=True)
     run = _resolve_run(config, out, hp, timesteps)
     torch.set_num_threads(config.torch_threads)
     if not run.envs_restored:
@@ -687,7 +688,6 @@ def _resolve_run(config: TrainConfig, out: Path, hp: dict[str, Any], timesteps: 
     run of another algorithm.
     """
     spec = get_algorithm(config.algo)
-    _check_same_algorithm(out, config.algo)
     ckpt = latest_checkpoint(out, spec.checkpoint_prefix)
     if not config.resume and (ckpt is not None or (out / "model.zip").exists()):
         raise ValueError(
@@ -723,12 +723,48 @@ def _resolve_run(config: TrainConfig, out: Path, hp: dict[str, Any], timesteps: 
     )
 
 
-def _check_same_algorithm(out: Path, algo: str) -> None:
+def _check_same_run(out: Path, config: TrainConfig, hp: dict[str, Any]) -> None:
+    """Raise ``ValueError`` if ``out`` holds a run other than the one asked for: another algorithm,
+    variant, action mode, env, seed, sub-env count, env kwargs or hyperparameters (the budget,
+    ``n_timesteps``, aside: a resume may extend it). Resuming such a run would continue, and
+    reusing a finished one would return, another configuration's model under this one's name."""
     path = out / "config.json"
-    if path.is_file():
-        saved = json.loads(path.read_text()).get("algo", "ppo")
-        if saved != algo:
-            raise ValueError(f"{out} holds a run of algo {saved!r}, not {algo!r}: pass another --out")
+    if not path.is_file():
+        return
+    saved = json.loads(path.read_text())
+    if saved.get("algo", "ppo") != config.algo:
+        raise ValueError(
+            f"{out} holds a run of algo {saved.get('algo', 'ppo')!r}, not {config.algo!r}: pass another --out"
+        )
+    wanted = {
+        "variant": config.variant,
+        "action_mode": config.action_mode,
+        "env_id": config.env_id,
+        "seed": config.seed,
+        "n_envs": int(config.n_envs if config.n_envs is not None else hp["n_envs"]),
+        "env_kwargs": _env_kwargs_json(config.env_kwargs),
+    }
+    differ = [
+        f"{key}: {saved.get(key)!r} there, {value!r} asked"
+        for key, value in wanted.items()
+        if _as_json(saved.get(key)) != _as_json(value)
+    ]
+    have_hp, want_hp = saved.get("hyperparams") or {}, _as_json(hp)
+    differ += [
+        f"hyperparams[{key!r}]: {have_hp.get(key)!r} there, {want_hp.get(key)!r} asked"
+        for key in sorted((set(have_hp) | set(want_hp)) - {"n_timesteps"})
+        if have_hp.get(key) != want_hp.get(key)
+    ]
+    if differ:
+        raise ValueError(
+            f"{out} holds another run than the one asked for ({'; '.join(differ)}): resuming or reusing it "
+            "would continue or return that run's model; pass another --out, or remove the directory"
+        )
+
+
+def _as_json(value: Any) -> Any:
+    """``value`` as ``config.json`` holds it (tuples as lists, numpy values as Python's)."""
+    return json.loads(json.dumps(value, default=json_default))
 
 
 def _normalized_train_env(run: _Run) -> VecEnv:

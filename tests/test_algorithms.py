@@ -279,6 +279,26 @@ def test_a_directory_of_another_algorithm_is_not_resumed(tmp_path):
         train(_config(tmp_path, "sac", "run", timesteps=256, resume=True))
 
 
+def test_a_directory_of_another_configuration_is_neither_resumed_nor_reused(tmp_path):
+    """A finished run is returned as it is on resume only if it is the run asked for: other
+    hyperparameters, another seed or other env kwargs raise, naming what differs (a
+    confirmation of a second study in the same directory would otherwise score the first
+    study's model); a longer budget is a resume of the same run."""
+    first = train(_config(tmp_path, "ppo", "run", timesteps=128, n_eval_episodes=0))
+    again = train(_config(tmp_path, "ppo", "run", timesteps=128, n_eval_episodes=0, resume=True))
+    assert again.skipped and again.model_dir == first.model_dir
+    other_lr = (*TINY.get("ppo", ()), "learning_rate:0.000123")
+    with pytest.raises(ValueError, match=r"holds another run.*hyperparams\['learning_rate'\].*0.000123"):
+        train(_config(tmp_path, "ppo", "run", timesteps=128, n_eval_episodes=0, hyperparams=other_lr, resume=True))
+    with pytest.raises(ValueError, match="seed: 0 there, 1 asked"):
+        train(_config(tmp_path, "ppo", "run", timesteps=128, n_eval_episodes=0, seed=1, resume=True))
+    kwargs = {**SHORT, "angle_deg": 12.0}
+    with pytest.raises(ValueError, match="env_kwargs"):
+        train(_config(tmp_path, "ppo", "run", timesteps=128, n_eval_episodes=0, env_kwargs=kwargs, resume=True))
+    longer = train(_config(tmp_path, "ppo", "run", timesteps=256, n_eval_episodes=0, resume=True))
+    assert longer.resumed and longer.timesteps >= 256
+
+
 # ------------------------------------------------------------- a new algorithm from outside
 def test_an_algorithm_registered_from_outside_trains_loads_and_evaluates(tmp_path):
     from stable_baselines3 import A2C
