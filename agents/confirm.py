@@ -139,8 +139,15 @@ class ConfirmConfig:
 
     @property
     def study_name(self) -> str:
-        """The study's name (:func:`agents.tune.study_name`)."""
-        return study_name(self.variant, self.action_mode, self.algo, self.sensing)
+        """The confirmed entry's study (its ``study`` field, which ``experiments.tune --name`` may
+        have set, e.g. ``pure-motor_driver-pose``); without an entry that names one, the default
+        name of the variant's study (:func:`agents.tune.study_name`). Two studies of one variant
+        therefore keep their confirmations' runs and pages apart."""
+        default = study_name(self.variant, self.action_mode, self.algo, self.sensing)
+        try:
+            return str(self.entry().get("study") or default)
+        except (ValueError, OSError):
+            return default
 
     @property
     def page_name(self) -> str:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import copy
 import json
+from pathlib import Path
 
 import pytest
 
@@ -247,3 +248,18 @@ def test_a_page_says_when_its_entry_is_not_in_the_tables_file(tmp_path):
     assert "do not use it" not in confirmation_markdown(
         plain, summarise(_runs([-1.0], [-0.5]), plain, _entry()), "cmd", None
     )
+
+
+def test_a_named_study_is_confirmed_under_its_own_name(tmp_path):
+    """An entry written by ``experiments.tune --name N`` is confirmed as study ``N``: its runs in
+    ``results/confirm/N`` and its page ``N-confirmation.md``, so that the confirmation of a second
+    study of the same variant (here scored on the true rotation) neither reuses the first one's
+    runs nor overwrites its page. Without a named entry the default name stands."""
+    path = tmp_path / "tuned.json"
+    path.write_text(json.dumps({"pure": {"motor_driver": _entry(study="pure-motor_driver-pose")}}))
+    cfg = ConfirmConfig(variant="pure", best_path=path)
+    assert cfg.study_name == cfg.page_name == "pure-motor_driver-pose"
+    assert cfg.out_dir == Path("results") / "confirm" / "pure-motor_driver-pose"
+    md = confirmation_markdown(cfg, summarise(_runs([-1.0], [-2.0]), cfg, cfg.entry()), "cmd", None)
+    assert md.startswith("# Confirmation of the study `pure-motor_driver-pose` at the final budget")
+    assert ConfirmConfig(variant="pure", best_path=tmp_path / "none.json").page_name == "pure-motor_driver"
