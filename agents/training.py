@@ -684,8 +684,8 @@ class _Run:
 def _resolve_run(config: TrainConfig, out: Path, hp: dict[str, Any], timesteps: int) -> _Run:
     """The run in ``out``: fresh, or resumed from its last checkpoint (its clocks carried on).
 
-    Raises ``ValueError`` if ``out`` already holds a run and ``config.resume`` is not set, or a
-    run of another algorithm.
+    Raises ``ValueError`` if ``out`` already holds a run and ``config.resume`` is not set (a run
+    of another configuration :func:`train` refuses before, :func:`_check_same_run`).
     """
     spec = get_algorithm(config.algo)
     ckpt = latest_checkpoint(out, spec.checkpoint_prefix)
