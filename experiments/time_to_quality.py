@@ -33,22 +33,15 @@ from typing import Any
 import numpy as np
 import tyro
 
-from agents.config import TrainConfig, hyperparams_for, legacy_hyperparams_for
+from agents.config import TrainConfig
 from agents.io import save_figure_atomic, write_json_atomic, write_text_atomic
 from agents.parallel import run_trials
 from agents.tune import command_line
+from experiments.benchmark import table_overrides
 
 ENV = "HermiesRandom-v0"
 _LEGACY_WEIGHTS = "env_kwargs:{'wheel_driver_hz': 20.0, 'reward_weights': {'tracking': 10.0, 'ratio': 0.2}}"
 _LR_LEGACY = "learning_rate:'lin_3e-4'"
-
-
-def _legacy_overrides() -> tuple[str, ...]:
-    """``--hyperparams`` items that turn today's ``pure`` motor-driver table into the one before
-    issue 17's wide batches (:func:`agents.config.legacy_hyperparams_for`)."""
-    new = hyperparams_for("pure", ENV, action_mode="motor_driver")
-    old = legacy_hyperparams_for("pure", ENV, "motor_driver")
-    return tuple(f"{k}:{v!r}" for k, v in old.items() if new.get(k) != v)
 
 
 #: The shapes: name -> (what it is, its overrides of today's ``pure`` motor-driver table).
@@ -84,7 +77,7 @@ def shape_overrides(name: str) -> tuple[str, ...]:
     """The ``--hyperparams`` overrides of shape ``name``; ``ValueError`` naming the allowed ones."""
     if name not in SHAPES:
         raise ValueError(f"shape must be one of {list(SHAPES)}, got {name!r}")
-    return _legacy_overrides() if name == "legacy" else SHAPES[name][1]
+    return table_overrides("legacy") if name == "legacy" else SHAPES[name][1]
 
 
 @dataclass
