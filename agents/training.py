@@ -709,7 +709,7 @@ def _resolve_run(config: TrainConfig, out: Path, hp: dict[str, Any], timesteps: 
         out=out,
         hp=hp,
         timesteps=timesteps,
-        n_envs=int(config.n_envs if config.n_envs is not None else hp["n_envs"]),
+        n_envs=_n_envs(config, hp),
         vec=_vec_kind(config.vec),
         residual=residual_spec(hp),
         features=tuple(features_spec(hp)),
@@ -741,7 +741,7 @@ def _check_same_run(out: Path, config: TrainConfig, hp: dict[str, Any]) -> None:
         "action_mode": config.action_mode,
         "env_id": config.env_id,
         "seed": config.seed,
-        "n_envs": int(config.n_envs if config.n_envs is not None else hp["n_envs"]),
+        "n_envs": _n_envs(config, hp),
         "env_kwargs": _env_kwargs_json(config.env_kwargs),
     }
     differ = [
@@ -760,6 +760,11 @@ def _check_same_run(out: Path, config: TrainConfig, hp: dict[str, Any]) -> None:
             f"{out} holds another run than the one asked for ({'; '.join(differ)}): resuming or reusing it "
             "would continue or return that run's model; pass another --out, or remove the directory"
         )
+
+
+def _n_envs(config: TrainConfig, hp: dict[str, Any]) -> int:
+    """The run's sub-env count: the config's, else the table's."""
+    return int(config.n_envs if config.n_envs is not None else hp["n_envs"])
 
 
 def _as_json(value: Any) -> Any:

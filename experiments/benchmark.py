@@ -301,15 +301,16 @@ def train_run(table: str, timesteps: int | None, out: Path, *, cap_s: float | No
     tc = TrainConfig(variant="pure", action_mode="motor_driver", env=TRAIN_ENV, timesteps=timesteps,
                      out=out, hyperparams=table_overrides(table), progress_bar=False,
                      eval_freq=eval_freq, checkpoint_freq=10**9)  # fmt: skip
+    from experiments.time_to_quality import curve_summary  # it imports this module's table_overrides
+
     r = train(tc, callbacks=[_StopAfter(cap_s)] if cap_s else ())
+    first = curve_summary(out / "evaluations.npz", QUALITY_RATIO_ERROR_PCT)["seconds_to_target"]
     with np.load(out / "evaluations.npz") as ev:
         err = np.abs(ev["metric_ratio_error_pct"]).mean(axis=1)
-        reached = np.flatnonzero(err <= QUALITY_RATIO_ERROR_PCT)
         curve = [
             [int(t), float(w), float(e)]
             for t, w, e in zip(ev["timesteps"], ev["wall_clock"], err, strict=True)
         ]
-        first = None if not len(reached) else float(ev["wall_clock"][reached[0]] - ev["wall_clock"][0])
     return {"table": table, "timesteps": r.timesteps, "wall_clock_s": r.wall_clock_s,
             "eval_wall_clock_s": r.eval_wall_clock_s, "steps_per_s": r.steps_per_s,
             "seconds_to_quality": first, "curve": curve}  # fmt: skip

@@ -44,6 +44,21 @@ _LEGACY_WEIGHTS = "env_kwargs:{'wheel_driver_hz': 20.0, 'reward_weights': {'trac
 _LR_LEGACY = "learning_rate:'lin_3e-4'"
 
 
+def _long_rollouts(n_envs: int, n_steps: int, batch_size: int) -> tuple[str, tuple[str, ...]]:
+    """A shape with ``n_envs`` x ``n_steps`` rollouts and minibatch ``batch_size`` at the legacy
+    table's ``lin_3e-4`` and 2M steps, today's reward weights: (what it is, its overrides)."""
+    return (
+        f"{n_envs} x {n_steps}, minibatch {batch_size:,}, lin_3e-4, 2M, today's reward weights",
+        (
+            f"n_envs:{n_envs}",
+            f"n_steps:{n_steps}",
+            f"batch_size:{batch_size}",
+            _LR_LEGACY,
+            "n_timesteps:2000000",
+        ),
+    )
+
+
 #: The shapes: name -> (what it is, its overrides of today's ``pure`` motor-driver table).
 SHAPES: dict[str, tuple[str, tuple[str, ...]]] = {
     "wide": ("today's table: 128 x 32, minibatch 1,024, lin_1e-3, 1M", ()),
@@ -58,18 +73,9 @@ SHAPES: dict[str, tuple[str, tuple[str, ...]]] = {
         "the legacy shape (16 x 256, minibatch 256, lin_3e-4, 2M), today's reward weights",
         ("n_envs:16", "n_steps:256", "batch_size:256", _LR_LEGACY, "n_timesteps:2000000"),
     ),
-    "32x128": (
-        "32 x 128, minibatch 512, lin_3e-4, 2M, today's reward weights",
-        ("n_envs:32", "n_steps:128", "batch_size:512", _LR_LEGACY, "n_timesteps:2000000"),
-    ),
-    "32x128_mb1024": (
-        "32 x 128, minibatch 1,024, lin_3e-4, 2M, today's reward weights",
-        ("n_envs:32", "n_steps:128", "batch_size:1024", _LR_LEGACY, "n_timesteps:2000000"),
-    ),
-    "64x64": (
-        "64 x 64, minibatch 512, lin_3e-4, 2M, today's reward weights",
-        ("n_envs:64", "n_steps:64", "batch_size:512", _LR_LEGACY, "n_timesteps:2000000"),
-    ),
+    "32x128": _long_rollouts(32, 128, 512),
+    "32x128_mb1024": _long_rollouts(32, 128, 1024),
+    "64x64": _long_rollouts(64, 64, 512),
 }
 
 
