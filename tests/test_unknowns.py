@@ -259,12 +259,18 @@ def test_every_unknown_in_its_range_keeps_the_friction_limit_and_the_energy_bala
         plant.step(np.zeros(2), target, 0.01)
         energy.append(kinetic_energy(plant))
     gained = np.diff(energy)
-    # Chipmunk's swivel friction (a motor constraint whose impulse is capped at the friction torque)
-    # hands back up to about 3e-4 of the kinetic energy in a step as a fork sticks; with the swivels
-    # frictionless every coasting step loses energy, the new terms (bore moment, load transfer) included
-    slack = 1e-3 if values["caster_swivel_friction"] > 0.0 else 1e-12
+    # Chipmunk's swivel friction is a motor constraint whose impulse is capped at T_f dt per step;
+    # as a fork sticks, the solver's warm-started impulse can hand a fork near rest relative to the
+    # chassis at most (T_f dt)^2 / (2 I_fork) (seen: up to 2.4 % of that, 1.5 % of a near-rest
+    # vehicle's energy); with the swivels frictionless every coasting step loses energy, the new
+    # terms (bore moment, load transfer) included
+    swivel_kick = sum(
+        (values["caster_swivel_friction"] * 0.01) ** 2 / (2.0 * fork.moment)
+        for fork in plant.fleet.forks[plant.index]
+    )
+    slack = 1e-3 * energy[0] + swivel_kick if values["caster_swivel_friction"] > 0.0 else 0.0
     if values["relaxation_length"] == 0.0:
-        assert np.all(gained <= slack * energy[0] + 1e-12), (gained.max(), energy[0], values)
+        assert np.all(gained <= slack + 1e-12), (gained.max(), energy[0], swivel_kick, values)
     # a relaxing tyre holds energy (its carcass deflection, up to about F^2 sigma / (2 C v)) and
     # hands it back as its force lags the slip (a lightly damped mode): only the coast as a whole
     # must lose energy then
