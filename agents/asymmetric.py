@@ -44,7 +44,7 @@ from agents.algorithms import (
     register_algorithm,
     tables_like,
 )
-from agents.config import _deep_copy
+from agents.config import WIDE_BATCH, _deep_copy
 from hermies_env import OBSERVATION_TABLE
 from hermies_env.observation import ObservationLayout
 
@@ -238,7 +238,8 @@ ASYM_RESIDUAL_ENV_KWARGS: dict[str, Any] = {
 def _asym_tables() -> dict[str, dict[str, dict[str, Any]]]:
     """PPO's motor-driver entries with ``AsymmetricPolicy``: the pure variant with
     :data:`ASYM_ENV_KWARGS` (the ``agents.features`` wrapper dropped: the ``tracking_error`` block
-    replaces it) and :data:`ASYM_BUDGET`; the residual variants with
+    replaces it), the wide batch's rollout (``agents.config.WIDE_BATCH``, not PPO's pure table's
+    longer one) and :data:`ASYM_BUDGET`; the residual variants with
     :data:`ASYM_RESIDUAL_ENV_KWARGS`, their wrapper and their budget. The memory variants
     (``stack``, ``filter``) are PPO's as they are."""
     tables = {"motor_driver": tables_like("ppo", {}, drop=())["motor_driver"]}
@@ -246,6 +247,7 @@ def _asym_tables() -> dict[str, dict[str, dict[str, Any]]]:
         hp["policy"] = "AsymmetricPolicy"
         hp["env_kwargs"] = {**hp.get("env_kwargs", {}), **ASYM_ENV_KWARGS}
         hp.pop("env_wrapper", None)
+        hp.update({k: WIDE_BATCH[k] for k in ("n_envs", "n_steps", "batch_size")})
         hp["n_timesteps"] = ASYM_BUDGET
     for variant, envs in tables["motor_driver"].items():
         if not variant.startswith("residual-"):
@@ -261,9 +263,11 @@ def _asym_tables() -> dict[str, dict[str, dict[str, Any]]]:
 #: 25.6 % untrained, 4.3 % at 200k, 2.5 % at 307k, 1.3 % at 467k, 0.90 % at 504k; true rotation
 #: error 98 / 44 / 1.8 / 4.7 / 2.1 %; final position 3.19 / 1.25 / 0.17 / 0.11 / 0.105 m. Still
 #: falling at 500k (the symmetric ``pure-md`` levels off from 1.3M); 1,156 s per 500k run at
-#: 436 steps/s on a machine loaded by seven others. Budget 1M: the same as ``pure-md``'s, so
-#: that the two differ only in what the critic and the reward see, and what the 10-seed default
-#: comparison affords on 2 cores.
+#: 436 steps/s on a machine loaded by seven others. Budget 1M: ``pure-md``'s until it took the
+#: longer rollouts and 2M steps (``agents.config.LONG_ROLLOUTS``), and what the 10-seed default
+#: comparison affords on 2 cores: the asymmetric critic trains at 5,549 steps/s alone (64 x 64,
+#: seed 0, 262k steps; a third of ``pure-md``'s), so 2M of it would add about 40 minutes to
+#: that run, and its arm was not measured with the longer rollouts.
 ASYM_BUDGET = 1_000_000
 ASYM_TABLES = _asym_tables()
 

@@ -38,7 +38,8 @@ key holds the gains of the classical controllers' studies (``python -m experimen
 Wide batches and the budget of the comparison (``python -m experiments.compare``)
 -------------------------------------------------------------------------------
 Every entry trains with :data:`WIDE_BATCH` (128 sub-envs x 32 steps, minibatch 1,024,
-``lin_1e-3``); the entries before it are :data:`LEGACY_HYPERPARAMS_BY_ACTION_MODE`
+``lin_1e-3``), except the pure motor-driver table's :data:`LONG_ROLLOUTS` (64 x 64, minibatch
+512, 2M steps: 32-step rollouts stall its validation ratio error); the entries before it are :data:`LEGACY_HYPERPARAMS_BY_ACTION_MODE`
 (:func:`legacy_hyperparams_for`). ``n_timesteps`` of each variant's ``HermiesRandom-v0``
 entry (:data:`WIDE_BUDGETS`; :data:`BUDGET_NOTE`, also written into ``comparison.md``) is
 sized for the 10-seed default comparison on 2 cores; ``agents/arm_costs.json`` holds each
@@ -309,6 +310,23 @@ MOTOR_DRIVER_HYPERPARAMS: dict[str, dict[str, dict[str, Any]]] = {
 PURE_MOTOR_DRIVER_ENV_KWARGS: dict[str, Any] = {"wheel_driver_hz": 20.0}
 for _hp in MOTOR_DRIVER_HYPERPARAMS["pure"].values():
     _hp["env_kwargs"] = dict(PURE_MOTOR_DRIVER_ENV_KWARGS)
+
+#: The pure motor-driver table's rollout (issue 17; docs/time_to_quality/README.md): 64 sub-envs x
+#: 64 steps (4,096 steps a rollout, as the wide batch), minibatch 512, the wide table's
+#: ``lin_1e-3``, for :data:`LONG_ROLLOUT_BUDGET` steps. On ``pure-md`` (HermiesRandom-v0, seeds
+#: 100-101, validation only) every 32-step rollout stalls at a 0.2-1.2 % validation ratio error,
+#: every rollout of 64 steps or more reaches 0.2 % in 58-120 s and levels off at 0.02-0.12 %; on
+#: the comparison's ten seeds (``experiments.compare --hyperparams n_envs:64 n_steps:64
+#: batch_size:512 n_timesteps:2000000``, docs/time_to_quality/shape_only) ``pure-md``'s held-out
+#: IQM ratio error fell from 0.57 % to 0.19 %, and paired on the same seeds and conditions its
+#: rotation error by 1.04 points and its final position error by 0.023 m; ``pure-md-s`` (the same
+#: table through the sensors, its own tuned entry) 0.50 % -> 0.20 % and 0.238 -> 0.141 m, its
+#: rotation tied. About 14,000 steps/s a run, two at a time on 2 cores. The sensor group's memory
+#: arms (``stack``, ``filter``) and ``pure-asym-md`` keep :data:`WIDE_BATCH` (not measured with it).
+LONG_ROLLOUTS: dict[str, Any] = {"n_envs": 64, "n_steps": 64, "batch_size": 512}
+LONG_ROLLOUT_BUDGET = 2_000_000
+for _hp in MOTOR_DRIVER_HYPERPARAMS["pure"].values():
+    _hp.update(LONG_ROLLOUTS, n_timesteps=LONG_ROLLOUT_BUDGET)
 
 # ------------------------------------------------------- the sensor group's memory arms
 #: The variants that run only through the sensor interface (``experiments.compare``'s sensor

@@ -5,8 +5,8 @@
 
 Issue 17 asks that the training tables be chosen by time-to-quality curves, not by steps per
 second. This trains ``pure`` through the Motor Driver on ``HermiesRandom-v0`` with each of
-``--shapes`` (:data:`SHAPES`: today's table and variations of its rollout shape, learning rate
-and reward weights, each a set of ``experiments.train --hyperparams`` overrides) on each of
+``--shapes`` (:data:`SHAPES`: today's table, the wide batch it replaced, and variations of their
+rollout shape, learning rate and reward weights, each a set of ``experiments.train --hyperparams`` overrides) on each of
 ``--seeds`` (training seeds, by default not the comparison's 0-9), validating every
 ``--eval-freq`` steps on ``--n-eval-episodes`` validation episodes (seeds 1,000,000+; never
 Table 3, held-out or stress conditions). For each run it reports the wall-clock seconds and the
@@ -59,14 +59,26 @@ def _long_rollouts(n_envs: int, n_steps: int, batch_size: int) -> tuple[str, tup
     )
 
 
+#: The wide batch's rollout and budget (``agents.config.WIDE_BATCH``, the table before
+#: ``agents.config.LONG_ROLLOUTS``), as overrides of today's table.
+_WIDE_ROLLOUT = ("n_envs:128", "n_steps:32")
+_WIDE = (*_WIDE_ROLLOUT, "batch_size:1024", "n_timesteps:1000000")
+
 #: The shapes: name -> (what it is, its overrides of today's ``pure`` motor-driver table).
 SHAPES: dict[str, tuple[str, tuple[str, ...]]] = {
-    "wide": ("today's table: 128 x 32, minibatch 1,024, lin_1e-3, 1M", ()),
-    "wide_mb512": ("today's, minibatch 512", ("batch_size:512",)),
-    "wide_mb256": ("today's, minibatch 256", ("batch_size:256",)),
+    "table": ("today's table: 64 x 64, minibatch 512, lin_1e-3, 2M", ()),
+    "wide": ("the wide batch: 128 x 32, minibatch 1,024, lin_1e-3, 1M", _WIDE),
+    "wide_mb512": (
+        "the wide batch, minibatch 512",
+        (*_WIDE_ROLLOUT, "batch_size:512", "n_timesteps:1000000"),
+    ),
+    "wide_mb256": (
+        "the wide batch, minibatch 256",
+        (*_WIDE_ROLLOUT, "batch_size:256", "n_timesteps:1000000"),
+    ),
     "wide_legacy_rest": (
-        "today's shape with the legacy table's learning rate, budget and reward weights",
-        (_LR_LEGACY, "n_timesteps:2000000", _LEGACY_WEIGHTS),
+        "the wide batch's shape with the legacy table's learning rate, budget and reward weights",
+        (*_WIDE_ROLLOUT, "batch_size:1024", _LR_LEGACY, "n_timesteps:2000000", _LEGACY_WEIGHTS),
     ),
     "legacy": ("the table before issue 17: 16 x 256, minibatch 256, lin_3e-4, 2M, weights 10/0.2", ()),
     "legacy_shape": (
@@ -88,7 +100,7 @@ def shape_overrides(name: str) -> tuple[str, ...]:
 
 @dataclass
 class TimeToQualityConfig:
-    shapes: tuple[str, ...] = ("wide", "legacy", "legacy_shape", "32x128")
+    shapes: tuple[str, ...] = ("table", "wide", "legacy", "legacy_shape", "32x128")
     """Shapes to train (:data:`SHAPES`)."""
     seeds: tuple[int, ...] = (100, 101)
     """Training seeds of every shape (0..999)."""

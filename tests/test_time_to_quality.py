@@ -22,7 +22,12 @@ def test_every_shape_builds_a_table_and_legacy_is_the_old_table():
     for name in SHAPES:
         hp = hyperparams_for("pure", ENV, parse_overrides(shape_overrides(name)), "motor_driver")
         assert hp["n_envs"] * hp["n_steps"] % hp["batch_size"] == 0, name
-    assert hyperparams_for("pure", ENV, parse_overrides(shape_overrides("wide")), "motor_driver") == today
+    assert hyperparams_for("pure", ENV, parse_overrides(shape_overrides("table")), "motor_driver") == today
+    wide = hyperparams_for("pure", ENV, parse_overrides(shape_overrides("wide")), "motor_driver")
+    rollout = ("n_envs", "n_steps", "batch_size", "n_timesteps")
+    assert tuple(wide[k] for k in rollout) == (128, 32, 1024, 1_000_000)
+    rest = lambda hp: {k: v for k, v in hp.items() if k not in rollout}  # noqa: E731
+    assert rest(wide) == rest(today)  # the wide batch differs from today's table in its rollout only
     legacy = hyperparams_for("pure", ENV, parse_overrides(shape_overrides("legacy")), "motor_driver")
     assert legacy == legacy_hyperparams_for("pure", ENV, "motor_driver")
     assert (legacy["n_envs"], legacy["n_steps"], legacy["batch_size"]) == (16, 256, 256)

@@ -315,7 +315,9 @@ def test_a_table_shape_study_holds_the_rollout_and_starts_at_the_table_itself(va
     )
     rate = lambda e: {**e, "learning_rate": float(str(e["learning_rate"]).removeprefix("lin_"))}  # noqa: E731
     assert rate(rebuilt) == rate(hp)
-    assert (rebuilt["n_envs"], rebuilt["n_steps"], rebuilt["batch_size"]) == (128, 32, 1024)
+    # the rollout is the table's: the pure PPO table's longer one, the wide batch elsewhere
+    shape = (64, 64, 512) if (variant, algo) == ("pure", "ppo") else (128, 32, 1024)
+    assert (rebuilt["n_envs"], rebuilt["n_steps"], rebuilt["batch_size"]) == shape
 
 
 def test_a_sensor_only_variant_is_tuned_through_the_sensor_interface(tmp_path):
