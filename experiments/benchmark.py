@@ -29,7 +29,8 @@ of wall time after a warm-up:
    thread) as the reference (``reference_ppo``);
 6. ``experiments.train``'s end-to-end steps/s (as its training record has them, validation
    included) of ``pure`` through the Motor Driver on ``HermiesRandom-v0`` with the table before
-   issue 17's wide batches (``legacy``) and today's (``new``), ``--train-steps`` each (``training``);
+   issue 17's wide batches (``legacy``), the wide batch (``wide``: 128 x 32 at 1M) and today's
+   (``new``: ``agents.config.LONG_ROLLOUTS``, 64 x 64 at 2M), ``--train-steps`` each (``training``);
 7. the per-step cost split of the new table's training (physics, resets, SB3 adapter, policy and
    wrappers, update; ``cost_split``);
 8. with ``--time-to-quality`` (long: off by default, each run capped at ``--ttq-cap`` s): the
@@ -259,15 +260,24 @@ def reference_ppo_steps_per_second(seconds: float) -> dict | None:
         venv.close()
 
 
+#: The ``pure`` motor-driver tables the benchmark trains: the one before issue 17, the wide batch
+#: that replaced it, and today's (:func:`table_overrides`).
+TABLES = ("legacy", "wide", "new")
+
+
 def table_overrides(table: str) -> tuple[str, ...]:
     """``--hyperparams`` items that turn today's ``pure`` motor-driver entry into ``table``'s
-    (``new``: none; ``legacy``: :func:`agents.config.legacy_hyperparams_for`)."""
-    from agents.config import hyperparams_for, legacy_hyperparams_for
+    (``new``: none; ``wide``: the wide batch's rollout and budget it had before
+    ``agents.config.LONG_ROLLOUTS``; ``legacy``: :func:`agents.config.legacy_hyperparams_for`)."""
+    from agents.config import WIDE_BATCH, WIDE_BUDGETS, hyperparams_for, legacy_hyperparams_for
 
     if table == "new":
         return ()
+    if table == "wide":
+        rollout = tuple(f"{k}:{WIDE_BATCH[k]!r}" for k in ("n_envs", "n_steps", "batch_size"))
+        return (*rollout, f"n_timesteps:{WIDE_BUDGETS['motor_driver']['pure']!r}")
     if table != "legacy":
-        raise ValueError(f"table must be new or legacy, got {table!r}")
+        raise ValueError(f"table must be new, wide or legacy, got {table!r}")
     new = hyperparams_for("pure", TRAIN_ENV, action_mode="motor_driver")
     old = legacy_hyperparams_for("pure", TRAIN_ENV, "motor_driver")
     return tuple(f"{k}:{v!r}" for k, v in old.items() if new.get(k) != v)
@@ -540,7 +550,7 @@ def _training_parts(args: argparse.Namespace, ref_env_sps: float) -> dict:
         )
     with tempfile.TemporaryDirectory() as tmp:
         train: dict = {}
-        for table in ("legacy", "new"):
+        for table in TABLES:
             r = train_run(table, args.train_steps, Path(tmp) / f"train_{table}")
             train[table] = {k: v for k, v in r.items() if k != "curve"}
             vs = f" = {r['steps_per_s'] / ref['steps_per_s']:.2f}x the reference PPO" if ref else ""
@@ -560,7 +570,7 @@ def _training_parts(args: argparse.Namespace, ref_env_sps: float) -> dict:
 def _time_to_quality(cap_s: float, tmp: Path) -> dict:
     """Part 8: each table's run (its own budget and schedule), capped at ``cap_s`` seconds."""
     ttq: dict = {"target_ratio_error_pct": QUALITY_RATIO_ERROR_PCT, "cap_s": cap_s}
-    for table in ("legacy", "new"):
+    for table in TABLES:
         ttq[table] = train_run(table, None, tmp / f"ttq_{table}", cap_s=cap_s, eval_freq=20_480)
         r = ttq[table]
         t = r["seconds_to_quality"]

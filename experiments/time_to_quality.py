@@ -61,8 +61,8 @@ def _long_rollouts(n_envs: int, n_steps: int, batch_size: int) -> tuple[str, tup
 
 #: The wide batch's rollout and budget (``agents.config.WIDE_BATCH``, the table before
 #: ``agents.config.LONG_ROLLOUTS``), as overrides of today's table.
-_WIDE_ROLLOUT = ("n_envs:128", "n_steps:32")
-_WIDE = (*_WIDE_ROLLOUT, "batch_size:1024", "n_timesteps:1000000")
+_WIDE = table_overrides("wide")
+_WIDE_ROLLOUT = _WIDE[:2]  # n_envs, n_steps
 
 #: The shapes: name -> (what it is, its overrides of today's ``pure`` motor-driver table).
 SHAPES: dict[str, tuple[str, tuple[str, ...]]] = {

@@ -129,7 +129,13 @@ def test_the_benchmarks_legacy_overrides_rebuild_the_legacy_entry():
         "pure", "HermiesRandom-v0", parse_overrides(table_overrides("legacy")), "motor_driver"
     )
     assert rebuilt == legacy_hyperparams_for("pure", "HermiesRandom-v0", "motor_driver")
-    with pytest.raises(ValueError, match="table"):
+    rollout = lambda over: tuple(  # noqa: E731
+        hyperparams_for("pure", "HermiesRandom-v0", parse_overrides(over), "motor_driver")[k]
+        for k in ("n_envs", "n_steps", "batch_size", "n_timesteps")
+    )
+    assert rollout(table_overrides("wide")) == (128, 32, 1024, 1_000_000)
+    assert rollout(()) == (64, 64, 512, 2_000_000)  # today's: agents.config.LONG_ROLLOUTS
+    with pytest.raises(ValueError, match="table must be new, wide or legacy, got 'old'"):
         table_overrides("old")
 
 
