@@ -39,10 +39,11 @@ Wide batches and the budget of the comparison (``python -m experiments.compare``
 -------------------------------------------------------------------------------
 Every entry trains with :data:`WIDE_BATCH` (128 sub-envs x 32 steps, minibatch 1,024,
 ``lin_1e-3``), except the pure motor-driver table's :data:`LONG_ROLLOUTS` (64 x 64, minibatch
-512, 2M steps: 32-step rollouts stall its validation ratio error); the entries before it are :data:`LEGACY_HYPERPARAMS_BY_ACTION_MODE`
-(:func:`legacy_hyperparams_for`). ``n_timesteps`` of each variant's ``HermiesRandom-v0``
-entry (:data:`WIDE_BUDGETS`; :data:`BUDGET_NOTE`, also written into ``comparison.md``) is
-sized for the 10-seed default comparison on 2 cores; ``agents/arm_costs.json`` holds each
+512, 2M steps: 32-step rollouts stall its validation ratio error); the entries before it are
+:data:`LEGACY_HYPERPARAMS_BY_ACTION_MODE` (:func:`legacy_hyperparams_for`). ``n_timesteps`` of
+each variant's ``HermiesRandom-v0`` entry (:data:`WIDE_BUDGETS`, :data:`LONG_ROLLOUT_BUDGET`;
+:data:`BUDGET_NOTE`, also written into ``comparison.md``) is sized for the 10-seed default
+comparison on 2 cores; ``agents/arm_costs.json`` holds each
 arm's measured cost, from which the comparison prints its expected time. The settings tried
 and the measurements behind the tables and budgets are recorded in
 ``docs/ppo_hyperparameter_sweeps.md``.
