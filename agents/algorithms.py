@@ -73,8 +73,8 @@ from agents.config import (
     SENSING_KEY,
     TUNABLE_VARIANTS,
     VARIANTS,
-    WIDE_BATCH,
     WIDE_BUDGETS,
+    WIDE_ROLLOUT,
     _deep_copy,
 )
 from agents.offpolicy_config import OFFPOLICY_MOTOR_DRIVER, check_offpolicy_hyperparams
@@ -300,12 +300,12 @@ def _offpolicy_tables(algo: str, entry: dict[str, Any]) -> Tables:
 
 def _recurrent_tables() -> Tables:
     """PPO's entries with ``MlpLstmPolicy`` and an LSTM of 64 units in actor and critic; the pure
-    motor-driver entries with the wide batch's rollout and budget (``agents.config.WIDE_BATCH``,
+    motor-driver entries with the wide batch's rollout and budget (``agents.config.WIDE_ROLLOUT``,
     1M), which its arm was measured with, not PPO's longer ones (``agents.config.LONG_ROLLOUTS``:
     at the LSTM's 1,415 steps/s a run, 2M steps would be 24 minutes a run)."""
     tables = tables_like("ppo", {}, drop=())
     for hp in tables["motor_driver"]["pure"].values():
-        hp.update({k: WIDE_BATCH[k] for k in ("n_envs", "n_steps", "batch_size")})
+        hp.update(WIDE_ROLLOUT)
         hp["n_timesteps"] = WIDE_BUDGETS["motor_driver"]["pure"]
     for variants in tables.values():
         for envs in variants.values():

@@ -44,7 +44,7 @@ from agents.algorithms import (
     register_algorithm,
     tables_like,
 )
-from agents.config import WIDE_BATCH, _deep_copy
+from agents.config import WIDE_ROLLOUT, _deep_copy
 from hermies_env import OBSERVATION_TABLE
 from hermies_env.observation import ObservationLayout
 
@@ -238,7 +238,7 @@ ASYM_RESIDUAL_ENV_KWARGS: dict[str, Any] = {
 def _asym_tables() -> dict[str, dict[str, dict[str, Any]]]:
     """PPO's motor-driver entries with ``AsymmetricPolicy``: the pure variant with
     :data:`ASYM_ENV_KWARGS` (the ``agents.features`` wrapper dropped: the ``tracking_error`` block
-    replaces it), the wide batch's rollout (``agents.config.WIDE_BATCH``, not PPO's pure table's
+    replaces it), the wide batch's rollout (``agents.config.WIDE_ROLLOUT``, not PPO's pure table's
     longer one) and :data:`ASYM_BUDGET`; the residual variants with
     :data:`ASYM_RESIDUAL_ENV_KWARGS`, their wrapper and their budget. The memory variants
     (``stack``, ``filter``) are PPO's as they are."""
@@ -247,7 +247,7 @@ def _asym_tables() -> dict[str, dict[str, dict[str, Any]]]:
         hp["policy"] = "AsymmetricPolicy"
         hp["env_kwargs"] = {**hp.get("env_kwargs", {}), **ASYM_ENV_KWARGS}
         hp.pop("env_wrapper", None)
-        hp.update({k: WIDE_BATCH[k] for k in ("n_envs", "n_steps", "batch_size")})
+        hp.update(WIDE_ROLLOUT)
         hp["n_timesteps"] = ASYM_BUDGET
     for variant, envs in tables["motor_driver"].items():
         if not variant.startswith("residual-"):

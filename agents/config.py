@@ -271,7 +271,8 @@ LEGACY_PPO_HYPERPARAMS: dict[str, dict[str, dict[str, Any]]] = {
 #: loaded 2-core machine, one run each) it trains 1.6x faster per wall-clock second than 16 x
 #: 256 / 256 / ``lin_3e-4`` at the same validation ratio error per step
 #: (docs/ppo_hyperparameter_sweeps.md, "Wide batches"). ``n_timesteps``: :data:`WIDE_BUDGETS`.
-WIDE_BATCH: dict[str, Any] = {"n_envs": 128, "n_steps": 32, "batch_size": 1024, "learning_rate": "lin_1e-3"}
+WIDE_ROLLOUT: dict[str, Any] = {"n_envs": 128, "n_steps": 32, "batch_size": 1024}
+WIDE_BATCH: dict[str, Any] = {**WIDE_ROLLOUT, "learning_rate": "lin_1e-3"}
 
 
 def _wide(hp: dict[str, Any], n_timesteps: int) -> dict[str, Any]:

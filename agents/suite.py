@@ -71,20 +71,35 @@ def suite_sets(suite: str, held_out: int = 50, stress: int = 15) -> list[EvalSet
 def scores_from_episodes(episodes: Sequence[dict[str, str]], policy: str, eval_set: EvalSet) -> Scores:
     """A committed policy's :class:`Scores` on ``eval_set``, from ``episodes.csv``'s rows (conditions
     in the set's order; raises ``ValueError`` when the committed conditions differ)."""
-    mine = [e for e in episodes if e["policy"] == policy and e["set"] == eval_set.name]
+    return scores_on_conditions(episodes, policy, eval_set.name, eval_set.labels)
+
+
+def scores_on_conditions(
+    episodes: Sequence[dict[str, str]],
+    policy: str,
+    set_name: str,
+    labels: Sequence[str],
+    strict: bool = True,
+) -> Scores:
+    """``policy``'s :class:`Scores` on set ``set_name`` from ``episodes.csv``'s rows, one column per
+    condition of ``labels`` in that order (NaN where a run lacks one). An episode of another
+    condition raises ``ValueError`` when ``strict``, and is left out otherwise."""
+    mine = [e for e in episodes if e["policy"] == policy and e["set"] == set_name]
     runs = sorted({int(e["run"]) for e in mine})
-    s = Scores(policy, eval_set.name, runs)
+    s = Scores(policy, set_name, runs)
     if not runs:
         return s
-    labels = {label: j for j, label in enumerate(eval_set.labels)}
+    columns = {label: j for j, label in enumerate(labels)}
     for m in [*METRICS, None]:
         key = "reward" if m is None else m.key
-        v = np.full((len(runs), len(labels)), np.nan)
+        v = np.full((len(runs), len(columns)), np.nan)
         for e in mine:
-            if e["condition"] not in labels:
-                raise ValueError(f"the committed episodes of {policy} on {eval_set.name} have condition "
+            if e["condition"] not in columns:
+                if not strict:
+                    continue
+                raise ValueError(f"the committed episodes of {policy} on {set_name} have condition "
                                  f"{e['condition']!r}, not one of this set's")  # fmt: skip
-            v[runs.index(int(e["run"])), labels[e["condition"]]] = float(e[key])
+            v[runs.index(int(e["run"])), columns[e["condition"]]] = float(e[key])
         if m is None:
             s.rewards = v
         else:

@@ -269,12 +269,12 @@ def table_overrides(table: str) -> tuple[str, ...]:
     """``--hyperparams`` items that turn today's ``pure`` motor-driver entry into ``table``'s
     (``new``: none; ``wide``: the wide batch's rollout and budget it had before
     ``agents.config.LONG_ROLLOUTS``; ``legacy``: :func:`agents.config.legacy_hyperparams_for`)."""
-    from agents.config import WIDE_BATCH, WIDE_BUDGETS, hyperparams_for, legacy_hyperparams_for
+    from agents.config import WIDE_BUDGETS, WIDE_ROLLOUT, hyperparams_for, legacy_hyperparams_for
 
     if table == "new":
         return ()
     if table == "wide":
-        rollout = tuple(f"{k}:{WIDE_BATCH[k]!r}" for k in ("n_envs", "n_steps", "batch_size"))
+        rollout = tuple(f"{k}:{v!r}" for k, v in WIDE_ROLLOUT.items())
         return (*rollout, f"n_timesteps:{WIDE_BUDGETS['motor_driver']['pure']!r}")
     if table != "legacy":
         raise ValueError(f"table must be new, wide or legacy, got {table!r}")

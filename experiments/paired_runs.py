@@ -27,11 +27,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import tyro
 
-from agents.comparison import METRICS, Scores, paired_row
+from agents.comparison import METRICS, paired_row
 from agents.io import write_json_atomic, write_text_atomic
+from agents.suite import scores_on_conditions
 from agents.tune import command_line
 
 _METRIC_KEYS = tuple(m.key for m in METRICS)
@@ -65,34 +65,18 @@ class PairedRunsConfig:
             raise ValueError(f"reps must be >= 100, got {self.reps}")
 
 
-Table = dict[tuple[str, str], dict[int, dict[str, dict[str, float]]]]
-"""``table[(policy, set)][run][condition][metric]``: one run's ``episodes.csv``."""
-
-
-def read_episodes(directory: str | Path) -> Table:
-    """``episodes.csv`` of a comparison in ``directory``; ``ValueError`` naming the file if absent."""
+def read_episodes(directory: str | Path) -> list[dict[str, str]]:
+    """The rows of ``episodes.csv`` of a comparison in ``directory``; ``ValueError`` naming the file
+    if absent."""
     path = Path(directory) / "episodes.csv"
     if not path.is_file():
         raise ValueError(f"{directory}: no episodes.csv; give a directory experiments.compare wrote")
-    table: Table = defaultdict(lambda: defaultdict(dict))
     with path.open(newline="") as f:
-        for row in csv.DictReader(f):
-            values = {k: float(row[k]) for k in _METRIC_KEYS if row.get(k) not in (None, "")}
-            table[(row["policy"], row["set"])][int(row["run"])][row["condition"]] = values
-    return table
+        return list(csv.DictReader(f))
 
 
-def scores(table: Table, policy: str, set_name: str, conditions: list[str]) -> Scores:
-    """``policy``'s :class:`~agents.comparison.Scores` on ``set_name``, columns in ``conditions``'
-    order (NaN where a run lacks a condition)."""
-    runs = sorted(table[(policy, set_name)])
-    s = Scores(policy, set_name, runs)
-    for key in _METRIC_KEYS:
-        s.values[key] = np.array(
-            [[table[(policy, set_name)][r].get(c, {}).get(key, np.nan) for c in conditions] for r in runs],
-            dtype=float,
-        )
-    return s
+def _conditions(episodes: list[dict[str, str]], policy: str, set_name: str) -> set[str]:
+    return {e["condition"] for e in episodes if e["policy"] == policy and e["set"] == set_name}
 
 
 def _chosen(name: str, asked: tuple[str, ...], both: set[str], one: set[str]) -> list[str]:
@@ -110,23 +94,22 @@ def paired_runs(cfg: PairedRunsConfig) -> list[dict[str, Any]]:
     """One row per policy, set and metric: ``after`` minus ``before`` (``agents.comparison.PairRow``
     fields, with ``before``/``after`` the directories)."""
     before, after = read_episodes(cfg.before), read_episodes(cfg.after)
-    pb, pa = {p for p, _ in before}, {p for p, _ in after}
-    sb, sa = {s for _, s in before}, {s for _, s in after}
+    held_b, held_a = ({(e["policy"], e["set"]) for e in eps} for eps in (before, after))
+    pb, pa = {p for p, _ in held_b}, {p for p, _ in held_a}
+    sb, sa = {s for _, s in held_b}, {s for _, s in held_a}
     policies = _chosen("policies", cfg.policies, pb & pa, pb | pa)
     sets = _chosen("sets", cfg.sets, sb & sa, sb | sa)
     rows = []
     for set_name in sets:
-        here = [p for p in policies if (p, set_name) in before and (p, set_name) in after]
+        here = [p for p in policies if (p, set_name) in held_b & held_a]
         for metric in cfg.metrics:
             for policy in here:
-                conditions = sorted(
-                    {c for r in before[(policy, set_name)].values() for c in r}
-                    & {c for r in after[(policy, set_name)].values() for c in r}
-                )
-                if not conditions:
+                shared = _conditions(before, policy, set_name) & _conditions(after, policy, set_name)
+                if not shared:
                     continue
-                a = scores(after, policy, set_name, conditions)
-                b = scores(before, policy, set_name, conditions)
+                conditions = sorted(shared)
+                a = scores_on_conditions(after, policy, set_name, conditions, strict=False)
+                b = scores_on_conditions(before, policy, set_name, conditions, strict=False)
                 row = paired_row(a, b, metric, len(here), cfg.reps)
                 rows.append({**row, "before": str(cfg.before), "after": str(cfg.after),
                              "runs_before": b.runs, "runs_after": a.runs})  # fmt: skip

@@ -6,8 +6,8 @@
 Issue 17 asks that the training tables be chosen by time-to-quality curves, not by steps per
 second. This trains ``pure`` through the Motor Driver on ``HermiesRandom-v0`` with each of
 ``--shapes`` (:data:`SHAPES`: today's table, the wide batch it replaced, and variations of their
-rollout shape, learning rate and reward weights, each a set of ``experiments.train --hyperparams`` overrides) on each of
-``--seeds`` (training seeds, by default not the comparison's 0-9), validating every
+rollout shape, learning rate and reward weights, each a set of ``experiments.train
+--hyperparams`` overrides) on each of ``--seeds`` (training seeds, by default not the comparison's 0-9), validating every
 ``--eval-freq`` steps on ``--n-eval-episodes`` validation episodes (seeds 1,000,000+; never
 Table 3, held-out or stress conditions). For each run it reports the wall-clock seconds and the
 steps to the first validation whose mean absolute ratio error is at most ``--target`` percent
@@ -62,7 +62,8 @@ def _long_rollouts(n_envs: int, n_steps: int, batch_size: int) -> tuple[str, tup
 #: The wide batch's rollout and budget (``agents.config.WIDE_BATCH``, the table before
 #: ``agents.config.LONG_ROLLOUTS``), as overrides of today's table.
 _WIDE = table_overrides("wide")
-_WIDE_ROLLOUT = _WIDE[:2]  # n_envs, n_steps
+*_WIDE_SHAPE, _WIDE_BUDGET = _WIDE  # n_envs, n_steps, batch_size; n_timesteps
+_WIDE_ROLLOUT = tuple(_WIDE_SHAPE[:2])  # n_envs, n_steps
 
 #: The shapes: name -> (what it is, its overrides of today's ``pure`` motor-driver table).
 SHAPES: dict[str, tuple[str, tuple[str, ...]]] = {
@@ -70,15 +71,15 @@ SHAPES: dict[str, tuple[str, tuple[str, ...]]] = {
     "wide": ("the wide batch: 128 x 32, minibatch 1,024, lin_1e-3, 1M", _WIDE),
     "wide_mb512": (
         "the wide batch, minibatch 512",
-        (*_WIDE_ROLLOUT, "batch_size:512", "n_timesteps:1000000"),
+        (*_WIDE_ROLLOUT, "batch_size:512", _WIDE_BUDGET),
     ),
     "wide_mb256": (
         "the wide batch, minibatch 256",
-        (*_WIDE_ROLLOUT, "batch_size:256", "n_timesteps:1000000"),
+        (*_WIDE_ROLLOUT, "batch_size:256", _WIDE_BUDGET),
     ),
     "wide_legacy_rest": (
         "the wide batch's shape with the legacy table's learning rate, budget and reward weights",
-        (*_WIDE_ROLLOUT, "batch_size:1024", _LR_LEGACY, "n_timesteps:2000000", _LEGACY_WEIGHTS),
+        (*_WIDE_SHAPE, _LR_LEGACY, "n_timesteps:2000000", _LEGACY_WEIGHTS),
     ),
     "legacy": ("the table before issue 17: 16 x 256, minibatch 256, lin_3e-4, 2M, weights 10/0.2", ()),
     "legacy_shape": (
