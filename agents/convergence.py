@@ -187,28 +187,70 @@ def _fmt(x: float) -> str:
     return f"{x:.2g}" if x < 0.01 else f"{x:.3f}"
 
 
+#: The physics variants :func:`step_cost` compares by default: v0's, and each option that
+#: changes how the casters are solved (the README's convergence study).
+COST_VARIANTS: dict[str, dict[str, object]] = {
+    "coulomb": {},
+    "regularised": {"swivel_model": "regularised"},
+    "resolved": {"caster_solver": "resolved"},
+}
+
+
 def step_cost(
-    models: Sequence[str], episodes: int = 4, repeats: int = 3, physics_hz: float = 100.0
-) -> dict[str, list[float]]:
-    """Seconds per env step of each swivel model (``HermiesRandom-v0``, the force controller,
-    seeds ``0 .. episodes - 1``), measured ``repeats`` times with the models alternated (compare
-    ratios of one call: the machine's load moves absolute times). The envs are built and run once
-    before timing (compilation)."""
+    variants: dict[str, dict[str, object]] | None = None,
+    episodes: int = 4,
+    repeats: int = 3,
+    physics_hz: float = 100.0,
+    num_envs: int = 64,
+    vector_steps: int = 200,
+) -> dict[str, dict[str, list[float]]]:
+    """Seconds per step of each physics variant (name -> env kwargs, default :data:`COST_VARIANTS`),
+    ``repeats`` times with the variants alternated (compare ratios of one call: the machine's
+    load moves absolute times): ``"env"``, per step of the single ``HermiesRandom-v0`` env with
+    the force controller (seeds ``0 .. episodes - 1``); ``"vector"``, per vehicle-step of the
+    native vector env of ``num_envs`` vehicles on one thread under random torques
+    (``vector_steps`` steps), the shape training steps. Everything runs once before timing
+    (compilation)."""
     import time
 
+    variants = COST_VARIANTS if variants is None else variants
     envs = {
-        m: gym.make("hermies_env:HermiesRandom-v0", physics_hz=physics_hz, swivel_model=m) for m in models
+        name: gym.make("hermies_env:HermiesRandom-v0", physics_hz=physics_hz, **kw)
+        for name, kw in variants.items()
     }
-    policies = {m: controller_class(report_controller(True)).from_env(env) for m, env in envs.items()}
-    for m in models:
-        run_episode(policies[m], envs[m], seed=0)
-    out: dict[str, list[float]] = {m: [] for m in models}
+    vecs = {
+        name: gym.make_vec(
+            "hermies_env:HermiesRandom-v0",
+            num_envs=num_envs,
+            vectorization_mode="vector_entry_point",
+            num_threads=1,
+            physics_hz=physics_hz,
+            **kw,
+        )  # fmt: skip
+        for name, kw in variants.items()
+    }
+    policies = {name: controller_class(report_controller(True)).from_env(env) for name, env in envs.items()}
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1.0, 1.0, (vector_steps, *next(iter(vecs.values())).action_space.shape))
+
+    def run_vector(venv: gym.vector.VectorEnv) -> None:
+        venv.reset(seed=0)
+        for a in actions:
+            venv.step(a)
+
+    for name in variants:
+        run_episode(policies[name], envs[name], seed=0)
+        run_vector(vecs[name])
+    out: dict[str, dict[str, list[float]]] = {name: {"env": [], "vector": []} for name in variants}
     for _ in range(repeats):
-        for m in models:
+        for name in variants:
             steps, t0 = 0, time.perf_counter()
             for seed in range(episodes):
-                steps += run_episode(policies[m], envs[m], seed=seed).steps
-            out[m].append((time.perf_counter() - t0) / steps)
-    for env in envs.values():
+                steps += run_episode(policies[name], envs[name], seed=seed).steps
+            out[name]["env"].append((time.perf_counter() - t0) / steps)
+            t0 = time.perf_counter()
+            run_vector(vecs[name])
+            out[name]["vector"].append((time.perf_counter() - t0) / (vector_steps * num_envs))
+    for env in (*envs.values(), *vecs.values()):
         env.close()
     return out

@@ -1,13 +1,14 @@
 """The episode metrics against the physics rate (the evidence for the default ``physics_hz``).
 
     python -m experiments.convergence [--rates 100 200 500 1000 4000] [--random 10] [--swivel-model coulomb]
-        [--perturb 1e-7] [--out results/convergence]
+        [--caster-solver v0] [--perturb 1e-7] [--out results/convergence]
 
 Runs Table 3's eight cases and ``--random`` randomised tasks (with both
 classical controllers) at every rate, prints the largest deviation of each
 metric from the finest rate, and writes ``convergence.json`` and
 ``convergence.md`` into ``--out``. ``--swivel-model`` picks the casters' swivel friction
-(``HermiesEnv(swivel_model=...)``: ``coulomb``, v0's, or ``regularised``). ``--perturb``
+(``HermiesEnv(swivel_model=...)``: ``coulomb``, v0's, or ``regularised``), ``--caster-solver``
+how Chipmunk solves the casters' joints (``v0``, or ``resolved``: ``-v3``'s). ``--perturb``
 adds how well the finest rate itself defines each metric: its spread when a wheel's toe
 moves by a tiny amount.
 """
@@ -22,7 +23,6 @@ import tyro
 
 from agents.convergence import conditioning, convergence_study, markdown, random_runs, step_cost, table3_runs
 from agents.io import write_json_atomic, write_text_atomic
-from hermies_env.config import SWIVEL_MODELS
 
 
 @dataclass
@@ -33,12 +33,16 @@ class Args:
     """Randomised tasks (``HermiesRandom-v0`` seeds 0 .. N-1), each run with both controllers."""
     swivel_model: Literal["coulomb", "regularised"] = "coulomb"
     """The casters' swivel friction model of every env (``HermiesEnv(swivel_model=...)``)."""
+    caster_solver: Literal["v0", "resolved"] = "v0"
+    """How Chipmunk solves the casters' joints in every env (``HermiesEnv(caster_solver=...)``:
+    ``v0``, or ``resolved``, ``-v3``'s default)."""
     perturb: float = 0.0
     """If > 0: the conditioning of the reference, every episode again at the finest rate with
     the second wheel's toe shifted by +- this many rad (e.g. 1e-7), and the largest spread of each
     metric (``agents.convergence.conditioning``); 0: not measured."""
     step_cost: bool = False
-    """Instead of the study: the env step's cost with each swivel model at 100 Hz, alternated."""
+    """Instead of the study: the step's cost at 100 Hz with v0's physics, the regularised swivel and
+    the resolved caster solver, alternated (the single env and the vector env of 64)."""
     out: Path = Path("results/convergence")
     """Output directory."""
 
@@ -50,12 +54,18 @@ def main(argv: list[str] | None = None) -> dict:
     if not args.perturb >= 0.0:
         raise SystemExit(f"--perturb must be >= 0 rad (0: not measured), got {args.perturb}")
     if args.step_cost:
-        cost = step_cost(SWIVEL_MODELS)
-        for model, times in cost.items():
-            ratio = min(times) / min(cost["coulomb"])
-            print(f"{model}: {' '.join(f'{1e6 * t:.1f}' for t in times)} us/step, best {ratio:.3f}x coulomb")
+        cost = step_cost()
+        for name, shapes in cost.items():
+            for shape, times in shapes.items():
+                ratio = min(times) / min(cost["coulomb"][shape])
+                print(
+                    f"{name} ({shape}): {' '.join(f'{1e6 * t:.1f}' for t in times)} us/step, "
+                    f"best {ratio:.3f}x coulomb (v0)"
+                )
         return cost
     kwargs = () if args.swivel_model == "coulomb" else (("swivel_model", args.swivel_model),)
+    if args.caster_solver != "v0":
+        kwargs += (("caster_solver", args.caster_solver),)
     runs = table3_runs(kwargs) + random_runs(args.random, env_kwargs=kwargs)
     done = []
 
@@ -68,7 +78,8 @@ def main(argv: list[str] | None = None) -> dict:
         done.clear()
         conditioning(study, runs, args.perturb, progress)
     study["swivel_model"] = args.swivel_model
-    text = f"Swivel friction: {args.swivel_model}.\n\n" + markdown(study)
+    study["caster_solver"] = args.caster_solver
+    text = f"Swivel friction: {args.swivel_model}; caster solver: {args.caster_solver}.\n\n" + markdown(study)
     print(text)
     write_json_atomic(args.out / "convergence.json", study)
     write_text_atomic(args.out / "convergence.md", text)

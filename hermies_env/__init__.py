@@ -6,7 +6,7 @@ Importing the package registers the Gymnasium environments:
 * ``HermiesTranslate-v0``: experiment 2 (10 ft with the wheels at 30 deg);
 * ``HermiesRandom-v0``: a training distribution of tasks and physics;
 
-and their ``-v1`` and ``-v2`` versions (:data:`ENV_VERSIONS`: the same tasks with the defaults
+and their ``-v1``, ``-v2`` and ``-v3`` versions (:data:`ENV_VERSIONS`: the same tasks with the defaults
 that a standard learner learns from; the env docstring's Version History says what changed and
 why).
 
@@ -77,9 +77,15 @@ ENV_VERSIONS: dict[str, dict[str, Any]] = {
         "reward_weights": {"ratio": 0.2, "tracking": 10.0},
         "motor_driver_defaults": {"wheel_driver_hz": 20.0, "setpoint_reference": "plan"},
     },
+    "v3": {
+        "observation_blocks": ("tracking_error",),
+        "reward_weights": {"ratio": 0.2, "tracking": 10.0},
+        "caster_solver": "resolved",
+        "motor_driver_defaults": {"wheel_driver_hz": 20.0, "setpoint_reference": "plan"},
+    },
 }
 #: The latest version: what :data:`LATEST_ENV_IDS` and :func:`env_ids` default to.
-LATEST_VERSION = "v2"
+LATEST_VERSION = "v3"
 
 #: The ``-v0`` ids (kept as they were: public, and what the project's tables are keyed by).
 ENV_IDS = tuple(f"{task}-v0" for task in TASKS)
@@ -94,6 +100,7 @@ def env_ids(version: str = LATEST_VERSION) -> tuple[str, ...]:
 
 ENV_IDS_V1 = env_ids("v1")
 ENV_IDS_V2 = env_ids("v2")
+ENV_IDS_V3 = env_ids("v3")
 LATEST_ENV_IDS = env_ids(LATEST_VERSION)
 
 
@@ -135,11 +142,11 @@ def full_env_id(env_id: str) -> str:
     return env_id if ":" in env_id else f"hermies_env:{env_id}"
 
 
-# v0 and v1 stay supported versions (the project's tables and recorded results use v0), not
+# v0, v1 and v2 stay supported versions (the project's tables and recorded results use v0), not
 # deprecated ones: Gymnasium's "out of date, consider upgrading" warning is silenced for their ids.
 warnings.filterwarnings(
     "ignore",
-    message=r".*The environment Hermies(Rotate|Translate|Random)-v[01] is out of date",
+    message=r".*The environment Hermies(Rotate|Translate|Random)-v[012] is out of date",
     category=DeprecationWarning,
 )
 
@@ -172,6 +179,7 @@ __all__ = [
     "ENV_IDS",
     "ENV_IDS_V1",
     "ENV_IDS_V2",
+    "ENV_IDS_V3",
     "ENV_VERSIONS",
     "LATEST_ENV_IDS",
     "LATEST_VERSION",

@@ -94,6 +94,9 @@ CASTER_PARAMS = np.dtype(
         ("swivel_friction", np.float64),  # the swivel bearing's friction torque, N m
         # the regularised friction's slip speed, rad/s; 0: Coulomb friction, Chipmunk's motor
         ("swivel_slip", np.float64),
+        # 1: the contact's anchor is put where the contact is when Chipmunk solves the joints
+        # (caster_solver "resolved"); 0: where it is at the start of the step (v0)
+        ("anchor_lead", np.float64),
     ],
     align=True,
 )
@@ -703,7 +706,7 @@ def swivel_torque(rate, friction, slip):
 
 
 @njit(cache=True)
-def caster_contacts(state, h, caster, records, veh, out):
+def caster_contacts(state, h, caster, records, veh, out, dt):
     """Each caster's rolling resistance, and its contact's anchor for Chipmunk.
 
     The fork (a body whose origin is the swivel axis) carries its wheel's contact
@@ -714,6 +717,13 @@ def caster_contacts(state, h, caster, records, veh, out):
     ``max_force`` keeps the contact on the line through itself along the heading,
     against a kinematic anchor body placed here at the contact (at rest), so the
     wheel rolls freely and slides sideways only beyond its friction limit.
+
+    Chipmunk moves every body by its velocity (``dt`` s) before it solves the joints. With
+    ``anchor_lead`` 1 the anchor goes where the contact is then; with 0 (v0) where it is now,
+    ``speed * dt`` behind along the groove, which lengthens the lever arm of the groove's
+    force about the swivel by as much: at 100 Hz and 0.4 m/s, 8 % of a 5 cm trail, so the
+    swivel friction's sideways force on the chassis came out 8 % short (a first-order error,
+    the largest of the random tasks' smooth runs in the README's convergence study).
     """
     nc = caster.shape[0]
     wc = state[records[0] * h[H_STATE_STRIDE] + h[H_ANGULAR_VELOCITY]]
@@ -740,11 +750,19 @@ def caster_contacts(state, h, caster, records, veh, out):
             tau = swivel_torque(w - wc, caster[j].swivel_friction, caster[j].swivel_slip)
             out[o + h[H_TORQUE]] += tau
             out[records[0] * h[H_FORCE_STRIDE] + h[H_TORQUE]] -= tau
-        # the anchor: at the contact, at rest
+        # the anchor: at the contact (now, or when Chipmunk solves), at rest
+        px = state[s + h[H_POSITION]]
+        py = state[s + h[H_POSITION] + 1]
+        if caster[j].anchor_lead > 0.0:
+            lead = caster[j].anchor_lead * dt
+            px += lead * state[s + h[H_VELOCITY]]
+            py += lead * state[s + h[H_VELOCITY] + 1]
+            rx = -caster[j].trail * math.cos(phi + lead * w)
+            ry = -caster[j].trail * math.sin(phi + lead * w)
         o = ra * h[H_FORCE_STRIDE]
         out[o + h[H_OUT_ANGLE]] = 0.0
-        out[o + h[H_OUT_POSITION]] = state[s + h[H_POSITION]] + rx
-        out[o + h[H_OUT_POSITION] + 1] = state[s + h[H_POSITION] + 1] + ry
+        out[o + h[H_OUT_POSITION]] = px + rx
+        out[o + h[H_OUT_POSITION] + 1] = py + ry
         out[o + h[H_OUT_VELOCITY]] = 0.0
         out[o + h[H_OUT_VELOCITY] + 1] = 0.0
         out[o + h[H_OUT_ANGULAR_VELOCITY]] = 0.0
@@ -802,7 +820,7 @@ def substep_one(m, state, h, records, torque, target, wheel, caster, ws, veh, sc
     out[o + h[H_FORCE]] = fx
     out[o + h[H_FORCE] + 1] = fy
     out[o + h[H_TORQUE]] = tq
-    caster_contacts(state, h, caster[m], records, veh[m], out)
+    caster_contacts(state, h, caster[m], records, veh[m], out, dt)
 
 
 # --- calls into Chipmunk from compiled code -------------------------------------------

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from hermies_env.fleet import SOLVER_ITERATIONS
 from hermies_env.observation import ObservationLayout
 from hermies_env.rewards import RewardWeights
 from hermies_env.sensors import SensorSuite
@@ -41,6 +42,22 @@ SWIVEL_MODELS = ("coulomb", "regularised")
 #: random tasks' true rotation within 0.17 points of 4 kHz physics at 100 Hz (0.05: 0.33,
 #: 0.02: 0.73; Coulomb: 1.30).
 SWIVEL_SLIP_SPEED = 0.1
+#: How Chipmunk solves the casters' joints (``HermiesEnv(caster_solver=...)``): ``"v0"``, each
+#: contact's anchor where the contact is at the start of the physics step and
+#: Chipmunk's default 10 sequential-impulse iterations (:data:`hermies_env.fleet.SOLVER_ITERATIONS`:
+#: what ``-v0`` to ``-v2`` do);
+#: ``"resolved"``, the anchor where the contact is when Chipmunk solves (it first moves the bodies
+#: by their velocities) and :data:`RESOLVED_SOLVER_ITERATIONS` iterations. The first removes a
+#: first-order error of the swivel friction's force on the chassis (``speed * dt / trail``: 8 % at
+#: 0.4 m/s and 100 Hz); the second lets a sticking swivel's joints settle (the fork is 4 kg on a
+#: chassis of hundreds, so each iteration passes little of the groove's impulse on). The README's
+#: convergence study measures both.
+CASTER_SOLVERS = ("v0", "resolved")
+#: Chipmunk's iterations per physics step with ``caster_solver="resolved"``: from 10 / 50 / 100 / 200 / 400 iterations, the worst
+#: random task's true rotation at 100 Hz lies 1.11 / 0.70 / 0.38 / 0.29 / 0.45 points from 4 kHz
+#: physics (at 200 iterations), and the other 19 episodes' within 0.10 points from 200 on; it costs
+#: 1.15x v0's env step (the README's convergence study).
+RESOLVED_SOLVER_ITERATIONS = 40
 #: What the Motor Driver action's velocity target is measured from (``HermiesEnv(setpoint_reference=...)``):
 #: ``"absolute"``, from zero (value ``a`` asks for ``a * velocity_full_scale``); ``"plan"``, from the
 #: plan's velocity target for the end of the step (the observation's ``plan_velocity``: ``a = 0``
@@ -77,6 +94,10 @@ class EnvConfig:
         Coulomb friction).
     setpoint_reference:
         What a Motor Driver action's velocity target is measured from (:data:`SETPOINT_REFERENCES`).
+    caster_solver, solver_iterations, anchor_lead:
+        How Chipmunk solves the casters' joints (:data:`CASTER_SOLVERS`): its iterations per
+        physics step, and 1 if each contact's anchor is placed where the contact is when it
+        solves (0: at the start of the step).
     reward_weights:
         The :class:`~hermies_env.rewards.RewardWeights` (registered terms switched on included):
         the env's ``reward_weights`` at construction. An env may take others for its next
@@ -110,11 +131,22 @@ class EnvConfig:
     reward_weights: RewardWeights
     swivel_model: str = "coulomb"
     setpoint_reference: str = "absolute"
+    caster_solver: str = "v0"
 
     @property
     def swivel_slip(self) -> float:
         """The swivel friction's slip speed, rad/s: 0 for ``"coulomb"``."""
         return SWIVEL_SLIP_SPEED if self.swivel_model == "regularised" else 0.0
+
+    @property
+    def solver_iterations(self) -> int:
+        """Chipmunk's iterations per physics step (:data:`CASTER_SOLVERS`)."""
+        return RESOLVED_SOLVER_ITERATIONS if self.caster_solver == "resolved" else SOLVER_ITERATIONS
+
+    @property
+    def anchor_lead(self) -> float:
+        """1 if the casters' anchors lead to where the contacts are when Chipmunk solves, else 0."""
+        return 1.0 if self.caster_solver == "resolved" else 0.0
 
     @property
     def mode(self) -> int:
@@ -141,6 +173,7 @@ class EnvConfig:
         observation_blocks: tuple[str, ...],
         swivel_model: str = "coulomb",
         setpoint_reference: str = "absolute",
+        caster_solver: str = "v0",
     ) -> EnvConfig:
         """Check the env's kwargs (:class:`~hermies_env.env.HermiesEnv`'s, which gives their
         defaults and meaning; ``ValueError`` naming the argument, its value and what is
@@ -149,6 +182,8 @@ class EnvConfig:
             raise ValueError(f"action_mode must be one of {list(ACTION_MODES)}, got {action_mode!r}")
         if swivel_model not in SWIVEL_MODELS:
             raise ValueError(f"swivel_model must be one of {list(SWIVEL_MODELS)}, got {swivel_model!r}")
+        if not isinstance(caster_solver, str) or caster_solver not in CASTER_SOLVERS:
+            raise ValueError(f"caster_solver must be one of {list(CASTER_SOLVERS)}, got {caster_solver!r}")
         check_setpoint_reference(setpoint_reference, action_mode)
         dt, substeps = _periods(control_hz, physics_hz)
         if wheel_driver_hz is None:
@@ -177,7 +212,7 @@ class EnvConfig:
             action_mode=action_mode, action_size=size, observe_ground_truth=bool(observe_ground_truth),
             sensors=suite, observation_blocks=layout.extra, layout=layout, steering_correction=correction,
             steering_correction_rate=rate, reward_weights=RewardWeights.resolve(reward_weights),
-            swivel_model=swivel_model, setpoint_reference=setpoint_reference,
+            swivel_model=swivel_model, setpoint_reference=setpoint_reference, caster_solver=caster_solver,
         )  # fmt: skip
 
 

@@ -168,6 +168,7 @@ class HermiesEnv(gym.Env):
     | ``steering_correction_rate`` | 0.1 | the correction's rate limit, rad/s, > 0 |
     | ``observation_blocks`` | ``()`` | registered blocks to append (:func:`~hermies_env.observation.register_observation_block`) |
     | ``swivel_model`` | ``"coulomb"`` | the casters' swivel friction: ``"coulomb"`` or ``"regularised"`` (:data:`~hermies_env.config.SWIVEL_MODELS`) |
+    | ``caster_solver`` | ``"v0"`` | how Chipmunk solves the casters' joints: ``"v0"`` or ``"resolved"`` (:data:`~hermies_env.config.CASTER_SOLVERS`; ``-v3``'s default) |
     | ``setpoint_reference`` | ``"absolute"`` | ``"plan"``: a Motor Driver action's velocity target is measured from the plan's (see Action Space; ``action_mode="motor_driver"`` only) |
 
     ## Version History
@@ -178,7 +179,8 @@ class HermiesEnv(gym.Env):
       of rotation error and 6.4 mm of final position; random tasks' by up to 0.28 points of
       ratio error, 1.3 points of rotation error and 2.9 cm (the casters' Coulomb swivel
       friction; the README's convergence table, ``python -m experiments.convergence``;
-      ``physics_hz=500`` or ``swivel_model="regularised"`` for better).
+      ``physics_hz=500``, ``swivel_model="regularised"`` or ``caster_solver="resolved"`` for
+      better).
     * v1: the defaults a standard learner learns from (``hermies_env.ENV_VERSIONS["v1"]``; the
       physics, the tasks, the spaces' meaning and ``-v0`` are unchanged). (1) The observation
       ends with the ``tracking_error`` block (per wheel, planned minus encoder distance, m,
@@ -207,6 +209,15 @@ class HermiesEnv(gym.Env):
       of five against three), final position 0.83-1.08 m against 1.08-1.95 m, nearer the goal
       in every seed; seeds 5-9 0.54 / 0.03 / 0.17 / 1.33 / 0.32 % (8 of 10 at most 1 %). With
       CleanRL's PPO settings (``--recipe cleanrl``, seeds 0-4) every seed is at 0.07 % or less.
+    * v3: v2 with ``caster_solver="resolved"``: Chipmunk solves the casters' joints with each
+      contact's anchor where the contact is when it solves (v0 left it ``speed * dt`` behind,
+      which made a slipping swivel's sideways force 8 % short at 0.4 m/s), the groove first and
+      40 iterations instead of 10 (a sticking swivel's light fork passes the groove's impulse on
+      slowly). At 100 Hz against 4 kHz, random tasks' true rotation moves by at most 0.75 points
+      (one episode at the stick limit; the other 19 within 0.15; v0: 1.31, 1.15 and 0.47 points in
+      three), Table 3's by at most 0.05; the vector env's step costs 1.19x v0's. The spaces, the
+      tasks and every other default are v2's; v0 to v2 are unchanged (the README's convergence
+      study, ``python -m experiments.convergence --caster-solver resolved``).
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
@@ -231,6 +242,7 @@ class HermiesEnv(gym.Env):
         observation_blocks: tuple[str, ...] = (),
         swivel_model: str = "coulomb",
         setpoint_reference: str = "absolute",
+        caster_solver: str = "v0",
     ) -> None:
         self.base_vehicle = resolve_vehicle(vehicle)
         self.config = EnvConfig.from_kwargs(
@@ -239,7 +251,7 @@ class HermiesEnv(gym.Env):
             action_mode=action_mode, wheel_driver_hz=wheel_driver_hz, wheel_driver_latency=wheel_driver_latency,
             sensors=sensors, sensor_params=sensor_params, steering_correction=steering_correction,
             steering_correction_rate=steering_correction_rate, observation_blocks=observation_blocks,
-            swivel_model=swivel_model, setpoint_reference=setpoint_reference,
+            swivel_model=swivel_model, setpoint_reference=setpoint_reference, caster_solver=caster_solver,
         )  # fmt: skip
         self.task = self._check_task(task)
         if randomization is not None and not isinstance(randomization, Randomization):
@@ -430,6 +442,7 @@ CONFIG_ATTRIBUTES = (
     "action_mode", "control_hz", "physics_hz", "dt", "substeps", "physics_dt", "wheel_driver_hz", "hold",
     "step_dt", "wheel_driver_latency", "latency_ticks", "observe_ground_truth", "sensors", "steering_correction",
     "steering_correction_rate", "n_wheels", "layout", "action_size", "observation_blocks", "setpoint_reference",
+    "caster_solver",
 )  # fmt: skip
 
 

@@ -35,7 +35,8 @@ _BF = pb.BodyFields
 _STATE_FIELDS = _BF.ANGLE | _BF.POSITION | _BF.VELOCITY | _BF.ANGULAR_VELOCITY
 # written for every body: forces, and the state (written back, or set for the casters' anchors)
 _FORCE_FIELDS = _BF.FORCE | _BF.TORQUE | _BF.ANGLE | _BF.POSITION | _BF.VELOCITY | _BF.ANGULAR_VELOCITY
-#: Sequential-impulse iterations of Chipmunk's solver per step (the casters' joints).
+#: Sequential-impulse iterations of Chipmunk's solver per step (the casters' joints), by default
+#: (``Fleet(solver_iterations=...)``; :data:`hermies_env.config.CASTER_SOLVERS`).
 SOLVER_ITERATIONS = 10
 #: Half length of each caster's groove along its heading, m: far more than a contact moves in a step.
 GROOVE_HALF_LENGTH = 1.0
@@ -267,7 +268,9 @@ class Fleet:
     stepped at all. ``swivel_slip`` (rad/s) picks the swivel bearing's friction: 0, Coulomb
     friction (the motor's largest torque, as v0); > 0, the regularised friction of
     :func:`hermies_env._kernels.swivel_torque` applied by the compiled step (the motor then
-    holds nothing).
+    holds nothing). ``solver_iterations`` and ``anchor_lead`` are how Chipmunk solves the
+    casters' joints (:data:`hermies_env.config.CASTER_SOLVERS`: v0's 10 iterations and anchors at
+    the step's start, or the resolved solver's).
 
     ``body`` and ``caster_state`` are current after every :meth:`run` and :meth:`reset`.
     Vehicle ``m`` is loaded with :meth:`load` (a spec) and put at rest with
@@ -284,6 +287,8 @@ class Fleet:
         n_casters: int,
         compiled_io: bool | None = None,
         swivel_slip: float = 0.0,
+        solver_iterations: int = SOLVER_ITERATIONS,
+        anchor_lead: float = 0.0,
     ) -> None:
         for name, value, least in (
             ("num_vehicles", num_vehicles, 1),
@@ -294,8 +299,22 @@ class Fleet:
                 raise ValueError(f"{name} must be an integer >= {least}, got {value!r}")
         if not isinstance(swivel_slip, float | int) or not swivel_slip >= 0.0:
             raise ValueError(f"swivel_slip must be a number >= 0 rad/s, got {swivel_slip!r}")
+        if (
+            isinstance(solver_iterations, bool)
+            or not isinstance(solver_iterations, int | np.integer)
+            or solver_iterations < 1
+        ):
+            raise ValueError(f"solver_iterations must be an integer >= 1, got {solver_iterations!r}")
+        if anchor_lead not in (0.0, 1.0):
+            raise ValueError(
+                f"anchor_lead must be 0 (the contact at the step's start) or 1 (when Chipmunk solves), got {anchor_lead!r}"
+            )
         #: the swivel friction's slip speed, rad/s: 0 Coulomb (Chipmunk's motor), > 0 regularised
         self.swivel_slip = float(swivel_slip)
+        #: Chipmunk's sequential-impulse iterations per physics step (the casters' joints)
+        self.solver_iterations = int(solver_iterations)
+        #: 1: each caster's contact anchor is placed where the contact is when Chipmunk solves; 0: v0's
+        self.anchor_lead = float(anchor_lead)
         m, n, c = int(num_vehicles), int(n_wheels), int(n_casters)
         self.num_vehicles, self.n_wheels, self.n_casters = m, n, c
         self.wheel = np.zeros((m, n), K.WHEEL_PARAMS)
@@ -314,7 +333,7 @@ class Fleet:
         self.anchors = [[pymunk.Body(body_type=pymunk.Body.KINEMATIC) for _ in range(c)] for _ in range(m)]
         self.joints: list[list[tuple[pymunk.Constraint, ...]]] = [[] for _ in range(m)]
         for v in range(m):
-            self.spaces[v].iterations = SOLVER_ITERATIONS
+            self.spaces[v].iterations = self.solver_iterations
             self.spaces[v].add(self.bodies[v], *self.forks[v], *self.anchors[v])
         self._connect()
 
@@ -336,11 +355,16 @@ class Fleet:
             "sizes": sizes,
             "compiled_io": self._compiled_io,
             "swivel_slip": self.swivel_slip,
+            "solver_iterations": self.solver_iterations,
+            "anchor_lead": self.anchor_lead,
             "state": capture_fleet(self),
         }
 
     def __setstate__(self, state: dict) -> None:
-        self.__init__(*state["sizes"], state["compiled_io"], state.get("swivel_slip", 0.0))
+        self.__init__(
+            *state["sizes"], state["compiled_io"], state.get("swivel_slip", 0.0),
+            state.get("solver_iterations", SOLVER_ITERATIONS), state.get("anchor_lead", 0.0),
+        )  # fmt: skip
         restore_fleet(self, state["state"])
 
     @property
@@ -378,6 +402,7 @@ class Fleet:
                 trail=c.trail,
                 swivel_friction=c.swivel_friction,
                 swivel_slip=self.swivel_slip,
+                anchor_lead=self.anchor_lead,
             )
             fork = self.forks[m][j]
             fork.mass = c.mass
@@ -469,7 +494,10 @@ class Fleet:
             )
             groove.max_force = c.mu * float(self.caster[m, j]["normal_load"])
             groove.max_bias = 0.0  # the anchor is put back on the contact at every step
-            space.add(pivot, swivel, groove)
+            # Chipmunk solves the joints in the order added. The resolved solver puts the groove first, so
+            # that within one iteration the pivot and the swivel pass its impulse on to the chassis
+            # (the light fork between them otherwise holds most of it back; v0: pivot first).
+            space.add(*((groove, pivot, swivel) if self.anchor_lead else (pivot, swivel, groove)))
             self.joints[m].append((pivot, swivel, groove))
 
     # --------------------------------------------------------------------- step

@@ -108,7 +108,10 @@ class Simulation:
         if not isinstance(config, EnvConfig):
             raise ValueError(f"config must be an EnvConfig, got {type(config).__name__}")
         self.config = config
-        self.fleet = Fleet(num_vehicles, config.n_wheels, config.n_casters, swivel_slip=config.swivel_slip)
+        self.fleet = Fleet(
+            num_vehicles, config.n_wheels, config.n_casters, swivel_slip=config.swivel_slip,
+            solver_iterations=config.solver_iterations, anchor_lead=config.anchor_lead,
+        )  # fmt: skip
         if not self.fleet.io.compiled:
             raise RuntimeError("the compiled Pymunk link is unavailable: the simulation needs it")
         m, n = self.fleet.num_vehicles, config.n_wheels

@@ -43,15 +43,64 @@ def test_regularised_swivel_converges_at_the_default_rate(model, within):
     assert (abs(default - fine) <= 0.3) is within, (model, default, fine)
 
 
-def test_regularised_swivel_saves_restores_and_batches_bit_for_bit():
-    """With the regularised swivel: a copy of an env (pickle, a new env given its state) continues
-    as the env does, and vehicle k of the vector env is the single env with the same seed."""
+#: The random task whose casters roll steadily with their swivels slipping (seed 1, the
+#: independent controller): v0's anchor, ``speed * dt`` behind the contact, put it 1.15 points off.
+SMOOTH_RANDOM = random_runs(2)[2]
+
+
+@pytest.mark.parametrize("solver, within", [("resolved", True), ("v0", False)])
+def test_resolved_caster_solver_converges_where_the_casters_roll(solver, within):
+    """With the resolved caster solver the rolling casters' true rotation at the default rate lies
+    within 0.05 points of 4 kHz physics (v0: 1.15 points; the README's convergence table)."""
+    run = replace(SMOOTH_RANDOM, env_kwargs=(("caster_solver", solver),))
+    assert run.name == "random 1 independent"
+    default = run_metrics(run, DEFAULT_PHYSICS_HZ)["rotation_error_pct"]
+    fine = run_metrics(run, 4000.0)["rotation_error_pct"]
+    assert (abs(default - fine) <= 0.05) is within, (solver, default, fine)
+
+
+@pytest.mark.parametrize("solver", ["v0", "resolved"])
+def test_a_slipping_swivel_is_balanced_by_its_contact_force(solver):
+    """Torque balance of a fork whose swivel slips while its wheel rolls: the groove's sideways force
+    times the trail is the swivel friction (the fork's inertia averages out). The resolved solver
+    keeps it within 1 % at 100 Hz; v0's anchor lengthens the lever arm by ``speed * dt`` (about
+    0.4 m/s x 10 ms on 5 cm: 8 % short)."""
+    import gymnasium as gym
+    import numpy as np
+
+    from controllers import controller_class, report_controller
+
+    env = gym.make("hermies_env:HermiesRandom-v0", caster_solver=solver)
+    policy = controller_class(report_controller(False)).from_env(env)
+    obs, _ = env.reset(seed=1)
+    fleet, dt = env.unwrapped.simulation.fleet, env.unwrapped.physics_dt
+    spec = fleet.specs[0]
+    state, ratios, torques = None, [], []
+    for k in range(1000):
+        action, state = policy.predict(obs, state=state, episode_start=np.array([k == 0]), deterministic=True)
+        obs, *_ = env.step(action)
+        if k >= 700:  # rolling at about 0.4 m/s, every swivel slipping
+            for c, (_, swivel, groove) in zip(spec.casters, fleet.joints[0], strict=True):
+                torques.append(swivel.impulse / dt / c.swivel_friction)
+                ratios.append(groove.impulse * c.trail / swivel.impulse)
+    assert float(np.mean(torques)) == pytest.approx(1.0, abs=0.01)  # slipping: at the friction limit
+    balance = float(np.mean(ratios))
+    if solver == "resolved":
+        assert balance == pytest.approx(1.0, abs=0.01)
+    else:
+        assert 0.9 < balance < 0.95
+
+
+@pytest.mark.parametrize("kw", [{"swivel_model": "regularised"}, {"caster_solver": "resolved"}])
+def test_swivel_options_save_restore_and_batch_bit_for_bit(kw):
+    """With the regularised swivel or the resolved caster solver: a copy of an env (pickle, a new env
+    given its state) continues as the env does, and vehicle k of the vector env is the single env
+    with the same seed."""
     import pickle
 
     import gymnasium as gym
     import numpy as np
 
-    kw = {"swivel_model": "regularised"}
     env = gym.make("HermiesRandom-v0", **kw)
     env.reset(seed=2)
     rng = np.random.default_rng(0)
@@ -61,7 +110,13 @@ def test_regularised_swivel_saves_restores_and_batches_bit_for_bit():
     fresh.reset(seed=9)
     fresh.unwrapped.set_state(env.unwrapped.get_state())
     clones = [pickle.loads(pickle.dumps(env)), fresh]
-    assert env.unwrapped.config.swivel_slip > 0 and clones[0].unwrapped.simulation.fleet.swivel_slip > 0
+    fleets = (env.unwrapped.simulation.fleet, clones[0].unwrapped.simulation.fleet)
+    if "swivel_model" in kw:
+        assert env.unwrapped.config.swivel_slip > 0 and fleets[1].swivel_slip > 0
+    else:
+        assert all(
+            f.anchor_lead == 1.0 and f.spaces[0].iterations == f.solver_iterations > 10 for f in fleets
+        )
     for _ in range(150):
         a = rng.uniform(-1.0, 1.0, env.action_space.shape)
         obs, *_ = env.step(a)

@@ -12,6 +12,7 @@ from hermies_env import (
     ENV_IDS,
     ENV_IDS_V1,
     ENV_IDS_V2,
+    ENV_IDS_V3,
     ENV_VERSIONS,
     LATEST_ENV_IDS,
     HermiesRotateEnv,
@@ -51,11 +52,13 @@ def test_version_table_and_ids():
     assert ENV_IDS == ("HermiesRotate-v0", "HermiesTranslate-v0", "HermiesRandom-v0")
     assert ENV_IDS_V1 == ("HermiesRotate-v1", "HermiesTranslate-v1", "HermiesRandom-v1")
     assert ENV_IDS_V2 == ("HermiesRotate-v2", "HermiesTranslate-v2", "HermiesRandom-v2")
+    assert ENV_IDS_V3 == ("HermiesRotate-v3", "HermiesTranslate-v3", "HermiesRandom-v3")
     assert (
-        LATEST_ENV_IDS == ENV_IDS_V2 == env_ids() and env_ids("v1") == ENV_IDS_V1 and env_ids("v0") == ENV_IDS
+        LATEST_ENV_IDS == ENV_IDS_V3 == env_ids() and env_ids("v1") == ENV_IDS_V1 and env_ids("v0") == ENV_IDS
     )
     assert ENV_VERSIONS["v0"] == {}
-    for env_id in (*ENV_IDS, *ENV_IDS_V1, *ENV_IDS_V2):
+    assert ENV_VERSIONS["v3"] == {**ENV_VERSIONS["v2"], "caster_solver": "resolved"}
+    for env_id in (*ENV_IDS, *ENV_IDS_V1, *ENV_IDS_V2, *ENV_IDS_V3):
         spec = gym.spec(env_id)
         assert spec.max_episode_steps == hermies_env.MAX_EPISODE_STEPS and spec.vector_entry_point
     assert gym.spec("HermiesRotate-v0").entry_point == "hermies_env.env:HermiesRotateEnv"
@@ -228,3 +231,20 @@ def test_setpoint_reference_is_checked():
     env = HermiesRotateEnv(action_mode="motor_driver", setpoint_reference="plan")
     with pytest.raises(ValueError, match="setpoint_reference must be one of"):
         controller_class("force").from_env(env, setpoint_reference="zero")
+
+
+@pytest.mark.parametrize("action_mode", ["torque", "motor_driver"])
+def test_v3_is_v2_with_the_resolved_caster_solver(action_mode):
+    """-v3: -v2's spaces and defaults, its casters' joints solved as ``caster_solver="resolved"``
+    does; the same episode as -v2 given that kwarg, and another one than -v2's."""
+    env = gym.make("hermies_env:HermiesRandom-v3", action_mode=action_mode)
+    v2 = gym.make("hermies_env:HermiesRandom-v2", action_mode=action_mode)
+    assert env.unwrapped.caster_solver == "resolved" and v2.unwrapped.caster_solver == "v0"
+    assert env.observation_space == v2.observation_space and env.action_space == v2.action_space
+    assert env.unwrapped.setpoint_reference == v2.unwrapped.setpoint_reference
+    same = gym.make("hermies_env:HermiesRandom-v2", action_mode=action_mode, caster_solver="resolved")
+    assert_same_episode(run(env, 150, seed=1), run(same, 150, seed=1))
+    ends = [run(e, 150, seed=1)[-1][2]["pose"] for e in (env, v2)]
+    assert not np.array_equal(ends[0], ends[1])
+    with pytest.raises(ValueError, match="caster_solver must be one of"):
+        gym.make("hermies_env:HermiesRandom-v3", caster_solver="exact")
