@@ -134,7 +134,8 @@ def run_draw(
     n_envs: int = 8,
 ) -> dict[str, Any]:
     """Draw ``index``: every arm (those whose subset holds it) on every set; per arm, set and
-    metric the episodes' values (``None`` where the arm cannot act on the set)."""
+    metric the episodes' values (``None`` where the arm cannot act on the set). The stored
+    record names the env kwargs it ran with (``repr``, so that any value is stored)."""
     metrics: dict[str, dict[str, dict[str, list[float]] | None]] = {}
     for arm in arms:
         if arm.subset is not None and index >= arm.subset:
@@ -145,21 +146,33 @@ def run_draw(
             metrics[arm.name][s.name] = (
                 None if episodes is None else {m.key: [m.value(e.metrics) for e in episodes] for m in METRICS}
             )
-    return {"draw": index, "values": dict(values), "metrics": metrics}
+    return {"draw": index, "values": dict(values), "env_kwargs": _kwargs_key(env_kwargs), "metrics": metrics}
+
+
+def _kwargs_key(env_kwargs: Mapping[str, Any] | None) -> dict[str, str]:
+    """``env_kwargs`` as stored with a draw: name -> ``repr`` of the value."""
+    return {k: repr(v) for k, v in sorted((env_kwargs or {}).items())}
 
 
 def draw_path(out: Path, index: int) -> Path:
     return Path(out) / "draws" / f"draw_{index:04d}.json"
 
 
-def load_draw(path: Path, values: Mapping[str, float], arms: Sequence[Arm]) -> dict[str, Any] | None:
-    """The stored draw at ``path`` if it was made with ``values`` and holds every arm due on it."""
+def load_draw(
+    path: Path, values: Mapping[str, float], arms: Sequence[Arm], env_kwargs: Mapping[str, Any] | None = None
+) -> dict[str, Any] | None:
+    """The stored draw at ``path`` if it was made with ``values`` and ``env_kwargs`` and holds every
+    arm due on it (a draw stored before the env kwargs were recorded counts as v0's defaults,
+    ``{"swivel_model": "coulomb"}``, what every earlier run used)."""
     import json
 
     if not path.is_file():
         return None
     data = json.loads(path.read_text())
     if data.get("values") != dict(values):
+        return None
+    stored = data.get("env_kwargs", _kwargs_key({"swivel_model": "coulomb"}))
+    if stored != _kwargs_key(env_kwargs):
         return None
     due = [a.name for a in arms if a.subset is None or data["draw"] < a.subset]
     return data if all(name in data["metrics"] for name in due) else None
@@ -181,7 +194,7 @@ def run_design(
     t0 = time.perf_counter()
     for i, values in enumerate(draws):
         path = draw_path(out, i)
-        stored = load_draw(path, values, arms)
+        stored = load_draw(path, values, arms, env_kwargs)
         if stored is None:
             stored = run_draw(i, values, arms, sets, env_kwargs, n_envs)
             write_json_atomic(path, stored)

@@ -56,6 +56,8 @@ class Args:
     """The unknowns drawn (names of hermies_env.unknowns.UNKNOWNS); default all, the rest at their defaults."""
     swivel_model: Literal["coulomb", "regularised"] = "coulomb"
     """The envs' swivel friction model (HermiesEnv's swivel_model)."""
+    caster_solver: Literal["v0", "resolved"] = "v0"
+    """How Chipmunk solves the casters' joints (HermiesEnv's caster_solver; ``resolved``: -v3's)."""
     controllers: tuple[str, ...] | None = None
     """The classical arms (controllers.registry names); default the compared ones."""
     policy: list[Path] = field(default_factory=list)
@@ -108,9 +110,10 @@ def main(argv: list[str] | None = None) -> dict:
         flush=True,
     )
     t0 = time.perf_counter()
-    results = run_design(
-        draws, compared, out, held_out, {"swivel_model": args.swivel_model}, args.eval_envs, print
-    )
+    env_kwargs = {"swivel_model": args.swivel_model}
+    if args.caster_solver != "v0":  # v0's runs keep the kwargs (and stored draws) they had
+        env_kwargs["caster_solver"] = args.caster_solver
+    results = run_design(draws, compared, out, held_out, env_kwargs, args.eval_envs, print)
     sens = sensitivity_rows(results)
     verdicts = verdict_rows(results)
     text = markdown(sens, verdicts, len(results))
@@ -124,7 +127,8 @@ def main(argv: list[str] | None = None) -> dict:
         write_csv_atomic(out / "learner_verdicts.csv", per_learner)
     summary = {
         "draws": draws, "unknowns": list(names), "held_out": held_out, "method": args.method,
-        "swivel_model": args.swivel_model, "arms": [a.name for a in compared],
+        "swivel_model": args.swivel_model, "caster_solver": args.caster_solver,
+        "arms": [a.name for a in compared],
         "sensitivity": sens, "verdicts": verdicts, "learner_verdicts": per_learner,
     }  # fmt: skip
     write_json_atomic(out / "sensitivity.json", summary)

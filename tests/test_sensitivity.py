@@ -130,7 +130,7 @@ def test_design_runs_resume(tmp_path, monkeypatch):
 
     def fake_run_draw(index, values, arms, sets, env_kwargs=None, n_envs=8):
         calls.append(index)
-        return _synthetic([values])[0] | {"draw": index}
+        return _synthetic([values])[0] | {"draw": index, "env_kwargs": S._kwargs_key(env_kwargs)}
 
     monkeypatch.setattr(S, "run_draw", fake_run_draw)
     draws = design({k: UNKNOWNS[k] for k in ("caster_trail", "kp")}, 3, "lhs")
@@ -144,6 +144,10 @@ def test_design_runs_resume(tmp_path, monkeypatch):
     assert calls == [0, 1, 2, 1]  # only the draw whose values changed runs again
     run_design(changed, [*arms, Arm("d", "force", subset=1)], tmp_path, n_held_out=1)
     assert calls == [0, 1, 2, 1, 0]  # a new arm due on draw 0 only
+    run_design(changed, arms, tmp_path, n_held_out=1, env_kwargs={"caster_solver": "resolved"})
+    assert calls == [0, 1, 2, 1, 0, 0, 1, 2]  # other physics: every draw runs again
+    run_design(changed, arms, tmp_path, n_held_out=1, env_kwargs={"caster_solver": "resolved"})
+    assert len(calls) == 8
 
 
 def test_cli_quick_path_on_a_tiny_design(tmp_path):
