@@ -121,6 +121,8 @@ from dataclasses import replace  # noqa: E402
 from hypothesis import Phase, example, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
+from hermies_env.config import RESOLVED_SOLVER_ITERATIONS  # noqa: E402
+from hermies_env.fleet import Fleet  # noqa: E402
 from hermies_env.plant import VehiclePlant  # noqa: E402
 from hermies_env.vehicle import FOUR_WHEEL  # noqa: E402
 
@@ -228,20 +230,28 @@ def unit_strategy():
     torque=[0.8, -0.3],
     steer=[0.4, -0.2],
     mu=0.5,
+    resolved=True,
 )
 @given(
     u=unit_strategy(),
     torque=st.lists(st.floats(-1.0, 1.0), min_size=2, max_size=2),
     steer=st.lists(st.floats(-1.2, 1.2), min_size=2, max_size=2),
     mu=st.floats(0.15, 1.0),
+    resolved=st.booleans(),
 )
-def test_every_unknown_in_its_range_keeps_the_friction_limit_and_the_energy_balance(u, torque, steer, mu):
-    """All unknowns drawn from their ranges: no tyre force above mu N of its step's load at any step of
-    a drive with a hard reversal; and coasting (zero torque, steering held) never gains kinetic energy."""
+def test_every_unknown_in_its_range_keeps_the_friction_limit_and_the_energy_balance(
+    u, torque, steer, mu, resolved
+):
+    """All unknowns drawn from their ranges, with either caster solver (v0's or the resolved one,
+    ``hermies_env.config.CASTER_SOLVERS``): no tyre force above mu N of its step's load at any step
+    of a drive with a hard reversal; and coasting (zero torque, steering held) never gains kinetic
+    energy."""
     values = {n: UNKNOWNS[n].low + f * (UNKNOWNS[n].high - UNKNOWNS[n].low) for n, f in u.items()}
     spec = apply_unknowns(HERMIES_III, values)
     spec = replace(spec, tyre=replace(spec.tyre, mu=mu))
-    plant = VehiclePlant(spec)
+    solver = {"solver_iterations": RESOLVED_SOLVER_ITERATIONS, "anchor_lead": 1.0} if resolved else {}
+    fleet = Fleet(1, spec.n_wheels, len(spec.casters), **solver)
+    plant = VehiclePlant(spec, fleet=fleet)
     tau = np.array(torque) * spec.wheels[0].torque_limit
     target = np.array(steer)
     loads = plant.support_loads[:2]
