@@ -53,10 +53,11 @@ SWIVEL_SLIP_SPEED = 0.1
 #: chassis of hundreds, so each iteration passes little of the groove's impulse on). The README's
 #: convergence study measures both.
 CASTER_SOLVERS = ("v0", "resolved")
-#: Chipmunk's iterations per physics step with ``caster_solver="resolved"``: from 10 / 50 / 100 / 200 / 400 iterations, the worst
-#: random task's true rotation at 100 Hz lies 1.11 / 0.70 / 0.38 / 0.29 / 0.45 points from 4 kHz
-#: physics (at 200 iterations), and the other 19 episodes' within 0.10 points from 200 on; it costs
-#: 1.15x v0's env step (the README's convergence study).
+#: Chipmunk's iterations per physics step with ``caster_solver="resolved"``: the most that keeps
+#: the vector env's step within 1.3x v0's (1.19x measured; 200 would be 3.0x). With them, at 100 Hz
+#: the random tasks' true rotation lies within 0.75 points of 4 kHz physics (one episode with a
+#: swivel stuck in a steady turn; the other 19 within 0.15), and more iterations close little of
+#: that one (the README's convergence study).
 RESOLVED_SOLVER_ITERATIONS = 40
 #: What the Motor Driver action's velocity target is measured from (``HermiesEnv(setpoint_reference=...)``):
 #: ``"absolute"``, from zero (value ``a`` asks for ``a * velocity_full_scale``); ``"plan"``, from the
