@@ -47,14 +47,15 @@ SWIVEL_SLIP_SPEED = 0.1
 #: Chipmunk's default 10 sequential-impulse iterations (:data:`hermies_env.fleet.SOLVER_ITERATIONS`:
 #: what ``-v0`` to ``-v2`` do);
 #: ``"resolved"``, the anchor where the contact is when Chipmunk solves (it first moves the bodies
-#: by their velocities) and :data:`RESOLVED_SOLVER_ITERATIONS` iterations. The first removes a
+#: by their velocities), each caster's groove solved before its pivot and swivel, and
+#: :data:`RESOLVED_SOLVER_ITERATIONS` iterations. The first removes a
 #: first-order error of the swivel friction's force on the chassis (``speed * dt / trail``: 8 % at
 #: 0.4 m/s and 100 Hz); the second lets a sticking swivel's joints settle (the fork is 4 kg on a
 #: chassis of hundreds, so each iteration passes little of the groove's impulse on). The README's
 #: convergence study measures both.
 CASTER_SOLVERS = ("v0", "resolved")
-#: Chipmunk's iterations per physics step with ``caster_solver="resolved"``: the most that keeps
-#: the vector env's step within 1.3x v0's (1.19x measured; 200 would be 3.0x). With them, at 100 Hz
+#: Chipmunk's iterations per physics step with ``caster_solver="resolved"``, chosen inside a budget
+#: of 1.3x v0's vector-env step (1.19x measured; 200 would be 3.0x). With them, at 100 Hz
 #: the random tasks' true rotation lies within 0.75 points of 4 kHz physics (one episode with a
 #: swivel stuck in a steady turn; the other 19 within 0.15), and more iterations close little of
 #: that one (the README's convergence study).
