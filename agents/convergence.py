@@ -10,7 +10,7 @@ moves, moving-ICR paths on randomised vehicles) with both classical controllers.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -179,6 +179,48 @@ def markdown(study: dict) -> str:
             lines.append(f"| {ref:g}, toe +-{study['conditioning']['shift']:g} rad (spread) | {cells} |")
         lines.append("")
     return "\n".join(lines)
+
+
+#: The metrics :func:`figure` draws, with their axis labels.
+FIGURE_METRICS = {
+    "rotation_error_pct": "true rotation error (points)",
+    "ratio_error_pct": "rotation-ratio error (points)",
+    "final_position_error_m": "final position (m)",
+}
+
+
+def figure(studies: Mapping[str, dict]):
+    """Per metric of :data:`FIGURE_METRICS` and group (Table 3, random tasks), the largest
+    deviation from each study's reference rate against the physics rate, one line per study
+    (``{label: study}``, as :func:`convergence_study` returns them), log-log."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = (("random", "random tasks"), ("table3", "Table 3"))
+    fig, axes = plt.subplots(
+        len(groups),
+        len(FIGURE_METRICS),
+        figsize=(4.2 * len(FIGURE_METRICS), 3.4 * len(groups)),
+        squeeze=False,
+    )
+    for row, (group, title) in enumerate(groups):
+        for col, (metric, label) in enumerate(FIGURE_METRICS.items()):
+            ax = axes[row, col]
+            for name, study in studies.items():
+                dev = study["deviation"].get(group, {})
+                rates = [float(hz) for hz in dev]
+                values = [max(dev[hz][metric], 1e-6) for hz in dev]
+                ax.loglog(rates, values, "o-", label=f"{name} (against {float(study['reference_hz']):g} Hz)")
+            ax.set_xlabel("physics rate (Hz)")
+            ax.set_ylabel(f"largest deviation: {label}", fontsize=8)
+            ax.set_title(title, fontsize=9)
+            ax.grid(True, which="both", alpha=0.3)
+            if row == 0 and col == 0:
+                ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
 
 
 def _fmt(x: float) -> str:

@@ -2,6 +2,8 @@
 
     python -m experiments.convergence [--rates 100 200 500 1000 4000] [--random 10] [--swivel-model coulomb]
         [--caster-solver v0] [--perturb 1e-7] [--out results/convergence]
+    python -m experiments.convergence --plot A/convergence.json B/convergence.json [--labels a b]
+        [--figure results/convergence/convergence_compared.png]
 
 Runs Table 3's eight cases and ``--random`` randomised tasks (with both
 classical controllers) at every rate, prints the largest deviation of each
@@ -21,8 +23,16 @@ from typing import Literal
 
 import tyro
 
-from agents.convergence import conditioning, convergence_study, markdown, random_runs, step_cost, table3_runs
-from agents.io import write_json_atomic, write_text_atomic
+from agents.convergence import (
+    conditioning,
+    convergence_study,
+    figure,
+    markdown,
+    random_runs,
+    step_cost,
+    table3_runs,
+)
+from agents.io import save_figure_atomic, write_json_atomic, write_text_atomic
 
 
 @dataclass
@@ -40,6 +50,13 @@ class Args:
     """If > 0: the conditioning of the reference, every episode again at the finest rate with
     the second wheel's toe shifted by +- this many rad (e.g. 1e-7), and the largest spread of each
     metric (``agents.convergence.conditioning``); 0: not measured."""
+    plot: tuple[Path, ...] = ()
+    """Instead of the study: draw the ``convergence.json`` files given (earlier runs' ``--out``)
+    into one figure, one line per file, labelled by ``--labels``, written to ``--figure``."""
+    labels: tuple[str, ...] = ()
+    """The ``--plot`` files' labels (default: each run's swivel model and caster solver)."""
+    figure: Path = Path("results/convergence/convergence_compared.png")
+    """Where ``--plot`` writes its figure."""
     step_cost: bool = False
     """Instead of the study: the step's cost at 100 Hz with v0's physics, the regularised swivel and
     the resolved caster solver, alternated (the single env and the vector env of 64)."""
@@ -53,6 +70,8 @@ def main(argv: list[str] | None = None) -> dict:
         raise SystemExit(f"--random must be >= 0, got {args.random}")
     if not args.perturb >= 0.0:
         raise SystemExit(f"--perturb must be >= 0 rad (0: not measured), got {args.perturb}")
+    if args.plot:
+        return plot(args)
     if args.step_cost:
         cost = step_cost()
         for name, shapes in cost.items():
@@ -83,7 +102,31 @@ def main(argv: list[str] | None = None) -> dict:
     print(text)
     write_json_atomic(args.out / "convergence.json", study)
     write_text_atomic(args.out / "convergence.md", text)
+    label = f"{args.swivel_model}, {args.caster_solver}"
+    save_figure_atomic(figure({label: study}), args.out / "convergence.png", dpi=120)
     return study
+
+
+def plot(args: Args) -> dict:
+    """``--plot``: earlier studies in one figure."""
+    import json
+
+    if args.labels and len(args.labels) != len(args.plot):
+        raise SystemExit(f"--labels: {len(args.labels)} labels for {len(args.plot)} --plot files")
+    studies = {}
+    for i, path in enumerate(args.plot):
+        if not path.is_file():
+            raise SystemExit(f"--plot: no file {path} (a convergence.json of an earlier run)")
+        study = json.loads(path.read_text())
+        label = (
+            args.labels[i]
+            if args.labels
+            else f"{study.get('swivel_model', 'coulomb')}, {study.get('caster_solver', 'v0')}"
+        )
+        studies[label] = study
+    save_figure_atomic(figure(studies), args.figure, dpi=120)
+    print(f"wrote {args.figure}")
+    return studies
 
 
 if __name__ == "__main__":

@@ -156,3 +156,23 @@ def test_the_conditioning_of_the_reference_is_the_spread_under_a_tiny_toe_shift(
     assert moved["ratio_error_pct"] != study["runs"]["case 1"][200.0]["ratio_error_pct"]
     with pytest.raises(ValueError, match="shift must be > 0"):
         conditioning(study, runs, 0.0)
+
+
+def test_plot_draws_earlier_studies_into_one_figure(tmp_path):
+    """``--plot``: the ``convergence.json`` files of earlier runs in one figure; labels must match
+    the files, and a missing file is named."""
+    import json
+
+    from agents.convergence import convergence_study
+    from experiments.convergence import main
+
+    study = convergence_study([100.0, 200.0], table3_runs()[:1])
+    path = tmp_path / "convergence.json"
+    path.write_text(json.dumps(study))
+    out = tmp_path / "compared.png"
+    studies = main(["--plot", str(path), str(path), "--labels", "a", "b", "--figure", str(out)])
+    assert list(studies) == ["a", "b"] and out.stat().st_size > 10_000
+    with pytest.raises(SystemExit, match="2 --plot files"):
+        main(["--plot", str(path), str(path), "--labels", "a", "--figure", str(out)])
+    with pytest.raises(SystemExit, match="no file"):
+        main(["--plot", str(tmp_path / "missing.json"), "--figure", str(out)])
