@@ -102,9 +102,14 @@ def main(argv: list[str] | None = None) -> dict:
     print(text)
     write_json_atomic(args.out / "convergence.json", study)
     write_text_atomic(args.out / "convergence.md", text)
-    label = f"{args.swivel_model}, {args.caster_solver}"
-    save_figure_atomic(figure({label: study}), args.out / "convergence.png", dpi=120)
+    save_figure_atomic(figure({study_label(study): study}), args.out / "convergence.png", dpi=120)
     return study
+
+
+def study_label(study: dict) -> str:
+    """A study's physics as a label: its swivel model and caster solver (v0's where a study written
+    before they were recorded lacks them)."""
+    return f"{study.get('swivel_model', 'coulomb')}, {study.get('caster_solver', 'v0')}"
 
 
 def plot(args: Args) -> dict:
@@ -118,12 +123,7 @@ def plot(args: Args) -> dict:
         if not path.is_file():
             raise SystemExit(f"--plot: no file {path} (a convergence.json of an earlier run)")
         study = json.loads(path.read_text())
-        label = (
-            args.labels[i]
-            if args.labels
-            else f"{study.get('swivel_model', 'coulomb')}, {study.get('caster_solver', 'v0')}"
-        )
-        studies[label] = study
+        studies[args.labels[i] if args.labels else study_label(study)] = study
     save_figure_atomic(figure(studies), args.figure, dpi=120)
     print(f"wrote {args.figure}")
     return studies

@@ -753,12 +753,11 @@ def caster_contacts(state, h, caster, records, veh, out, dt):
         # the anchor: at the contact (now, or when Chipmunk solves), at rest
         px = state[s + h[H_POSITION]]
         py = state[s + h[H_POSITION] + 1]
-        if caster[j].anchor_lead > 0.0:
-            lead = caster[j].anchor_lead * dt
-            px += lead * state[s + h[H_VELOCITY]]
-            py += lead * state[s + h[H_VELOCITY] + 1]
-            rx = -caster[j].trail * math.cos(phi + lead * w)
-            ry = -caster[j].trail * math.sin(phi + lead * w)
+        if caster[j].anchor_lead > 0.0:  # Chipmunk first moves the fork by dt of its velocity
+            px += dt * state[s + h[H_VELOCITY]]
+            py += dt * state[s + h[H_VELOCITY] + 1]
+            rx = -caster[j].trail * math.cos(phi + dt * w)
+            ry = -caster[j].trail * math.sin(phi + dt * w)
         o = ra * h[H_FORCE_STRIDE]
         out[o + h[H_OUT_ANGLE]] = 0.0
         out[o + h[H_OUT_POSITION]] = px + rx
