@@ -58,8 +58,8 @@ WHEEL_PARAMS = np.dtype(
         ("bore_rate_ref2", np.float64),  # (s_ref / a)^2, (rad/s)^2: the bore moment's reference rate
         ("transfer_x", np.float64),  # normal-load change per m/s^2 of forward acceleration, N s^2/m
         ("transfer_y", np.float64),  # per m/s^2 of leftward acceleration, N s^2/m
-        ("relaxation_length", np.float64),  # m rolled over which the tyre's slip relaxes (0: off)
-        ("relaxation_speed", np.float64),  # m/s: the contact speed's floor in the relaxation
+        # the tyre's carcass in series with its slip law, N/m (0: none, the force follows the slip)
+        ("carcass_stiffness", np.float64),
     ],
     align=True,
 )
@@ -78,8 +78,8 @@ WHEEL_STATE = np.dtype(
         ("torque", np.float64),  # delivered motor torque, N m
         ("compliance", np.float64),  # steering deflection under the aligning moment, rad
         ("bore", np.float64),  # turn-slip (bore) moment on the chassis, N m
-        ("relaxed_x", np.float64),  # the relaxed (effective) slip the force follows, m/s (scaled lateral)
-        ("relaxed_y", np.float64),
+        ("deflection_x", np.float64),  # the carcass's deflection, rolling direction, m (force -k q)
+        ("deflection_y", np.float64),  # lateral, in the tyre's scaled coordinate, m
     ],
     align=True,
 )
@@ -185,9 +185,6 @@ WHEEL_SCRATCH = np.dtype(
         ("rolling", np.float64),  # rolling-resistance torque scale of this step, N m
         ("bore", np.float64),  # the bore moment's limit of this step, N m (0: off)
         ("steer_rate", np.float64),  # the true steering angle's rate of this step, rad/s
-        ("lam", np.float64),  # the relaxation's weight of this step's slip (1: off)
-        ("relax_x", np.float64),  # its weight times the last relaxed slip, m/s
-        ("relax_y", np.float64),
     ],
     align=True,
 )
@@ -268,6 +265,71 @@ def tyre_rolling_slip(share, slip_ref2, sl):
     return share * math.sqrt(slip_ref2 + sl * sl) / math.sqrt(1.0 - share * share)
 
 
+#: Newton iterations of the carcass's contact slip (monotone from a lower bound: 2-5 suffice).
+CARCASS_ITERATIONS = 30
+
+
+@njit(cache=True, inline="always")
+def carcass_slip(limit, slip_ref2, c, f_stick):
+    """The contact patch's slip speed ``rho`` of a tyre whose carcass (a spring of stiffness ``k``)
+    carries the slip law's force: ``limit rho / sqrt(s_ref^2 + rho^2) + c rho = f_stick``, with ``c
+    = k dt`` and ``f_stick = k |q + dt s|`` the spring's force were the patch to stick this step.
+
+    The left side is increasing and concave in ``rho``, so Newton's method from a lower bound (the
+    larger of the linear and the saturated curve's roots) climbs to the root without overshooting.
+    """
+    if f_stick <= 0.0:
+        return 0.0
+    s_ref = math.sqrt(slip_ref2)
+    rho = max(f_stick / (limit / s_ref + c), (f_stick - limit) / c)
+    for _ in range(CARCASS_ITERATIONS):
+        q = math.sqrt(slip_ref2 + rho * rho)
+        step = (limit * rho / q + c * rho - f_stick) / (limit * slip_ref2 / (q * q * q) + c)
+        rho -= step
+        if abs(step) <= 1e-14 * (rho + s_ref):
+            break
+    return rho
+
+
+@njit(cache=True, inline="always")
+def carcass_force_and_stiffness(limit, slip_ref2, k, dt, qx, qy, sx, sl):
+    """A relaxing tyre at rim slip ``(sx, sl)``: the carcass's new deflection ``q' = q + dt (s -
+    s_c)`` and the force ``F = -k q'`` (the slip law's at the patch's slip ``s_c``), and ``K =
+    dF/ds = -c H (H + c I)^-1`` (``H``: the slip law's Hessian at ``s_c``, ``c = k dt``: the
+    carcass in series with the law). Returns ``(F_x, F_y, kxx, kxy, kyy, q'_x, q'_y, potential)``
+    with the step's potential ``k |q'|^2 / 2 + dt limit sqrt(s_ref^2 + |s_c|^2)``, whose gradient
+    in ``s`` is ``-dt F`` (the Moreau envelope of the law's)."""
+    c = k * dt
+    yx = qx + dt * sx
+    yy = qy + dt * sl
+    y = math.sqrt(yx * yx + yy * yy)
+    rho = carcass_slip(limit, slip_ref2, c, k * y)
+    if y > 0.0:
+        ex = yx / y
+        ey = yy / y
+    else:
+        ex = 1.0
+        ey = 0.0
+    d = y - dt * rho  # |q'|
+    rho2 = slip_ref2 + rho * rho
+    r = math.sqrt(rho2)
+    h_par = limit * slip_ref2 / (rho2 * r)  # the law's stiffness along the slip and across it
+    h_perp = limit / r
+    e_par = c * h_par / (h_par + c)
+    e_perp = c * h_perp / (h_perp + c)
+    de = e_par - e_perp
+    return (
+        -k * d * ex,
+        -k * d * ey,
+        -(e_perp + de * ex * ex),
+        -de * ex * ey,
+        -(e_perp + de * ey * ey),
+        d * ex,
+        d * ey,
+        0.5 * k * d * d + dt * limit * r,
+    )
+
+
 # --- pieces of the contact solve --------------------------------------------------------
 @njit(cache=True)
 def _slip_jacobians(yaw, wheel, scratch):
@@ -315,10 +377,17 @@ def _potential(vx, vy, w, step, wheel, ws, veh, scratch, cy, sy, vx0, vy0, w0, d
         sx, sl = _slips(sc, wp.radius, om, vx, vy, w)
         d = om - ws[i].spin
         e += 0.5 * wp.spin_inertia * d * d - dt * ws[i].torque * om
-        if wp.relaxation_length > 0.0:  # F(lam s + b) is minus the gradient of P(lam s + b) / lam
-            e += tyre_potential(
-                dt * sc.limit / sc.lam, veh.slip_ref2, sc.lam * sx + sc.relax_x, sc.lam * sl + sc.relax_y
-            )
+        if wp.carcass_stiffness > 0.0:
+            e += carcass_force_and_stiffness(
+                sc.limit,
+                veh.slip_ref2,
+                wp.carcass_stiffness,
+                dt,
+                ws[i].deflection_x,
+                ws[i].deflection_y,
+                sx,
+                sl,
+            )[7]
         else:
             e += tyre_potential(dt * sc.limit, veh.slip_ref2, sx, sl)
         ug = wp.radius * om
@@ -358,13 +427,17 @@ def _newton_system(ux, uy, uw, vx, vy, w, wheel, ws, veh, scratch, cy, sy, dt):
         radius = wp.radius
         om = sc.spin_new
         sx, sl = _slips(sc, radius, om, ux, uy, uw)
-        if wp.relaxation_length > 0.0:
-            fx, fy, kxx, kxy, kyy = tyre_force_and_stiffness(
-                sc.limit, veh.slip_ref2, sc.lam * sx + sc.relax_x, sc.lam * sl + sc.relax_y
+        if wp.carcass_stiffness > 0.0:
+            fx, fy, kxx, kxy, kyy, _, _, _ = carcass_force_and_stiffness(
+                sc.limit,
+                veh.slip_ref2,
+                wp.carcass_stiffness,
+                dt,
+                ws[i].deflection_x,
+                ws[i].deflection_y,
+                sx,
+                sl,
             )
-            kxx *= sc.lam
-            kxy *= sc.lam
-            kyy *= sc.lam
         else:
             fx, fy, kxx, kxy, kyy = tyre_force_and_stiffness(sc.limit, veh.slip_ref2, sx, sl)
         # smooth Coulomb rolling resistance of the wheel
@@ -472,14 +545,10 @@ def _quasi_static_spins(vx, vy, w, wheel, ws, veh, scratch):
         wp = wheel[i]
         spin = ws[i].spin
         u = -ws[i].torque / (wp.radius * sc.limit)  # the rolling slip's share of the grip
-        if abs(u) < QUASI_STATIC_BELOW:
+        if abs(u) < QUASI_STATIC_BELOW and wp.carcass_stiffness == 0.0:
             roll = sc.roll_x * vx + sc.roll_y * vy + sc.roll_w * w + sc.roll_bias
             lat = sc.lat_x * vx + sc.lat_y * vy + sc.lat_w * w
-            if wp.relaxation_length > 0.0:  # the slip whose relaxed value balances the torque
-                lat_r = sc.lam * lat + sc.relax_y
-                spin = (roll - (tyre_rolling_slip(u, veh.slip_ref2, lat_r) - sc.relax_x) / sc.lam) / wp.radius
-            else:
-                spin = (roll - tyre_rolling_slip(u, veh.slip_ref2, lat)) / wp.radius
+            spin = (roll - tyre_rolling_slip(u, veh.slip_ref2, lat)) / wp.radius
         sc.spin_new = spin
 
 
@@ -497,10 +566,10 @@ def _apply_end_forces(ux, uy, uw, wheel, ws, veh, scratch, cy, sy, dt):
         om = sc.spin_new
         wp = wheel[i]
         sx, sl = _slips(sc, radius, om, ux, uy, uw)
-        if wp.relaxation_length > 0.0:
-            st.relaxed_x = sc.lam * sx + sc.relax_x
-            st.relaxed_y = sc.lam * sl + sc.relax_y
-            fx, fy = tyre_force(sc.limit, veh.slip_ref2, st.relaxed_x, st.relaxed_y)
+        if wp.carcass_stiffness > 0.0:
+            fx, fy, _, _, _, st.deflection_x, st.deflection_y, _ = carcass_force_and_stiffness(
+                sc.limit, veh.slip_ref2, wp.carcass_stiffness, dt, st.deflection_x, st.deflection_y, sx, sl
+            )
         else:
             fx, fy = tyre_force(sc.limit, veh.slip_ref2, sx, sl)  # fy: conjugate to the scaled slip
         fwx += sc.roll_x * fx + sc.lat_x * fy
@@ -613,22 +682,6 @@ def _normal_loads(wheel, ws, veh, scratch, accel, dt):
             st = ws[i]
             u = math.sqrt(st.force_x * st.force_x + st.force_y * st.force_y) / (wp.mu_n * share)
             sc.bore = wp.bore_moment * share * math.sqrt(max(0.0, 1.0 - u * u))
-        if wp.relaxation_length > 0.0:
-            _relaxation(wp, ws[i], sc, dt)
-
-
-@njit(cache=True)
-def _relaxation(wp, st, sc, dt):
-    """The tyre's relaxation over this step: the force follows the relaxed slip ``r``, which moves
-    toward the slip ``s`` over ``relaxation_length`` metres rolled, ``dr/dx = (s - r) / sigma``
-    (a first-order lag on distance; the contact speed floored at ``relaxation_speed`` so that it
-    does not freeze at rest). Backward Euler over the step's distance ``d``: ``r = lam s + (1 -
-    lam) r_last`` with ``lam = d / (sigma + d)``, affine in ``s``, so the solve stays convex."""
-    speed = max(math.sqrt(st.ground_speed * st.ground_speed + st.slip_y * st.slip_y), wp.relaxation_speed)
-    d = speed * dt
-    sc.lam = d / (wp.relaxation_length + d)
-    sc.relax_x = (1.0 - sc.lam) * st.relaxed_x
-    sc.relax_y = (1.0 - sc.lam) * st.relaxed_y
 
 
 @njit(cache=True)

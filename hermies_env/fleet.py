@@ -97,8 +97,7 @@ def wheel_params(spec: VehicleSpec, i: int, load: float, transfer: tuple[float, 
         bore_rate_ref2=(spec.tyre.slip_velocity_ref / max(spec.tyre.bore_radius, 1e-6)) ** 2,
         transfer_x=transfer[0],
         transfer_y=transfer[1],
-        relaxation_length=spec.tyre.relaxation_length,
-        relaxation_speed=spec.tyre.relaxation_speed,
+        carcass_stiffness=spec.tyre.carcass_stiffness(min(1.0, 1.0 / math.sqrt(ratio)) * spec.tyre.mu * load),
     )
 
 

@@ -313,6 +313,10 @@ class Caster:
         _check_nonnegative("caster.swivel_friction", self.swivel_friction)
 
 
+#: Relaxation lengths below this (m) are none: the carcass's lag would be under 2.2 us at 0.45 m/s.
+MIN_RELAXATION_LENGTH = 1e-6
+
+
 @dataclass(frozen=True, repr=False)
 class Tyre:
     """Floor/tyre contact of the drive wheels.
@@ -349,16 +353,25 @@ class Tyre:
         0.05-0.07 m long, an equal-area circle of radius 0.03-0.045 m; issue 16's estimate of
         10-20 N m per wheel in experiment 1 takes a 3 cm patch (a = 0.015 m). Must lie in [0, 0.1].
     relaxation_length:
-        Distance rolled over which the tyre's force builds up, m; 0 (the default): the force
-        follows the slip at once. Above 0 the force is the slip curve's at the relaxed slip
-        ``r``, ``dr/dx = (s - r) / sigma`` over the distance ``x`` the contact travels (a
-        first-order lag: Pacejka, *Tire and Vehicle Dynamics*, 3rd ed., 2012, Sec. 7.2; the
-        force stays inside the friction circle, being the curve's at some slip). Plausible range
-        0.03-0.1 m: pneumatic car tyres relax over about their radius, solid industrial tyres
-        over a fraction of it; at 0.45 m/s that is a 70-220 ms lag (issue 16). Must lie in [0, 0.5].
+        Distance rolled over which the tyre's force builds up at ``relaxation_speed``, m; 0 (the
+        default): the force follows the slip at once. Above 0 the slip law acts at the contact
+        patch, and the patch hangs from the rim on the carcass, a spring of stiffness ``k = C
+        v / sigma`` (``C = c mu N / s_ref``, the law's slope at zero slip; ``v`` the
+        ``relaxation_speed``): the force is ``-k q`` of the carcass's deflection ``q``, which grows
+        with the rim's slip and relaxes as the patch slides, ``dq/dt = s - s_c`` with the law's
+        force at ``s_c`` equal to ``-k q``. At small slip that is a first-order lag of time
+        constant ``sigma / v`` (Pacejka, *Tire and Vehicle Dynamics*, 3rd ed., 2012, Sec. 7.2: a
+        carcass spring in series with the contact; his relaxation length at ``v``). The force
+        stays inside the friction circle (the law's at ``s_c``) and the carcass is passive: it
+        stores ``k |q|^2 / 2`` (at most ``(c mu N)^2 / (2 k)``) and gives back no more. Plausible
+        range 0.03-0.1 m: pneumatic car tyres relax over about their radius, solid industrial
+        tyres over a fraction of it; at 0.45 m/s that is a 70-220 ms lag (issue 16). Must lie in
+        [0, 0.5]; below ``MIN_RELAXATION_LENGTH`` (1 um: a 2 us lag) the tyre does not relax.
     relaxation_speed:
-        The contact speed's floor in the relaxation, m/s (> 0), so that the force does not
-        freeze at rest: below it the force relaxes in ``relaxation_length / relaxation_speed`` s.
+        The contact speed ``v`` at which the force relaxes over ``relaxation_length``, m/s (> 0):
+        the report's driving speed by default. (This tyre's law is one of slip speed, whose
+        cornering stiffness grows with the speed, so with a constant carcass the distance
+        scales with the speed and the time ``sigma / v`` does not.)
     """
 
     mu: float = 0.8  # assumption: rubber on a concrete lab floor, 0.5-1.0
@@ -367,7 +380,7 @@ class Tyre:
     lateral_stiffness_ratio: float = 1.0  # assumption: 0.5-2 for solid industrial tyres
     bore_radius: float = 0.0  # off (v0); plausible 0.01-0.04 m (see above)
     relaxation_length: float = 0.0  # off (v0); plausible 0.03-0.1 m (see above)
-    relaxation_speed: float = 0.05  # assumption: 1 s to relax 5 cm at rest
+    relaxation_speed: float = 0.45  # about the report's driving speed (issue 16's 0.45 m/s)
 
     def __post_init__(self) -> None:
         _check_positive("tyre.mu", self.mu)
@@ -388,6 +401,15 @@ class Tyre:
 
     def __repr__(self) -> str:
         return _repr_omitting_off(self, ("bore_radius", "relaxation_length", "relaxation_speed"))
+
+    def carcass_stiffness(self, limit: float) -> float:
+        """The carcass's stiffness under a wheel of friction limit ``limit`` (``c mu N``, N), N/m:
+        ``limit * relaxation_speed / (slip_velocity_ref * relaxation_length)``; 0 when the tyre
+        does not relax, or relaxes over less than :data:`MIN_RELAXATION_LENGTH` (a carcass that
+        stiff lags by microseconds, and its force would be the small difference of large ones)."""
+        if self.relaxation_length < MIN_RELAXATION_LENGTH:
+            return 0.0
+        return limit * self.relaxation_speed / (self.slip_velocity_ref * self.relaxation_length)
 
 
 @dataclass(frozen=True)

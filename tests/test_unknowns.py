@@ -121,6 +121,7 @@ from dataclasses import replace  # noqa: E402
 from hypothesis import Phase, example, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
+from hermies_env import _kernels as K  # noqa: E402
 from hermies_env.config import RESOLVED_SOLVER_ITERATIONS  # noqa: E402
 from hermies_env.fleet import Fleet  # noqa: E402
 from hermies_env.plant import VehiclePlant  # noqa: E402
@@ -215,6 +216,13 @@ def kinetic_energy(plant):
     return e + float(0.5 * spin_inertia @ plant.ws["spin"] ** 2)
 
 
+def carcass_energy(plant):
+    """What the relaxing tyres' carcasses hold, ``k |q|^2 / 2`` summed, J."""
+    k = plant.fleet.wheel[plant.index]["carcass_stiffness"]
+    ws = plant.ws
+    return float(0.5 * k @ (ws["deflection_x"] ** 2 + ws["deflection_y"] ** 2))
+
+
 def unit_strategy():
     return st.fixed_dictionaries({name: st.floats(0.0, 1.0) for name in UNKNOWNS})
 
@@ -244,8 +252,8 @@ def test_every_unknown_in_its_range_keeps_the_friction_limit_and_the_energy_bala
 ):
     """All unknowns drawn from their ranges, with either caster solver (v0's or the resolved one,
     ``hermies_env.config.CASTER_SOLVERS``): no tyre force above mu N of its step's load at any step
-    of a drive with a hard reversal; and coasting (zero torque, steering held) never gains kinetic
-    energy."""
+    of a drive with a hard reversal; and coasting (zero torque, steering held) never gains energy
+    (the bodies' kinetic energy and what the relaxing tyres' carcasses hold)."""
     values = {n: UNKNOWNS[n].low + f * (UNKNOWNS[n].high - UNKNOWNS[n].low) for n, f in u.items()}
     spec = apply_unknowns(HERMIES_III, values)
     spec = replace(spec, tyre=replace(spec.tyre, mu=mu))
@@ -264,42 +272,71 @@ def test_every_unknown_in_its_range_keeps_the_friction_limit_and_the_energy_bala
             plant.step_friction_limit, mu * np.maximum(loads, 1e-3 * plant.wheel_loads), rtol=1e-9
         )
         loads = plant.support_loads[:2]
-    energy = [kinetic_energy(plant)]
+    energy = [kinetic_energy(plant) + carcass_energy(plant)]
     for _ in range(150):
         plant.step(np.zeros(2), target, 0.01)
-        energy.append(kinetic_energy(plant))
+        energy.append(kinetic_energy(plant) + carcass_energy(plant))
     gained = np.diff(energy)
     # Chipmunk's swivel friction is a motor constraint whose impulse is capped at T_f dt per step;
     # as a fork sticks, the solver's warm-started impulse can hand a fork near rest relative to the
     # chassis at most (T_f dt)^2 / (2 I_fork) (seen: up to 2.4 % of that, 1.5 % of a near-rest
     # vehicle's energy); with the swivels frictionless every coasting step loses energy, the new
-    # terms (bore moment, load transfer) included
+    # terms (bore moment, load transfer, the carcass) included
     swivel_kick = sum(
         (values["caster_swivel_friction"] * 0.01) ** 2 / (2.0 * fork.moment)
         for fork in plant.fleet.forks[plant.index]
     )
     slack = 1e-3 * energy[0] + swivel_kick if values["caster_swivel_friction"] > 0.0 else 0.0
-    if values["relaxation_length"] == 0.0:
-        assert np.all(gained <= slack + 1e-12), (gained.max(), energy[0], swivel_kick, values)
-    # a relaxing tyre holds energy (its carcass deflection, up to about F^2 sigma / (2 C v)) and
-    # hands it back as its force lags the slip (a lightly damped mode): only the coast as a whole
-    # must lose energy then
-    assert energy[-1] <= energy[0] * (1 + 1e-9), (energy[0], energy[-1], values)
+    assert np.all(gained <= slack + 1e-12), (gained.max(), energy[0], swivel_kick, values)
 
 
-def test_relaxation_delays_the_force_response():
-    """A step of torque from rest: with a relaxation length the traction builds up over the distance
-    rolled (slower for a longer one) and reaches the same steady force."""
+def test_relaxation_is_a_first_order_lag_of_time_constant_sigma_over_v():
+    """A step of lateral rim slip (small: the law's linear part) from an undeflected carcass: the
+    force builds up as backward Euler's first-order lag of time constant ``relaxation_length /
+    relaxation_speed`` and settles on the slip law's own force."""
+    tyre = replace(HERMIES_III.tyre, relaxation_length=0.05)
+    limit, s_ref, dt = 2400.0, tyre.slip_velocity_ref, 1e-3
+    k = tyre.carcass_stiffness(limit)
+    tau = tyre.relaxation_length / tyre.relaxation_speed
+    slip = 0.01 * s_ref
+    qx = qy = 0.0
+    forces = []
+    for _ in range(2000):
+        fx, fy, *_, qx, qy, _ = K.carcass_force_and_stiffness(limit, s_ref**2, k, dt, qx, qy, 0.0, slip)
+        forces.append(fy)
+        assert math.isclose(math.hypot(fx, fy), k * math.hypot(qx, qy), rel_tol=1e-12)
+    steady = K.tyre_force(limit, s_ref**2, 0.0, slip)[1]
+    n = np.arange(1, 2001)
+    np.testing.assert_allclose(np.array(forces) / steady, 1.0 - (1.0 + dt / tau) ** -n, rtol=1e-3, atol=1e-4)
+    assert math.isclose(forces[-1], steady, rel_tol=1e-6)
+
+
+def test_relaxation_keeps_the_steady_force_and_its_stiffness_is_the_forces_jacobian():
+    """The carcass's Jacobian (what the implicit solve uses) is the finite difference of its force,
+    at small and saturated slips; and a torque step from rest settles on the same traction with or
+    without relaxation."""
+    limit, sr2, k, dt = 2400.0, 1e-4, 2.0e6, 0.01
+    for qx, qy, sx, sl in [(0.0, 0.0, 0.002, -0.001), (1e-4, -3e-4, 0.3, 0.1), (-1e-3, 5e-4, -2.0, 0.5)]:
+        f = K.carcass_force_and_stiffness(limit, sr2, k, dt, qx, qy, sx, sl)
+        h = 1e-7 * (1.0 + abs(sx) + abs(sl))
+        fxp = K.carcass_force_and_stiffness(limit, sr2, k, dt, qx, qy, sx + h, sl)
+        fxm = K.carcass_force_and_stiffness(limit, sr2, k, dt, qx, qy, sx - h, sl)
+        flp = K.carcass_force_and_stiffness(limit, sr2, k, dt, qx, qy, sx, sl + h)
+        flm = K.carcass_force_and_stiffness(limit, sr2, k, dt, qx, qy, sx, sl - h)
+        kxx, kxy, kyy = f[2], f[3], f[4]
+        np.testing.assert_allclose(
+            [kxx, kxy], [(fxp[0] - fxm[0]) / (2 * h), (fxp[1] - fxm[1]) / (2 * h)], rtol=1e-5, atol=1e-3
+        )
+        np.testing.assert_allclose(
+            [kxy, kyy], [(flp[0] - flm[0]) / (2 * h), (flp[1] - flm[1]) / (2 * h)], rtol=1e-5, atol=1e-3
+        )
+        # the potential's gradient is -dt F (its finite difference)
+        np.testing.assert_allclose((fxp[7] - fxm[7]) / (2 * h), -dt * f[0], rtol=1e-5, atol=1e-6)
+        assert math.hypot(f[0], f[1]) < limit
     forces = {}
     for sigma in (0.0, 0.05, 0.1):
-        spec = apply_unknowns(HERMIES_III, {"relaxation_length": sigma})
-        plant = VehiclePlant(spec)
-        f = []
+        plant = VehiclePlant(apply_unknowns(HERMIES_III, {"relaxation_length": sigma}))
         for _ in range(300):
             plant.step(np.array([60.0, 60.0]), np.zeros(2), 0.01)
-            f.append(plant.contact.force[:, 0].sum())
-        forces[sigma] = np.array(f)
-    assert forces[0.0][0] > 1.3 * forces[0.05][0] > 1.3**2 * forces[0.1][0] > 0  # the lag, in order
-    rise = {k: int(np.argmax(f > 0.9 * f[-1])) for k, f in forces.items()}
-    assert rise[0.0] <= rise[0.05] <= rise[0.1] and rise[0.0] < rise[0.1]
-    np.testing.assert_allclose(forces[0.1][-1], forces[0.0][-1], rtol=0.02)  # the same steady force
+        forces[sigma] = plant.contact.force[:, 0].sum()
+    np.testing.assert_allclose([forces[0.05], forces[0.1]], forces[0.0], rtol=0.02)
