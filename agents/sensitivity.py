@@ -34,7 +34,7 @@ from scipy.stats import qmc
 from agents.comparison import METRICS, EvalSet, evaluate_on_set, evaluation_sets
 from agents.io import write_json_atomic
 from hermies_env import full_env_id
-from hermies_env.unknowns import Unknown, unknown_env_kwargs
+from hermies_env.unknowns import MODEL_REVISION, Unknown, unknown_env_kwargs
 
 #: The metrics whose verdicts :func:`verdict_rows` checks across the band.
 VERDICT_METRICS = ("rotation_error_pct", "final_position_error_m")
@@ -135,7 +135,8 @@ def run_draw(
 ) -> dict[str, Any]:
     """Draw ``index``: every arm (those whose subset holds it) on every set; per arm, set and
     metric the episodes' values (``None`` where the arm cannot act on the set). The stored
-    record names the env kwargs it ran with (``repr``, so that any value is stored)."""
+    record names the env kwargs it ran with (``repr``, so that any value is stored) and the
+    unknowns' model revision (``hermies_env.unknowns.MODEL_REVISION``)."""
     metrics: dict[str, dict[str, dict[str, list[float]] | None]] = {}
     for arm in arms:
         if arm.subset is not None and index >= arm.subset:
@@ -146,7 +147,13 @@ def run_draw(
             metrics[arm.name][s.name] = (
                 None if episodes is None else {m.key: [m.value(e.metrics) for e in episodes] for m in METRICS}
             )
-    return {"draw": index, "values": dict(values), "env_kwargs": _kwargs_key(env_kwargs), "metrics": metrics}
+    return {
+        "draw": index,
+        "values": dict(values),
+        "env_kwargs": _kwargs_key(env_kwargs),
+        "model_revision": MODEL_REVISION,
+        "metrics": metrics,
+    }
 
 
 def _kwargs_key(env_kwargs: Mapping[str, Any] | None) -> dict[str, str]:
@@ -161,9 +168,10 @@ def draw_path(out: Path, index: int) -> Path:
 def load_draw(
     path: Path, values: Mapping[str, float], arms: Sequence[Arm], env_kwargs: Mapping[str, Any] | None = None
 ) -> dict[str, Any] | None:
-    """The stored draw at ``path`` if it was made with ``values`` and ``env_kwargs`` and holds every
-    arm due on it (a draw stored before the env kwargs were recorded counts as v0's defaults,
-    ``{"swivel_model": "coulomb"}``, what every earlier run used)."""
+    """The stored draw at ``path`` if it was made with ``values``, ``env_kwargs`` and today's
+    ``MODEL_REVISION`` and holds every arm due on it (a draw stored before the env kwargs were
+    recorded counts as v0's defaults, ``{"swivel_model": "coulomb"}``, what every earlier run used;
+    one stored before the revision was, as revision 1)."""
     import json
 
     if not path.is_file():
@@ -172,7 +180,7 @@ def load_draw(
     if data.get("values") != dict(values):
         return None
     stored = data.get("env_kwargs", _kwargs_key({"swivel_model": "coulomb"}))
-    if stored != _kwargs_key(env_kwargs):
+    if stored != _kwargs_key(env_kwargs) or data.get("model_revision", 1) != MODEL_REVISION:
         return None
     due = [a.name for a in arms if a.subset is None or data["draw"] < a.subset]
     return data if all(name in data["metrics"] for name in due) else None

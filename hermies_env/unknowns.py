@@ -139,6 +139,11 @@ def _com_height(vehicle: VehicleSpec, value: float) -> VehicleSpec:
     return replace(vehicle, com_height=value)
 
 
+#: The revision of the unknowns' force models, stored with every result made from them (e.g.
+#: ``experiments.sensitivity``'s draws) so that a result of another revision is not reused: 1 until
+#: 2026-12-24; 2 from then, the tyre's relaxation a passive carcass (``Tyre.relaxation_length``).
+MODEL_REVISION = 2
+
 _H = HERMIES_III
 _CASTER = _H.casters[0]
 _WHEEL = _H.wheels[0]

@@ -130,7 +130,8 @@ def test_design_runs_resume(tmp_path, monkeypatch):
 
     def fake_run_draw(index, values, arms, sets, env_kwargs=None, n_envs=8):
         calls.append(index)
-        return _synthetic([values])[0] | {"draw": index, "env_kwargs": S._kwargs_key(env_kwargs)}
+        record = {"draw": index, "env_kwargs": S._kwargs_key(env_kwargs), "model_revision": S.MODEL_REVISION}
+        return _synthetic([values])[0] | record
 
     monkeypatch.setattr(S, "run_draw", fake_run_draw)
     draws = design({k: UNKNOWNS[k] for k in ("caster_trail", "kp")}, 3, "lhs")
@@ -148,6 +149,13 @@ def test_design_runs_resume(tmp_path, monkeypatch):
     assert calls == [0, 1, 2, 1, 0, 0, 1, 2]  # other physics: every draw runs again
     run_design(changed, arms, tmp_path, n_held_out=1, env_kwargs={"caster_solver": "resolved"})
     assert len(calls) == 8
+    # a draw made with another revision of the force models (or before it was stored) runs again
+    path = S.draw_path(tmp_path, 2)
+    old = json.loads(path.read_text())
+    del old["model_revision"]
+    path.write_text(json.dumps(old))
+    run_design(changed, arms, tmp_path, n_held_out=1, env_kwargs={"caster_solver": "resolved"})
+    assert calls[8:] == [2]
 
 
 def test_cli_quick_path_on_a_tiny_design(tmp_path):
