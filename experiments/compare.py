@@ -624,7 +624,7 @@ def train_all(cfg: CompareConfig) -> list[dict[str, Any]]:
         _check_existing(tc)
     costs = load_costs()
     if cfg.jobs <= 1 and cfg.ray_address is None:
-        progress = Progress("train", [_train_cost(c, costs) for c in configs])
+        progress = Progress("train", train_costs(configs, costs))
         results = []
         for name, tc in configs:
             print(f"[train] {name} seed {tc.seed} ({tc.timesteps} steps) -> {tc.model_dir()}", flush=True)
@@ -632,9 +632,10 @@ def train_all(cfg: CompareConfig) -> list[dict[str, Any]]:
             print(progress.line(len(results) - 1, f"{name} seed {tc.seed}"), flush=True)
         return results
     # the longest first, so that the last runs end together
-    order = sorted(range(len(configs)), key=lambda i: (-_train_cost(configs[i], costs), i))
+    expected_s = train_costs(configs, costs)
+    order = sorted(range(len(configs)), key=lambda i: (-expected_s[i], i))
     ordered_configs = [configs[i] for i in order]
-    progress = Progress("train", [_train_cost(c, costs) for c in ordered_configs], cfg.jobs)
+    progress = Progress("train", [expected_s[i] for i in order], cfg.jobs)
 
     def report(k: int, r: dict[str, Any]) -> None:
         print(progress.line(k, f"{r['policy']} seed {r['seed']}"), flush=True)
@@ -654,6 +655,15 @@ def _run_cost(name: str, tc: TrainConfig) -> tuple[str, int, int]:
 def _train_cost(config: tuple[str, TrainConfig], costs: dict[str, Any]) -> float:
     """The expected seconds of one training run alone (agents.schedule's cost table)."""
     return expected_time([_run_cost(*config)], [], 1, costs).train_s
+
+
+def train_costs(configs: list[tuple[str, TrainConfig]], costs: dict[str, Any]) -> list[float]:
+    """Each run's expected seconds for the progress line's ETA: 0 for a run already finished in
+    its directory (it is loaded, not trained), as :func:`expected` counts it."""
+    from agents.training import is_finished
+
+    return [0.0 if is_finished(tc.model_dir(), tc.timesteps) else _train_cost((name, tc), costs)
+            for name, tc in configs]  # fmt: skip
 
 
 def _cpus_per_task(cfg: CompareConfig) -> float:

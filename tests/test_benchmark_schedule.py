@@ -157,6 +157,27 @@ def test_the_comparisons_estimate_counts_every_run_and_evaluation(tmp_path):
     assert est.eval_s == pytest.approx(sum(r["eval_s"] for r in est.per_arm.values()))
 
 
+def test_a_finished_run_costs_nothing_in_the_progress_eta(tmp_path):
+    """A run already finished in ``--out`` is loaded in seconds: counted at its training cost it
+    made the ETA after it a few seconds for the whole comparison."""
+    from experiments.compare import CompareConfig, train_configs, train_costs
+
+    cfg = CompareConfig(quick=True, out=tmp_path, seeds=2, jobs=1).resolved()
+    configs = [(e.name, tc) for e, tc in train_configs(cfg)]
+    before = train_costs(configs, load_costs())
+    assert all(c > 0 for c in before)
+    name, tc = configs[0]
+    tc.model_dir().mkdir(parents=True)
+    (tc.model_dir() / "model.zip").write_bytes(b"")
+    (tc.model_dir() / "config.json").write_text(json.dumps({"finished": True, "num_timesteps": tc.timesteps}))
+    after = train_costs(configs, load_costs())
+    assert after[0] == 0.0 and after[1:] == before[1:]
+    p = Progress("train", after, jobs=1, clock=lambda: 4.0)
+    p.start = 0.0
+    line = p.line(0, f"{name} seed {tc.seed}")  # the loaded run: the ETA is the rest's expected cost
+    assert line.endswith(f"ETA {format_duration(sum(after[1:]))}")
+
+
 def test_the_cost_split_reads_the_profile_by_function():
     from experiments.benchmark import _split_times
 
