@@ -331,6 +331,14 @@ def carcass_force_and_stiffness(limit, slip_ref2, k, dt, qx, qy, sx, sl):
 
 
 # --- pieces of the contact solve --------------------------------------------------------
+@njit(cache=True, inline="always")
+def _carcass(sc, wp, st, veh, dt, sx, sl):
+    """:func:`carcass_force_and_stiffness` of wheel ``wp`` (state ``st``) at rim slip ``(sx, sl)``."""
+    return carcass_force_and_stiffness(
+        sc.limit, veh.slip_ref2, wp.carcass_stiffness, dt, st.deflection_x, st.deflection_y, sx, sl
+    )
+
+
 @njit(cache=True)
 def _slip_jacobians(yaw, wheel, scratch):
     """Rows of the slip Jacobian of every wheel at the step's chassis yaw and steering."""
@@ -378,16 +386,7 @@ def _potential(vx, vy, w, step, wheel, ws, veh, scratch, cy, sy, vx0, vy0, w0, d
         d = om - ws[i].spin
         e += 0.5 * wp.spin_inertia * d * d - dt * ws[i].torque * om
         if wp.carcass_stiffness > 0.0:
-            e += carcass_force_and_stiffness(
-                sc.limit,
-                veh.slip_ref2,
-                wp.carcass_stiffness,
-                dt,
-                ws[i].deflection_x,
-                ws[i].deflection_y,
-                sx,
-                sl,
-            )[7]
+            e += _carcass(sc, wp, ws[i], veh, dt, sx, sl)[7]
         else:
             e += tyre_potential(dt * sc.limit, veh.slip_ref2, sx, sl)
         ug = wp.radius * om
@@ -428,16 +427,7 @@ def _newton_system(ux, uy, uw, vx, vy, w, wheel, ws, veh, scratch, cy, sy, dt):
         om = sc.spin_new
         sx, sl = _slips(sc, radius, om, ux, uy, uw)
         if wp.carcass_stiffness > 0.0:
-            fx, fy, kxx, kxy, kyy, _, _, _ = carcass_force_and_stiffness(
-                sc.limit,
-                veh.slip_ref2,
-                wp.carcass_stiffness,
-                dt,
-                ws[i].deflection_x,
-                ws[i].deflection_y,
-                sx,
-                sl,
-            )
+            fx, fy, kxx, kxy, kyy, _, _, _ = _carcass(sc, wp, ws[i], veh, dt, sx, sl)
         else:
             fx, fy, kxx, kxy, kyy = tyre_force_and_stiffness(sc.limit, veh.slip_ref2, sx, sl)
         # smooth Coulomb rolling resistance of the wheel
@@ -567,9 +557,7 @@ def _apply_end_forces(ux, uy, uw, wheel, ws, veh, scratch, cy, sy, dt):
         wp = wheel[i]
         sx, sl = _slips(sc, radius, om, ux, uy, uw)
         if wp.carcass_stiffness > 0.0:
-            fx, fy, _, _, _, st.deflection_x, st.deflection_y, _ = carcass_force_and_stiffness(
-                sc.limit, veh.slip_ref2, wp.carcass_stiffness, dt, st.deflection_x, st.deflection_y, sx, sl
-            )
+            fx, fy, _, _, _, st.deflection_x, st.deflection_y, _ = _carcass(sc, wp, st, veh, dt, sx, sl)
         else:
             fx, fy = tyre_force(sc.limit, veh.slip_ref2, sx, sl)  # fy: conjugate to the scaled slip
         fwx += sc.roll_x * fx + sc.lat_x * fy
