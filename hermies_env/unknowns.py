@@ -252,8 +252,8 @@ _ROWS: tuple[Unknown, ...] = (
         "pneumatic car tyres relax over about their radius (Pacejka, Tire and Vehicle Dynamics, "
         "3rd ed., 2012, Sec. 7.2), solid industrial tyres over a fraction of it: 0.03-0.1 m, a "
         "70-220 ms lag at 0.45 m/s (issue 16); 0: the force follows the slip at once (v0)",
-        "distance rolled over which the drive tyres' force relaxes to its steady value "
-        "(Tyre.relaxation_length)",
+        "distance rolled at 0.45 m/s over which the drive tyres' force relaxes to its steady value "
+        "(Tyre.relaxation_length: a carcass spring in series with the slip law)",
         _relaxation_length,
     ),
     Unknown(
