@@ -6,8 +6,8 @@ Motor Driver, the bet lost: the tuned table's held-out IQM ratio error at 1M was
 0.48 % for the hand-set table in the run before. The confirmation tests the bet for each tuned
 entry of ``agents/tuned_hyperparams.json``:
 
-- two candidates, ``table`` (the entry as written, the study's trial 0,
-  :func:`agents.config.untuned_hyperparams_for`) and ``tuned`` (the study's best trial);
+- two candidates, ``table`` (the study's trial 0: the arm's table without the entry confirmed,
+  :func:`table_hyperparams`) and ``tuned`` (the study's best trial);
 - each trained for the **final budget** (the table's ``n_timesteps``, the comparison's) on
   training seeds of its own (default 100, 101, 102: not the comparison's 0-9), with the
   comparison's env kwargs;
@@ -187,13 +187,26 @@ class ConfirmConfig:
         )
 
 
+def table_hyperparams(cfg: ConfirmConfig) -> dict[str, Any]:
+    """The ``table`` candidate: what the study's trial 0 trained, the arm's table without the entry
+    being confirmed. For an entry of the tables' own file (``agents/tuned_hyperparams.json``)
+    that is the table as written (:func:`agents.config.untuned_hyperparams_for`); for one in
+    another file (an experiment, e.g. ``docs/pose_tuning/``) it is the table as the comparison
+    trains it, the tables' kept entries applied (:func:`agents.config.hyperparams_for`), which
+    ``experiments.tune`` enqueued as trial 0."""
+    if is_tables_file(cfg.best_path):
+        return untuned_hyperparams_for(cfg.variant, cfg.env, cfg.action_mode, cfg.algo, cfg.sensing)
+    return hyperparams_for(cfg.variant, cfg.env, None, cfg.action_mode, cfg.algo, cfg.sensing)
+
+
 def candidate_hyperparams(cfg: ConfirmConfig, entry: dict[str, Any]) -> dict[str, dict[str, Any]]:
     """Per candidate, the overrides (over today's table, :func:`agents.config.hyperparams_for`)
-    that make its hyperparameters: the table as written, or it with the entry's overrides."""
+    that make its hyperparameters: the table (:func:`table_hyperparams`), or it with the entry's
+    overrides."""
     from agents.algorithms import get_algorithm
     from agents.config import _allowed_new_keys, _with_overrides
 
-    table = untuned_hyperparams_for(cfg.variant, cfg.env, cfg.action_mode, cfg.algo, cfg.sensing)
+    table = table_hyperparams(cfg)
     targets = {
         "table": table,
         "tuned": _with_overrides(table, entry["overrides"], _allowed_new_keys(get_algorithm(cfg.algo))),
@@ -334,8 +347,9 @@ def confirmation_markdown(
         f"Both candidates train for {record['timesteps']:,} steps{budget} on training seeds "
         f"{', '.join(map(str, record['seeds']))} and are scored on the last evaluation's "
         f"{_score_name(record)} over "
-        f"{record['n_eval_episodes']} validation episodes (seeds 1,000,000+). `table` is the table as written "
-        f"(the study's trial 0), `tuned` the study's best trial ({record['study_trial']}). Higher is better.",
+        f"{record['n_eval_episodes']} validation episodes (seeds 1,000,000+). `table` is the "
+        + ("table as written" if is_tables_file(cfg.best_path) else "arm's table as the comparison trains it")
+        + f" (the study's trial 0), `tuned` the study's best trial ({record['study_trial']}). Higher is better.",
         "",
         "| candidate | " + " | ".join(f"seed {s}" for s in record["seeds"]) + " | mean | ratio error (%) | rotation error (%) | position error (m) | training s |",
         "|---|" + "---|" * (len(record["seeds"]) + 5),

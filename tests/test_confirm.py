@@ -87,6 +87,27 @@ def test_the_candidates_rebuild_the_table_as_written_and_the_tuned_table(variant
     }
 
 
+@pytest.mark.parametrize("variant", ["residual-force", "stack", "filter"])
+def test_an_experiments_table_candidate_is_the_arms_table_as_the_study_enqueued_it(variant, tmp_path):
+    """An entry in a file other than the tables' (an experiment: a study scored on the true pose)
+    is confirmed against what its study's trial 0 trained, the arm's table with the tables' kept
+    entry applied; not against the table as written, which the arm no longer trains."""
+    from agents.tune import TuneConfig
+
+    assert TUNED_HYPERPARAMS[variant]["motor_driver"]["confirmation"]["kept"] == "tuned"
+    cfg = ConfirmConfig(variant=variant, best_path=tmp_path / "experiment.json")
+    overrides = candidate_hyperparams(cfg, _entry())
+    table = hyperparams_for(variant, ENV, overrides["table"], "motor_driver")
+    trial0 = TuneConfig(variant=variant, action_mode="motor_driver").base_hyperparams()
+    assert table == hyperparams_for(variant, ENV, None, "motor_driver") == trial0
+    assert table != untuned_hyperparams_for(variant, ENV, "motor_driver")
+    md = confirmation_markdown(cfg, summarise(_runs([-1.0], [-0.5]), cfg, _entry()), "cmd", None)
+    assert "`table` is the arm's table as the comparison trains it (the study's trial 0)" in md
+    tables = ConfirmConfig(variant=variant)  # the tables' own entry: against the table as written
+    written = hyperparams_for(variant, ENV, candidate_hyperparams(tables, _entry())["table"], "motor_driver")
+    assert written == untuned_hyperparams_for(variant, ENV, "motor_driver")
+
+
 @pytest.mark.parametrize(
     "variant", ["pure", "residual-independent", "residual-force", "residual-force_heading"]
 )
@@ -189,10 +210,16 @@ def test_a_confirmation_through_the_sensors_trains_there_and_writes_the_sensing_
         and tc.through_sensors
     )
     assert "sensors" not in _train_config(ConfirmConfig(variant="pure"), "table", 100, {}).env_kwargs
-    # the candidates: the encoder arm's table as it applies today, and it with the entry's overrides
+    # the candidates: the table the -md-s arm trains with (this file is not the tables' own, so
+    # the tables' kept sensing entry applies, as in the study's trial 0), and it with the overrides
     overrides = candidate_hyperparams(cfg, cfg.entry())
-    table = hyperparams_for("pure", ENV, None, "motor_driver")
+    table = hyperparams_for("pure", ENV, None, "motor_driver", sensing=True)
     assert hyperparams_for("pure", ENV, overrides["table"], "motor_driver", sensing=True) == table
+    # for the tables' own sensing entry, the table without it: the encoder arm's
+    own = candidate_hyperparams(ConfirmConfig(variant="pure", sensing=True), cfg.entry())["table"]
+    assert hyperparams_for("pure", ENV, own, "motor_driver", sensing=True) == hyperparams_for(
+        "pure", ENV, None, "motor_driver"
+    )
     tuned = hyperparams_for("pure", ENV, overrides["tuned"], "motor_driver", sensing=True)
     assert tuned["n_epochs"] == 5 and tuned["policy_kwargs"]["log_std_init"] == -0.5
     record = summarise(_runs([-1.0], [-2.0]), cfg, cfg.entry())
