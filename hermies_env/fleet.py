@@ -65,6 +65,7 @@ def wheel_params(spec: VehicleSpec, i: int, load: float, transfer: tuple[float, 
     w = spec.wheels[i]
     gx, gy = spec.center_of_mass
     ratio = spec.tyre.lateral_stiffness_ratio
+    grip = min(1.0, 1.0 / math.sqrt(ratio))
     return K.record(
         K.WHEEL_PARAMS,
         offset_x=w.position[0] - gx,
@@ -90,14 +91,14 @@ def wheel_params(spec: VehicleSpec, i: int, load: float, transfer: tuple[float, 
         pneumatic_trail=w.pneumatic_trail,
         no_load_speed=w.no_load_speed,
         lateral_scale=math.sqrt(ratio),
-        grip=min(1.0, 1.0 / math.sqrt(ratio)),
+        grip=grip,
         mu=spec.tyre.mu,
         bore_moment=(2.0 / 3.0) * spec.tyre.mu * load * spec.tyre.bore_radius,
         # (s_ref / a)^2, a floored at 1 um so that it stays finite (the moment is then negligible)
         bore_rate_ref2=(spec.tyre.slip_velocity_ref / max(spec.tyre.bore_radius, 1e-6)) ** 2,
         transfer_x=transfer[0],
         transfer_y=transfer[1],
-        carcass_stiffness=spec.tyre.carcass_stiffness(min(1.0, 1.0 / math.sqrt(ratio)) * spec.tyre.mu * load),
+        carcass_stiffness=spec.tyre.carcass_stiffness(grip * spec.tyre.mu * load),
     )
 
 

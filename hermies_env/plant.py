@@ -26,8 +26,9 @@ One physics step of length ``dt`` (compiled, :mod:`hermies_env._kernels`,
    (turn-slip) moment ``-M_max z / sqrt(z_ref^2 + z^2)`` of its yaw rate over the floor
    (``Tyre.bore_radius``), a convex potential in the yaw rate too; the tyre's relaxation
    (``Tyre.relaxation_length``): the curve acts at the contact patch, which hangs from the
-   rim on a carcass spring (the Moreau envelope of the curve's potential: convex still); and load transfer (``VehicleSpec.com_height``): the friction limits follow the
-   normal loads that the last step's acceleration moved between the supports;
+   rim on a carcass spring (the Moreau envelope of the curve's potential: convex still); and
+   load transfer (``VehicleSpec.com_height``): the friction limits follow the normal loads
+   that the last step's acceleration moved between the supports;
 4. the forces on the exact curves at that state update the wheel states, and
    their resultant on the chassis goes to Pymunk; the casters' rolling
    resistance goes to their forks, and their contacts' anchors are placed;
