@@ -39,7 +39,8 @@ Wide batches and the budget of the comparison (``python -m experiments.compare``
 -------------------------------------------------------------------------------
 Every entry trains with :data:`WIDE_BATCH` (128 sub-envs x 32 steps, minibatch 1,024,
 ``lin_1e-3``), except the pure motor-driver table's :data:`LONG_ROLLOUTS` (64 x 64, minibatch
-512, 2M steps: 32-step rollouts stall its validation ratio error); the entries before it are
+512, 2M steps: 32-step rollouts stall its validation ratio error) with
+:data:`PURE_MOTOR_DRIVER_EPOCHS` (3) epochs; the entries before it are
 :data:`LEGACY_HYPERPARAMS_BY_ACTION_MODE` (:func:`legacy_hyperparams_for`). ``n_timesteps`` of
 each variant's ``HermiesRandom-v0`` entry (:data:`WIDE_BUDGETS`, :data:`LONG_ROLLOUT_BUDGET`;
 :data:`BUDGET_NOTE`, also written into ``comparison.md``) is sized for the 10-seed default
@@ -327,8 +328,16 @@ for _hp in MOTOR_DRIVER_HYPERPARAMS["pure"].values():
 #: arms (``stack``, ``filter``) and ``pure-asym-md`` keep :data:`WIDE_BATCH` (not measured with it).
 LONG_ROLLOUTS: dict[str, Any] = {"n_envs": 64, "n_steps": 64, "batch_size": 512}
 LONG_ROLLOUT_BUDGET = 2_000_000
+#: The pure motor-driver table's epochs per rollout (issue 17; docs/time_to_quality/epochs/): 3, not
+#: the 10 of every other PPO table. The update was the largest cost of its step (README,
+#: Benchmarks); at 3 epochs it trains 1.7x as many steps per second (11,326-11,622 against
+#: 6,417-6,686, seeds 100-101, two runs at a time) and reached a validation ratio error of 0.2 % on
+#: both seeds (150 / 67 s; 10 epochs: 199 s / never); on the comparison's ten seeds its held-out
+#: metrics tie 10 epochs' (paired differences +0.02 [-0.06, +0.09] points of ratio error, +0.29
+#: [-0.14, +0.68] of true rotation, -0.007 [-0.019, +0.003] m of final position).
+PURE_MOTOR_DRIVER_EPOCHS = 3
 for _hp in MOTOR_DRIVER_HYPERPARAMS["pure"].values():
-    _hp.update(LONG_ROLLOUTS, n_timesteps=LONG_ROLLOUT_BUDGET)
+    _hp.update(LONG_ROLLOUTS, n_timesteps=LONG_ROLLOUT_BUDGET, n_epochs=PURE_MOTOR_DRIVER_EPOCHS)
 
 # ------------------------------------------------------- the sensor group's memory arms
 #: The variants that run only through the sensor interface (``experiments.compare``'s sensor

@@ -273,9 +273,9 @@ def table_overrides(table: str) -> tuple[str, ...]:
 
     if table == "new":
         return ()
-    if table == "wide":
+    if table == "wide":  # with the 10 epochs it had (today's table has PURE_MOTOR_DRIVER_EPOCHS)
         rollout = tuple(f"{k}:{v!r}" for k, v in WIDE_ROLLOUT.items())
-        return (*rollout, f"n_timesteps:{WIDE_BUDGETS['motor_driver']['pure']!r}")
+        return (*rollout, "n_epochs:10", f"n_timesteps:{WIDE_BUDGETS['motor_driver']['pure']!r}")
     if table != "legacy":
         raise ValueError(f"table must be new, wide or legacy, got {table!r}")
     new = hyperparams_for("pure", TRAIN_ENV, action_mode="motor_driver")

@@ -42,6 +42,9 @@ from experiments.benchmark import table_overrides
 ENV = "HermiesRandom-v0"
 _LEGACY_WEIGHTS = "env_kwargs:{'wheel_driver_hz': 20.0, 'reward_weights': {'tracking': 10.0, 'ratio': 0.2}}"
 _LR_LEGACY = "learning_rate:'lin_3e-4'"
+#: The shapes measured before today's table's 3 epochs (agents.config.PURE_MOTOR_DRIVER_EPOCHS) keep
+#: the 10 they were measured with.
+_EPOCHS_10 = "n_epochs:10"
 
 
 def _long_rollouts(n_envs: int, n_steps: int, batch_size: int) -> tuple[str, tuple[str, ...]]:
@@ -54,6 +57,7 @@ def _long_rollouts(n_envs: int, n_steps: int, batch_size: int) -> tuple[str, tup
             f"n_steps:{n_steps}",
             f"batch_size:{batch_size}",
             _LR_LEGACY,
+            _EPOCHS_10,
             "n_timesteps:2000000",
         ),
     )
@@ -62,20 +66,20 @@ def _long_rollouts(n_envs: int, n_steps: int, batch_size: int) -> tuple[str, tup
 #: The wide batch's rollout and budget (``agents.config.WIDE_BATCH``, the table before
 #: ``agents.config.LONG_ROLLOUTS``), as overrides of today's table.
 _WIDE = table_overrides("wide")
-*_WIDE_SHAPE, _WIDE_BUDGET = _WIDE  # n_envs, n_steps, batch_size; n_timesteps
+*_WIDE_SHAPE, _WIDE_BUDGET = _WIDE  # n_envs, n_steps, batch_size, n_epochs; n_timesteps
 _WIDE_ROLLOUT = tuple(_WIDE_SHAPE[:2])  # n_envs, n_steps
 
 #: The shapes: name -> (what it is, its overrides of today's ``pure`` motor-driver table).
 SHAPES: dict[str, tuple[str, tuple[str, ...]]] = {
-    "table": ("today's table: 64 x 64, minibatch 512, lin_1e-3, 2M", ()),
-    "wide": ("the wide batch: 128 x 32, minibatch 1,024, lin_1e-3, 1M", _WIDE),
+    "table": ("today's table: 64 x 64, minibatch 512, lin_1e-3, 3 epochs, 2M", ()),
+    "wide": ("the wide batch: 128 x 32, minibatch 1,024, lin_1e-3, 10 epochs, 1M", _WIDE),
     "wide_mb512": (
         "the wide batch, minibatch 512",
-        (*_WIDE_ROLLOUT, "batch_size:512", _WIDE_BUDGET),
+        (*_WIDE_ROLLOUT, "batch_size:512", _EPOCHS_10, _WIDE_BUDGET),
     ),
     "wide_mb256": (
         "the wide batch, minibatch 256",
-        (*_WIDE_ROLLOUT, "batch_size:256", _WIDE_BUDGET),
+        (*_WIDE_ROLLOUT, "batch_size:256", _EPOCHS_10, _WIDE_BUDGET),
     ),
     "wide_legacy_rest": (
         "the wide batch's shape with the legacy table's learning rate, budget and reward weights",
@@ -84,11 +88,16 @@ SHAPES: dict[str, tuple[str, tuple[str, ...]]] = {
     "legacy": ("the table before issue 17: 16 x 256, minibatch 256, lin_3e-4, 2M, weights 10/0.2", ()),
     "legacy_shape": (
         "the legacy shape (16 x 256, minibatch 256, lin_3e-4, 2M), today's reward weights",
-        ("n_envs:16", "n_steps:256", "batch_size:256", _LR_LEGACY, "n_timesteps:2000000"),
+        ("n_envs:16", "n_steps:256", "batch_size:256", _LR_LEGACY, _EPOCHS_10, "n_timesteps:2000000"),
     ),
     "32x128": _long_rollouts(32, 128, 512),
     "32x128_mb1024": _long_rollouts(32, 128, 1024),
     "64x64": _long_rollouts(64, 64, 512),
+    # the update was the largest cost of the step at 10 epochs (README, Benchmarks): the epochs
+    # today's table had before, and between
+    "table_epochs10": ("today's table, 10 epochs (the table before its 3 epochs)", (_EPOCHS_10,)),
+    "table_epochs5": ("today's table, 5 epochs", ("n_epochs:5",)),
+    "table_epochs5_mb1024": ("today's table, 5 epochs, minibatch 1,024", ("n_epochs:5", "batch_size:1024")),
 }
 
 

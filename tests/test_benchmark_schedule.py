@@ -90,6 +90,7 @@ def test_the_committed_cost_table_loads_and_names_the_default_arms(tmp_path):
 def test_the_legacy_tables_keep_the_shapes_the_wide_batches_replaced():
     from agents.config import (
         PURE_MOTOR_DRIVER_ENV_KWARGS,
+        PURE_MOTOR_DRIVER_EPOCHS,
         TUNED_HYPERPARAMS,
         VARIANTS,
         _with_overrides,
@@ -109,9 +110,10 @@ def test_the_legacy_tables_keep_the_shapes_the_wide_batches_replaced():
             tuned = TUNED_HYPERPARAMS.get(v, {}).get(mode)  # a study's learning parameters
             if tuned is not None and entry_applies(tuned):  # (unless its confirmation kept the table)
                 legacy = _with_overrides(legacy, tuned["overrides"], None)
-            if (mode, v) == ("motor_driver", "pure"):  # the reward weights redone on validation seeds
-                assert new["env_kwargs"] == PURE_MOTOR_DRIVER_ENV_KWARGS
-                legacy = {**legacy, "env_kwargs": new["env_kwargs"]}
+            if (mode, v) == ("motor_driver", "pure"):  # the reward weights redone on validation seeds,
+                assert new["env_kwargs"] == PURE_MOTOR_DRIVER_ENV_KWARGS  # the epochs by time to quality
+                assert (legacy["n_epochs"], new["n_epochs"]) == (10, PURE_MOTOR_DRIVER_EPOCHS)
+                legacy = {**legacy, "env_kwargs": new["env_kwargs"], "n_epochs": new["n_epochs"]}
             assert new["n_envs"] * new["n_steps"] >= legacy["n_envs"] * legacy["n_steps"]
             assert {k: val for k, val in new.items() if k not in ("n_envs", "n_steps", "batch_size",
                     "learning_rate", "n_timesteps")} == {k: val for k, val in legacy.items() if k not in (
