@@ -29,7 +29,9 @@ def test_every_shape_builds_a_table_and_legacy_is_the_old_table():
     rest = lambda hp: {k: v for k, v in hp.items() if k not in (*rollout, "n_epochs")}  # noqa: E731
     assert rest(wide) == rest(today)  # the wide batch differs from today's table in its rollout ...
     assert (wide["n_epochs"], today["n_epochs"]) == (10, 3)  # ... and its epochs
-    epochs10 = hyperparams_for("pure", ENV, parse_overrides(shape_overrides("table_epochs10")), "motor_driver")
+    epochs10 = hyperparams_for(
+        "pure", ENV, parse_overrides(shape_overrides("table_epochs10")), "motor_driver"
+    )
     assert epochs10 == {**today, "n_epochs": 10}  # the table before its 3 epochs
     legacy = hyperparams_for("pure", ENV, parse_overrides(shape_overrides("legacy")), "motor_driver")
     assert legacy == legacy_hyperparams_for("pure", ENV, "motor_driver")
