@@ -29,8 +29,9 @@ of wall time after a warm-up:
    thread) as the reference (``reference_ppo``);
 6. ``experiments.train``'s end-to-end steps/s (as its training record has them, validation
    included) of ``pure`` through the Motor Driver on ``HermiesRandom-v0`` with the table before
-   issue 17's wide batches (``legacy``), the wide batch (``wide``: 128 x 32 at 1M) and today's
-   (``new``: ``agents.config.LONG_ROLLOUTS``, 64 x 64 at 2M), ``--train-steps`` each (``training``);
+   issue 17's wide batches (``legacy``), the wide batch (``wide``: 128 x 32 at 1M, 10 epochs) and
+   today's (``new``: ``agents.config.LONG_ROLLOUTS``, 64 x 64 at 2M, 3 epochs), ``--train-steps``
+   each (``training``);
 7. the per-step cost split of the new table's training (physics, resets, SB3 adapter, policy and
    wrappers, update; ``cost_split``);
 8. with ``--time-to-quality`` (long: off by default, each run capped at ``--ttq-cap`` s): the
@@ -267,13 +268,13 @@ TABLES = ("legacy", "wide", "new")
 
 def table_overrides(table: str) -> tuple[str, ...]:
     """``--hyperparams`` items that turn today's ``pure`` motor-driver entry into ``table``'s
-    (``new``: none; ``wide``: the wide batch's rollout and budget it had before
+    (``new``: none; ``wide``: the wide batch's rollout, budget and 10 epochs it had before
     ``agents.config.LONG_ROLLOUTS``; ``legacy``: :func:`agents.config.legacy_hyperparams_for`)."""
     from agents.config import WIDE_BUDGETS, WIDE_ROLLOUT, hyperparams_for, legacy_hyperparams_for
 
     if table == "new":
         return ()
-    if table == "wide":  # with the 10 epochs it had (today's table has PURE_MOTOR_DRIVER_EPOCHS)
+    if table == "wide":
         rollout = tuple(f"{k}:{v!r}" for k, v in WIDE_ROLLOUT.items())
         return (*rollout, "n_epochs:10", f"n_timesteps:{WIDE_BUDGETS['motor_driver']['pure']!r}")
     if table != "legacy":
