@@ -31,8 +31,8 @@ and ``top_quantiles_to_drop_per_net`` {0, 1, 2, 3, 5}. Each holds its table's va
 ``--shape table`` holds the rollout's shape (``n_steps``, ``batch_size``; ``n_envs`` always) at
 the table's, the wide batch chosen for throughput (``agents.config.WIDE_BATCH``), and searches the
 learning parameters: PPO's table above without those two, ``gamma`` from {0.95, 0.98, 0.99, 0.995,
-0.999} (the motor-driver tables' 0.98 inside), ``n_epochs`` {5, 10, 20}, ``net_width`` {64, 128,
-256}. ``asym`` (:mod:`agents.asymmetric`) searches PPO's space. The sensor-only variants
+0.999} (the motor-driver tables' 0.98 inside), ``n_epochs`` {3, 5, 10, 20} (3 since the pure
+motor-driver table trains 3), ``net_width`` {64, 128, 256}. ``asym`` (:mod:`agents.asymmetric`) searches PPO's space. The sensor-only variants
 (``residual-force_heading``, ``stack``, ``filter``) train and validate through
 ``agents.config.SENSOR_INTERFACE``, as the comparison runs them; ``pure-md-s`` shares ``pure``'s
 motor-driver table, so its study is ``pure-md``'s.
@@ -282,12 +282,12 @@ _POLICY_PARAMS = ("log_std_init", "lstm_hidden_size", "n_quantiles")
 def _table_shape_space(space: dict[str, BaseDistribution]) -> dict[str, BaseDistribution]:
     """``space`` for a rollout held at the table's shape (``--shape table``): without
     :data:`SHAPE_PARAMS`; PPO's ``gamma`` also offers the motor-driver table's 0.98 and 0.95,
-    ``n_epochs`` 5..20 and ``net_width`` 64..256 (a wide batch's update is most of its step's cost:
-    no 3 epochs, no 32-wide nets)."""
+    ``n_epochs`` 3..20 (3: the pure motor-driver table's, ``agents.config.PURE_MOTOR_DRIVER_EPOCHS``,
+    so that its study starts at the table) and ``net_width`` 64..256 (no 32-wide nets)."""
     out = {k: d for k, d in space.items() if k not in SHAPE_PARAMS}
     if "gae_lambda" in out:  # PPO's family
         out["gamma"] = CategoricalDistribution([0.95, 0.98, 0.99, 0.995, 0.999])
-        out["n_epochs"] = CategoricalDistribution([5, 10, 20])
+        out["n_epochs"] = CategoricalDistribution([3, 5, 10, 20])
         out["net_width"] = CategoricalDistribution([64, 128, 256])
     return out
 
