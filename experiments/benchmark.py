@@ -266,6 +266,14 @@ def reference_ppo_steps_per_second(seconds: float) -> dict | None:
 TABLES = ("legacy", "wide", "new")
 
 
+def epochs_before() -> str:
+    """The ``--hyperparams`` item of the epochs the ``pure`` motor-driver table had before its
+    :data:`agents.config.PURE_MOTOR_DRIVER_EPOCHS` (the legacy table's, which the wide batch kept)."""
+    from agents.config import legacy_hyperparams_for
+
+    return f"n_epochs:{legacy_hyperparams_for('pure', TRAIN_ENV, 'motor_driver')['n_epochs']!r}"
+
+
 def table_overrides(table: str) -> tuple[str, ...]:
     """``--hyperparams`` items that turn today's ``pure`` motor-driver entry into ``table``'s
     (``new``: none; ``wide``: the wide batch's rollout, budget and 10 epochs it had before
@@ -276,7 +284,7 @@ def table_overrides(table: str) -> tuple[str, ...]:
         return ()
     if table == "wide":
         rollout = tuple(f"{k}:{v!r}" for k, v in WIDE_ROLLOUT.items())
-        return (*rollout, "n_epochs:10", f"n_timesteps:{WIDE_BUDGETS['motor_driver']['pure']!r}")
+        return (*rollout, epochs_before(), f"n_timesteps:{WIDE_BUDGETS['motor_driver']['pure']!r}")
     if table != "legacy":
         raise ValueError(f"table must be new, wide or legacy, got {table!r}")
     new = hyperparams_for("pure", TRAIN_ENV, action_mode="motor_driver")

@@ -37,14 +37,14 @@ from agents.config import TrainConfig
 from agents.io import save_figure_atomic, write_json_atomic, write_text_atomic
 from agents.parallel import run_trials
 from agents.tune import command_line
-from experiments.benchmark import table_overrides
+from experiments.benchmark import epochs_before, table_overrides
 
 ENV = "HermiesRandom-v0"
 _LEGACY_WEIGHTS = "env_kwargs:{'wheel_driver_hz': 20.0, 'reward_weights': {'tracking': 10.0, 'ratio': 0.2}}"
 _LR_LEGACY = "learning_rate:'lin_3e-4'"
 #: The shapes measured before today's table's 3 epochs (agents.config.PURE_MOTOR_DRIVER_EPOCHS) keep
 #: the 10 they were measured with.
-_EPOCHS_10 = "n_epochs:10"
+_EPOCHS_10 = epochs_before()
 
 
 def _long_rollouts(n_envs: int, n_steps: int, batch_size: int) -> tuple[str, tuple[str, ...]]:
