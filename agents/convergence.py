@@ -235,6 +235,7 @@ COST_VARIANTS: dict[str, dict[str, object]] = {
     "coulomb": {},
     "regularised": {"swivel_model": "regularised"},
     "resolved": {"caster_solver": "resolved"},
+    "implicit": {"caster_solver": "implicit"},
 }
 
 

@@ -43,9 +43,10 @@ class Args:
     """Randomised tasks (``HermiesRandom-v0`` seeds 0 .. N-1), each run with both controllers."""
     swivel_model: Literal["coulomb", "regularised"] = "coulomb"
     """The casters' swivel friction model of every env (``HermiesEnv(swivel_model=...)``)."""
-    caster_solver: Literal["v0", "resolved"] = "v0"
-    """How Chipmunk solves the casters' joints in every env (``HermiesEnv(caster_solver=...)``:
-    ``v0``, or ``resolved``, ``-v3``'s default)."""
+    caster_solver: Literal["v0", "resolved", "implicit"] = "v0"
+    """How the casters are solved in every env (``HermiesEnv(caster_solver=...)``: Chipmunk's
+    joints, ``v0`` or ``resolved`` (``-v3``'s default), or ``implicit``, in the contact solve
+    (``-v4``'s default))."""
     perturb: float = 0.0
     """If > 0: the conditioning of the reference, every episode again at the finest rate with
     the second wheel's toe shifted by +- this many rad (e.g. 1e-7), and the largest spread of each
@@ -58,8 +59,8 @@ class Args:
     figure: Path = Path("results/convergence/convergence_compared.png")
     """Where ``--plot`` writes its figure."""
     step_cost: bool = False
-    """Instead of the study: the step's cost at 100 Hz with v0's physics, the regularised swivel and
-    the resolved caster solver, alternated (the single env and the vector env of 64)."""
+    """Instead of the study: the step's cost at 100 Hz with v0's physics, the regularised swivel,
+    the resolved and the implicit caster solver, alternated (the single env and the vector env of 64)."""
     out: Path = Path("results/convergence")
     """Output directory."""
 

@@ -56,8 +56,8 @@ class Args:
     """The unknowns drawn (names of hermies_env.unknowns.UNKNOWNS); default all, the rest at their defaults."""
     swivel_model: Literal["coulomb", "regularised"] = "coulomb"
     """The envs' swivel friction model (HermiesEnv's swivel_model)."""
-    caster_solver: Literal["v0", "resolved"] = "v0"
-    """How Chipmunk solves the casters' joints (HermiesEnv's caster_solver; ``resolved``: -v3's)."""
+    caster_solver: Literal["v0", "resolved", "implicit"] = "v0"
+    """How the casters are solved (HermiesEnv's caster_solver; ``resolved``: -v3's, ``implicit``: -v4's)."""
     controllers: tuple[str, ...] | None = None
     """The classical arms (controllers.registry names); default the compared ones."""
     policy: list[Path] = field(default_factory=list)

@@ -6,7 +6,7 @@ Importing the package registers the Gymnasium environments:
 * ``HermiesTranslate-v0``: experiment 2 (10 ft with the wheels at 30 deg);
 * ``HermiesRandom-v0``: a training distribution of tasks and physics;
 
-and their ``-v1``, ``-v2`` and ``-v3`` versions (:data:`ENV_VERSIONS`: the same tasks with the defaults
+and their ``-v1`` to ``-v4`` versions (:data:`ENV_VERSIONS`: the same tasks with the defaults
 that a standard learner learns from; the env docstring's Version History says what changed and
 why).
 
@@ -83,9 +83,15 @@ ENV_VERSIONS: dict[str, dict[str, Any]] = {
         "caster_solver": "resolved",
         "motor_driver_defaults": {"wheel_driver_hz": 20.0, "setpoint_reference": "plan"},
     },
+    "v4": {
+        "observation_blocks": ("tracking_error",),
+        "reward_weights": {"ratio": 0.2, "tracking": 10.0},
+        "caster_solver": "implicit",
+        "motor_driver_defaults": {"wheel_driver_hz": 20.0, "setpoint_reference": "plan"},
+    },
 }
 #: The latest version: what :data:`LATEST_ENV_IDS` and :func:`env_ids` default to.
-LATEST_VERSION = "v3"
+LATEST_VERSION = "v4"
 
 #: The ``-v0`` ids (kept as they were: public, and what the project's tables are keyed by).
 ENV_IDS = tuple(f"{task}-v0" for task in TASKS)
@@ -101,6 +107,7 @@ def env_ids(version: str = LATEST_VERSION) -> tuple[str, ...]:
 ENV_IDS_V1 = env_ids("v1")
 ENV_IDS_V2 = env_ids("v2")
 ENV_IDS_V3 = env_ids("v3")
+ENV_IDS_V4 = env_ids("v4")
 LATEST_ENV_IDS = env_ids(LATEST_VERSION)
 
 
@@ -180,6 +187,7 @@ __all__ = [
     "ENV_IDS_V1",
     "ENV_IDS_V2",
     "ENV_IDS_V3",
+    "ENV_IDS_V4",
     "ENV_VERSIONS",
     "LATEST_ENV_IDS",
     "LATEST_VERSION",

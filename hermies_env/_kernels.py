@@ -97,6 +97,11 @@ CASTER_PARAMS = np.dtype(
         # 1: the contact's anchor is put where the contact is when Chipmunk solves the joints
         # (caster_solver "resolved"); 0: where it is at the start of the step (v0)
         ("anchor_lead", np.float64),
+        # caster_solver "implicit": the sideways friction limit mu N of the caster's wheel, N, and
+        # its stick's resistance per step, N s/m: a stiffness of this over the step (the other
+        # solvers leave both to Chipmunk)
+        ("mu_n", np.float64),
+        ("stick", np.float64),
     ],
     align=True,
 )
@@ -106,6 +111,27 @@ CASTER_STATE = np.dtype(
         ("angle", np.float64),  # the fork's heading, world frame, rad
         ("swivel", np.float64),  # the fork's heading relative to the chassis, in (-pi, pi], rad
         ("rolling_speed", np.float64),  # the wheel's speed along the fork's heading, m/s
+        # caster_solver "implicit": the sideways force the stuck caster holds on the chassis, N
+        ("held_force", np.float64),
+    ],
+    align=True,
+)
+#: Per caster, the implicit caster solve's values of one physics step (caster_solver "implicit";
+#: rewritten every step).
+CASTER_SCRATCH = np.dtype(
+    [
+        # the contact's sideways and rolling velocity at the fork's present swivel angle: a row
+        # of the chassis twist (vx, vy, w) about the centre of mass, world frame
+        ("lat_x", np.float64),
+        ("lat_y", np.float64),
+        ("lat_w", np.float64),
+        ("roll_x", np.float64),
+        ("roll_y", np.float64),
+        ("roll_w", np.float64),
+        ("limit", np.float64),  # the sideways force's limit min(T_s / trail, mu N), N
+        ("stick", np.float64),  # k dt: the stick's force per m/s of sideways velocity, N s/m
+        ("free", np.float64),  # held force / (k dt): the sideways velocity that holds no force, m/s
+        ("drag", np.float64),  # rolling-resistance force c_rr N, N
     ],
     align=True,
 )
@@ -191,6 +217,11 @@ WHEEL_SCRATCH = np.dtype(
 
 #: Newton iterations of the implicit step: at most, and the velocity step (m/s) below which it stops.
 MAX_NEWTON = 12
+#: At most, with implicit casters in the step: their stick's force is piecewise linear in the twist
+#: (stiff while it holds, constant once it slips), and Newton crossing its kinks can need more
+#: iterations than the smooth tyres do (a coast that stopped at 12 gained energy: a step that is
+#: not the minimiser is not passive; with 60 every one of them is).
+MAX_NEWTON_CASTERS = 60
 NEWTON_TOL = 1e-11
 #: Newton steps smaller than this (m/s) are taken whole: the potential is locally quadratic.
 LINE_SEARCH_ABOVE = 1e-6
@@ -330,6 +361,63 @@ def carcass_force_and_stiffness(limit, slip_ref2, k, dt, qx, qy, sx, sl):
     )
 
 
+# --- the implicit casters (caster_solver "implicit") -------------------------------------
+@njit(cache=True, inline="always")
+def caster_side_force(limit, stick, z):
+    """An implicit caster's sideways force at ``z`` (its contact's sideways velocity less the one
+    that holds no force, m/s), its derivative in ``z`` and its potential (per unit ``dt``).
+
+    The caster's stick is a spring (``k``) in series with a Coulomb slider of limit ``limit``
+    (the swivel's ``T_s / trail`` or the wheel's ``mu N``, whichever is less): backward Euler of
+    it over a step is the force ``clip(-k dt z, +-limit)``, the gradient of a Huber function of
+    ``z`` (the Moreau envelope of Coulomb's ``limit |z|``), so it joins the step's convex
+    potential: quadratic while the caster sticks, linear once it slips."""
+    f = -stick * z
+    if f > limit:
+        return limit, 0.0, -limit * z - 0.5 * limit * limit / stick
+    if f < -limit:
+        return -limit, 0.0, limit * z - 0.5 * limit * limit / stick
+    return f, -stick, 0.5 * stick * z * z
+
+
+@njit(cache=True, inline="always")
+def _caster_velocities(cs, vx, vy, w):
+    """(sideways, rolling) velocity of an implicit caster's contact at chassis twist (vx, vy, w)."""
+    return (cs.lat_x * vx + cs.lat_y * vy + cs.lat_w * w, cs.roll_x * vx + cs.roll_y * vy + cs.roll_w * w)
+
+
+@njit(cache=True)
+def _caster_potential(vx, vy, w, cscr, veh, dt):
+    """The implicit casters' share of the step's potential at chassis twist (vx, vy, w)."""
+    e = 0.0
+    for j in range(cscr.shape[0]):
+        cs = cscr[j]
+        lat, roll = _caster_velocities(cs, vx, vy, w)
+        e += dt * (
+            caster_side_force(cs.limit, cs.stick, lat - cs.free)[2]
+            + cs.drag * math.sqrt(roll * roll + veh.eps2)
+        )
+    return e
+
+
+@njit(cache=True)
+def _caster_forces(vx, vy, w, cscr, veh):
+    """The implicit casters' force and torque on the chassis at chassis twist (vx, vy, w), world
+    frame, about the centre of mass (the sideways force and the rolling resistance)."""
+    fx = 0.0
+    fy = 0.0
+    tq = 0.0
+    for j in range(cscr.shape[0]):
+        cs = cscr[j]
+        lat, roll = _caster_velocities(cs, vx, vy, w)
+        f = caster_side_force(cs.limit, cs.stick, lat - cs.free)[0]
+        fr = -cs.drag * roll / math.sqrt(roll * roll + veh.eps2)
+        fx += f * cs.lat_x + fr * cs.roll_x
+        fy += f * cs.lat_y + fr * cs.roll_y
+        tq += f * cs.lat_w + fr * cs.roll_w
+    return fx, fy, tq
+
+
 # --- pieces of the contact solve --------------------------------------------------------
 @njit(cache=True, inline="always")
 def _carcass(sc, wp, st, veh, dt, sx, sl):
@@ -374,7 +462,7 @@ def _slips(sc, radius, spin, vx, vy, w):
 
 
 @njit(cache=True)
-def _potential(vx, vy, w, step, wheel, ws, veh, scratch, cy, sy, vx0, vy0, w0, dt):
+def _potential(vx, vy, w, step, wheel, ws, veh, scratch, cscr, cy, sy, vx0, vy0, w0, dt):
     """The incremental potential of the implicit step at chassis twist (vx, vy, w) and spins
     ``spin_new + step * spin_step`` (the spin part of the Newton direction)."""
     e = 0.5 * veh.mass * ((vx - vx0) ** 2 + (vy - vy0) ** 2) + 0.5 * veh.inertia * (w - w0) ** 2
@@ -392,11 +480,13 @@ def _potential(vx, vy, w, step, wheel, ws, veh, scratch, cy, sy, vx0, vy0, w0, d
         ug = wp.radius * om
         e += dt * (sc.rolling / wp.radius) * math.sqrt(ug * ug + veh.eps2)
     e += _bore_potential(w, wheel, scratch, dt)
+    if cscr.shape[0] > 0:
+        e += _caster_potential(vx, vy, w, cscr, veh, dt)
     return e
 
 
 @njit(cache=True)
-def _newton_system(ux, uy, uw, vx, vy, w, wheel, ws, veh, scratch, cy, sy, dt):
+def _newton_system(ux, uy, uw, vx, vy, w, wheel, ws, veh, scratch, cscr, cy, sy, dt):
     """The Newton system of the potential at (ux, uy, uw) and the spin iterates, spins eliminated.
 
     Returns the 3x3 Schur-reduced Hessian ``a`` (row-major, 9 values), its
@@ -481,6 +571,33 @@ def _newton_system(ux, uy, uw, vx, vy, w, wheel, ws, veh, scratch, cy, sy, dt):
             a22 += dt * sc.bore * wp.bore_rate_ref2 / (rho2 * rho)
             q2 -= dt * sc.bore * z / rho
             r2 -= dt * sc.bore * z / rho
+    for j in range(cscr.shape[0]):  # the implicit casters: forces along two rows of the twist
+        cs = cscr[j]
+        lat, roll = _caster_velocities(cs, ux, uy, uw)
+        f, df, _ = caster_side_force(cs.limit, cs.stick, lat - cs.free)
+        den = math.sqrt(roll * roll + veh.eps2)
+        fr = -cs.drag * roll / den
+        dfr = -cs.drag * veh.eps2 / (den * den * den)
+        kl = -dt * df
+        kr = -dt * dfr
+        a00 += kl * cs.lat_x * cs.lat_x + kr * cs.roll_x * cs.roll_x
+        a01 += kl * cs.lat_x * cs.lat_y + kr * cs.roll_x * cs.roll_y
+        a02 += kl * cs.lat_x * cs.lat_w + kr * cs.roll_x * cs.roll_w
+        a10 += kl * cs.lat_y * cs.lat_x + kr * cs.roll_y * cs.roll_x
+        a11 += kl * cs.lat_y * cs.lat_y + kr * cs.roll_y * cs.roll_y
+        a12 += kl * cs.lat_y * cs.lat_w + kr * cs.roll_y * cs.roll_w
+        a20 += kl * cs.lat_w * cs.lat_x + kr * cs.roll_w * cs.roll_x
+        a21 += kl * cs.lat_w * cs.lat_y + kr * cs.roll_w * cs.roll_y
+        a22 += kl * cs.lat_w * cs.lat_w + kr * cs.roll_w * cs.roll_w
+        gx = dt * (f * cs.lat_x + fr * cs.roll_x)
+        gy = dt * (f * cs.lat_y + fr * cs.roll_y)
+        gw = dt * (f * cs.lat_w + fr * cs.roll_w)
+        q0 += gx
+        q1 += gy
+        q2 += gw
+        r0 += gx
+        r1 += gy
+        r2 += gw
     return a00, a01, a02, a10, a11, a12, a20, a21, a22, r0, r1, r2, q0, q1, q2
 
 
@@ -498,7 +615,9 @@ def _solve3(a00, a01, a02, a10, a11, a12, a20, a21, a22, r0, r1, r2):
 
 
 @njit(cache=True)
-def _line_search(ux, uy, uw, d0, d1, d2, q0, q1, q2, e0, wheel, ws, veh, scratch, cy, sy, vx, vy, w, dt):
+def _line_search(
+    ux, uy, uw, d0, d1, d2, q0, q1, q2, e0, wheel, ws, veh, scratch, cscr, cy, sy, vx, vy, w, dt
+):
     """Backtracking (Armijo) step length along the Newton direction on the convex potential, and
     the potential there. ``e0``: the potential at the current iterate (NaN: not known yet).
 
@@ -508,12 +627,12 @@ def _line_search(ux, uy, uw, d0, d1, d2, q0, q1, q2, e0, wheel, ws, veh, scratch
     for i in range(wheel.shape[0]):
         slope += scratch[i].grad_spin * scratch[i].spin_step
     if math.isnan(e0):
-        e0 = _potential(ux, uy, uw, 0.0, wheel, ws, veh, scratch, cy, sy, vx, vy, w, dt)
+        e0 = _potential(ux, uy, uw, 0.0, wheel, ws, veh, scratch, cscr, cy, sy, vx, vy, w, dt)
     t = 1.0
     e1 = e0
     for _ in range(MAX_HALVINGS):
         e1 = _potential(
-            ux + t * d0, uy + t * d1, uw + t * d2, t, wheel, ws, veh, scratch, cy, sy, vx, vy, w, dt
+            ux + t * d0, uy + t * d1, uw + t * d2, t, wheel, ws, veh, scratch, cscr, cy, sy, vx, vy, w, dt
         )
         if e1 <= e0 + ARMIJO * t * slope:
             break
@@ -543,7 +662,7 @@ def _quasi_static_spins(vx, vy, w, wheel, ws, veh, scratch):
 
 
 @njit(cache=True)
-def _apply_end_forces(ux, uy, uw, wheel, ws, veh, scratch, cy, sy, dt):
+def _apply_end_forces(ux, uy, uw, wheel, ws, veh, scratch, cscr, cy, sy, dt):
     """Forces on the exact curves at the converged end-of-step state; updates the wheel states and
     returns the world force and torque on the chassis about its centre of mass."""
     fwx = 0.0
@@ -583,11 +702,16 @@ def _apply_end_forces(ux, uy, uw, wheel, ws, veh, scratch, cy, sy, dt):
             z = uw + sc.steer_rate
             st.bore = -sc.bore * z / math.sqrt(wp.bore_rate_ref2 + z * z)
             tq += st.bore
+    if cscr.shape[0] > 0:
+        cx, cy_, ct = _caster_forces(ux, uy, uw, cscr, veh)
+        fwx += cx
+        fwy += cy_
+        tq += ct
     return fwx, fwy, tq
 
 
 @njit(cache=True)
-def contact_step(yaw, vx, vy, w, wheel, ws, veh, scratch, dt):
+def contact_step(yaw, vx, vy, w, wheel, ws, veh, scratch, cscr, dt):
     """Contact solve of one physics step of one vehicle.
 
     Backward Euler on the chassis twist and the wheel spins with the tyre and
@@ -613,9 +737,9 @@ def contact_step(yaw, vx, vy, w, wheel, ws, veh, scratch, dt):
     uy = vy
     uw = w
     e = math.nan  # the potential at the current iterate, once a line search has computed it
-    for _ in range(MAX_NEWTON):
+    for _ in range(MAX_NEWTON if cscr.shape[0] == 0 else MAX_NEWTON_CASTERS):
         a00, a01, a02, a10, a11, a12, a20, a21, a22, r0, r1, r2, q0, q1, q2 = _newton_system(
-            ux, uy, uw, vx, vy, w, wheel, ws, veh, scratch, cy, sy, dt
+            ux, uy, uw, vx, vy, w, wheel, ws, veh, scratch, cscr, cy, sy, dt
         )
         d0, d1, d2 = _solve3(a00, a01, a02, a10, a11, a12, a20, a21, a22, r0, r1, r2)
         big = abs(d0) + abs(d1) + abs(d2)
@@ -626,7 +750,7 @@ def contact_step(yaw, vx, vy, w, wheel, ws, veh, scratch, dt):
         t = 1.0
         if big > LINE_SEARCH_ABOVE:
             t, e = _line_search(
-                ux, uy, uw, d0, d1, d2, q0, q1, q2, e, wheel, ws, veh, scratch, cy, sy, vx, vy, w, dt
+                ux, uy, uw, d0, d1, d2, q0, q1, q2, e, wheel, ws, veh, scratch, cscr, cy, sy, vx, vy, w, dt
             )
         else:
             e = math.nan
@@ -635,9 +759,9 @@ def contact_step(yaw, vx, vy, w, wheel, ws, veh, scratch, dt):
         uw += t * d2
         for i in range(wheel.shape[0]):
             scratch[i].spin_new += t * scratch[i].spin_step
-        if big * t < NEWTON_TOL or (t == 1.0 and big < QUADRATIC_BELOW):
-            break
-    fx, fy, tq = _apply_end_forces(ux, uy, uw, wheel, ws, veh, scratch, cy, sy, dt)
+        if big * t < NEWTON_TOL or (t == 1.0 and big < QUADRATIC_BELOW and cscr.shape[0] == 0):
+            break  # (the implicit casters' kinks break the quadratic convergence: no early stop)
+    fx, fy, tq = _apply_end_forces(ux, uy, uw, wheel, ws, veh, scratch, cscr, cy, sy, dt)
     return fx, fy, tq, ux, uy, uw
 
 
@@ -715,12 +839,12 @@ def servos_and_motors(torque, target, wheel, ws, veh, scratch, accel, dt):
 
 
 @njit(cache=True)
-def physics_step(yaw, vx, vy, w, torque, target, wheel, ws, veh, scratch, accel, dt):
+def physics_step(yaw, vx, vy, w, torque, target, wheel, ws, veh, scratch, cscr, accel, dt):
     """Servos, motors and contact solve of one physics step of one vehicle; returns the chassis'
     world force and torque and its end-of-step twist. ``accel``: the last step's centre-of-mass
     acceleration in the vehicle frame (for the load transfer)."""
     servos_and_motors(torque, target, wheel, ws, veh, scratch, accel, dt)
-    return contact_step(yaw, vx, vy, w, wheel, ws, veh, scratch, dt)
+    return contact_step(yaw, vx, vy, w, wheel, ws, veh, scratch, cscr, dt)
 
 
 # --- casters: forks on swivel joints, their contacts kept by Chipmunk --------------------
@@ -811,9 +935,117 @@ def caster_contacts(state, h, caster, records, veh, out, dt):
         out[o + h[H_TORQUE]] = 0.0
 
 
+@njit(cache=True)
+def implicit_caster_rows(state, h, records, caster, caster_state, cscr, dt):
+    """Each implicit caster's rows and limits for this step's contact solve, at the fork's present
+    heading (``caster_solver="implicit"``; ``cscr``: (C,) ``CASTER_SCRATCH``).
+
+    The caster is massless here (its mass rides on the chassis at the swivel axis): its wheel's
+    contact, ``trail`` behind the axis along the fork's heading, takes a sideways force from the
+    floor that the fork passes to the chassis whole (the swivel bearing takes its moment), so the
+    chassis feels that force at the contact, and the rolling resistance along the heading. The
+    sideways force is an elastic stick in series with a Coulomb slider (:func:`caster_side_force`)
+    whose limit is the smaller of the swivel's ``T_s / trail`` (the swivel slips: the fork turns)
+    and the wheel's ``mu N`` (the wheel slides).
+    """
+    s0 = records[0] * h[H_STATE_STRIDE]
+    yaw = state[s0 + h[H_ANGLE]]
+    c = math.cos(yaw)
+    sn = math.sin(yaw)
+    for j in range(cscr.shape[0]):
+        cp = caster[j]
+        cs = cscr[j]
+        phi = state[records[1 + j] * h[H_STATE_STRIDE] + h[H_ANGLE]]
+        hx = math.cos(phi)
+        hy = math.sin(phi)
+        rx = c * cp.offset_x - sn * cp.offset_y - cp.trail * hx  # the contact from the centre of mass
+        ry = sn * cp.offset_x + c * cp.offset_y - cp.trail * hy
+        cs.lat_x = -hy
+        cs.lat_y = hx
+        cs.lat_w = hy * ry + hx * rx
+        cs.roll_x = hx
+        cs.roll_y = hy
+        cs.roll_w = hy * rx - hx * ry
+        cs.limit = min(cp.swivel_friction / cp.trail, cp.mu_n)
+        cs.stick = cp.stick
+        cs.free = caster_state[j].held_force / cs.stick
+        cs.drag = cp.drag
+
+
+@njit(cache=True)
+def implicit_caster_update(state, h, records, caster, caster_state, cscr, ux, uy, uw, out, dt):
+    """After the contact solve (end-of-step chassis twist ``(ux, uy, uw)``): each implicit
+    caster's held force, and its fork's swing over the step, written into the fork's output
+    record (a kinematic body: Chipmunk moves it by the velocities set here) with the contact's
+    anchor at rest under the wheel.
+
+    What the stick does not take up of the contact's sideways motion slips: in the swivel (the
+    fork turns relative to the chassis at that speed over the trail) or, when the wheel's grip is
+    the smaller limit, on the floor (the fork holds its swivel angle). A free caster's swing
+    (``da/dt = -(V / trail) sin a`` toward trailing its axis' velocity ``V``) is integrated exactly
+    over the step, and a slipping swivel's swing is scaled as the free one's is, so a fast,
+    short-trailed caster neither overshoots nor oscillates."""
+    s0 = records[0] * h[H_STATE_STRIDE]
+    yaw = state[s0 + h[H_ANGLE]]
+    c = math.cos(yaw)
+    sn = math.sin(yaw)
+    gx = state[s0 + h[H_POSITION]]
+    gy = state[s0 + h[H_POSITION] + 1]
+    nc = cscr.shape[0]
+    for j in range(nc):
+        cp = caster[j]
+        cs = cscr[j]
+        lat, _ = _caster_velocities(cs, ux, uy, uw)
+        f = caster_side_force(cs.limit, cs.stick, lat - cs.free)[0]
+        caster_state[j].held_force = f
+        px = c * cp.offset_x - sn * cp.offset_y  # the swivel axis from the centre of mass
+        py = sn * cp.offset_x + c * cp.offset_y
+        vpx = ux - uw * py  # its velocity
+        vpy = uy + uw * px
+        rf = records[1 + j]
+        phi = state[rf * h[H_STATE_STRIDE] + h[H_ANGLE]]
+        turn = 0.0  # the fork's turn relative to the chassis over the step, rad
+        if cp.swivel_friction <= cp.mu_n * cp.trail:
+            turn = dt * (lat - cs.free + f / cs.stick) / cp.trail
+            speed = math.sqrt(vpx * vpx + vpy * vpy)
+            a = speed * dt / cp.trail
+            if a > 0.0 and turn != 0.0:
+                rel = phi - math.atan2(vpy, vpx)
+                rel -= 2.0 * math.pi * math.floor((rel + math.pi) / (2.0 * math.pi))
+                exact = 2.0 * math.atan(math.tan(0.5 * rel) * math.exp(-a)) - rel
+                explicit = -a * math.sin(rel)
+                den = explicit - dt * uw
+                if abs(den) > 1e-12:
+                    ratio = (exact - dt * uw) / den
+                    top = math.expm1(a) / a
+                    turn *= min(max(ratio, 0.0), top)
+        o = rf * h[H_FORCE_STRIDE]
+        out[o + h[H_OUT_ANGLE]] = phi
+        out[o + h[H_OUT_POSITION]] = gx + px
+        out[o + h[H_OUT_POSITION] + 1] = gy + py
+        out[o + h[H_OUT_VELOCITY]] = vpx
+        out[o + h[H_OUT_VELOCITY] + 1] = vpy
+        out[o + h[H_OUT_ANGULAR_VELOCITY]] = uw + turn / dt
+        out[o + h[H_FORCE]] = 0.0
+        out[o + h[H_FORCE] + 1] = 0.0
+        out[o + h[H_TORQUE]] = 0.0
+        o = records[1 + nc + j] * h[H_FORCE_STRIDE]
+        out[o + h[H_OUT_ANGLE]] = 0.0
+        out[o + h[H_OUT_POSITION]] = gx + px - cp.trail * math.cos(phi)
+        out[o + h[H_OUT_POSITION] + 1] = gy + py - cp.trail * math.sin(phi)
+        out[o + h[H_OUT_VELOCITY]] = 0.0
+        out[o + h[H_OUT_VELOCITY] + 1] = 0.0
+        out[o + h[H_OUT_ANGULAR_VELOCITY]] = 0.0
+        out[o + h[H_FORCE]] = 0.0
+        out[o + h[H_FORCE] + 1] = 0.0
+        out[o + h[H_TORQUE]] = 0.0
+
+
 # --- one vehicle's physics step, on its space's records --------------------------------
 @njit(cache=True)
-def substep_one(m, state, h, records, torque, target, wheel, caster, ws, veh, scratch, body, dt, out):
+def substep_one(
+    m, state, h, records, torque, target, wheel, caster, ws, veh, scratch, body, caster_state, cscr, dt, out
+):
     """:func:`physics_step` and :func:`caster_contacts` of vehicle ``m``, reading and writing its
     space's Pymunk records.
 
@@ -840,12 +1072,16 @@ def substep_one(m, state, h, records, torque, target, wheel, caster, ws, veh, sc
     vx, vy, w = state[s + h[H_VELOCITY]], state[s + h[H_VELOCITY] + 1], state[s + h[H_ANGULAR_VELOCITY]]
     # the joints' force: what moved the chassis off the last prediction, accumulated
     jf = b.joint_force
-    jf[0] += v.mass * (vx - b.predicted[0]) / dt
-    jf[1] += v.mass * (vy - b.predicted[1]) / dt
-    jf[2] += v.inertia * (w - b.predicted[2]) / dt
+    implicit = cscr.shape[1] > 0
+    if implicit:  # no joints: the casters are in the contact solve
+        implicit_caster_rows(state, h, records, caster[m], caster_state[m], cscr[m], dt)
+    else:
+        jf[0] += v.mass * (vx - b.predicted[0]) / dt
+        jf[1] += v.mass * (vy - b.predicted[1]) / dt
+        jf[2] += v.inertia * (w - b.predicted[2]) / dt
     fx, fy, tq, ux, uy, uw = physics_step(
         state[s + h[H_ANGLE]], vx + dt * jf[0] / v.mass, vy + dt * jf[1] / v.mass, w + dt * jf[2] / v.inertia,
-        torque[m], target[m], wheel[m], ws[m], v, scratch[m], b.accel, dt,
+        torque[m], target[m], wheel[m], ws[m], v, scratch[m], cscr[m], b.accel, dt,
     )  # fmt: skip
     if v.com_height > 0.0:  # the chassis' acceleration over this step, vehicle frame (lagged a step)
         yaw = state[s + h[H_ANGLE]]
@@ -860,7 +1096,10 @@ def substep_one(m, state, h, records, torque, target, wheel, caster, ws, veh, sc
     out[o + h[H_FORCE]] = fx
     out[o + h[H_FORCE] + 1] = fy
     out[o + h[H_TORQUE]] = tq
-    caster_contacts(state, h, caster[m], records, veh[m], out, dt)
+    if implicit:
+        implicit_caster_update(state, h, records, caster[m], caster_state[m], cscr[m], ux, uy, uw, out, dt)
+    else:
+        caster_contacts(state, h, caster[m], records, veh[m], out, dt)
 
 
 # --- calls into Chipmunk from compiled code -------------------------------------------
@@ -932,7 +1171,7 @@ def body_state(m, state, h, records, veh, caster, out, caster_out):
 @njit(cache=True)
 def physics_vehicle(
     m, h, pointers, counts, state, out, records,
-    torque, target, wheel, caster, ws, veh, scratch, body, caster_state, dt, steps,
+    torque, target, wheel, caster, ws, veh, scratch, body, caster_state, cscr, dt, steps,
 ):  # fmt: skip
     """``steps`` physics steps of vehicle ``m``, then its chassis and caster states (one vehicle of
     :func:`physics_period`; it touches row ``m`` of every array and vehicle ``m``'s space only, so
@@ -943,8 +1182,9 @@ def physics_vehicle(
         counts[m, 0, 0] = 0
         _call_each_body(h[H_EACH_BODY], p[P_SPACE], h[H_GET_FUNC], p[P_GET_DATA])
         substep_one(
-            m, state[m], h, records[m], torque, target, wheel, caster, ws, veh, scratch, body, dt, out[m]
-        )
+            m, state[m], h, records[m], torque, target, wheel, caster, ws, veh, scratch, body, caster_state,
+            cscr, dt, out[m],
+        )  # fmt: skip
         counts[m, 1, 0] = 0
         _call_each_body(h[H_EACH_BODY], p[P_SPACE], h[H_SET_FUNC], p[P_SET_DATA])
         _call_space_step(h[H_SPACE_STEP], p[P_SPACE], dt)
@@ -958,7 +1198,7 @@ def physics_vehicle(
 @njit(cache=True)
 def physics_period(
     h, pointers, counts, state, out, records, active,
-    torque, target, wheel, caster, ws, veh, scratch, body, caster_state, dt, steps,
+    torque, target, wheel, caster, ws, veh, scratch, body, caster_state, cscr, dt, steps,
 ):  # fmt: skip
     """``steps`` physics steps of every active vehicle, then its chassis and caster states, in one
     call; the other vehicles' spaces are not stepped.
@@ -979,7 +1219,7 @@ def physics_period(
         if active[m]:
             ok &= physics_vehicle(
                 m, h, pointers, counts, state, out, records,
-                torque, target, wheel, caster, ws, veh, scratch, body, caster_state, dt, steps,
+                torque, target, wheel, caster, ws, veh, scratch, body, caster_state, cscr, dt, steps,
             )  # fmt: skip
     return ok
 

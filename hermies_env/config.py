@@ -52,8 +52,13 @@ SWIVEL_SLIP_SPEED = 0.1
 #: first-order error of the swivel friction's force on the chassis (``speed * dt / trail``: 8 % at
 #: 0.4 m/s and 100 Hz); the second lets a sticking swivel's joints settle (the fork is 4 kg on a
 #: chassis of hundreds, so each iteration passes little of the groove's impulse on). The README's
-#: convergence study measures both.
-CASTER_SOLVERS = ("v0", "resolved")
+#: convergence study measures both. ``"implicit"``: no Chipmunk joints; each caster is a massless
+#: fork (its mass rides on the chassis at the swivel axis) whose contact's sideways force, a stiff
+#: stick in series with the smaller of the swivel's and the wheel's Coulomb limits, and rolling
+#: resistance join the drive wheels' implicit contact solve
+#: (:func:`hermies_env._kernels.implicit_caster_rows`), so a sticking swivel is solved with the
+#: tyres in one convex step instead of by sequential impulses beside it; Coulomb swivels only.
+CASTER_SOLVERS = ("v0", "resolved", "implicit")
 #: Chipmunk's iterations per physics step with ``caster_solver="resolved"``, chosen inside a budget
 #: of 1.3x v0's vector-env step (1.19x measured; 200 would be 3.0x). With them, at 100 Hz
 #: the random tasks' true rotation lies within 0.75 points of 4 kHz physics (one episode with a
@@ -186,6 +191,10 @@ class EnvConfig:
             raise ValueError(f"swivel_model must be one of {list(SWIVEL_MODELS)}, got {swivel_model!r}")
         if not isinstance(caster_solver, str) or caster_solver not in CASTER_SOLVERS:
             raise ValueError(f"caster_solver must be one of {list(CASTER_SOLVERS)}, got {caster_solver!r}")
+        if caster_solver == "implicit" and swivel_model != "coulomb":
+            raise ValueError(
+                f"caster_solver 'implicit' solves the Coulomb swivel: swivel_model must be 'coulomb', got {swivel_model!r}"
+            )
         check_setpoint_reference(setpoint_reference, action_mode)
         dt, substeps = _periods(control_hz, physics_hz)
         if wheel_driver_hz is None:

@@ -154,6 +154,7 @@ class Physics(NamedTuple):
     scratch: np.ndarray
     body: np.ndarray
     caster_state: np.ndarray
+    caster_scratch: np.ndarray
 
 
 class Episodes(NamedTuple):
@@ -638,7 +639,7 @@ def vehicle_step(action, m, p, e, opts):
         ok &= physics_vehicle(
             m, p.handles, p.pointers, p.counts, p.state, p.out, p.records, e.torque, e.target,
             p.wheel, p.caster, p.wheel_state, p.vehicle, p.scratch, p.body, p.caster_state,
-            opts.dt / substeps, substeps,
+            p.caster_scratch, opts.dt / substeps, substeps,
         )  # fmt: skip
         finish_tick(
             p.wheel_state[m], p.wheel[m], p.body[m], e.episode[m], e.readings[m], e.torque[m],

@@ -168,7 +168,7 @@ class HermiesEnv(gym.Env):
     | ``steering_correction_rate`` | 0.1 | the correction's rate limit, rad/s, > 0 |
     | ``observation_blocks`` | ``()`` | registered blocks to append (:func:`~hermies_env.observation.register_observation_block`) |
     | ``swivel_model`` | ``"coulomb"`` | the casters' swivel friction: ``"coulomb"`` or ``"regularised"`` (:data:`~hermies_env.config.SWIVEL_MODELS`) |
-    | ``caster_solver`` | ``"v0"`` | how Chipmunk solves the casters' joints: ``"v0"`` or ``"resolved"`` (:data:`~hermies_env.config.CASTER_SOLVERS`; ``-v3``'s default) |
+    | ``caster_solver`` | ``"v0"`` | how the casters are solved: Chipmunk's joints, ``"v0"`` or ``"resolved"`` (``-v3``'s default), or ``"implicit"``, massless forks in the contact solve (``-v4``'s default; Coulomb swivels only) (:data:`~hermies_env.config.CASTER_SOLVERS`) |
     | ``setpoint_reference`` | ``"absolute"`` | ``"plan"``: a Motor Driver action's velocity target is measured from the plan's (see Action Space; ``action_mode="motor_driver"`` only) |
 
     ## Version History
@@ -218,6 +218,16 @@ class HermiesEnv(gym.Env):
       three), Table 3's by at most 0.05; the vector env's step costs 1.19x v0's. The spaces, the
       tasks and every other default are v2's; v0 to v2 are unchanged (the README's convergence
       study, ``python -m experiments.convergence --caster-solver resolved``).
+    * v4: v2 with ``caster_solver="implicit"``: no Chipmunk joints; each caster is a massless
+      fork (its mass rides on the chassis at the swivel axis) whose contact's sideways force (a
+      stick in series with the smaller of the swivel's ``T_s / trail`` and the wheel's ``mu N``)
+      and rolling resistance join the drive wheels' implicit contact solve, so a sticking swivel is
+      solved with the tyres in one convex step. On v3 the one random task whose swivel hovers at
+      the stick limit stayed 0.75 points of true rotation off 4 kHz physics at 100 Hz, and its
+      answer moved with Chipmunk's iteration count at every rate (sequential impulses that have not
+      converged hold the stick like a spring); with the implicit casters it converges with the rate
+      (the README's convergence study, ``python -m experiments.convergence --caster-solver
+      implicit``). The spaces, the tasks and every other default are v2's; v0 to v3 are unchanged.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}

@@ -40,6 +40,12 @@ _FORCE_FIELDS = _BF.FORCE | _BF.TORQUE | _BF.ANGLE | _BF.POSITION | _BF.VELOCITY
 SOLVER_ITERATIONS = 10
 #: Half length of each caster's groove along its heading, m: far more than a contact moves in a step.
 GROOVE_HALF_LENGTH = 1.0
+#: How hard a caster's stick holds under the implicit caster solver (``Fleet(implicit_casters=True)``,
+#: ``caster_solver="implicit"``), N s/m: within a physics step the stuck contact resists a sideways
+#: velocity with this (a spring of this over ``dt``), so at every rate the held force follows within a
+#: small fraction of the step and the stick tends to a rigid one as the step shrinks, as
+#: Chipmunk's joints hold. A penalty, not a measured compliance (the README's convergence study).
+CASTER_STICK = 1e7
 
 _ENTRY_POINTS = (
     "cpSpaceEachBody",
@@ -289,6 +295,7 @@ class Fleet:
         swivel_slip: float = 0.0,
         solver_iterations: int = SOLVER_ITERATIONS,
         anchor_lead: float = 0.0,
+        implicit_casters: bool = False,
     ) -> None:
         for name, value, least in (
             ("num_vehicles", num_vehicles, 1),
@@ -309,6 +316,14 @@ class Fleet:
             raise ValueError(
                 f"anchor_lead must be 0 (the contact at the step's start) or 1 (when Chipmunk solves), got {anchor_lead!r}"
             )
+        if not isinstance(implicit_casters, bool | np.bool_):
+            raise ValueError(f"implicit_casters must be True or False, got {implicit_casters!r}")
+        if implicit_casters and swivel_slip > 0.0:
+            raise ValueError(
+                f"implicit_casters takes the Coulomb swivel (swivel_slip 0), got swivel_slip {swivel_slip!r}"
+            )
+        #: True: the casters are massless forks solved in the contact step (no Chipmunk joints)
+        self.implicit_casters = bool(implicit_casters)
         #: the swivel friction's slip speed, rad/s: 0 Coulomb (Chipmunk's motor), > 0 regularised
         self.swivel_slip = float(swivel_slip)
         #: Chipmunk's sequential-impulse iterations per physics step (the casters' joints)
@@ -324,12 +339,15 @@ class Fleet:
         self.vehicle = np.zeros(m, K.VEHICLE_PARAMS)
         self.body = np.zeros(m, K.VEHICLE_STATE)
         self.caster_state = np.zeros((m, c), K.CASTER_STATE)
+        #: (M, C) with the implicit casters, else (M, 0): their contact solve's values
+        self.caster_scratch = np.zeros((m, c if self.implicit_casters else 0), K.CASTER_SCRATCH)
         self.specs: list[VehicleSpec | None] = [None] * m
         self._all = np.ones(m, dtype=bool)
         self._compiled_io = compiled_io
         self.spaces = [make_space() for _ in range(m)]
         self.bodies = [pymunk.Body(1.0, 1.0) for _ in range(m)]
-        self.forks = [[pymunk.Body(1.0, 1.0) for _ in range(c)] for _ in range(m)]
+        fork_type = pymunk.Body.KINEMATIC if self.implicit_casters else pymunk.Body.DYNAMIC
+        self.forks = [[pymunk.Body(1.0, 1.0, body_type=fork_type) for _ in range(c)] for _ in range(m)]
         self.anchors = [[pymunk.Body(body_type=pymunk.Body.KINEMATIC) for _ in range(c)] for _ in range(m)]
         self.joints: list[list[tuple[pymunk.Constraint, ...]]] = [[] for _ in range(m)]
         for v in range(m):
@@ -357,6 +375,7 @@ class Fleet:
             "swivel_slip": self.swivel_slip,
             "solver_iterations": self.solver_iterations,
             "anchor_lead": self.anchor_lead,
+            "implicit_casters": self.implicit_casters,
             "state": capture_fleet(self),
         }
 
@@ -364,6 +383,7 @@ class Fleet:
         self.__init__(
             *state["sizes"], state["compiled_io"], state.get("swivel_slip", 0.0),
             state.get("solver_iterations", SOLVER_ITERATIONS), state.get("anchor_lead", 0.0),
+            state.get("implicit_casters", False),
         )  # fmt: skip
         restore_fleet(self, state["state"])
 
@@ -403,14 +423,22 @@ class Fleet:
                 swivel_friction=c.swivel_friction,
                 swivel_slip=self.swivel_slip,
                 anchor_lead=self.anchor_lead,
+                mu_n=c.mu * loads[self.n_wheels + j],
+                stick=CASTER_STICK,
             )
-            fork = self.forks[m][j]
-            fork.mass = c.mass
-            fork.moment = c.swivel_inertia
+            if not self.implicit_casters:
+                fork = self.forks[m][j]
+                fork.mass = c.mass
+                fork.moment = c.swivel_inertia
+        mass, inertia = spec.mass, spec.yaw_inertia
+        if self.implicit_casters:  # massless forks: their masses ride on the chassis at their swivel axes
+            for c in spec.casters:
+                mass += c.mass
+                inertia += c.mass * ((c.position[0] - gx) ** 2 + (c.position[1] - gy) ** 2)
         self.vehicle[m] = K.record(
             K.VEHICLE_PARAMS,
-            mass=spec.mass,
-            inertia=spec.yaw_inertia,
+            mass=mass,
+            inertia=inertia,
             slip_ref2=spec.tyre.slip_velocity_ref**2,
             eps2=ROLLING_RESISTANCE_SPEED**2,
             steering_step=spec.steering.resolution,
@@ -420,8 +448,8 @@ class Fleet:
             com_height=spec.com_height,
         )
         body = self.bodies[m]
-        body.mass = spec.mass
-        body.moment = spec.yaw_inertia
+        body.mass = mass
+        body.moment = inertia
         self.specs[m] = spec
         self.reset(m)
 
@@ -456,7 +484,7 @@ class Fleet:
             fork.torque = 0.0
             trail = float(self.caster[m, j]["trail"])
             self.anchors[m][j].position = (wx - trail * c, wy - trail * s)
-            self.caster_state[m, j] = (yaw, 0.0, 0.0)
+            self.caster_state[m, j] = (yaw, 0.0, 0.0, 0.0)
         self._make_joints(m)
         self.wheel_state[m] = 0
         if steering is not None:
@@ -475,7 +503,7 @@ class Fleet:
         space.remove(*(joint for joints in self.joints[m] for joint in joints))
         self.joints[m] = []
         spec = self.specs[m]
-        if spec is None:
+        if spec is None or self.implicit_casters:
             return
         chassis = self.bodies[m]
         for j, c in enumerate(spec.casters):
@@ -518,7 +546,7 @@ class Fleet:
         if io.compiled:
             ok = K.physics_period(
                 io.handles, io.pointers, io.counts, io.state, io.out, self.records, active,
-                torque, target, *arrays, self.body, self.caster_state, dt, steps,
+                torque, target, *arrays, self.body, self.caster_state, self.caster_scratch, dt, steps,
             )  # fmt: skip
             if not ok:
                 raise RuntimeError(
@@ -530,8 +558,9 @@ class Fleet:
             for _ in range(steps):
                 io.read(m)
                 K.substep_one(
-                    m, io.state[m], h, self.records[m], torque, target, *arrays, self.body, dt, io.out[m]
-                )
+                    m, io.state[m], h, self.records[m], torque, target, *arrays, self.body, self.caster_state,
+                    self.caster_scratch, dt, io.out[m],
+                )  # fmt: skip
                 io.write_and_step(m, dt)
             io.read(m)
             K.body_state(

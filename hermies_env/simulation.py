@@ -111,6 +111,7 @@ class Simulation:
         self.fleet = Fleet(
             num_vehicles, config.n_wheels, config.n_casters, swivel_slip=config.swivel_slip,
             solver_iterations=config.solver_iterations, anchor_lead=config.anchor_lead,
+            implicit_casters=config.caster_solver == "implicit",
         )  # fmt: skip
         if not self.fleet.io.compiled:
             raise RuntimeError("the compiled Pymunk link is unavailable: the simulation needs it")
@@ -241,7 +242,7 @@ class Simulation:
         io = f.io
         return core.Physics(
             io.handles, io.pointers, io.counts, io.state, io.out, f.records,
-            f.wheel, f.caster, f.wheel_state, f.vehicle, f.scratch, f.body, f.caster_state,
+            f.wheel, f.caster, f.wheel_state, f.vehicle, f.scratch, f.body, f.caster_state, f.caster_scratch,
         )  # fmt: skip
 
     def episodes(self) -> core.Episodes:

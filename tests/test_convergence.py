@@ -91,11 +91,13 @@ def test_a_slipping_swivel_is_balanced_by_its_contact_force(solver):
         assert 0.9 < balance < 0.95
 
 
-@pytest.mark.parametrize("kw", [{"swivel_model": "regularised"}, {"caster_solver": "resolved"}])
+@pytest.mark.parametrize(
+    "kw", [{"swivel_model": "regularised"}, {"caster_solver": "resolved"}, {"caster_solver": "implicit"}]
+)
 def test_swivel_options_save_restore_and_batch_bit_for_bit(kw):
-    """With the regularised swivel or the resolved caster solver: a copy of an env (pickle, a new env
-    given its state) continues as the env does, and vehicle k of the vector env is the single env
-    with the same seed."""
+    """With the regularised swivel or the resolved or implicit caster solver: a copy of an env (pickle,
+    a new env given its state) continues as the env does, and vehicle k of the vector env is the
+    single env with the same seed."""
     import pickle
 
     import gymnasium as gym
@@ -113,6 +115,9 @@ def test_swivel_options_save_restore_and_batch_bit_for_bit(kw):
     fleets = (env.unwrapped.simulation.fleet, clones[0].unwrapped.simulation.fleet)
     if "swivel_model" in kw:
         assert env.unwrapped.config.swivel_slip > 0 and fleets[1].swivel_slip > 0
+    elif kw["caster_solver"] == "implicit":
+        assert all(f.implicit_casters and not f.joints[0] for f in fleets)
+        assert np.any(fleets[0].caster_state["held_force"] != 0.0)  # the casters hold a force
     else:
         assert all(
             f.anchor_lead == 1.0 and f.spaces[0].iterations == f.solver_iterations > 10 for f in fleets
@@ -176,3 +181,67 @@ def test_plot_draws_earlier_studies_into_one_figure(tmp_path):
         main(["--plot", str(path), str(path), "--labels", "a", "--figure", str(out)])
     with pytest.raises(SystemExit, match="no file"):
         main(["--plot", str(tmp_path / "missing.json"), "--figure", str(out)])
+
+
+def test_implicit_casters_converge_on_every_random_task():
+    """The implicit caster solver (``-v4``'s) keeps every random task's true rotation within 0.3
+    points of 4 kHz physics at the default rate, both controllers (the resolved solver: 0.75 points
+    on random task 3; the README's convergence table), its ratio error within 0.1 points and its
+    final position within 3 cm."""
+    from agents.convergence import convergence_study
+
+    runs = random_runs(10, env_kwargs=(("caster_solver", "implicit"),))
+    worst = convergence_study([DEFAULT_PHYSICS_HZ, 4000.0], runs)["deviation"]["random"][DEFAULT_PHYSICS_HZ]
+    assert worst["rotation_error_pct"] <= 0.3, worst
+    assert worst["ratio_error_pct"] <= 0.1, worst
+    assert worst["final_position_error_m"] <= 0.03, worst
+
+
+def test_an_implicit_caster_holds_at_most_its_swivel_friction_and_slips_at_it():
+    """The implicit caster's sideways force times the trail never exceeds the swivel's friction
+    torque (its limit here: the wheel's grip is larger), and while the casters roll with their
+    swivels turning (random task 1, independent controller) it sits at that limit."""
+    import gymnasium as gym
+    import numpy as np
+
+    from controllers import controller_class, report_controller
+
+    env = gym.make("hermies_env:HermiesRandom-v0", caster_solver="implicit")
+    policy = controller_class(report_controller(False)).from_env(env)
+    obs, _ = env.reset(seed=1)
+    fleet = env.unwrapped.simulation.fleet
+    spec = fleet.specs[0]
+    limit = np.array([min(c.swivel_friction, c.mu * n * c.trail) for c, n in zip(
+        spec.casters, spec.normal_loads_all()[spec.n_wheels:], strict=True)])  # fmt: skip
+    trail = np.array([c.trail for c in spec.casters])
+    state, at_limit = None, []
+    for k in range(1000):
+        action, state = policy.predict(obs, state=state, episode_start=np.array([k == 0]), deterministic=True)
+        obs, *_ = env.step(action)
+        moment = np.abs(fleet.caster_state[0]["held_force"]) * trail
+        assert np.all(moment <= limit * (1 + 1e-12)), (k, moment, limit)
+        if k >= 700:
+            at_limit.append(moment / limit)
+    assert float(np.mean(at_limit)) == pytest.approx(1.0, abs=1e-3)
+
+
+def test_a_free_implicit_caster_swings_round_to_trail():
+    """A caster with a frictionless swivel trails its axis' motion: straight behind while the vehicle
+    drives forward, turned round (swivel angle +-pi) after it reverses, and it never pulls on the
+    chassis."""
+    import numpy as np
+
+    from hermies_env.fleet import Fleet
+    from hermies_env.plant import VehiclePlant
+    from hermies_env.vehicle import HERMIES_III
+
+    spec = replace(HERMIES_III, casters=tuple(replace(c, swivel_friction=0.0) for c in HERMIES_III.casters))
+    plant = VehiclePlant(spec, fleet=Fleet(1, spec.n_wheels, len(spec.casters), implicit_casters=True))
+    tau = np.full(2, 0.3 * spec.wheels[0].torque_limit)
+    fleet = plant.fleet
+    for k in range(400):
+        plant.step(tau if k < 100 else -tau, np.zeros(2), 0.01)
+        if k == 99:  # the vehicle turns a little (0.02 rad/s): its casters trail a slight curve
+            assert np.all(np.abs(fleet.caster_state[0]["swivel"]) < 0.05), fleet.caster_state[0]["swivel"]
+        assert np.all(fleet.caster_state[0]["held_force"] == 0.0)
+    np.testing.assert_allclose(np.abs(fleet.caster_state[0]["swivel"]), np.pi, atol=0.05)

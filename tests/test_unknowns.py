@@ -5,6 +5,7 @@ import math
 
 import gymnasium as gym
 import numpy as np
+import pymunk
 import pytest
 
 from hermies_env.randomization import Randomization
@@ -122,7 +123,7 @@ from hypothesis import Phase, example, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 from hermies_env import _kernels as K  # noqa: E402
-from hermies_env.config import RESOLVED_SOLVER_ITERATIONS  # noqa: E402
+from hermies_env.config import CASTER_SOLVERS, RESOLVED_SOLVER_ITERATIONS  # noqa: E402
 from hermies_env.fleet import Fleet  # noqa: E402
 from hermies_env.plant import VehiclePlant  # noqa: E402
 from hermies_env.vehicle import FOUR_WHEEL  # noqa: E402
@@ -208,19 +209,26 @@ def test_load_transfer_with_casters_conserves_the_weight():
 
 
 def kinetic_energy(plant):
-    """Chassis, caster forks and drive-wheel spins, J."""
+    """Chassis, caster forks and drive-wheel spins, J (the implicit casters' forks are massless:
+    their masses ride on the chassis)."""
     e = 0.0
     for b in [plant.body, *plant.fleet.forks[plant.index]]:
-        e += 0.5 * b.mass * b.velocity.dot(b.velocity) + 0.5 * b.moment * b.angular_velocity**2
+        if b.body_type == pymunk.Body.DYNAMIC:
+            e += 0.5 * b.mass * b.velocity.dot(b.velocity) + 0.5 * b.moment * b.angular_velocity**2
     spin_inertia = np.array([w.spin_inertia for w in plant.spec.wheels])
     return e + float(0.5 * spin_inertia @ plant.ws["spin"] ** 2)
 
 
 def carcass_energy(plant):
-    """What the relaxing tyres' carcasses hold, ``k |q|^2 / 2`` summed, J."""
+    """What the relaxing tyres' carcasses and the implicit casters' sticks hold, ``k |q|^2 / 2``
+    summed, J."""
     k = plant.fleet.wheel[plant.index]["carcass_stiffness"]
     ws = plant.ws
-    return float(0.5 * k @ (ws["deflection_x"] ** 2 + ws["deflection_y"] ** 2))
+    held = plant.fleet.caster_state[plant.index]["held_force"]
+    stick = plant.fleet.caster[plant.index]["stick"] / 0.01  # its stiffness at the test's 10 ms step
+    return float(
+        0.5 * k @ (ws["deflection_x"] ** 2 + ws["deflection_y"] ** 2) + np.sum(0.5 * held**2 / stick)
+    )
 
 
 def unit_strategy():
@@ -238,27 +246,39 @@ def unit_strategy():
     torque=[0.8, -0.3],
     steer=[0.4, -0.2],
     mu=0.5,
-    resolved=True,
+    solver="resolved",
+)
+@example(
+    u={**{name: 0.5 for name in UNKNOWNS}, "bore_radius": 1.0, "com_height": 1.0},
+    torque=[0.8, -0.3],
+    steer=[0.4, -0.2],
+    mu=0.5,
+    solver="implicit",
 )
 @given(
     u=unit_strategy(),
     torque=st.lists(st.floats(-1.0, 1.0), min_size=2, max_size=2),
     steer=st.lists(st.floats(-1.2, 1.2), min_size=2, max_size=2),
     mu=st.floats(0.15, 1.0),
-    resolved=st.booleans(),
+    solver=st.sampled_from(CASTER_SOLVERS),
 )
 def test_every_unknown_in_its_range_keeps_the_friction_limit_and_the_energy_balance(
-    u, torque, steer, mu, resolved
+    u, torque, steer, mu, solver
 ):
-    """All unknowns drawn from their ranges, with either caster solver (v0's or the resolved one,
-    ``hermies_env.config.CASTER_SOLVERS``): no tyre force above mu N of its step's load at any step
-    of a drive with a hard reversal; and coasting (zero torque, steering held) never gains energy
-    (the bodies' kinetic energy and what the relaxing tyres' carcasses hold)."""
+    """All unknowns drawn from their ranges, with every caster solver (v0's, the resolved one or the
+    implicit one, ``hermies_env.config.CASTER_SOLVERS``): no tyre force above mu N of its step's
+    load at any step of a drive with a hard reversal; and coasting (zero torque, steering held)
+    never gains energy (the bodies' kinetic energy and what the relaxing tyres' carcasses and the
+    implicit casters' sticks hold)."""
     values = {n: UNKNOWNS[n].low + f * (UNKNOWNS[n].high - UNKNOWNS[n].low) for n, f in u.items()}
     spec = apply_unknowns(HERMIES_III, values)
     spec = replace(spec, tyre=replace(spec.tyre, mu=mu))
-    solver = {"solver_iterations": RESOLVED_SOLVER_ITERATIONS, "anchor_lead": 1.0} if resolved else {}
-    fleet = Fleet(1, spec.n_wheels, len(spec.casters), **solver)
+    kwargs = {
+        "v0": {},
+        "resolved": {"solver_iterations": RESOLVED_SOLVER_ITERATIONS, "anchor_lead": 1.0},
+        "implicit": {"implicit_casters": True},
+    }[solver]
+    fleet = Fleet(1, spec.n_wheels, len(spec.casters), **kwargs)
     plant = VehiclePlant(spec, fleet=fleet)
     tau = np.array(torque) * spec.wheels[0].torque_limit
     target = np.array(steer)
@@ -282,11 +302,16 @@ def test_every_unknown_in_its_range_keeps_the_friction_limit_and_the_energy_bala
     # chassis at most (T_f dt)^2 / (2 I_fork) (seen: up to 2.4 % of that, 1.5 % of a near-rest
     # vehicle's energy); with the swivels frictionless every coasting step loses energy, the new
     # terms (bore moment, load transfer, the carcass) included
+    # (the implicit casters have no fork to kick, and their step is one convex minimisation: passive
+    # up to where Newton stops, a velocity step of 1e-11 m/s, seen: 7e-11 of the energy)
     swivel_kick = sum(
         (values["caster_swivel_friction"] * 0.01) ** 2 / (2.0 * fork.moment)
         for fork in plant.fleet.forks[plant.index]
     )
-    slack = 1e-3 * energy[0] + swivel_kick if values["caster_swivel_friction"] > 0.0 else 0.0
+    if solver == "implicit":
+        slack = 1e-9 * energy[0]
+    else:
+        slack = 1e-3 * energy[0] + swivel_kick if values["caster_swivel_friction"] > 0.0 else 0.0
     assert np.all(gained <= slack + 1e-12), (gained.max(), energy[0], swivel_kick, values)
 
 

@@ -13,6 +13,7 @@ from hermies_env import (
     ENV_IDS_V1,
     ENV_IDS_V2,
     ENV_IDS_V3,
+    ENV_IDS_V4,
     ENV_VERSIONS,
     LATEST_ENV_IDS,
     HermiesRotateEnv,
@@ -53,12 +54,14 @@ def test_version_table_and_ids():
     assert ENV_IDS_V1 == ("HermiesRotate-v1", "HermiesTranslate-v1", "HermiesRandom-v1")
     assert ENV_IDS_V2 == ("HermiesRotate-v2", "HermiesTranslate-v2", "HermiesRandom-v2")
     assert ENV_IDS_V3 == ("HermiesRotate-v3", "HermiesTranslate-v3", "HermiesRandom-v3")
+    assert ENV_IDS_V4 == ("HermiesRotate-v4", "HermiesTranslate-v4", "HermiesRandom-v4")
     assert (
-        LATEST_ENV_IDS == ENV_IDS_V3 == env_ids() and env_ids("v1") == ENV_IDS_V1 and env_ids("v0") == ENV_IDS
+        LATEST_ENV_IDS == ENV_IDS_V4 == env_ids() and env_ids("v1") == ENV_IDS_V1 and env_ids("v0") == ENV_IDS
     )
     assert ENV_VERSIONS["v0"] == {}
     assert ENV_VERSIONS["v3"] == {**ENV_VERSIONS["v2"], "caster_solver": "resolved"}
-    for env_id in (*ENV_IDS, *ENV_IDS_V1, *ENV_IDS_V2, *ENV_IDS_V3):
+    assert ENV_VERSIONS["v4"] == {**ENV_VERSIONS["v2"], "caster_solver": "implicit"}
+    for env_id in (*ENV_IDS, *ENV_IDS_V1, *ENV_IDS_V2, *ENV_IDS_V3, *ENV_IDS_V4):
         spec = gym.spec(env_id)
         assert spec.max_episode_steps == hermies_env.MAX_EPISODE_STEPS and spec.vector_entry_point
     assert gym.spec("HermiesRotate-v0").entry_point == "hermies_env.env:HermiesRotateEnv"
@@ -248,3 +251,21 @@ def test_v3_is_v2_with_the_resolved_caster_solver(action_mode):
     assert not np.array_equal(ends[0], ends[1])
     with pytest.raises(ValueError, match="caster_solver must be one of"):
         gym.make("hermies_env:HermiesRandom-v3", caster_solver="exact")
+
+
+@pytest.mark.parametrize("action_mode", ["torque", "motor_driver"])
+def test_v4_is_v2_with_the_implicit_caster_solver(action_mode):
+    """-v4: -v2's spaces and defaults, its casters solved as ``caster_solver="implicit"`` does (no
+    Chipmunk joints); the same episode as -v2 given that kwarg, and another one than -v3's; the
+    implicit solver refuses the regularised swivel by name."""
+    env = gym.make("hermies_env:HermiesRandom-v4", action_mode=action_mode)
+    v3 = gym.make("hermies_env:HermiesRandom-v3", action_mode=action_mode)
+    assert env.unwrapped.caster_solver == "implicit" and not env.unwrapped.simulation.fleet.joints[0]
+    assert env.observation_space == v3.observation_space and env.action_space == v3.action_space
+    assert env.unwrapped.setpoint_reference == v3.unwrapped.setpoint_reference
+    same = gym.make("hermies_env:HermiesRandom-v2", action_mode=action_mode, caster_solver="implicit")
+    assert_same_episode(run(env, 150, seed=1), run(same, 150, seed=1))
+    ends = [run(e, 150, seed=1)[-1][2]["pose"] for e in (env, v3)]
+    assert not np.array_equal(ends[0], ends[1])
+    with pytest.raises(ValueError, match="swivel_model must be 'coulomb'"):
+        gym.make("hermies_env:HermiesRandom-v4", swivel_model="regularised")
