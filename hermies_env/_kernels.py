@@ -6,7 +6,9 @@ loops over wheels and casters compiled by Numba, on structured arrays whose
 fields have names (the dtypes below; :func:`record` builds one by name); a batch
 of ``M`` vehicles is the same arrays with a leading ``M`` axis, and
 :func:`physics_period` runs the very same :func:`substep_one` (the drive wheels'
-:func:`physics_step` and the casters' :func:`caster_contacts`) on each vehicle, so
+:func:`physics_step` and the casters' :func:`caster_contacts`, or with implicit casters
+:func:`implicit_caster_rows` and :func:`implicit_caster_update` around a contact solve that
+holds them too) on each vehicle, so
 vehicle ``m`` of a batch gives the numbers a batch of one gives, operation for
 operation. The tyre's law is its own four functions (:func:`tyre_potential`,
 :func:`tyre_force`, :func:`tyre_force_and_stiffness`, :func:`tyre_rolling_slip`).

@@ -102,7 +102,7 @@ class EnvConfig:
     setpoint_reference:
         What a Motor Driver action's velocity target is measured from (:data:`SETPOINT_REFERENCES`).
     caster_solver, solver_iterations, anchor_lead:
-        How Chipmunk solves the casters' joints (:data:`CASTER_SOLVERS`): its iterations per
+        How the casters are solved (:data:`CASTER_SOLVERS`): Chipmunk's iterations per
         physics step, and 1 if each contact's anchor is placed where the contact is when it
         solves (0: at the start of the step).
     reward_weights:

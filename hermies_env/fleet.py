@@ -4,7 +4,8 @@ A :class:`Fleet` holds, for ``M`` vehicles of ``N`` drive wheels and ``C``
 casters, the structured arrays of :mod:`hermies_env._kernels` (wheel and caster
 parameters, wheel states, vehicle constants) and per vehicle a Pymunk space with
 its chassis body, its casters' fork and anchor bodies and their joints (the
-bodies carry no shapes). One control period of every vehicle is one compiled call
+bodies carry no shapes; with ``implicit_casters`` the forks are kinematic bodies the
+compiled step moves, and there are no joints). One control period of every vehicle is one compiled call
 (:func:`~hermies_env._kernels.physics_period`) that, at each physics step, reads
 every body's state through Pymunk's batched getter, runs the contact solve of
 every vehicle, writes every body's force and torque through the batched setter

@@ -35,6 +35,13 @@ One physics step of length ``dt`` (compiled, :mod:`hermies_env._kernels`,
    Chipmunk then solves the casters' joints (pivot, swivel friction,
    friction-limited groove) and integrates every body.
 
+With ``caster_solver="implicit"`` (``-v4``) there are no joints: each caster is a
+massless fork whose contact's sideways force (a stick in series with the smaller
+of the swivel's ``T_s / trail`` and the wheel's ``mu N``: a Huber term, convex)
+and rolling resistance are two more terms of step 3's potential, the forks are
+kinematic bodies that follow (:func:`~hermies_env._kernels.implicit_caster_update`),
+and Chipmunk integrates the chassis alone.
+
 Stiff tyre forces integrated explicitly chatter between +-mu N; this step is
 stable at any ``dt`` and converges as ``dt`` shrinks (``tests/test_plant.py``).
 

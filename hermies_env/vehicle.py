@@ -270,7 +270,10 @@ class Caster:
     touches the floor ``trail`` behind the axis, rolls freely along the fork's
     heading against rolling resistance, and resists sliding sideways up to
     ``mu`` times its load. A sideways slip therefore turns the fork until the
-    wheel trails the motion; turning it costs ``swivel_friction``.
+    wheel trails the motion; turning it costs ``swivel_friction``. With
+    ``caster_solver="implicit"`` the fork is massless (``mass`` rides on the
+    chassis at the swivel axis, ``swivel_inertia`` is not used) and its wheel's
+    contact is part of the drive wheels' contact solve.
 
     Attributes
     ----------
