@@ -25,7 +25,7 @@ import pymunk
 import pymunk.batch as pb
 
 from hermies_env import _kernels as K
-from hermies_env.state import capture_fleet, restore_fleet
+from hermies_env.state import capture_fleet, restore_fleet, set_constraint_impulse
 from hermies_env.vehicle import VehicleSpec
 
 #: Speed below which the casters' and wheels' rolling resistance fades out
@@ -41,6 +41,7 @@ _FORCE_FIELDS = _BF.FORCE | _BF.TORQUE | _BF.ANGLE | _BF.POSITION | _BF.VELOCITY
 SOLVER_ITERATIONS = 10
 #: Half length of each caster's groove along its heading, m: far more than a contact moves in a step.
 GROOVE_HALF_LENGTH = 1.0
+_NO_IMPULSE = np.zeros(2)
 #: How hard a caster's stick holds under the implicit caster solver (``Fleet(implicit_casters=True)``,
 #: ``caster_solver="implicit"``), N s/m: within a physics step the stuck contact resists a sideways
 #: velocity with this (a spring of this over ``dt``), so at every rate the held force follows within a
@@ -496,38 +497,48 @@ class Fleet:
         self.body[m] = ((x, y, yaw), (0.0, 0.0, 0.0), 0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0))
 
     def _make_joints(self, m: int) -> None:
-        """Vehicle ``m``'s caster joints, new: a pivot at the swivel axis, the swivel bearing's
-        friction (a motor at rate 0 with the friction torque as its largest), the friction-limited
-        groove at the wheel's contact. New joints forget the impulses Chipmunk carries from step to
-        step (warm starting), so a reset vehicle starts as a new one does."""
+        """Vehicle ``m``'s caster joints as a new vehicle has them: a pivot at the swivel axis, the
+        swivel bearing's friction (a motor at rate 0 with the friction torque as its largest), the
+        friction-limited groove at the wheel's contact, each with no impulse to warm-start from
+        (so a reset vehicle starts as a new one does).
+
+        A vehicle that has its joints keeps them: their anchors and largest forces are set from
+        its spec and their accumulated impulses zeroed, which is what new joints in the same
+        order would be to Chipmunk (every other value of a joint is recomputed before each solve;
+        ``tests/test_state.py``), at a fraction of the cost of making them."""
         space = self.spaces[m]
-        space.remove(*(joint for joints in self.joints[m] for joint in joints))
-        self.joints[m] = []
         spec = self.specs[m]
+        if spec is None or self.implicit_casters or len(self.joints[m]) != len(spec.casters):
+            space.remove(*(joint for joints in self.joints[m] for joint in joints))
+            self.joints[m] = []
         if spec is None or self.implicit_casters:
             return
         chassis = self.bodies[m]
+        made = bool(self.joints[m])
         for j, c in enumerate(spec.casters):
             fork, anchor = self.forks[m][j], self.anchors[m][j]
             offset = (float(self.caster[m, j]["offset_x"]), float(self.caster[m, j]["offset_y"]))
-            pivot = pymunk.PivotJoint(chassis, fork, offset, (0.0, 0.0))
-            swivel = pymunk.SimpleMotor(chassis, fork, 0.0)
+            groove_ends = ((-c.trail - GROOVE_HALF_LENGTH, 0.0), (-c.trail + GROOVE_HALF_LENGTH, 0.0))
+            if made:
+                pivot, swivel, groove = self.joints[m][j]
+                pivot.anchor_a = offset
+                groove.groove_a, groove.groove_b = groove_ends
+                for joint in (pivot, swivel, groove):
+                    set_constraint_impulse(joint, _NO_IMPULSE)
+            else:
+                pivot = pymunk.PivotJoint(chassis, fork, offset, (0.0, 0.0))
+                swivel = pymunk.SimpleMotor(chassis, fork, 0.0)
+                groove = pymunk.GrooveJoint(fork, anchor, *groove_ends, (0.0, 0.0))
+                groove.max_bias = 0.0  # the anchor is put back on the contact at every step
             # Coulomb friction: the motor's largest torque; regularised: a torque of caster_contacts
             swivel.max_force = c.swivel_friction if self.caster[m, j]["swivel_slip"] == 0.0 else 0.0
-            groove = pymunk.GrooveJoint(
-                fork,
-                anchor,
-                (-c.trail - GROOVE_HALF_LENGTH, 0.0),
-                (-c.trail + GROOVE_HALF_LENGTH, 0.0),
-                (0.0, 0.0),
-            )
             groove.max_force = c.mu * float(self.caster[m, j]["normal_load"])
-            groove.max_bias = 0.0  # the anchor is put back on the contact at every step
-            # Chipmunk solves the joints in the order added. The resolved solver puts the groove first, so
-            # that within one iteration the pivot and the swivel pass its impulse on to the chassis
-            # (the light fork between them otherwise holds most of it back; v0: pivot first).
-            space.add(*((groove, pivot, swivel) if self.anchor_lead else (pivot, swivel, groove)))
-            self.joints[m].append((pivot, swivel, groove))
+            if not made:
+                # Chipmunk solves the joints in the order added. The resolved solver puts the groove first,
+                # so that within one iteration the pivot and the swivel pass its impulse on to the chassis
+                # (the light fork between them otherwise holds most of it back; v0: pivot first).
+                space.add(*((groove, pivot, swivel) if self.anchor_lead else (pivot, swivel, groove)))
+                self.joints[m].append((pivot, swivel, groove))
 
     # --------------------------------------------------------------------- step
     def run(

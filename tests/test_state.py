@@ -2,6 +2,7 @@
 
 import copy
 import pickle
+from dataclasses import replace
 
 import gymnasium as gym
 import numpy as np
@@ -175,6 +176,32 @@ def test_fleet_pickle_keeps_the_joint_impulses_and_lagged_forces():
     clone.run(torque, np.zeros((2, 2)), 0.005, 50)
     assert np.array_equal(clone.body, fleet.body)
     assert np.array_equal(clone.wheel_state, fleet.wheel_state)
+
+
+@pytest.mark.parametrize(
+    "solver", [{}, {"solver_iterations": 40, "anchor_lead": 1.0}], ids=["v0", "resolved"]
+)
+def test_a_reset_vehicle_keeps_its_joints_and_runs_as_a_new_one(solver):
+    """Resetting a vehicle keeps its caster joints (their anchors and limits set from the new
+    spec, their impulses zeroed) and it then runs bit for bit as a new fleet's vehicle: Chipmunk
+    carries nothing else of a joint from step to step."""
+    other = replace(
+        HERMIES_III, casters=tuple(replace(c, trail=0.04, swivel_friction=0.8) for c in HERMIES_III.casters)
+    )
+    torque, target = np.array([[30.0, -20.0]]), np.array([[0.3, -0.2]])
+    used = Fleet(1, 2, len(HERMIES_III.casters), **solver)
+    used.load(0, HERMIES_III)
+    used.run(torque, target, 0.01, 40)
+    joints = [j for group in used.joints[0] for j in group]
+    assert any(np.abs(constraint_impulse(j)).max() > 0.0 for j in joints)
+    used.load(0, other)  # another spec, at rest: the same joint objects
+    assert [j for group in used.joints[0] for j in group] == joints
+    new = Fleet(1, 2, len(HERMIES_III.casters), **solver)
+    new.load(0, other)
+    for fleet in (used, new):
+        fleet.run(-torque, target, 0.01, 60)
+    assert np.array_equal(used.body, new.body) and np.array_equal(used.caster_state, new.caster_state)
+    assert np.array_equal(used.wheel_state, new.wheel_state)
 
 
 def test_constraint_impulse_round_trips_through_chipmunk():
