@@ -531,7 +531,7 @@ class VehicleSpec:
                         f"wheels[{i}] and wheels[{j}] coincide at {points[i]}: "
                         "drive wheels must be at least 1 mm apart"
                     )
-        loads = self.normal_loads_all()
+        loads = self._static_loads()
         if np.any(loads <= 0):
             raise ValueError(
                 "the centre of mass lies outside the support polygon: static normal loads "
@@ -593,6 +593,8 @@ class VehicleSpec:
         of the centre of mass's forward and leftward acceleration, N s^2/m (zero when
         ``com_height`` is 0): ``sum dN = 0``, ``sum dN x = -m h a_x``, ``sum dN y = -m h a_y``."""
         mh = self.mass * self.com_height
+        if mh == 0.0:
+            return np.zeros((len(self.wheels) + len(self.casters), 2))
         return np.column_stack(
             [self._support_solve(np.array([0.0, -mh, 0.0])), self._support_solve(np.array([0.0, 0.0, -mh]))]
         )
@@ -605,11 +607,19 @@ class VehicleSpec:
         chassis: ``N_j = k_j (a + b x_j + c y_j)`` with ``a, b, c`` from the
         force and the two moment balances about the centre of mass.
         """
-        gx, gy = self.center_of_mass
-        W = self.mass * GRAVITY
-        # sum N = W, sum N x = W gx, sum N y = W gy (collinear supports: the least-norm solution,
-        # the vehicle balances on a line)
-        return self._support_solve(np.array([W, W * gx, W * gy]))
+        return self._static_loads().copy()
+
+    def _static_loads(self) -> np.ndarray:
+        """:meth:`normal_loads_all`, solved once per spec (it is frozen) and kept."""
+        loads = self.__dict__.get("_loads")
+        if loads is None:
+            gx, gy = self.center_of_mass
+            W = self.mass * GRAVITY
+            # sum N = W, sum N x = W gx, sum N y = W gy (collinear supports: the least-norm solution,
+            # the vehicle balances on a line)
+            loads = self._support_solve(np.array([W, W * gx, W * gy]))
+            object.__setattr__(self, "_loads", loads)
+        return loads
 
     @property
     def wheel_loads(self) -> np.ndarray:

@@ -111,3 +111,17 @@ def test_hermies_iii_preset_needs_gain_and_tyre_and_leaves_the_rest_nominal():
     assert spec.tyre.lateral_stiffness_ratio == 1.0
     with pytest.raises(ValueError, match="steering_compliance"):
         v.hermies_iii_preset({"kp": 1000.0, "slip_velocity_ref": 0.01, "steering_compliance": 1.0})
+
+
+def test_static_loads_are_solved_once_and_handed_out_as_copies():
+    """A spec is frozen, so its static loads are solved once and kept; each call hands out a copy
+    (changing it changes nothing), and a spec with no centre-of-mass height transfers no load."""
+    spec = HERMIES_III
+    loads = spec.normal_loads_all()
+    loads[:] = -1.0
+    again = spec.normal_loads_all()
+    assert np.all(again > 0) and again.sum() == pytest.approx(spec.mass * GRAVITY, rel=1e-12)
+    assert np.array_equal(spec.load_transfer(), np.zeros((spec.n_wheels + len(spec.casters), 2)))
+    tall = dataclasses.replace(spec, com_height=0.6)
+    assert np.abs(tall.load_transfer()).max() > 0.0
+    np.testing.assert_array_equal(tall.normal_loads_all(), again)  # the height moves no static load
