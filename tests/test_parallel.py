@@ -18,9 +18,9 @@ MODES = {
 }
 
 
-def make(num_envs, num_threads, mode="motor_driver"):
+def make(num_envs, num_threads, mode="motor_driver", version="v0"):
     return gym.make_vec(
-        "hermies_env:HermiesRandom-v0",
+        f"hermies_env:HermiesRandom-{version}",
         num_envs=num_envs,
         vectorization_mode="vector_entry_point",
         num_threads=num_threads,
@@ -88,6 +88,15 @@ def test_threads_give_the_serial_numbers(parallel_from_one, num_envs, mode):
     assert sa.keys() == sb.keys()
     for key in sa:
         assert_same(sa[key], sb[key], key)
+
+
+def test_threads_give_the_serial_numbers_with_the_implicit_casters(parallel_from_one):
+    """-v4 (its casters in the contact solve, their per-vehicle scratch rows): two threads give
+    the serial numbers bit for bit too."""
+    a, b = run(make(7, 1, version="v4"), 200), run(make(7, 2, version="v4"), 200)
+    for t, (x, y) in enumerate(zip(a, b, strict=True)):
+        for u, v in zip(x, y, strict=True):
+            assert_same(u, v, f"step {t}")
 
 
 def test_the_thread_count_changes_nothing(parallel_from_one):
