@@ -118,20 +118,16 @@ CASTER_STATE = np.dtype(
     ],
     align=True,
 )
+#: A contact's rolling and sideways velocity as rows of the chassis twist (vx, vy, w) about the
+#: centre of mass, world frame (a drive wheel's slip Jacobian; an implicit caster's contact).
+_VELOCITY_ROWS = [(name, np.float64) for name in ("roll_x", "roll_y", "roll_w", "lat_x", "lat_y", "lat_w")]
 #: Per caster, the implicit caster solve's values of one physics step (caster_solver "implicit";
 #: rewritten every step).
 CASTER_SCRATCH = np.dtype(
     [
-        # the contact's sideways and rolling velocity at the fork's present swivel angle: a row
-        # of the chassis twist (vx, vy, w) about the centre of mass, world frame
-        ("lat_x", np.float64),
-        ("lat_y", np.float64),
-        ("lat_w", np.float64),
-        ("roll_x", np.float64),
-        ("roll_y", np.float64),
-        ("roll_w", np.float64),
+        *_VELOCITY_ROWS,  # at the fork's present swivel angle
         ("limit", np.float64),  # the sideways force's limit min(T_s / trail, mu N), N
-        ("stick", np.float64),  # k dt: the stick's force per m/s of sideways velocity, N s/m
+        ("stick", np.float64),  # S: the stick's resistance within the step (a stiffness S / dt), N s/m
         ("free", np.float64),  # held force / (k dt): the sideways velocity that holds no force, m/s
         ("drag", np.float64),  # rolling-resistance force c_rr N, N
     ],
@@ -193,13 +189,7 @@ N_POINTERS = 3
 #: Per drive wheel, the Newton solve's working values (rewritten every physics step).
 WHEEL_SCRATCH = np.dtype(
     [
-        # slip Jacobian rows: slip = G (vx, vy, w) - (R spin, 0)
-        ("roll_x", np.float64),
-        ("roll_y", np.float64),
-        ("roll_w", np.float64),
-        ("lat_x", np.float64),
-        ("lat_y", np.float64),
-        ("lat_w", np.float64),
+        *_VELOCITY_ROWS,  # slip Jacobian rows: slip = G (vx, vy, w) - (R spin, 0)
         ("steer", np.float64),  # true steering angle of this step, rad
         ("roll_bias", np.float64),  # rolling slip from the contact's swing as the wheel steers, m/s
         ("spin_new", np.float64),  # the Newton iterate of the end-of-step spin, rad/s

@@ -237,35 +237,22 @@ def test_setpoint_reference_is_checked():
 
 
 @pytest.mark.parametrize("action_mode", ["torque", "motor_driver"])
-def test_v3_is_v2_with_the_resolved_caster_solver(action_mode):
-    """-v3: -v2's spaces and defaults, its casters' joints solved as ``caster_solver="resolved"``
-    does; the same episode as -v2 given that kwarg, and another one than -v2's."""
-    env = gym.make("hermies_env:HermiesRandom-v3", action_mode=action_mode)
-    v2 = gym.make("hermies_env:HermiesRandom-v2", action_mode=action_mode)
-    assert env.unwrapped.caster_solver == "resolved" and v2.unwrapped.caster_solver == "v0"
-    assert env.observation_space == v2.observation_space and env.action_space == v2.action_space
-    assert env.unwrapped.setpoint_reference == v2.unwrapped.setpoint_reference
-    same = gym.make("hermies_env:HermiesRandom-v2", action_mode=action_mode, caster_solver="resolved")
+@pytest.mark.parametrize("version, solver", [("v3", "resolved"), ("v4", "implicit")])
+def test_v3_and_v4_are_v2_with_their_caster_solver(version, solver, action_mode):
+    """-v3 and -v4: -v2's spaces and defaults, their casters solved as ``caster_solver="resolved"``
+    (Chipmunk's joints) and ``"implicit"`` (in the contact solve, no joints) do; the same episode as
+    -v2 given that kwarg, and another one than the version before's."""
+    env = gym.make(f"hermies_env:HermiesRandom-{version}", action_mode=action_mode)
+    before = gym.make(f"hermies_env:HermiesRandom-v{int(version[1]) - 1}", action_mode=action_mode)
+    assert env.unwrapped.caster_solver == solver and before.unwrapped.caster_solver != solver
+    assert bool(env.unwrapped.simulation.fleet.joints[0]) == (solver != "implicit")
+    assert env.observation_space == before.observation_space and env.action_space == before.action_space
+    assert env.unwrapped.setpoint_reference == before.unwrapped.setpoint_reference
+    same = gym.make("hermies_env:HermiesRandom-v2", action_mode=action_mode, caster_solver=solver)
     assert_same_episode(run(env, 150, seed=1), run(same, 150, seed=1))
-    ends = [run(e, 150, seed=1)[-1][2]["pose"] for e in (env, v2)]
+    ends = [run(e, 150, seed=1)[-1][2]["pose"] for e in (env, before)]
     assert not np.array_equal(ends[0], ends[1])
     with pytest.raises(ValueError, match="caster_solver must be one of"):
-        gym.make("hermies_env:HermiesRandom-v3", caster_solver="exact")
-
-
-@pytest.mark.parametrize("action_mode", ["torque", "motor_driver"])
-def test_v4_is_v2_with_the_implicit_caster_solver(action_mode):
-    """-v4: -v2's spaces and defaults, its casters solved as ``caster_solver="implicit"`` does (no
-    Chipmunk joints); the same episode as -v2 given that kwarg, and another one than -v3's; the
-    implicit solver refuses the regularised swivel by name."""
-    env = gym.make("hermies_env:HermiesRandom-v4", action_mode=action_mode)
-    v3 = gym.make("hermies_env:HermiesRandom-v3", action_mode=action_mode)
-    assert env.unwrapped.caster_solver == "implicit" and not env.unwrapped.simulation.fleet.joints[0]
-    assert env.observation_space == v3.observation_space and env.action_space == v3.action_space
-    assert env.unwrapped.setpoint_reference == v3.unwrapped.setpoint_reference
-    same = gym.make("hermies_env:HermiesRandom-v2", action_mode=action_mode, caster_solver="implicit")
-    assert_same_episode(run(env, 150, seed=1), run(same, 150, seed=1))
-    ends = [run(e, 150, seed=1)[-1][2]["pose"] for e in (env, v3)]
-    assert not np.array_equal(ends[0], ends[1])
+        gym.make(f"hermies_env:HermiesRandom-{version}", caster_solver="exact")
     with pytest.raises(ValueError, match="swivel_model must be 'coulomb'"):
         gym.make("hermies_env:HermiesRandom-v4", swivel_model="regularised")
