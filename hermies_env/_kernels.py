@@ -854,6 +854,22 @@ def _copy_record(state, h, r_in, out, r_out):
     out[o + h[H_OUT_ANGULAR_VELOCITY]] = state[s + h[H_ANGULAR_VELOCITY]]
 
 
+@njit(cache=True, inline="always")
+def _set_record(out, h, r, angle, px, py, vx, vy, w):
+    """Set body record ``r``'s angle, position, velocity and angular velocity, with no force or
+    torque (a body the compiled step places itself: the casters' anchors, the implicit forks)."""
+    o = r * h[H_FORCE_STRIDE]
+    out[o + h[H_OUT_ANGLE]] = angle
+    out[o + h[H_OUT_POSITION]] = px
+    out[o + h[H_OUT_POSITION] + 1] = py
+    out[o + h[H_OUT_VELOCITY]] = vx
+    out[o + h[H_OUT_VELOCITY] + 1] = vy
+    out[o + h[H_OUT_ANGULAR_VELOCITY]] = w
+    out[o + h[H_FORCE]] = 0.0
+    out[o + h[H_FORCE] + 1] = 0.0
+    out[o + h[H_TORQUE]] = 0.0
+
+
 @njit(cache=True)
 def swivel_torque(rate, friction, slip):
     """The regularised swivel friction on the fork turning at ``rate`` relative to the chassis,
@@ -915,16 +931,7 @@ def caster_contacts(state, h, caster, records, veh, out, dt):
             py += dt * state[s + h[H_VELOCITY] + 1]
             rx = -caster[j].trail * math.cos(phi + dt * w)
             ry = -caster[j].trail * math.sin(phi + dt * w)
-        o = ra * h[H_FORCE_STRIDE]
-        out[o + h[H_OUT_ANGLE]] = 0.0
-        out[o + h[H_OUT_POSITION]] = px + rx
-        out[o + h[H_OUT_POSITION] + 1] = py + ry
-        out[o + h[H_OUT_VELOCITY]] = 0.0
-        out[o + h[H_OUT_VELOCITY] + 1] = 0.0
-        out[o + h[H_OUT_ANGULAR_VELOCITY]] = 0.0
-        out[o + h[H_FORCE]] = 0.0
-        out[o + h[H_FORCE] + 1] = 0.0
-        out[o + h[H_TORQUE]] = 0.0
+        _set_record(out, h, ra, 0.0, px + rx, py + ry, 0.0, 0.0, 0.0)
 
 
 @njit(cache=True)
@@ -1011,26 +1018,9 @@ def implicit_caster_update(state, h, records, caster, caster_state, cscr, ux, uy
                     ratio = (exact - dt * uw) / den
                     top = math.expm1(a) / a
                     turn *= min(max(ratio, 0.0), top)
-        o = rf * h[H_FORCE_STRIDE]
-        out[o + h[H_OUT_ANGLE]] = phi
-        out[o + h[H_OUT_POSITION]] = gx + px
-        out[o + h[H_OUT_POSITION] + 1] = gy + py
-        out[o + h[H_OUT_VELOCITY]] = vpx
-        out[o + h[H_OUT_VELOCITY] + 1] = vpy
-        out[o + h[H_OUT_ANGULAR_VELOCITY]] = uw + turn / dt
-        out[o + h[H_FORCE]] = 0.0
-        out[o + h[H_FORCE] + 1] = 0.0
-        out[o + h[H_TORQUE]] = 0.0
-        o = records[1 + nc + j] * h[H_FORCE_STRIDE]
-        out[o + h[H_OUT_ANGLE]] = 0.0
-        out[o + h[H_OUT_POSITION]] = gx + px - cp.trail * math.cos(phi)
-        out[o + h[H_OUT_POSITION] + 1] = gy + py - cp.trail * math.sin(phi)
-        out[o + h[H_OUT_VELOCITY]] = 0.0
-        out[o + h[H_OUT_VELOCITY] + 1] = 0.0
-        out[o + h[H_OUT_ANGULAR_VELOCITY]] = 0.0
-        out[o + h[H_FORCE]] = 0.0
-        out[o + h[H_FORCE] + 1] = 0.0
-        out[o + h[H_TORQUE]] = 0.0
+        _set_record(out, h, rf, phi, gx + px, gy + py, vpx, vpy, uw + turn / dt)
+        cx = gx + px - cp.trail * math.cos(phi)
+        _set_record(out, h, records[1 + nc + j], 0.0, cx, gy + py - cp.trail * math.sin(phi), 0.0, 0.0, 0.0)
 
 
 # --- one vehicle's physics step, on its space's records --------------------------------
