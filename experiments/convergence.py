@@ -1,7 +1,7 @@
 """The episode metrics against the physics rate (the evidence for the default ``physics_hz``).
 
     python -m experiments.convergence [--rates 100 200 500 1000 4000] [--random 10] [--swivel-model coulomb]
-        [--caster-solver v0] [--perturb 1e-7] [--out results/convergence]
+        [--caster-solver implicit] [--perturb 1e-7] [--out results/convergence]
     python -m experiments.convergence --plot A/convergence.json B/convergence.json [--labels a b]
         [--figure results/convergence/convergence_compared.png]
 
@@ -10,7 +10,8 @@ classical controllers) at every rate, prints the largest deviation of each
 metric from the finest rate, and writes ``convergence.json`` and
 ``convergence.md`` into ``--out``. ``--swivel-model`` picks the casters' swivel friction
 (``HermiesEnv(swivel_model=...)``: ``coulomb``, v0's, or ``regularised``), ``--caster-solver``
-how Chipmunk solves the casters' joints (``v0``, or ``resolved``: ``-v3``'s). ``--perturb``
+how the casters are solved (Chipmunk's joints, ``v0`` or ``resolved``: ``-v3``'s; or ``implicit``,
+``-v4``'s and the default). ``--perturb``
 adds how well the finest rate itself defines each metric: its spread when a wheel's toe
 moves by a tiny amount.
 """
@@ -43,10 +44,11 @@ class Args:
     """Randomised tasks (``HermiesRandom-v0`` seeds 0 .. N-1), each run with both controllers."""
     swivel_model: Literal["coulomb", "regularised"] = "coulomb"
     """The casters' swivel friction model of every env (``HermiesEnv(swivel_model=...)``)."""
-    caster_solver: Literal["v0", "resolved", "implicit"] = "v0"
+    caster_solver: Literal["v0", "resolved", "implicit"] | None = None
     """How the casters are solved in every env (``HermiesEnv(caster_solver=...)``: Chipmunk's
     joints, ``v0`` or ``resolved`` (``-v3``'s default), or ``implicit``, in the contact solve
-    (``-v4``'s default))."""
+    (``-v4``'s default)); default the latest version's, ``implicit``, or with ``--swivel-model
+    regularised`` ``v0`` (the implicit solver takes the Coulomb swivel)."""
     perturb: float = 0.0
     """If > 0: the conditioning of the reference, every episode again at the finest rate with
     the second wheel's toe shifted by +- this many rad (e.g. 1e-7), and the largest spread of each
@@ -83,6 +85,12 @@ def main(argv: list[str] | None = None) -> dict:
                     f"best {ratio:.3f}x coulomb (v0)"
                 )
         return cost
+    if args.caster_solver is None:
+        args.caster_solver = "implicit" if args.swivel_model == "coulomb" else "v0"
+    if args.caster_solver == "implicit" and args.swivel_model != "coulomb":
+        raise SystemExit(
+            "--caster-solver implicit solves the Coulomb swivel: drop --swivel-model regularised"
+        )
     kwargs = () if args.swivel_model == "coulomb" else (("swivel_model", args.swivel_model),)
     if args.caster_solver != "v0":
         kwargs += (("caster_solver", args.caster_solver),)

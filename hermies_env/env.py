@@ -178,7 +178,7 @@ class HermiesEnv(gym.Env):
       physics, Table 3's metrics move by at most 0.017 points of ratio error, 0.029 points
       of rotation error and 6.4 mm of final position; random tasks' by up to 0.28 points of
       ratio error, 1.3 points of rotation error and 2.9 cm (the casters' Coulomb swivel
-      friction; the README's convergence table, ``python -m experiments.convergence``;
+      friction; the README's convergence table, ``python -m experiments.convergence --caster-solver v0``;
       ``physics_hz=500``, ``swivel_model="regularised"`` or ``caster_solver="resolved"`` for
       better).
     * v1: the defaults a standard learner learns from (``hermies_env.ENV_VERSIONS["v1"]``; the

@@ -245,3 +245,27 @@ def test_a_free_implicit_caster_swings_round_to_trail():
             assert np.all(np.abs(fleet.caster_state[0]["swivel"]) < 0.05), fleet.caster_state[0]["swivel"]
         assert np.all(fleet.caster_state[0]["held_force"] == 0.0)
     np.testing.assert_allclose(np.abs(fleet.caster_state[0]["swivel"]), np.pi, atol=0.05)
+
+
+def test_the_study_defaults_to_the_latest_versions_casters(tmp_path):
+    """``python -m experiments.convergence`` studies -v4's implicit casters unless told otherwise;
+    with the regularised swivel it falls back to v0's joints, and refuses the implicit solver for it
+    by name."""
+    from experiments.convergence import main
+
+    args = ["--random", "0", "--rates", "100", "200"]
+    assert main([*args, "--out", str(tmp_path / "a")])["caster_solver"] == "implicit"
+    regularised = main([*args, "--swivel-model", "regularised", "--out", str(tmp_path / "b")])
+    assert regularised["caster_solver"] == "v0" and (tmp_path / "b" / "convergence.md").is_file()
+    with pytest.raises(SystemExit, match="implicit solves the Coulomb swivel"):
+        main(
+            [
+                *args,
+                "--swivel-model",
+                "regularised",
+                "--caster-solver",
+                "implicit",
+                "--out",
+                str(tmp_path / "c"),
+            ]
+        )
