@@ -378,17 +378,23 @@ def _caster_velocities(cs, vx, vy, w):
     return (cs.lat_x * vx + cs.lat_y * vy + cs.lat_w * w, cs.roll_x * vx + cs.roll_y * vy + cs.roll_w * w)
 
 
+@njit(cache=True, inline="always")
+def _caster_terms(cs, eps2, vx, vy, w):
+    """An implicit caster at chassis twist (vx, vy, w): its sideways force and that force's
+    derivative in the sideways velocity, its rolling resistance (the smooth Coulomb law) and that
+    force's derivative in the rolling velocity, and its potential (per unit ``dt``)."""
+    lat, roll = _caster_velocities(cs, vx, vy, w)
+    f, df, e = caster_side_force(cs.limit, cs.stick, lat - cs.free)
+    den = math.sqrt(roll * roll + eps2)
+    return f, df, -cs.drag * roll / den, -cs.drag * eps2 / (den * den * den), e + cs.drag * den
+
+
 @njit(cache=True)
 def _caster_potential(vx, vy, w, cscr, veh, dt):
     """The implicit casters' share of the step's potential at chassis twist (vx, vy, w)."""
     e = 0.0
     for j in range(cscr.shape[0]):
-        cs = cscr[j]
-        lat, roll = _caster_velocities(cs, vx, vy, w)
-        e += dt * (
-            caster_side_force(cs.limit, cs.stick, lat - cs.free)[2]
-            + cs.drag * math.sqrt(roll * roll + veh.eps2)
-        )
+        e += dt * _caster_terms(cscr[j], veh.eps2, vx, vy, w)[4]
     return e
 
 
@@ -401,9 +407,7 @@ def _caster_forces(vx, vy, w, cscr, veh):
     tq = 0.0
     for j in range(cscr.shape[0]):
         cs = cscr[j]
-        lat, roll = _caster_velocities(cs, vx, vy, w)
-        f = caster_side_force(cs.limit, cs.stick, lat - cs.free)[0]
-        fr = -cs.drag * roll / math.sqrt(roll * roll + veh.eps2)
+        f, _, fr, _, _ = _caster_terms(cs, veh.eps2, vx, vy, w)
         fx += f * cs.lat_x + fr * cs.roll_x
         fy += f * cs.lat_y + fr * cs.roll_y
         tq += f * cs.lat_w + fr * cs.roll_w
@@ -565,11 +569,7 @@ def _newton_system(ux, uy, uw, vx, vy, w, wheel, ws, veh, scratch, cscr, cy, sy,
             r2 -= dt * sc.bore * z / rho
     for j in range(cscr.shape[0]):  # the implicit casters: forces along two rows of the twist
         cs = cscr[j]
-        lat, roll = _caster_velocities(cs, ux, uy, uw)
-        f, df, _ = caster_side_force(cs.limit, cs.stick, lat - cs.free)
-        den = math.sqrt(roll * roll + veh.eps2)
-        fr = -cs.drag * roll / den
-        dfr = -cs.drag * veh.eps2 / (den * den * den)
+        f, df, fr, dfr, _ = _caster_terms(cs, veh.eps2, ux, uy, uw)
         kl = -dt * df
         kr = -dt * dfr
         a00 += kl * cs.lat_x * cs.lat_x + kr * cs.roll_x * cs.roll_x
