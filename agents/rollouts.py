@@ -83,6 +83,8 @@ def evaluate_batch(policy: Policy, venv: gym.vector.VectorEnv, seeds: Sequence[i
         return []
     if getattr(venv, "autoreset_mode", None) != AutoresetMode.DISABLED:
         raise ValueError("venv must have autoreset_mode=DISABLED (see make_eval_vec_env)")
+    if _native(venv):
+        return _evaluate_native(policy, venv, seeds)
     n = venv.num_envs
     queue = list(range(len(seeds)))  # episode indices still to start
     slot = np.full(n, -1)  # episode index of each sub-env, -1 for a discarded one
@@ -131,6 +133,73 @@ def evaluate_batch(policy: Policy, venv: gym.vector.VectorEnv, seeds: Sequence[i
     return [done_eps[k] for k in range(len(seeds))]
 
 
+def _native(venv: Any) -> bool:
+    """Whether ``venv`` is the native vector env itself (no wrapper over it)."""
+    try:
+        from hermies_env.vector import HermiesVectorEnv
+    except ImportError:
+        return False
+    return isinstance(venv, HermiesVectorEnv)
+
+
+def _evaluate_native(policy: Policy, venv: Any, seeds: list[int]) -> list[Episode]:
+    """:func:`evaluate_batch` on the native vector env: only the sub-envs of running episodes step.
+
+    A sub-env whose episode ends with no seed left to start stands still (its row of the
+    observations the policy sees stays the episode's last), instead of running an episode to
+    discard; steps go through :meth:`~hermies_env.vector.HermiesVectorEnv.step_envs`, without
+    the per-step info dicts. Each vehicle steps on its own, and the policy sees a batch of the
+    same size at every step, so every episode is the one ``evaluate_batch`` runs on any vector
+    env, bit for bit.
+    """
+    n = venv.num_envs
+    queue = list(range(len(seeds)))
+    slot = np.full(n, -1)
+    first = []
+    for m in range(n):  # the sub-envs beyond the seeds run nothing
+        slot[m] = queue.pop(0) if queue else -1
+        first.append(seeds[slot[m]] if slot[m] >= 0 else seeds[m % len(seeds)])
+    venv.reset(seed=first)
+    obs = venv.observations()
+    if hasattr(policy, "reset"):
+        policy.reset()
+    live = np.flatnonzero(slot >= 0)
+    starts = np.ones(n, dtype=bool)
+    state = None
+    totals = np.zeros(n)
+    steps = np.zeros(n, dtype=np.int64)
+    done_eps: dict[int, Episode] = {}
+    while live.size:
+        actions, state = policy.predict(obs, state=state, episode_start=starts, deterministic=True)
+        r = venv.step_envs(venv.check_actions(actions), live)
+        obs[live] = r.obs
+        starts[:] = False
+        totals[live] += r.reward
+        steps[live] += 1
+        done = r.terminated | r.truncated
+        if not done.any():
+            continue
+        restart = np.zeros(n, dtype=bool)
+        for i in np.flatnonzero(done).tolist():
+            m = int(live[i])
+            metrics = r.metrics.get(m)
+            if metrics is None:  # truncated: ask the sub-env
+                metrics = {key: float(v) for key, v in venv.envs[m].episode_metrics().items()}
+            k = int(slot[m])
+            done_eps[k] = Episode(seeds[k], metrics, float(totals[m]), int(steps[m]))
+            totals[m], steps[m] = 0.0, 0
+            slot[m] = queue.pop(0) if queue else -1
+            restart[m] = slot[m] >= 0
+        if restart.any():
+            venv.reset(
+                seed=[seeds[k] if k >= 0 else None for k in slot.tolist()], options={"reset_mask": restart}
+            )
+            obs[restart] = venv.observations()[restart]
+            starts |= restart
+        live = np.flatnonzero(slot >= 0)
+    return [done_eps[k] for k in range(len(seeds))]
+
+
 class DeterministicActor:
     """``model.predict(obs, deterministic=True)`` of a stable-baselines3 model, for a batch.
 
@@ -138,14 +207,17 @@ class DeterministicActor:
     on Box spaces, no squashing) it runs what SB3's ``predict`` runs to the action, on the same
     tensors (features, the actor's latent, ``action_net``: the Gaussian's mean, clipped to the
     action space), and skips the rest (the training-mode switch of every module at every call,
-    the distribution object), so the actions are SB3's, bit for bit. Anything else (another
-    policy class, stochastic actions, a hidden state, an unbatched observation) goes to
-    ``model.predict``.
+    the distribution object), so the actions are SB3's, bit for bit. When the features are
+    flattened and the actor is linear layers and Tanh or ReLU (SB3's ``MlpPolicy``), it calls the
+    same torch functions on the same parameters without the modules' call overhead. Anything
+    else (another policy class, stochastic actions, a hidden state, an unbatched observation)
+    goes to ``model.predict``.
     """
 
     def __init__(self, model: Any) -> None:
         self.model = model
         self._direct = _direct_actor(model.policy)
+        self._layers = _actor_layers(model.policy) if self._direct else None
         if self._direct:
             model.policy.set_training_mode(False)
 
@@ -162,11 +234,39 @@ class DeterministicActor:
 
         with th.no_grad():
             tensor = obs_as_tensor(np.array(obs), policy.device)
-            features = BasePolicy.extract_features(policy, tensor, policy.pi_features_extractor)
-            mean = policy.action_net(policy.mlp_extractor.forward_actor(features))
+            if self._layers is not None:
+                mean = tensor.float()  # what SB3's preprocessing does to a Box observation
+                for fn, *params in self._layers:
+                    mean = fn(mean, *params)
+            else:
+                features = BasePolicy.extract_features(policy, tensor, policy.pi_features_extractor)
+                mean = policy.action_net(policy.mlp_extractor.forward_actor(features))
         space = policy.action_space
         actions = mean.cpu().numpy().reshape((-1, *space.shape))
         return np.clip(actions, space.low, space.high), None
+
+
+def _actor_layers(policy: Any) -> list[tuple] | None:
+    """The actor of an ``MlpPolicy`` as ``(function, *parameters)`` steps, each what its module's
+    ``forward`` calls, ending with ``action_net``; None for any other actor."""
+    import torch as th
+    from stable_baselines3.common.torch_layers import FlattenExtractor
+
+    functions = {th.nn.Tanh: th.tanh, th.nn.ReLU: th.nn.functional.relu}
+    if type(policy.pi_features_extractor) is not FlattenExtractor or len(policy.observation_space.shape) != 1:
+        return None
+    net = policy.mlp_extractor.policy_net
+    if type(net) is not th.nn.Sequential:
+        return None
+    steps: list[tuple] = []
+    for module in (*net, policy.action_net):
+        if type(module) is th.nn.Linear:
+            steps.append((th.nn.functional.linear, module.weight, module.bias))
+        elif type(module) in functions and not getattr(module, "inplace", False):
+            steps.append((functions[type(module)],))
+        else:
+            return None
+    return steps
 
 
 def _direct_actor(policy: Any) -> bool:

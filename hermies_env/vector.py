@@ -262,7 +262,8 @@ class HermiesVectorEnv(VectorEnv):
         """One control step of the sub-envs ``index`` (``actions``: checked, one row per sub-env, all M).
 
         The other sub-envs stand still (they must be at rest: just reset, or not
-        yet stepped). Raises ``gymnasium.error.ResetNeeded`` before the first
+        yet stepped; or finished). The sub-envs whose episode ends here are marked done
+        (with autoreset disabled, :meth:`step` then asks for their reset). Raises ``gymnasium.error.ResetNeeded`` before the first
         reset, ``RuntimeError`` for a sub-env whose plan has ended.
         """
         if not self._ready.all():
@@ -285,6 +286,7 @@ class HermiesVectorEnv(VectorEnv):
         else:
             truncated = sim.episode["steps"][index] >= self.max_episode_steps  # as TimeLimit counts
         metrics = {int(index[i]): sim.episode_metrics(int(index[i])) for i in np.flatnonzero(terminated)}
+        self._done[index] = terminated | truncated
         return BatchStep(
             index, sim.obs[index], sim.reward[index], terminated, truncated, rows, sim.info_slices, metrics
         )

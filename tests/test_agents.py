@@ -105,6 +105,22 @@ def test_batched_evaluation_equals_run_episode():
         assert a.total_reward == pytest.approx(b.total_reward, rel=1e-12)
 
 
+def test_native_evaluation_steps_only_the_running_episodes():
+    kwargs = {**SHORT, "randomization": Randomization()}
+    seeds = [21, 22, 23]
+    env = gym.make(ROTATE, **kwargs)
+    ref = [run_episode(ForcePositionController.from_env(env), env, seed=s) for s in seeds]
+    venv = make_eval_vec_env("HermiesRotate-v0", 5, **kwargs)  # 3 episodes on 5 sub-envs
+    got = evaluate_batch(ForcePositionController.from_env(env), venv, seeds)
+    for a, b in zip(got, ref, strict=True):
+        assert (a.seed, a.metrics, a.steps) == (b.seed, b.metrics, b.steps)
+        assert a.total_reward == pytest.approx(b.total_reward, rel=1e-12)
+    k = venv.simulation.episode["k"]
+    assert (k[3:] == 0).all() and (k[:3] > 0).all()  # the two spare sub-envs never stepped
+    with pytest.raises(RuntimeError, match="reset them"):  # the finished ones ask for a reset
+        venv.step(np.zeros(venv.action_space.shape))
+
+
 # -------------------------------------------------------------- training runs
 def _config(tmp_path, name, variant="pure", timesteps=1024, **kw):
     defaults = dict(

@@ -254,11 +254,12 @@ def test_the_direct_actor_gives_sb3s_deterministic_actions_bit_for_bit():
     for model in (
         sb3.PPO("MlpPolicy", env, seed=0, device="cpu", policy_kwargs={"net_arch": [32, 32]}),
         sb3.A2C("MlpPolicy", env, seed=1, device="cpu", policy_kwargs={"log_std_init": -1.0}),
+        sb3.PPO("MlpPolicy", env, seed=2, device="cpu", policy_kwargs={"activation_fn": torch.nn.ReLU}),
     ):
         with torch.no_grad():  # means beyond the action bounds too
             model.policy.action_net.weight.mul_(300.0)
         actor = DeterministicActor(model)
-        assert actor._direct
+        assert actor._direct and actor._layers is not None  # the functional path
         for n in (1, 3, 5, 16):
             obs = rng.normal(0, 3, (n, env.observation_space.shape[0])).astype(np.float32)
             a, state = actor.predict(obs, deterministic=True)
@@ -266,6 +267,13 @@ def test_the_direct_actor_gives_sb3s_deterministic_actions_bit_for_bit():
             assert state is None and a.dtype == b.dtype
             np.testing.assert_array_equal(a, b)
         assert np.abs(b).max() == 1.0  # some actions clipped
+    elu = sb3.PPO("MlpPolicy", env, seed=3, device="cpu", policy_kwargs={"activation_fn": torch.nn.ELU})
+    actor = DeterministicActor(elu)
+    assert actor._direct and actor._layers is None  # an activation it does not know: the modules
+    obs = rng.normal(0, 3, (4, env.observation_space.shape[0])).astype(np.float32)
+    np.testing.assert_array_equal(
+        actor.predict(obs, deterministic=True)[0], elu.predict(obs, deterministic=True)[0]
+    )
     sde = sb3.PPO("MlpPolicy", env, use_sde=True, seed=0, device="cpu")
     assert not DeterministicActor(sde)._direct  # another distribution: model.predict
     obs = rng.normal(0, 1, (2, env.observation_space.shape[0])).astype(np.float32)
