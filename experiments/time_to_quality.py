@@ -98,6 +98,11 @@ SHAPES: dict[str, tuple[str, tuple[str, ...]]] = {
     "table_epochs10": ("today's table, 10 epochs (the table before its 3 epochs)", (_EPOCHS_10,)),
     "table_epochs5": ("today's table, 5 epochs", ("n_epochs:5",)),
     "table_epochs5_mb1024": ("today's table, 5 epochs, minibatch 1,024", ("n_epochs:5", "batch_size:1024")),
+    # twice the sub-envs and the minibatch: half the update's and the rollout's per-call cost per step
+    "table_128x64_mb1024": (
+        "today's table with 128 x 64 rollouts and minibatch 1,024",
+        ("n_envs:128", "batch_size:1024"),
+    ),
 }
 
 
