@@ -170,12 +170,8 @@ class Simulation:
             rows > self.plan.shape[1]
         ):  # by half at least: a first reset of M vehicles copies them once or twice
             self._grow(max(rows, self.plan.shape[1] * 3 // 2))
-        tables = (plan.velocity, plan.distance, plan.steering, plan.acceleration, plan.steering_rate)
-        # the padded tables: rows past the plan's end repeat its last sample
-        PK.load_plan(
-            *(np.asarray(a, dtype=float) for a in (*tables, plan.pose)), self.plan[m], self.plan_pose[m]
-        )
         self.plans[m] = plan
+        self._write_plan(m, plan)
         pose = self.fleet.pose[m]
         ep = self.episode[m : m + 1]  # a view: field assignments write through
         ep[0] = 0
@@ -223,17 +219,49 @@ class Simulation:
             )
 
     def _grow(self, rows: int) -> None:
-        m, n = self.num_vehicles, self.n_wheels
+        m = self.num_vehicles
         old = self.plan.shape[1]
-        plan = np.zeros((m, rows, n), core.PLAN_SAMPLE)
-        plan[:, :old] = self.plan
-        plan_pose = np.zeros((m, rows), core.PLAN_POSE)
-        plan_pose[:, :old] = self.plan_pose
         history = np.zeros((m, rows, 3))
         history[:, :old] = self.history
         noise = np.zeros((m, rows), SENSOR_NOISE)
         noise[:, :old] = self.sensor_noise
-        self.plan, self.plan_pose, self.history, self.sensor_noise = plan, plan_pose, history, noise
+        self.history, self.sensor_noise = history, noise
+        self._write_plans(rows)
+
+    def _write_plans(self, rows: int) -> None:
+        """New padded plan tables of ``rows`` rows, each loaded vehicle's written from its plan (the
+        others' zero): what :meth:`load` writes at that size, whenever the plan was loaded."""
+        m, n = self.num_vehicles, self.n_wheels
+        self.plan = np.zeros((m, rows, n), core.PLAN_SAMPLE)
+        self.plan_pose = np.zeros((m, rows), core.PLAN_POSE)
+        for v, plan in enumerate(self.plans):
+            if plan is not None:
+                self._write_plan(v, plan)
+
+    def _write_plan(self, m: int, plan: Plan) -> None:
+        tables = (plan.velocity, plan.distance, plan.steering, plan.acceleration, plan.steering_rate)
+        # the padded tables: rows past the plan's end repeat its last sample
+        PK.load_plan(
+            *(np.asarray(a, dtype=float) for a in (*tables, plan.pose)), self.plan[m], self.plan_pose[m]
+        )
+
+    # The padded plan tables are their plans' (written again from them on unpickling), and the
+    # sensors' noise is zero without sensors: a pickle (a checkpoint's training envs) leaves them out.
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state["plan"] = state["plan_pose"] = self.plan.shape[1]
+        if not self.config.sensors.any:
+            state["sensor_noise"] = self.sensor_noise.shape
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        state = dict(state)
+        rows = state.pop("plan")
+        del state["plan_pose"]
+        if isinstance(state["sensor_noise"], tuple):
+            state["sensor_noise"] = np.zeros(state["sensor_noise"], SENSOR_NOISE)
+        self.__dict__.update(state)
+        self._write_plans(rows)
 
     # ---------------------------------------------------------------------- step
     def physics(self) -> core.Physics:

@@ -237,3 +237,23 @@ def test_simulation_copies_continue_bit_for_bit(clone):
         assert np.array_equal(copied.obs, sim.obs)
         assert np.array_equal(copied.info_rows, sim.info_rows, equal_nan=True)
         assert copied.fleet.body.tobytes() == sim.fleet.body.tobytes()
+
+
+@pytest.mark.parametrize("kw", [{}, ALL_ON], ids=["bare", "sensors"])
+def test_a_pickled_simulation_leaves_out_what_its_plans_hold(kw):
+    env = vector(6, **kw)
+    env.reset(seed=3)  # six plans of different lengths: the tables grew while they were loaded
+    sim = env.unwrapped.simulation
+    lengths = [p.n_steps for p in sim.plans]
+    assert len(set(lengths)) > 1
+    grown = {name: getattr(sim, name).copy() for name in ("plan", "plan_pose", "sensor_noise", "history")}
+    sim._write_plans(sim.plan.shape[1])  # every plan written at today's size: what a grow leaves
+    assert sim.plan.tobytes() == grown["plan"].tobytes()
+    assert sim.plan_pose.tobytes() == grown["plan_pose"].tobytes()
+    data = pickle.dumps(sim)
+    copied = pickle.loads(data)
+    for name, value in grown.items():
+        assert getattr(copied, name).tobytes() == value.tobytes(), name
+    tables = sum(grown[name].nbytes for name in ("plan", "plan_pose"))
+    noise = 0 if kw else grown["sensor_noise"].nbytes  # the noise of the sensors stays
+    assert len(data) < len(pickle.dumps(sim.__dict__)) - tables - noise + 4096
