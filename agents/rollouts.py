@@ -13,12 +13,14 @@ disabled, so every episode starts from the seed given.
 
 :class:`DeterministicActor` is a stable-baselines3 model's deterministic ``predict`` without
 SB3's per-call overhead (for the MLP actor-critics of PPO and A2C), which the validation
-during training runs at every step of its batch.
+during training runs at every step of its batch; :func:`lean_forward` is the same for the
+forward pass that SB3's rollouts call at every training step (installed by
+:func:`agents.training.train` while it learns).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -28,7 +30,15 @@ from gymnasium.vector import AutoresetMode
 from agents.evaluation import Episode, Policy
 from hermies_env import full_env_id
 
-__all__ = ["DeterministicActor", "evaluate_batch", "make_eval_vec_env", "native_available"]
+__all__ = [
+    "DeterministicActor",
+    "evaluate_batch",
+    "install_lean_forward",
+    "lean_forward",
+    "make_eval_vec_env",
+    "native_available",
+    "remove_lean_forward",
+]
 
 
 def native_available() -> bool:
@@ -252,14 +262,20 @@ def _actor_layers(policy: Any) -> list[tuple] | None:
     import torch as th
     from stable_baselines3.common.torch_layers import FlattenExtractor
 
-    functions = {th.nn.Tanh: th.tanh, th.nn.ReLU: th.nn.functional.relu}
     if type(policy.pi_features_extractor) is not FlattenExtractor or len(policy.observation_space.shape) != 1:
         return None
-    net = policy.mlp_extractor.policy_net
+    return _plain_layers(th.nn.Sequential(*policy.mlp_extractor.policy_net, policy.action_net))
+
+
+def _plain_layers(net: Any) -> list[tuple] | None:
+    """``net`` (a ``Sequential`` of linear layers, Tanh and ReLU) as ``(function, *parameters)`` steps."""
+    import torch as th
+
+    functions = {th.nn.Tanh: th.tanh, th.nn.ReLU: th.nn.functional.relu}
     if type(net) is not th.nn.Sequential:
         return None
     steps: list[tuple] = []
-    for module in (*net, policy.action_net):
+    for module in net:
         if type(module) is th.nn.Linear:
             steps.append((th.nn.functional.linear, module.weight, module.bias))
         elif type(module) in functions and not getattr(module, "inplace", False):
@@ -267,6 +283,80 @@ def _actor_layers(policy: Any) -> list[tuple] | None:
         else:
             return None
     return steps
+
+
+def _run_layers(x: Any, steps: list[tuple]) -> Any:
+    for fn, *params in steps:
+        x = fn(x, *params)
+    return x
+
+
+def lean_forward(policy: Any) -> Callable[..., tuple] | None:
+    """``policy.forward`` (actions, values, log-probabilities: what SB3's rollouts call at every step)
+    of an ``MlpPolicy`` actor-critic as the same torch functions on the same tensors, without
+    the modules' and the distribution object's overhead; None for any other policy.
+
+    The steps are SB3's and torch's own, in their order: the float observation, the actor's and
+    the critic's layers, ``action_net``, the standard deviation ``ones_like(mean) * exp(log_std)``,
+    a reparametrised sample ``mean + eps * std`` with ``eps`` drawn by ``normal_`` (as
+    ``Normal.rsample``), and ``Normal.log_prob`` summed over the action's dimensions, so the
+    results and the random stream are SB3's bit for bit (:func:`install_lean_forward` checks it
+    on a probe before it installs one).
+    """
+    import math
+
+    import torch as th
+
+    if not _direct_actor(policy) or not policy.share_features_extractor:
+        return None
+    actor = _actor_layers(policy)
+    critic = _plain_layers(policy.mlp_extractor.value_net)
+    value = _plain_layers(th.nn.Sequential(policy.value_net))
+    if actor is None or critic is None or value is None:
+        return None
+    log_std = policy.log_std
+    shape = policy.action_space.shape
+    log_sqrt_2pi = math.log(math.sqrt(2 * math.pi))
+
+    def forward(obs: Any, deterministic: bool = False) -> tuple:
+        x = obs.float()
+        mean = _run_layers(x, actor)
+        values = _run_layers(_run_layers(x, critic), value)
+        std = th.ones_like(mean) * log_std.exp()
+        if deterministic:
+            actions = mean
+        else:
+            actions = mean + th.empty(mean.shape, dtype=mean.dtype, device=mean.device).normal_() * std
+        log_prob = (-((actions - mean) ** 2) / (2 * std**2) - std.log() - log_sqrt_2pi).sum(dim=1)
+        return actions.reshape((-1, *shape)), values, log_prob
+
+    return forward
+
+
+def install_lean_forward(policy: Any) -> bool:
+    """Make :func:`lean_forward` ``policy``'s ``forward`` (an attribute of the instance, which
+    :func:`remove_lean_forward` takes away) if it gives SB3's results on a probe batch, from the
+    same random state, bit for bit; True if installed. The probe leaves torch's generator as it was."""
+    import torch as th
+
+    fast = lean_forward(policy)
+    if fast is None:
+        return False
+    probe = th.linspace(-2.0, 2.0, 5 * policy.observation_space.shape[0]).reshape(5, -1)
+    with th.no_grad(), th.random.fork_rng(devices=[]):
+        state = th.random.get_rng_state()
+        ref = type(policy).forward(policy, probe)
+        th.random.set_rng_state(state)
+        got = fast(probe)
+    if not all(a.dtype == b.dtype and th.equal(a, b) for a, b in zip(got, ref, strict=True)):
+        return False
+    policy.forward = fast
+    return True
+
+
+def remove_lean_forward(policy: Any) -> None:
+    """Undo :func:`install_lean_forward` (nothing if none is installed)."""
+    policy.__dict__.pop("forward", None)
 
 
 def _direct_actor(policy: Any) -> bool:

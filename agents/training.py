@@ -66,7 +66,14 @@ from agents.features import (
 )
 from agents.io import atomic_path, json_default, write_json_atomic
 from agents.residual import ResidualAction, ResidualWrapper, VecResidual
-from agents.rollouts import DeterministicActor, evaluate_batch, make_eval_vec_env, native_available
+from agents.rollouts import (
+    DeterministicActor,
+    evaluate_batch,
+    install_lean_forward,
+    make_eval_vec_env,
+    native_available,
+    remove_lean_forward,
+)
 from hermies_env import full_env_id
 
 __all__ = [
@@ -182,14 +189,17 @@ def make_train_env(
             env = ResidualWrapper(env, **residual)
         return FeaturesWrapper(env, features) if features else env
 
-    return _with_memory(sb3_make_vec_env(
-        full_id,
-        n_envs=n_envs,
-        seed=seed,
-        vec_env_cls=SubprocVecEnv if kind == "subproc" else DummyVecEnv,
-        env_kwargs=env_kwargs,
-        wrapper_class=wrap if (residual is not None or features) else None,
-    ), memory)
+    return _with_memory(
+        sb3_make_vec_env(
+            full_id,
+            n_envs=n_envs,
+            seed=seed,
+            vec_env_cls=SubprocVecEnv if kind == "subproc" else DummyVecEnv,
+            env_kwargs=env_kwargs,
+            wrapper_class=wrap if (residual is not None or features) else None,
+        ),
+        memory,
+    )
 
 
 def _with_memory(venv: VecEnv, memory: dict[str, Any] | None) -> VecEnv:
@@ -779,7 +789,13 @@ def _normalized_train_env(run: _Run) -> VecEnv:
     if run.envs_restored:
         return run_state.load_vec_env(run.saved_state["env"])
     venv = make_train_env(
-        config.env_id, run.n_envs, run.env_seed, run.vec, config.env_kwargs, run.residual, run.features,
+        config.env_id,
+        run.n_envs,
+        run.env_seed,
+        run.vec,
+        config.env_kwargs,
+        run.residual,
+        run.features,
         run.memory,
     )
     if run.checkpoint is not None and run.checkpoint[2] is not None:
@@ -847,7 +863,10 @@ def _action_noise(hp: dict[str, Any], space: gym.spaces.Box):
 
 
 def _env_obs_dim(
-    venv: VecEnv, residual: dict[str, Any] | None, features: tuple[str, ...] = (), memory: dict[str, Any] | None = None
+    venv: VecEnv,
+    residual: dict[str, Any] | None,
+    features: tuple[str, ...] = (),
+    memory: dict[str, Any] | None = None,
 ) -> int:
     """Size of the env's own observation: the learner's minus the base action it may observe and
     minus the features (and the memory: one frame of a stack, without the filter's estimate)."""
@@ -954,13 +973,19 @@ def _learn(model: BaseAlgorithm, run: _Run, callbacks: list[BaseCallback], remai
     """``remaining`` more steps of training (none if the run already has them), with the callbacks."""
     if remaining <= 0:
         return
-    model.learn(
-        total_timesteps=remaining,
-        callback=CallbackList(callbacks),
-        tb_log_name=run.spec.log_name,
-        reset_num_timesteps=run.checkpoint is None,
-        progress_bar=run.config.progress_bar,
-    )
+    # the rollouts' forward pass without SB3's per-call overhead, the same numbers (agents.rollouts)
+    lean = install_lean_forward(model.policy)
+    try:
+        model.learn(
+            total_timesteps=remaining,
+            callback=CallbackList(callbacks),
+            tb_log_name=run.spec.log_name,
+            reset_num_timesteps=run.checkpoint is None,
+            progress_bar=run.config.progress_bar,
+        )
+    finally:
+        if lean:
+            remove_lean_forward(model.policy)
 
 
 def _finished_record(record: dict[str, Any], steps: int, wall: float, eval_wall: float) -> dict[str, Any]:

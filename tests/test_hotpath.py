@@ -280,3 +280,84 @@ def test_the_direct_actor_gives_sb3s_deterministic_actions_bit_for_bit():
     np.testing.assert_array_equal(
         DeterministicActor(sde).predict(obs, deterministic=True)[0], sde.predict(obs, deterministic=True)[0]
     )
+
+
+@pytest.mark.parametrize(
+    "policy_kwargs",
+    [{}, {"activation_fn": "relu", "log_std_init": -1.3}, {"net_arch": {"pi": [32], "vf": [16, 16]}}],
+    ids=["tanh", "relu", "separate"],
+)
+def test_the_lean_forward_gives_sb3s_rollout_step_bit_for_bit(policy_kwargs):
+    import stable_baselines3 as sb3
+    import torch
+
+    from agents.rollouts import install_lean_forward, lean_forward, remove_lean_forward
+
+    kw = dict(policy_kwargs)
+    if kw.get("activation_fn") == "relu":
+        kw["activation_fn"] = torch.nn.ReLU
+    env = make_vec_env("HermiesRandom-v0", n_envs=2, seed=0, action_mode="motor_driver")
+    policy = sb3.PPO("MlpPolicy", env, seed=0, device="cpu", policy_kwargs=kw).policy
+    fast = lean_forward(policy)
+    assert fast is not None
+    obs = torch.as_tensor(np.random.default_rng(0).normal(0, 3, (64, env.observation_space.shape[0]))).float()
+    for deterministic in (False, True):
+        with torch.no_grad():
+            torch.manual_seed(5)
+            ref = (*type(policy).forward(policy, obs, deterministic), torch.rand(3))  # and the stream after
+            torch.manual_seed(5)
+            got = (*fast(obs, deterministic), torch.rand(3))
+        for a, b in zip(got, ref, strict=True):
+            assert a.dtype == b.dtype and a.shape == b.shape and torch.equal(a, b)
+    assert install_lean_forward(policy) and policy.forward is not type(policy).forward
+    with torch.no_grad():
+        torch.manual_seed(5)
+        a = policy(obs)[0]  # the module call goes to the lean forward
+        torch.manual_seed(5)
+        assert torch.equal(a, type(policy).forward(policy, obs)[0])
+    remove_lean_forward(policy)
+    assert "forward" not in vars(policy)
+
+
+def test_the_lean_forward_leaves_other_policies_to_sb3():
+    import stable_baselines3 as sb3
+    import torch
+
+    from agents.rollouts import install_lean_forward, lean_forward
+
+    env = make_vec_env("HermiesRandom-v0", n_envs=2, seed=0, action_mode="motor_driver")
+    for model in (
+        sb3.PPO("MlpPolicy", env, seed=0, device="cpu", policy_kwargs={"activation_fn": torch.nn.ELU}),
+        sb3.PPO("MlpPolicy", env, seed=0, device="cpu", use_sde=True),
+        sb3.PPO("MlpPolicy", env, seed=0, device="cpu", policy_kwargs={"share_features_extractor": False}),
+    ):
+        assert lean_forward(model.policy) is None
+        assert not install_lean_forward(model.policy) and "forward" not in vars(model.policy)
+
+
+def test_training_with_the_lean_forward_learns_the_same_weights(tmp_path, monkeypatch):
+    import stable_baselines3 as sb3
+    import torch
+
+    import agents.training as training
+    from agents.config import TrainConfig
+
+    def run(name):
+        cfg = TrainConfig(variant="pure", env="HermiesRotate-v0", timesteps=1024, seed=0, out=tmp_path / name,
+                          n_envs=4, env_kwargs={"angle_deg": 10.0}, n_eval_episodes=0, checkpoint_freq=10**9,
+                          hyperparams=("n_steps:128", "batch_size:128", "n_epochs:2"), progress_bar=False)  # fmt: skip
+        training.train(cfg)
+        return sb3.PPO.load(tmp_path / name / "model.zip", device="cpu").policy.state_dict()
+
+    installed = []
+    real = training.install_lean_forward
+    monkeypatch.setattr(
+        training, "install_lean_forward", lambda p: installed.append(real(p)) or installed[-1]
+    )
+    lean = run("lean")
+    monkeypatch.setattr(training, "install_lean_forward", lambda p: False)
+    plain = run("plain")
+    assert installed == [True]
+    assert lean.keys() == plain.keys()
+    for key in lean:
+        assert torch.equal(lean[key], plain[key]), key
