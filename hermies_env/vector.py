@@ -375,12 +375,14 @@ class HermiesVectorEnv(VectorEnv):
         rows = np.flatnonzero(keep)
         index = r.index[rows]
         everyone = index.size == m_all
+        # every key's mask a row of one block: one allocation, no two masks sharing memory
+        masks = iter(np.ones((len(r.slices), m_all), dtype=bool)) if everyone else None
         for key, arr in r.info.items():
             if key in infos:
                 full = infos[key]
                 mask = infos[f"_{key}"]
             elif everyone:
-                infos[key], infos[f"_{key}"] = arr, np.ones(m_all, dtype=bool)
+                infos[key], infos[f"_{key}"] = arr, next(masks)
                 continue
             else:
                 full = np.zeros((m_all, *arr.shape[1:]), dtype=arr.dtype)

@@ -348,3 +348,14 @@ def test_make_vec_env_backends_agree():
         np.testing.assert_array_equal(a.step(act)[0], b.step(act)[0])
     with pytest.raises(ValueError, match="native=False"):
         make_vec_env("HermiesRotate-v0", n_envs=2, subprocess=True)
+
+
+def test_a_steps_info_masks_are_separate_arrays():
+    env = HermiesVectorEnv(3, env_cls=HermiesEnv, **QUICK)
+    env.reset(seed=0)
+    *_, infos = env.step(np.zeros(env.action_space.shape))
+    masks = [infos[k] for k in infos if k.startswith("_") and k != "_episode_metrics"]
+    assert len(masks) > 2 and all(m.dtype == np.bool_ and m.shape == (3,) and m.all() for m in masks)
+    masks[0][:] = False  # a caller may change one mask in place: the others stay
+    assert all(m.all() for m in masks[1:])
+    assert not any(np.shares_memory(a, b) for i, a in enumerate(masks) for b in masks[i + 1 :])
