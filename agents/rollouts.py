@@ -228,6 +228,7 @@ class DeterministicActor:
         self.model = model
         self._direct = _direct_actor(model.policy)
         self._layers = _actor_layers(model.policy) if self._direct else None
+        self._device = model.policy.device  # SB3 finds it by iterating the parameters, at every call
         if self._direct:
             model.policy.set_training_mode(False)
 
@@ -243,7 +244,7 @@ class DeterministicActor:
         from stable_baselines3.common.utils import obs_as_tensor
 
         with th.no_grad():
-            tensor = obs_as_tensor(np.array(obs), policy.device)
+            tensor = obs_as_tensor(np.array(obs), self._device)
             if self._layers is not None:
                 mean = tensor.float()  # what SB3's preprocessing does to a Box observation
                 for fn, *params in self._layers:
