@@ -16,7 +16,8 @@ of wall time after a warm-up:
    one core: ``num_threads=1``) at each ``--num-envs`` M, against Gymnasium's
    ``SyncVectorEnv`` and ``AsyncVectorEnv`` over the single env and against the
    single env itself, and the native vector env on every core (``num_threads=None``,
-   ``native_all_cores``, and its ratio to one core, ``all_cores_speedup``).
+   ``native_all_cores``, and its ratio to one core, ``all_cores_speedup``; the two measured in
+   turn three times, medians: :func:`threads_speedup`).
    ``AsyncVectorEnv`` starts one process per sub-env, so it is only measured up
    to ``--async-max`` sub-envs;
 3. PPO's end-to-end training steps per second (rollouts and updates,
@@ -91,6 +92,40 @@ def vehicle_steps_per_second(venv: gym.vector.VectorEnv, seconds: float, seed: i
         elapsed = time.perf_counter() - t0
         if elapsed >= seconds:
             return n / elapsed
+
+
+#: Rounds of :func:`threads_speedup`: one core and every core measured in turn this many times.
+THREAD_ROUNDS = 3
+
+
+def threads_speedup(env_id: str, num_envs: int, seconds: float, rounds: int) -> dict:
+    """The native vector env of ``num_envs`` on one core (``num_threads=1``) and on every core,
+    measured in turn ``rounds`` times (``seconds`` each, the same episodes every time), so that a
+    drift of the machine's speed falls on both alike: the medians (``native``,
+    ``native_all_cores``), the median of each round's ratio (``all_cores_speedup``) and every
+    round's figures (``native_rounds``, ``native_all_cores_rounds``)."""
+    envs = {
+        threads: gym.make_vec(
+            env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", num_threads=threads
+        )  # fmt: skip
+        for threads in (1, None)
+    }
+    figures: dict[int | None, list[float]] = {1: [], None: []}
+    try:
+        for _ in range(rounds):
+            for threads, venv in envs.items():
+                figures[threads].append(vehicle_steps_per_second(venv, seconds))
+    finally:
+        for venv in envs.values():
+            venv.close()
+    one, every = figures[1], figures[None]
+    return {
+        "native": float(np.median(one)),
+        "native_all_cores": float(np.median(every)),
+        "all_cores_speedup": float(np.median([b / a for a, b in zip(one, every, strict=True)])),
+        "native_rounds": one,
+        "native_all_cores_rounds": every,
+    }
 
 
 def step_costs(env_id: str, seconds: float, seed: int = 0) -> dict[str, float]:
@@ -474,23 +509,22 @@ def main(argv: list[str] | None = None) -> dict:
         "   native / single, sync, async; all cores / native"
     )
     rows = []
-    # native: num_threads=1 (one core, as the other columns); native_all_cores: every core
-    columns = (("native", "vector_entry_point", 1), ("sync", "sync", None), ("async", "async", None))
+    # native: num_threads=1 (one core, as the other columns); native_all_cores: every core, the two
+    # measured in turn (:func:`threads_speedup`)
+    columns = (("sync", "sync"), ("async", "async"))
     for m in args.num_envs:
-        row: dict = {"num_envs": m}
-        for name, mode, threads in (*columns, ("native_all_cores", "vector_entry_point", None)):
+        row: dict = {"num_envs": m, **threads_speedup(vid, m, args.seconds, THREAD_ROUNDS)}
+        for name, mode in columns:
             if mode == "async" and m > args.async_max:
                 row[name] = None
                 continue
-            kw = {"num_threads": threads} if mode == "vector_entry_point" else {}
-            venv = gym.make_vec(vid, num_envs=m, vectorization_mode=mode, **kw)
+            venv = gym.make_vec(vid, num_envs=m, vectorization_mode=mode)
             try:
                 row[name] = vehicle_steps_per_second(venv, args.seconds)
             finally:
                 venv.close()
         ratios = [row["native"] / x if x else float("nan") for x in (single, row["sync"], row["async"])]
         row.update(speedup_vs_single=ratios[0], speedup_vs_sync=ratios[1], speedup_vs_async=ratios[2])
-        row["all_cores_speedup"] = row["native_all_cores"] / row["native"]
         rows.append(row)
         cells = " ".join(
             f"{row[k]:9.0f}" if row[k] is not None else f"{'-':>9s}"

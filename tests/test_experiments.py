@@ -247,3 +247,14 @@ def test_benchmark_measures_each_classical_controller_at_both_batch_sizes():
     assert set(costs) == {"independent", "force"}
     for row in costs.values():
         assert set(row) == {"1", "3"} and all(us > 0 for us in row.values())
+
+
+def test_benchmark_measures_one_core_and_every_core_in_turn():
+    from experiments.benchmark import threads_speedup
+    from hermies_env import full_env_id
+
+    row = threads_speedup(full_env_id("HermiesRandom-v0"), 4, 0.05, 3)
+    one, every = row["native_rounds"], row["native_all_cores_rounds"]
+    assert len(one) == len(every) == 3 and all(x > 0 for x in one + every)
+    assert row["native"] == float(np.median(one)) and row["native_all_cores"] == float(np.median(every))
+    assert row["all_cores_speedup"] == float(np.median([b / a for a, b in zip(one, every)]))
