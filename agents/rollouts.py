@@ -14,8 +14,9 @@ disabled, so every episode starts from the seed given.
 :class:`DeterministicActor` is a stable-baselines3 model's deterministic ``predict`` without
 SB3's per-call overhead (for the MLP actor-critics of PPO and A2C), which the validation
 during training runs at every step of its batch; :func:`lean_forward` is the same for the
-forward pass that SB3's rollouts call at every training step (installed by
-:func:`agents.training.train` while it learns).
+forward pass that SB3's rollouts call at every training step, and :func:`lean_evaluate_actions`
+and :func:`lean_samples` for the evaluation and the minibatches of PPO's update (installed by
+:func:`agents.training.train` while it learns, each only after a probe gives SB3's numbers).
 """
 
 from __future__ import annotations
@@ -34,10 +35,14 @@ __all__ = [
     "DeterministicActor",
     "evaluate_batch",
     "install_lean_forward",
+    "install_lean_update",
+    "lean_evaluate_actions",
     "lean_forward",
+    "lean_samples",
     "make_eval_vec_env",
     "native_available",
     "remove_lean_forward",
+    "remove_lean_update",
 ]
 
 
@@ -358,6 +363,137 @@ def install_lean_forward(policy: Any) -> bool:
 def remove_lean_forward(policy: Any) -> None:
     """Undo :func:`install_lean_forward` (nothing if none is installed)."""
     policy.__dict__.pop("forward", None)
+
+
+def lean_evaluate_actions(policy: Any) -> Callable[..., tuple] | None:
+    """``policy.evaluate_actions`` (values, log-probabilities, entropies: what PPO's update calls
+    at every minibatch) of an ``MlpPolicy`` actor-critic as the same torch functions on the same
+    tensors, in SB3's and torch's order, without the modules' and the distribution object's
+    overhead; None for any other policy.
+
+    The steps are those of ``ActorCriticPolicy.evaluate_actions``: the float observation, the
+    actor's and the critic's layers, ``action_net``, the standard deviation
+    ``ones_like(mean) * exp(log_std)``, the two broadcast as ``Normal`` does, ``Normal.log_prob``
+    (variance, log-scale, then the quadratic term) summed over the action's dimensions, the value
+    head, and ``Normal.entropy`` summed. The same operations in the same order make the same
+    autograd graph, so the gradients are SB3's bit for bit too (:func:`install_lean_update`
+    checks both on a probe batch before it installs one).
+    """
+    import math
+
+    import torch as th
+
+    if not _direct_actor(policy) or not policy.share_features_extractor or _actor_layers(policy) is None:
+        return None
+    actor = _plain_layers(policy.mlp_extractor.policy_net)
+    critic = _plain_layers(policy.mlp_extractor.value_net)
+    head = _plain_layers(th.nn.Sequential(policy.action_net))
+    value = _plain_layers(th.nn.Sequential(policy.value_net))
+    if actor is None or critic is None or head is None or value is None:
+        return None
+    log_std = policy.log_std
+    log_sqrt_2pi = math.log(math.sqrt(2 * math.pi))
+    half_log_2pi_e = 0.5 + 0.5 * math.log(2 * math.pi)
+
+    def evaluate_actions(obs: Any, actions: Any) -> tuple:
+        x = obs.float()
+        latent_pi = _run_layers(x, actor)
+        latent_vf = _run_layers(x, critic)
+        mean = _run_layers(latent_pi, head)
+        loc, scale = th.broadcast_tensors(mean, th.ones_like(mean) * log_std.exp())
+        var = scale**2
+        log_scale = scale.log()
+        log_prob = (-((actions - loc) ** 2) / (2 * var) - log_scale - log_sqrt_2pi).sum(dim=1)
+        values = _run_layers(latent_vf, value)
+        entropy = (half_log_2pi_e + th.log(scale)).sum(dim=1)
+        return values, log_prob, entropy
+
+    return evaluate_actions
+
+
+def lean_samples(buffer: Any) -> Callable[..., Any] | None:
+    """``buffer._get_samples`` (a minibatch of PPO's update) of an SB3 ``RolloutBuffer`` that
+    makes each array of the flattened buffer a tensor once (sharing its memory) and indexes the
+    tensors, instead of copying every minibatch's rows into new tensors; the same values, dtypes
+    and shapes. None for any other buffer (dict observations, recurrent, on a GPU)."""
+    import torch as th
+    from stable_baselines3.common.buffers import RolloutBuffer, RolloutBufferSamples
+
+    if type(buffer) is not RolloutBuffer or th.device(buffer.device).type != "cpu":
+        return None
+    names = ("observations", "actions", "values", "log_probs", "advantages", "returns")
+    held: dict[str, tuple[Any, Any]] = {}  # name: (the array, its tensor); the array kept alive
+
+    def _get_samples(batch_inds: np.ndarray, env: Any = None) -> Any:
+        index = th.from_numpy(np.ascontiguousarray(batch_inds))
+        out = []
+        for name in names:
+            array = getattr(buffer, name)
+            pair = held.get(name)
+            if pair is None or pair[0] is not array:  # the buffer's arrays are new after each swap
+                pair = held[name] = (array, th.as_tensor(array))
+            rows = pair[1][index]
+            out.append(rows if name in ("observations", "actions") else rows.flatten())
+        return RolloutBufferSamples(*out)
+
+    return _get_samples
+
+
+def install_lean_update(model: Any) -> bool:
+    """Make :func:`lean_evaluate_actions` ``model.policy``'s ``evaluate_actions`` and
+    :func:`lean_samples` ``model.rollout_buffer``'s ``_get_samples`` (attributes of the
+    instances, which :func:`remove_lean_update` takes away), each only where it applies and the
+    former only if it gives SB3's results and gradients on a probe batch bit for bit; True if
+    either was installed."""
+    installed = False
+    policy = model.policy
+    fast = lean_evaluate_actions(policy)
+    if fast is not None and _same_evaluation(policy, fast):
+        policy.evaluate_actions = fast
+        installed = True
+    buffer = getattr(model, "rollout_buffer", None)
+    samples = lean_samples(buffer) if buffer is not None else None
+    if samples is not None:
+        buffer._get_samples = samples
+        installed = True
+    return installed
+
+
+def remove_lean_update(model: Any) -> None:
+    """Undo :func:`install_lean_update` (nothing where none is installed)."""
+    model.policy.__dict__.pop("evaluate_actions", None)
+    buffer = getattr(model, "rollout_buffer", None)
+    if buffer is not None:
+        buffer.__dict__.pop("_get_samples", None)
+
+
+def _same_evaluation(policy: Any, fast: Callable[..., tuple]) -> bool:
+    """Whether ``fast`` gives ``policy``'s own ``evaluate_actions`` results and the gradients of
+    their sum on a probe batch, bit for bit (the parameters' gradients are left as they were)."""
+    import torch as th
+
+    n_obs, n_act = policy.observation_space.shape[0], policy.action_space.shape[0]
+    obs = th.linspace(-2.0, 2.0, 5 * n_obs).reshape(5, n_obs)
+    actions = th.linspace(-1.5, 1.5, 5 * n_act).reshape(5, n_act)
+    params = list(policy.parameters())
+    saved = [p.grad for p in params]
+    try:
+        results = []
+        for fn in (lambda o, a: type(policy).evaluate_actions(policy, o, a), fast):
+            out = fn(obs, actions)
+            grads = th.autograd.grad(sum(t.sum() for t in out), params, allow_unused=True)
+            results.append(([t.detach() for t in out], grads))
+    finally:
+        for p, g in zip(params, saved, strict=True):
+            p.grad = g
+    (ref, ref_grads), (got, got_grads) = results
+    same = all(
+        a.dtype == b.dtype and a.shape == b.shape and th.equal(a, b) for a, b in zip(got, ref, strict=True)
+    )
+    return same and all(
+        (a is None and b is None) or (a is not None and b is not None and th.equal(a, b))
+        for a, b in zip(got_grads, ref_grads, strict=True)
+    )
 
 
 def _direct_actor(policy: Any) -> bool:

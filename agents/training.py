@@ -70,9 +70,11 @@ from agents.rollouts import (
     DeterministicActor,
     evaluate_batch,
     install_lean_forward,
+    install_lean_update,
     make_eval_vec_env,
     native_available,
     remove_lean_forward,
+    remove_lean_update,
 )
 from hermies_env import full_env_id
 
@@ -973,8 +975,10 @@ def _learn(model: BaseAlgorithm, run: _Run, callbacks: list[BaseCallback], remai
     """``remaining`` more steps of training (none if the run already has them), with the callbacks."""
     if remaining <= 0:
         return
-    # the rollouts' forward pass without SB3's per-call overhead, the same numbers (agents.rollouts)
+    # the rollouts' forward pass and the update's evaluation and minibatches without SB3's per-call
+    # overhead, the same numbers (agents.rollouts)
     lean = install_lean_forward(model.policy)
+    lean_update = install_lean_update(model)
     try:
         model.learn(
             total_timesteps=remaining,
@@ -986,6 +990,8 @@ def _learn(model: BaseAlgorithm, run: _Run, callbacks: list[BaseCallback], remai
     finally:
         if lean:
             remove_lean_forward(model.policy)
+        if lean_update:
+            remove_lean_update(model)
 
 
 def _finished_record(record: dict[str, Any], steps: int, wall: float, eval_wall: float) -> dict[str, Any]:

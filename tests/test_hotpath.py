@@ -335,7 +335,96 @@ def test_the_lean_forward_leaves_other_policies_to_sb3():
         assert not install_lean_forward(model.policy) and "forward" not in vars(model.policy)
 
 
-def test_training_with_the_lean_forward_learns_the_same_weights(tmp_path, monkeypatch):
+@pytest.mark.parametrize(
+    "policy_kwargs",
+    [{}, {"activation_fn": "relu", "log_std_init": -1.3}, {"net_arch": {"pi": [32], "vf": [16, 16]}}],
+    ids=["tanh", "relu", "separate"],
+)
+def test_the_lean_update_gives_sb3s_evaluation_and_gradients_bit_for_bit(policy_kwargs):
+    import stable_baselines3 as sb3
+    import torch
+
+    from agents.rollouts import install_lean_update, lean_evaluate_actions, remove_lean_update
+
+    kw = dict(policy_kwargs)
+    if kw.get("activation_fn") == "relu":
+        kw["activation_fn"] = torch.nn.ReLU
+    env = make_vec_env("HermiesRandom-v0", n_envs=2, seed=0, action_mode="motor_driver")
+    model = sb3.PPO("MlpPolicy", env, seed=0, device="cpu", policy_kwargs=kw)
+    policy = model.policy
+    fast = lean_evaluate_actions(policy)
+    assert fast is not None
+    rng = np.random.default_rng(0)
+    obs = torch.as_tensor(rng.normal(0, 3, (64, env.observation_space.shape[0]))).float()
+    actions = torch.as_tensor(rng.normal(0, 2, (64, env.action_space.shape[0]))).float()
+    params = list(policy.parameters())
+    results = []
+    for fn in (lambda o, a: type(policy).evaluate_actions(policy, o, a), fast):
+        out = fn(obs, actions)
+        # a loss of PPO's form, so that every output's gradient reaches every parameter
+        loss = out[0].square().mean() - (out[1].exp() * 0.3).mean() - 0.01 * out[2].mean()
+        results.append((out, torch.autograd.grad(loss, params)))
+    (ref, ref_grads), (got, got_grads) = results
+    for a, b in zip(got, ref, strict=True):
+        assert a.dtype == b.dtype and a.shape == b.shape and torch.equal(a, b)
+    for a, b in zip(got_grads, ref_grads, strict=True):
+        assert torch.equal(a, b)
+    assert install_lean_update(model)
+    assert "evaluate_actions" in vars(policy) and "_get_samples" in vars(model.rollout_buffer)
+    remove_lean_update(model)
+    assert "evaluate_actions" not in vars(policy) and "_get_samples" not in vars(model.rollout_buffer)
+
+
+def test_the_lean_minibatches_are_sb3s():
+    import stable_baselines3 as sb3
+    import torch
+
+    from agents.rollouts import lean_samples
+
+    env = make_vec_env("HermiesRandom-v0", n_envs=4, seed=0, action_mode="motor_driver")
+    model = sb3.PPO("MlpPolicy", env, seed=0, device="cpu", n_steps=16, batch_size=24)
+    buffer = model.rollout_buffer
+    rng = np.random.default_rng(1)
+    for _ in range(2):  # a second rollout: new arrays, which the lean minibatches must follow
+        buffer.reset()
+        for name in ("observations", "actions", "rewards", "values", "log_probs", "advantages", "returns"):
+            getattr(buffer, name)[:] = rng.normal(size=getattr(buffer, name).shape)
+        buffer.full = True
+        batches = {}
+        for lean in (False, True):
+            buffer.__dict__.pop("_get_samples", None)
+            if lean:
+                buffer._get_samples = lean_samples(buffer)
+            np.random.seed(3)  # noqa: NPY002 (SB3's get() draws its permutation from the global generator)
+            batches[lean] = [list(b) for _ in range(2) for b in buffer.get(24)]
+        assert len(batches[True]) == 2 * 3  # 64 rows: two of 24 and one of 16, twice
+        for ours, theirs in zip(batches[True], batches[False], strict=True):
+            for a, b in zip(ours, theirs, strict=True):
+                assert a.dtype == b.dtype and a.shape == b.shape and torch.equal(a, b)
+    buffer.__dict__.pop("_get_samples", None)
+    assert lean_samples(sb3.SAC("MlpPolicy", env, device="cpu", buffer_size=100).replay_buffer) is None
+
+
+def test_the_lean_update_leaves_other_policies_to_sb3():
+    import stable_baselines3 as sb3
+    import torch
+
+    from agents.rollouts import install_lean_update, lean_evaluate_actions
+
+    env = make_vec_env("HermiesRandom-v0", n_envs=2, seed=0, action_mode="motor_driver")
+    for model in (
+        sb3.PPO("MlpPolicy", env, seed=0, device="cpu", policy_kwargs={"activation_fn": torch.nn.ELU}),
+        sb3.PPO("MlpPolicy", env, seed=0, device="cpu", use_sde=True),
+        sb3.PPO("MlpPolicy", env, seed=0, device="cpu", policy_kwargs={"share_features_extractor": False}),
+    ):
+        assert lean_evaluate_actions(model.policy) is None
+        install_lean_update(model)  # the minibatches only
+        assert "evaluate_actions" not in vars(model.policy) and "_get_samples" in vars(model.rollout_buffer)
+    sac = sb3.SAC("MlpPolicy", env, device="cpu", buffer_size=100)
+    assert not install_lean_update(sac)
+
+
+def test_training_with_the_lean_forward_and_update_learns_the_same_weights(tmp_path, monkeypatch):
     import stable_baselines3 as sb3
     import torch
 
@@ -350,14 +439,19 @@ def test_training_with_the_lean_forward_learns_the_same_weights(tmp_path, monkey
         return sb3.PPO.load(tmp_path / name / "model.zip", device="cpu").policy.state_dict()
 
     installed = []
-    real = training.install_lean_forward
+    real, real_update = training.install_lean_forward, training.install_lean_update
     monkeypatch.setattr(
         training, "install_lean_forward", lambda p: installed.append(real(p)) or installed[-1]
     )
+    monkeypatch.setattr(
+        training, "install_lean_update",
+        lambda m: installed.append(real_update(m) and "evaluate_actions" in vars(m.policy)) or installed[-1],
+    )  # fmt: skip
     lean = run("lean")
     monkeypatch.setattr(training, "install_lean_forward", lambda p: False)
+    monkeypatch.setattr(training, "install_lean_update", lambda m: False)
     plain = run("plain")
-    assert installed == [True]
+    assert installed == [True, True]
     assert lean.keys() == plain.keys()
     for key in lean:
         assert torch.equal(lean[key], plain[key]), key
