@@ -168,11 +168,28 @@ def record(dtype: np.dtype, **fields: float) -> tuple:
     """One record of the structured ``dtype`` from its fields by name, as the tuple (in the dtype's
     field order) that assigning to an element takes; ``ValueError`` naming any field missing or
     unknown (no field is left at a silent default)."""
-    if len(fields) != len(dtype.names) or not all(name in fields for name in dtype.names):
+    names = _NAMES.get(dtype)
+    if names is None:
+        names = _NAMES[dtype] = (dtype.names, frozenset(dtype.names))
+    if fields.keys() != names[1]:
         missing = [n for n in dtype.names if n not in fields]
         unknown = [n for n in fields if n not in dtype.names]
         raise ValueError(f"a record of {dtype.names} needs every field: missing {missing}, unknown {unknown}")
-    return tuple(fields[name] for name in dtype.names)
+    return tuple(map(fields.__getitem__, names[0]))
+
+
+def zero(records: np.ndarray) -> None:
+    """Every field of the structured array ``records`` (e.g. one vehicle's row) zero, as
+    ``records[...] = 0`` sets them (all bytes 0: 0, 0.0, False), as one fill of its bytes when
+    it is contiguous instead of numpy's assignment field by field (several us a row)."""
+    if records.flags.c_contiguous:
+        records.view(np.uint8).fill(0)
+    else:
+        records[...] = 0
+
+
+#: record's field names of each dtype, in order and as a set
+_NAMES: dict[np.dtype, tuple[tuple[str, ...], frozenset[str]]] = {}
 
 
 #: ``SpaceIO.handles``: Chipmunk entry points and pointers, and the batch buffers' layouts.

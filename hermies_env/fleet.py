@@ -23,9 +23,10 @@ import math
 import numpy as np
 import pymunk
 import pymunk.batch as pb
+from pymunk._chipmunk import lib as _chipmunk
 
 from hermies_env import _kernels as K
-from hermies_env.state import capture_fleet, restore_fleet, set_constraint_impulse
+from hermies_env.state import capture_fleet, impulse_pointer, restore_fleet
 from hermies_env.vehicle import VehicleSpec
 
 #: Speed below which the casters' and wheels' rolling resistance fades out
@@ -41,7 +42,21 @@ _FORCE_FIELDS = _BF.FORCE | _BF.TORQUE | _BF.ANGLE | _BF.POSITION | _BF.VELOCITY
 SOLVER_ITERATIONS = 10
 #: Half length of each caster's groove along its heading, m: far more than a contact moves in a step.
 GROOVE_HALF_LENGTH = 1.0
-_NO_IMPULSE = np.zeros(2)
+_set_position = _chipmunk.cpBodySetPosition
+
+
+def _rest(body, x: float, y: float, angle: float) -> None:
+    """The Chipmunk body ``body`` (a ``cpBody *``) at rest at ``(x, y)``, ``angle``, with no force
+    or torque: Pymunk's ``position``, ``angle``, ``velocity``, ``angular_velocity``, ``force`` and
+    ``torque`` setters in that order, as the calls they make."""
+    _chipmunk.cpBodySetPosition(body, (x, y))
+    _chipmunk.cpBodySetAngle(body, angle)
+    _chipmunk.cpBodySetVelocity(body, (0.0, 0.0))
+    _chipmunk.cpBodySetAngularVelocity(body, 0.0)
+    _chipmunk.cpBodySetForce(body, (0.0, 0.0))
+    _chipmunk.cpBodySetTorque(body, 0.0)
+
+
 #: How hard a caster's stick holds under the implicit caster solver (``Fleet(implicit_casters=True)``,
 #: ``caster_solver="implicit"``), N s/m: within a physics step the stuck contact resists a sideways
 #: velocity with this (a spring of this over ``dt``), so at every rate the held force follows within a
@@ -352,6 +367,8 @@ class Fleet:
         self.forks = [[pymunk.Body(1.0, 1.0, body_type=fork_type) for _ in range(c)] for _ in range(m)]
         self.anchors = [[pymunk.Body(body_type=pymunk.Body.KINEMATIC) for _ in range(c)] for _ in range(m)]
         self.joints: list[list[tuple[pymunk.Constraint, ...]]] = [[] for _ in range(m)]
+        # each joint's accumulated impulse where Chipmunk keeps it (hermies_env.state.impulse_pointer)
+        self._impulses: list[list[tuple]] = [[] for _ in range(m)]
         for v in range(m):
             self.spaces[v].iterations = self.solver_iterations
             self.spaces[v].add(self.bodies[v], *self.forks[v], *self.anchors[v])
@@ -467,32 +484,26 @@ class Fleet:
         x, y, yaw = (float(v) for v in pose)
         c, s = math.cos(yaw), math.sin(yaw)
         gx, gy = float(self.vehicle[m]["com_x"]), float(self.vehicle[m]["com_y"])
-        body = self.bodies[m]
-        body.position = (x + c * gx - s * gy, y + s * gx + c * gy)
-        body.angle = yaw
-        body.velocity = (0.0, 0.0)
-        body.angular_velocity = 0.0
-        body.force = (0.0, 0.0)
-        body.torque = 0.0
-        for j in range(self.n_casters):  # forks trailing straight behind, at rest
-            sx, sy = float(self.caster[m, j]["offset_x"]) + gx, float(self.caster[m, j]["offset_y"]) + gy
-            wx, wy = x + c * sx - s * sy, y + s * sx + c * sy
-            fork = self.forks[m][j]
-            fork.position = (wx, wy)
-            fork.angle = yaw
-            fork.velocity = (0.0, 0.0)
-            fork.angular_velocity = 0.0
-            fork.force = (0.0, 0.0)
-            fork.torque = 0.0
-            trail = float(self.caster[m, j]["trail"])
-            self.anchors[m][j].position = (wx - trail * c, wy - trail * s)
-            self.caster_state[m, j] = (yaw, 0.0, 0.0, 0.0)
+        # Chipmunk's setters themselves (what Pymunk's properties call), without the properties'
+        # Python around each one: a reset sets about fifty of them
+        _rest(self.bodies[m]._body, x + c * gx - s * gy, y + s * gx + c * gy, yaw)
+        if self.n_casters:
+            casters = self.caster[m]
+            sxs, sys_ = (casters["offset_x"] + gx).tolist(), (casters["offset_y"] + gy).tolist()
+            trails = casters["trail"].tolist()
+            for j, (fork, anchor) in enumerate(zip(self.forks[m], self.anchors[m], strict=True)):
+                sx, sy = sxs[j], sys_[j]  # forks trailing straight behind, at rest
+                wx, wy = x + c * sx - s * sy, y + s * sx + c * sy
+                _rest(fork._body, wx, wy, yaw)
+                _set_position(anchor._body, (wx - trails[j] * c, wy - trails[j] * s))
+            K.zero(self.caster_state[m])
+            self.caster_state[m]["angle"] = yaw
         self._make_joints(m)
-        self.wheel_state[m] = 0
+        K.zero(self.wheel_state[m])
         if steering is not None:
             self.wheel_state[m]["servo"] = steering
         w = self.wheel[m]
-        self.scratch[m] = 0
+        K.zero(self.scratch[m])
         self.scratch[m]["steer"] = self.wheel_state[m]["servo"] * w["steering_scale"] + w["steering_offset"]
         self.body[m] = ((x, y, yaw), (0.0, 0.0, 0.0), 0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0))
 
@@ -511,34 +522,41 @@ class Fleet:
         if spec is None or self.implicit_casters or len(self.joints[m]) != len(spec.casters):
             space.remove(*(joint for joints in self.joints[m] for joint in joints))
             self.joints[m] = []
+            self._impulses[m] = []
         if spec is None or self.implicit_casters:
             return
         chassis = self.bodies[m]
         made = bool(self.joints[m])
         for j, c in enumerate(spec.casters):
             fork, anchor = self.forks[m][j], self.anchors[m][j]
-            offset = (float(self.caster[m, j]["offset_x"]), float(self.caster[m, j]["offset_y"]))
+            row = self.caster[m, j]
+            offset = (float(row["offset_x"]), float(row["offset_y"]))
             groove_ends = ((-c.trail - GROOVE_HALF_LENGTH, 0.0), (-c.trail + GROOVE_HALF_LENGTH, 0.0))
-            if made:
+            if made:  # Chipmunk's setters, as Pymunk's properties call them
                 pivot, swivel, groove = self.joints[m][j]
-                pivot.anchor_a = offset
-                groove.groove_a, groove.groove_b = groove_ends
-                for joint in (pivot, swivel, groove):
-                    set_constraint_impulse(joint, _NO_IMPULSE)
+                _chipmunk.cpPivotJointSetAnchorA(pivot._constraint, offset)
+                _chipmunk.cpGrooveJointSetGrooveA(groove._constraint, groove_ends[0])
+                _chipmunk.cpGrooveJointSetGrooveB(groove._constraint, groove_ends[1])
+                for impulse, size in self._impulses[m][j]:
+                    for i in range(size):
+                        impulse[i] = 0.0
             else:
                 pivot = pymunk.PivotJoint(chassis, fork, offset, (0.0, 0.0))
                 swivel = pymunk.SimpleMotor(chassis, fork, 0.0)
                 groove = pymunk.GrooveJoint(fork, anchor, *groove_ends, (0.0, 0.0))
                 groove.max_bias = 0.0  # the anchor is put back on the contact at every step
             # Coulomb friction: the motor's largest torque; regularised: a torque of caster_contacts
-            swivel.max_force = c.swivel_friction if self.caster[m, j]["swivel_slip"] == 0.0 else 0.0
-            groove.max_force = c.mu * float(self.caster[m, j]["normal_load"])
+            _chipmunk.cpConstraintSetMaxForce(
+                swivel._constraint, c.swivel_friction if row["swivel_slip"] == 0.0 else 0.0
+            )
+            _chipmunk.cpConstraintSetMaxForce(groove._constraint, c.mu * float(row["normal_load"]))
             if not made:
                 # Chipmunk solves the joints in the order added. The resolved solver puts the groove first,
                 # so that within one iteration the pivot and the swivel pass its impulse on to the chassis
                 # (the light fork between them otherwise holds most of it back; v0: pivot first).
                 space.add(*((groove, pivot, swivel) if self.anchor_lead else (pivot, swivel, groove)))
                 self.joints[m].append((pivot, swivel, groove))
+                self._impulses[m].append(tuple(impulse_pointer(joint) for joint in (pivot, swivel, groove)))
 
     # --------------------------------------------------------------------- step
     def run(

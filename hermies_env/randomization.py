@@ -142,12 +142,14 @@ class Randomization:
     def sample_plan(self, vehicle: VehicleSpec, rng: np.random.Generator, dt: float) -> Plan:
         """A random rotation, translation or moving-ICR path for ``vehicle``."""
         p = np.asarray(self.task_weights, dtype=float)
+        cdf = (p / p.sum()).cumsum()
+        cdf /= cdf[-1]
         u = rng.uniform
         for _ in range(50):
-            kind = int(rng.choice(3, p=p / p.sum()))
+            kind = _choice(rng, cdf)
             try:
                 if kind == 0:
-                    angle = math.radians(float(u(*self.rotation_deg))) * float(rng.choice([-1.0, 1.0]))
+                    angle = math.radians(float(u(*self.rotation_deg))) * _sign(rng)
                     r, bearing = float(u(*self.icr_distance)), float(u(-math.pi, math.pi))
                     center = (r * math.cos(bearing), r * math.sin(bearing))
                     gaps = np.hypot(*(vehicle.wheel_positions - np.asarray(center)).T)
@@ -155,7 +157,7 @@ class Randomization:
                         continue
                     return tasks.rotation(vehicle, angle, center, dt=dt)
                 if kind == 1:
-                    dist = float(u(*self.translation_distance)) * float(rng.choice([-1.0, 1.0]))
+                    dist = float(u(*self.translation_distance)) * _sign(rng)
                     heading = math.radians(float(u(*self.translation_heading_deg)))
                     return tasks.translation(vehicle, dist, heading, dt=dt)
                 curv = (float(u(*self.path_curvature)), float(u(*self.path_curvature)))
@@ -169,3 +171,16 @@ class Randomization:
             except ValueError:  # an infeasible draw (e.g. steering through 90 deg): redraw
                 continue
         raise ValueError("could not draw a feasible task in 50 tries: check the task ranges")
+
+
+# ``Generator.choice``'s draws without its per-call checks (a reset draws a task or two; the
+# checks took a fifth of sample_plan's own time): tests/test_hotpath.py holds them to choice's.
+def _choice(rng: np.random.Generator, cdf: np.ndarray) -> int:
+    """``int(rng.choice(len(p), p=p))`` for the normalised cumulative ``cdf`` of ``p``, the same
+    draw from the same generator state (one ``rng.random()``)."""
+    return int(cdf.searchsorted(rng.random(), side="right"))
+
+
+def _sign(rng: np.random.Generator) -> float:
+    """``float(rng.choice([-1.0, 1.0]))``, the same draw (one ``rng.integers(0, 2)``)."""
+    return 1.0 if rng.integers(0, 2) else -1.0

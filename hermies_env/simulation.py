@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from hermies_env import _kernels as K
 from hermies_env import _plan_kernels as PK
 from hermies_env import core
 from hermies_env.config import EnvConfig
@@ -174,7 +175,7 @@ class Simulation:
         self._write_plan(m, plan)
         pose = self.fleet.pose[m]
         ep = self.episode[m : m + 1]  # a view: field assignments write through
-        ep[0] = 0
+        K.zero(ep)
         ep["n_steps"] = plan.n_steps
         ep["goal_ratio"] = plan.goal_ratio
         ep["rotation"] = plan.progress_kind == "rotation"
@@ -182,7 +183,7 @@ class Simulation:
         ep["start_yaw"] = pose[2]
         ep["weights"] = weights.as_tuple()
         self.term_weights[m] = [w for _, w in weights.extra]
-        self.readings[m] = 0
+        K.zero(self.readings[m])
         self.held[m] = 0.0
         self.reward[m] = 0.0
         self.terminated[m] = False

@@ -47,6 +47,7 @@ __all__ = [
     "FleetState",
     "SimulationState",
     "constraint_impulse",
+    "impulse_pointer",
     "set_constraint_impulse",
 ]
 
@@ -80,7 +81,9 @@ _IMPULSE_LAYOUT: dict[type, tuple[int, int]] = {
 _checked: list[bool] = []
 
 
-def _impulse_pointer(constraint: pymunk.Constraint):
+def impulse_pointer(constraint: pymunk.Constraint) -> tuple[Any, int]:
+    """(a ``double *`` to ``constraint``'s accumulated impulse in Chipmunk's struct, its number
+    of doubles), valid while the constraint lives; ``ValueError`` for an unsupported class."""
     from pymunk._chipmunk import ffi
 
     layout = _IMPULSE_LAYOUT.get(type(constraint))
@@ -98,7 +101,7 @@ def _impulse_pointer(constraint: pymunk.Constraint):
 def constraint_impulse(constraint: pymunk.Constraint) -> np.ndarray:
     """(2,) the impulse Chipmunk accumulated on ``constraint`` over its last step (``jAcc``; a
     motor's is a scalar, in slot 0), N s."""
-    ptr, size = _impulse_pointer(constraint)
+    ptr, size = impulse_pointer(constraint)
     out = np.zeros(2)
     for i in range(size):
         out[i] = ptr[i]
@@ -108,7 +111,7 @@ def constraint_impulse(constraint: pymunk.Constraint) -> np.ndarray:
 def set_constraint_impulse(constraint: pymunk.Constraint, impulse: np.ndarray) -> None:
     """Make ``impulse`` (as :func:`constraint_impulse` returns it) ``constraint``'s accumulated
     impulse: the next step warm-starts from it."""
-    ptr, size = _impulse_pointer(constraint)
+    ptr, size = impulse_pointer(constraint)
     for i in range(size):
         ptr[i] = float(impulse[i])
 

@@ -24,6 +24,8 @@ GRAVITY = 9.81  # m/s^2
 
 
 def _check_finite(name: str, value: float) -> None:
+    if type(value) is float and value - value == 0.0:  # the common case, first: a finite float
+        return
     if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
         raise ValueError(f"{name} must be a number, got {value!r}")
     if not math.isfinite(value):
@@ -476,6 +478,11 @@ class Payload:
         _check_nonnegative("payload.yaw_inertia", self.yaw_inertia)
 
 
+#: VehicleSpec._support_solve's (stiffnesses, basis, normal matrix) by support layout: the
+#: randomisation never moves a support, so every episode's vehicle reuses its layout's (read-only)
+_SUPPORT_SYSTEMS: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
 @dataclass(frozen=True, repr=False)
 class VehicleSpec:
     """A whole vehicle. Validated on construction; derived quantities are properties.
@@ -577,11 +584,23 @@ class VehicleSpec:
 
     def _support_solve(self, rhs: np.ndarray) -> np.ndarray:
         """``N_j = k_j (a + b x_j + c y_j)`` with ``(sum N, sum N x, sum N y) = rhs``."""
-        pts = [w.position for w in self.wheels] + [c.position for c in self.casters]
-        k = np.array([1.0] * len(self.wheels) + [c.support_stiffness for c in self.casters])
-        P = np.array(pts, dtype=float)
-        basis = np.column_stack([np.ones(len(P)), P[:, 0], P[:, 1]])  # (S, 3)
-        lhs = basis.T @ (k[:, None] * basis)
+        key = (
+            tuple(w.position for w in self.wheels),
+            tuple((c.position, c.support_stiffness) for c in self.casters),
+        )
+        system = _SUPPORT_SYSTEMS.get(key)
+        if system is None:
+            pts = [w.position for w in self.wheels] + [c.position for c in self.casters]
+            k = np.array([1.0] * len(self.wheels) + [c.support_stiffness for c in self.casters])
+            P = np.array(pts, dtype=float)
+            basis = np.column_stack([np.ones(len(P)), P[:, 0], P[:, 1]])  # (S, 3)
+            lhs = basis.T @ (k[:, None] * basis)
+            for a in (k, basis, lhs):
+                a.setflags(write=False)
+            if len(_SUPPORT_SYSTEMS) >= 64:  # a handful of layouts in practice
+                _SUPPORT_SYSTEMS.clear()
+            system = _SUPPORT_SYSTEMS[key] = (k, basis, lhs)
+        k, basis, lhs = system
         try:
             coef = np.linalg.solve(lhs, rhs)
         except np.linalg.LinAlgError:

@@ -7,6 +7,8 @@ import hashlib
 import gymnasium as gym
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import hermies_env  # noqa: F401  (registers the envs)
 from agents.vec_env import make_vec_env, to_sb3
@@ -165,6 +167,24 @@ def test_episodes_drawn_are_the_recorded_ones_bit_for_bit():
     assert episodes_digest({}, range(20), 40) in RECORDED["plain"]
     assert episodes_digest({"sensors": ("gyro", "pose_fix")}, range(5), 40) in RECORDED["sensors"]
     assert episodes_digest({}, range(3), None) in RECORDED["full3"]
+
+
+@given(
+    st.lists(st.floats(0.0, 10.0), min_size=2, max_size=5).filter(lambda w: sum(w) > 0),
+    st.integers(0, 2**32 - 1),
+)
+@settings(max_examples=60, deadline=None)
+def test_the_task_draw_is_generator_choices(weights, seed):
+    from hermies_env.randomization import _choice, _sign
+
+    p = np.asarray(weights, dtype=float)
+    cdf = (p / p.sum()).cumsum()
+    cdf /= cdf[-1]
+    ours, numpys = np.random.default_rng(seed), np.random.default_rng(seed)
+    for _ in range(20):
+        assert _choice(ours, cdf) == int(numpys.choice(len(p), p=p / p.sum()))
+        assert _sign(ours) == float(numpys.choice([-1.0, 1.0]))
+    assert ours.random() == numpys.random()  # the same state after them
 
 
 def builders_digest(n=200):
