@@ -17,7 +17,9 @@ of wall time after a warm-up:
    ``SyncVectorEnv`` and ``AsyncVectorEnv`` over the single env and against the
    single env itself, and the native vector env on every core (``num_threads=None``,
    ``native_all_cores``, and its ratio to one core, ``all_cores_speedup``; the two measured in
-   turn three times, medians: :func:`threads_speedup`).
+   turn three times, medians: :func:`threads_speedup`), and at the largest M what the cores give
+   independent work: one one-thread process per core alone and all at once (``hardware``,
+   :func:`processes_speedup`), the ceiling of ``all_cores_speedup``.
    ``AsyncVectorEnv`` starts one process per sub-env, so it is only measured up
    to ``--async-max`` sub-envs;
 3. PPO's end-to-end training steps per second (rollouts and updates,
@@ -48,6 +50,7 @@ import argparse
 import os
 import time
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -125,6 +128,78 @@ def threads_speedup(env_id: str, num_envs: int, seconds: float, rounds: int) -> 
         "all_cores_speedup": float(np.median([b / a for a, b in zip(one, every, strict=True)])),
         "native_rounds": one,
         "native_all_cores_rounds": every,
+    }
+
+
+def _rate_worker(conn: Any, env_id: str, num_envs: int, core: int, seconds: float, barrier: Any) -> None:
+    """One process of :func:`processes_speedup`: on ``core`` alone, its own one-thread vector env;
+    answers each message with a measurement (after ``barrier`` for ``"together"``), until None."""
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {core})
+    venv = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", num_threads=1)
+    try:
+        vehicle_steps_per_second(venv, min(seconds, 0.5))  # compiled code loaded, caches warm
+        conn.send("ready")
+        while (message := conn.recv()) is not None:
+            if message == "together":
+                barrier.wait()
+            conn.send(vehicle_steps_per_second(venv, seconds))
+    finally:
+        venv.close()
+
+
+def processes_speedup(env_id: str, num_envs: int, seconds: float, rounds: int) -> dict | None:
+    """What the machine's cores give independent work, the ceiling of :func:`threads_speedup`:
+    one process per core (each pinned to its core, its own one-thread native vector env of
+    ``num_envs``), measured alone and then all at once, ``rounds`` times (each round another
+    process alone): the medians of the one alone (``alone``) and of the sum of all at once
+    (``together``), the median of each round's ratio (``processes_speedup``) and every round's
+    figures. None on a single core."""
+    import multiprocessing as mp
+
+    cores = (
+        sorted(os.sched_getaffinity(0))
+        if hasattr(os, "sched_getaffinity")
+        else list(range(available_cores()))
+    )
+    if len(cores) < 2:
+        return None
+    ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+    barrier = ctx.Barrier(len(cores))
+    pipes, procs = [], []
+    for core in cores:
+        parent, child = ctx.Pipe()
+        proc = ctx.Process(
+            target=_rate_worker, args=(child, env_id, num_envs, core, seconds, barrier), daemon=True
+        )
+        proc.start()
+        pipes.append(parent)
+        procs.append(proc)
+    alone: list[float] = []
+    together: list[float] = []
+    try:
+        for conn in pipes:
+            if conn.recv() != "ready":
+                raise RuntimeError("a process of processes_speedup did not start")
+        for r in range(rounds):
+            pipes[r % len(pipes)].send("alone")
+            alone.append(pipes[r % len(pipes)].recv())
+            for conn in pipes:
+                conn.send("together")
+            together.append(sum(conn.recv() for conn in pipes))
+    finally:
+        for conn in pipes:
+            conn.send(None)
+        for proc in procs:
+            proc.join(timeout=30)
+    return {
+        "processes": len(cores),
+        "num_envs": num_envs,
+        "alone": float(np.median(alone)),
+        "together": float(np.median(together)),
+        "processes_speedup": float(np.median([b / a for a, b in zip(alone, together, strict=True)])),
+        "alone_rounds": alone,
+        "together_rounds": together,
     }
 
 
@@ -536,6 +611,14 @@ def main(argv: list[str] | None = None) -> dict:
             + f"; {row['all_cores_speedup']:4.2f}x"
         )
     out["vector"] = {"env_id": args.vector_env, "single_steps_per_s": single, "rows": rows, "cores": cores}
+    # what the cores give independent processes, at the largest M: the threads' ceiling
+    hardware = processes_speedup(vid, max(args.num_envs), args.seconds, THREAD_ROUNDS)
+    if hardware is not None:
+        out["vector"]["hardware"] = hardware
+        print(
+            f"  {hardware['processes']} one-thread processes at once, one per core, M = {hardware['num_envs']}: "
+            f"{hardware['processes_speedup']:4.2f}x one alone (the cores' ceiling for the threads above)"
+        )
 
     # 3. PPO end to end
     if not args.skip_ppo:

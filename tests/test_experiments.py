@@ -249,6 +249,22 @@ def test_benchmark_measures_each_classical_controller_at_both_batch_sizes():
         assert set(row) == {"1", "3"} and all(us > 0 for us in row.values())
 
 
+def test_benchmark_measures_what_the_cores_give_independent_processes():
+    from experiments.benchmark import processes_speedup
+    from hermies_env import full_env_id
+    from hermies_env.threads import available_cores
+
+    row = processes_speedup(full_env_id("HermiesRandom-v0"), 4, 0.05, 2)
+    if available_cores() < 2:
+        assert row is None
+        return
+    alone, together = row["alone_rounds"], row["together_rounds"]
+    assert row["processes"] == available_cores() and row["num_envs"] == 4
+    assert len(alone) == len(together) == 2 and all(x > 0 for x in alone + together)
+    assert row["alone"] == float(np.median(alone)) and row["together"] == float(np.median(together))
+    assert row["processes_speedup"] == float(np.median([b / a for a, b in zip(alone, together)]))
+
+
 def test_benchmark_measures_one_core_and_every_core_in_turn():
     from experiments.benchmark import threads_speedup
     from hermies_env import full_env_id
