@@ -302,22 +302,35 @@ def test_the_direct_actor_gives_sb3s_deterministic_actions_bit_for_bit():
     )
 
 
-@pytest.mark.parametrize(
+#: The MLP actor-critics the lean forward and update are checked on: SB3's default, ReLU with
+#: another initial log-std, and separate layer widths for the actor and the critic.
+LEAN_ARCHS = pytest.mark.parametrize(
     "policy_kwargs",
     [{}, {"activation_fn": "relu", "log_std_init": -1.3}, {"net_arch": {"pi": [32], "vf": [16, 16]}}],
     ids=["tanh", "relu", "separate"],
 )
-def test_the_lean_forward_gives_sb3s_rollout_step_bit_for_bit(policy_kwargs):
+
+
+def lean_arch_ppo(policy_kwargs):
+    """(an SB3 PPO with ``policy_kwargs``, "relu" as torch's ReLU, on two motor-driver sub-envs, the env)."""
     import stable_baselines3 as sb3
     import torch
-
-    from agents.rollouts import install_lean_forward, lean_forward, remove_lean_forward
 
     kw = dict(policy_kwargs)
     if kw.get("activation_fn") == "relu":
         kw["activation_fn"] = torch.nn.ReLU
     env = make_vec_env("HermiesRandom-v0", n_envs=2, seed=0, action_mode="motor_driver")
-    policy = sb3.PPO("MlpPolicy", env, seed=0, device="cpu", policy_kwargs=kw).policy
+    return sb3.PPO("MlpPolicy", env, seed=0, device="cpu", policy_kwargs=kw), env
+
+
+@LEAN_ARCHS
+def test_the_lean_forward_gives_sb3s_rollout_step_bit_for_bit(policy_kwargs):
+    import torch
+
+    from agents.rollouts import install_lean_forward, lean_forward, remove_lean_forward
+
+    model, env = lean_arch_ppo(policy_kwargs)
+    policy = model.policy
     fast = lean_forward(policy)
     assert fast is not None
     obs = torch.as_tensor(np.random.default_rng(0).normal(0, 3, (64, env.observation_space.shape[0]))).float()
@@ -339,38 +352,35 @@ def test_the_lean_forward_gives_sb3s_rollout_step_bit_for_bit(policy_kwargs):
     assert "forward" not in vars(policy)
 
 
-def test_the_lean_forward_leaves_other_policies_to_sb3():
+def other_ppos(env):
+    """PPOs on ``env`` whose policies the lean forward and evaluation leave to SB3: an activation
+    other than tanh and ReLU, a state-dependent exploration, separate feature extractors."""
     import stable_baselines3 as sb3
     import torch
 
-    from agents.rollouts import install_lean_forward, lean_forward
-
-    env = make_vec_env("HermiesRandom-v0", n_envs=2, seed=0, action_mode="motor_driver")
-    for model in (
+    return (
         sb3.PPO("MlpPolicy", env, seed=0, device="cpu", policy_kwargs={"activation_fn": torch.nn.ELU}),
         sb3.PPO("MlpPolicy", env, seed=0, device="cpu", use_sde=True),
         sb3.PPO("MlpPolicy", env, seed=0, device="cpu", policy_kwargs={"share_features_extractor": False}),
-    ):
+    )
+
+
+def test_the_lean_forward_leaves_other_policies_to_sb3():
+    from agents.rollouts import install_lean_forward, lean_forward
+
+    env = make_vec_env("HermiesRandom-v0", n_envs=2, seed=0, action_mode="motor_driver")
+    for model in other_ppos(env):
         assert lean_forward(model.policy) is None
         assert not install_lean_forward(model.policy) and "forward" not in vars(model.policy)
 
 
-@pytest.mark.parametrize(
-    "policy_kwargs",
-    [{}, {"activation_fn": "relu", "log_std_init": -1.3}, {"net_arch": {"pi": [32], "vf": [16, 16]}}],
-    ids=["tanh", "relu", "separate"],
-)
+@LEAN_ARCHS
 def test_the_lean_update_gives_sb3s_evaluation_and_gradients_bit_for_bit(policy_kwargs):
-    import stable_baselines3 as sb3
     import torch
 
     from agents.rollouts import install_lean_update, lean_evaluate_actions, remove_lean_update
 
-    kw = dict(policy_kwargs)
-    if kw.get("activation_fn") == "relu":
-        kw["activation_fn"] = torch.nn.ReLU
-    env = make_vec_env("HermiesRandom-v0", n_envs=2, seed=0, action_mode="motor_driver")
-    model = sb3.PPO("MlpPolicy", env, seed=0, device="cpu", policy_kwargs=kw)
+    model, env = lean_arch_ppo(policy_kwargs)
     policy = model.policy
     fast = lean_evaluate_actions(policy)
     assert fast is not None
@@ -427,16 +437,11 @@ def test_the_lean_minibatches_are_sb3s():
 
 def test_the_lean_update_leaves_other_policies_to_sb3():
     import stable_baselines3 as sb3
-    import torch
 
     from agents.rollouts import install_lean_update, lean_evaluate_actions
 
     env = make_vec_env("HermiesRandom-v0", n_envs=2, seed=0, action_mode="motor_driver")
-    for model in (
-        sb3.PPO("MlpPolicy", env, seed=0, device="cpu", policy_kwargs={"activation_fn": torch.nn.ELU}),
-        sb3.PPO("MlpPolicy", env, seed=0, device="cpu", use_sde=True),
-        sb3.PPO("MlpPolicy", env, seed=0, device="cpu", policy_kwargs={"share_features_extractor": False}),
-    ):
+    for model in other_ppos(env):
         assert lean_evaluate_actions(model.policy) is None
         install_lean_update(model)  # the minibatches only
         assert "evaluate_actions" not in vars(model.policy) and "_get_samples" in vars(model.rollout_buffer)
