@@ -250,10 +250,8 @@ class DeterministicActor:
 
         with th.no_grad():
             tensor = obs_as_tensor(np.array(obs), self._device)
-            if self._layers is not None:
-                mean = tensor.float()  # what SB3's preprocessing does to a Box observation
-                for fn, *params in self._layers:
-                    mean = fn(mean, *params)
+            if self._layers is not None:  # the float: what SB3's preprocessing does to a Box observation
+                mean = _run_layers(tensor.float(), self._layers)
             else:
                 features = BasePolicy.extract_features(policy, tensor, policy.pi_features_extractor)
                 mean = policy.action_net(policy.mlp_extractor.forward_actor(features))
@@ -266,11 +264,17 @@ def _actor_layers(policy: Any) -> list[tuple] | None:
     """The actor of an ``MlpPolicy`` as ``(function, *parameters)`` steps, each what its module's
     ``forward`` calls, ending with ``action_net``; None for any other actor."""
     import torch as th
-    from stable_baselines3.common.torch_layers import FlattenExtractor
 
-    if type(policy.pi_features_extractor) is not FlattenExtractor or len(policy.observation_space.shape) != 1:
+    if not _flat_features(policy):
         return None
     return _plain_layers(th.nn.Sequential(*policy.mlp_extractor.policy_net, policy.action_net))
+
+
+def _flat_features(policy: Any) -> bool:
+    """Whether ``policy``'s features are its one-dimensional observations, flattened."""
+    from stable_baselines3.common.torch_layers import FlattenExtractor
+
+    return type(policy.pi_features_extractor) is FlattenExtractor and len(policy.observation_space.shape) == 1
 
 
 def _plain_layers(net: Any) -> list[tuple] | None:
@@ -354,7 +358,7 @@ def install_lean_forward(policy: Any) -> bool:
         ref = type(policy).forward(policy, probe)
         th.random.set_rng_state(state)
         got = fast(probe)
-    if not all(a.dtype == b.dtype and th.equal(a, b) for a, b in zip(got, ref, strict=True)):
+    if not _same_tensors(got, ref):
         return False
     policy.forward = fast
     return True
@@ -383,7 +387,7 @@ def lean_evaluate_actions(policy: Any) -> Callable[..., tuple] | None:
 
     import torch as th
 
-    if not _direct_actor(policy) or not policy.share_features_extractor or _actor_layers(policy) is None:
+    if not _direct_actor(policy) or not policy.share_features_extractor or not _flat_features(policy):
         return None
     actor = _plain_layers(policy.mlp_extractor.policy_net)
     critic = _plain_layers(policy.mlp_extractor.value_net)
@@ -487,12 +491,18 @@ def _same_evaluation(policy: Any, fast: Callable[..., tuple]) -> bool:
         for p, g in zip(params, saved, strict=True):
             p.grad = g
     (ref, ref_grads), (got, got_grads) = results
-    same = all(
-        a.dtype == b.dtype and a.shape == b.shape and th.equal(a, b) for a, b in zip(got, ref, strict=True)
-    )
-    return same and all(
-        (a is None and b is None) or (a is not None and b is not None and th.equal(a, b))
-        for a, b in zip(got_grads, ref_grads, strict=True)
+    return _same_tensors(got, ref) and _same_tensors(got_grads, ref_grads)
+
+
+def _same_tensors(got: Sequence[Any], ref: Sequence[Any]) -> bool:
+    """Whether two sequences of tensors (or Nones, as unused gradients) are equal element by
+    element, bit for bit, with the same dtypes and shapes."""
+    import torch as th
+
+    return len(got) == len(ref) and all(
+        (a is None and b is None)
+        or (a is not None and b is not None and a.dtype == b.dtype and a.shape == b.shape and th.equal(a, b))
+        for a, b in zip(got, ref, strict=True)
     )
 
 

@@ -42,7 +42,6 @@ _FORCE_FIELDS = _BF.FORCE | _BF.TORQUE | _BF.ANGLE | _BF.POSITION | _BF.VELOCITY
 SOLVER_ITERATIONS = 10
 #: Half length of each caster's groove along its heading, m: far more than a contact moves in a step.
 GROOVE_HALF_LENGTH = 1.0
-_set_position = _chipmunk.cpBodySetPosition
 
 
 def _rest(body, x: float, y: float, angle: float) -> None:
@@ -495,7 +494,7 @@ class Fleet:
                 sx, sy = sxs[j], sys_[j]  # forks trailing straight behind, at rest
                 wx, wy = x + c * sx - s * sy, y + s * sx + c * sy
                 _rest(fork._body, wx, wy, yaw)
-                _set_position(anchor._body, (wx - trails[j] * c, wy - trails[j] * s))
+                _chipmunk.cpBodySetPosition(anchor._body, (wx - trails[j] * c, wy - trails[j] * s))
             K.zero(self.caster_state[m])
             self.caster_state[m]["angle"] = yaw
         self._make_joints(m)

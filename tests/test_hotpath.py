@@ -323,6 +323,14 @@ def lean_arch_ppo(policy_kwargs):
     return sb3.PPO("MlpPolicy", env, seed=0, device="cpu", policy_kwargs=kw), env
 
 
+def assert_same_tensors(got, ref):
+    """Each tensor of ``got`` is ``ref``'s, bit for bit, with its dtype and shape."""
+    import torch
+
+    for a, b in zip(got, ref, strict=True):
+        assert a.dtype == b.dtype and a.shape == b.shape and torch.equal(a, b)
+
+
 @LEAN_ARCHS
 def test_the_lean_forward_gives_sb3s_rollout_step_bit_for_bit(policy_kwargs):
     import torch
@@ -340,8 +348,7 @@ def test_the_lean_forward_gives_sb3s_rollout_step_bit_for_bit(policy_kwargs):
             ref = (*type(policy).forward(policy, obs, deterministic), torch.rand(3))  # and the stream after
             torch.manual_seed(5)
             got = (*fast(obs, deterministic), torch.rand(3))
-        for a, b in zip(got, ref, strict=True):
-            assert a.dtype == b.dtype and a.shape == b.shape and torch.equal(a, b)
+        assert_same_tensors(got, ref)
     assert install_lean_forward(policy) and policy.forward is not type(policy).forward
     with torch.no_grad():
         torch.manual_seed(5)
@@ -395,8 +402,7 @@ def test_the_lean_update_gives_sb3s_evaluation_and_gradients_bit_for_bit(policy_
         loss = out[0].square().mean() - (out[1].exp() * 0.3).mean() - 0.01 * out[2].mean()
         results.append((out, torch.autograd.grad(loss, params)))
     (ref, ref_grads), (got, got_grads) = results
-    for a, b in zip(got, ref, strict=True):
-        assert a.dtype == b.dtype and a.shape == b.shape and torch.equal(a, b)
+    assert_same_tensors(got, ref)
     for a, b in zip(got_grads, ref_grads, strict=True):
         assert torch.equal(a, b)
     assert install_lean_update(model)
@@ -407,7 +413,6 @@ def test_the_lean_update_gives_sb3s_evaluation_and_gradients_bit_for_bit(policy_
 
 def test_the_lean_minibatches_are_sb3s():
     import stable_baselines3 as sb3
-    import torch
 
     from agents.rollouts import lean_samples
 
@@ -429,8 +434,7 @@ def test_the_lean_minibatches_are_sb3s():
             batches[lean] = [list(b) for _ in range(2) for b in buffer.get(24)]
         assert len(batches[True]) == 2 * 3  # 64 rows: two of 24 and one of 16, twice
         for ours, theirs in zip(batches[True], batches[False], strict=True):
-            for a, b in zip(ours, theirs, strict=True):
-                assert a.dtype == b.dtype and a.shape == b.shape and torch.equal(a, b)
+            assert_same_tensors(ours, theirs)
     buffer.__dict__.pop("_get_samples", None)
     assert lean_samples(sb3.SAC("MlpPolicy", env, device="cpu", buffer_size=100).replay_buffer) is None
 
