@@ -289,12 +289,18 @@ def test_a_directory_of_another_configuration_is_neither_resumed_nor_reused(tmp_
     assert again.skipped and again.model_dir == first.model_dir
     other_lr = (*TINY.get("ppo", ()), "learning_rate:0.000123")
     with pytest.raises(ValueError, match=r"holds another run.*hyperparams\['learning_rate'\].*0.000123"):
-        train(_config(tmp_path, "ppo", "run", timesteps=128, n_eval_episodes=0, hyperparams=other_lr, resume=True))
+        train(
+            _config(
+                tmp_path, "ppo", "run", timesteps=128, n_eval_episodes=0, hyperparams=other_lr, resume=True
+            )
+        )
     with pytest.raises(ValueError, match="seed: 0 there, 1 asked"):
         train(_config(tmp_path, "ppo", "run", timesteps=128, n_eval_episodes=0, seed=1, resume=True))
     kwargs = {**SHORT, "angle_deg": 12.0}
     with pytest.raises(ValueError, match="env_kwargs"):
-        train(_config(tmp_path, "ppo", "run", timesteps=128, n_eval_episodes=0, env_kwargs=kwargs, resume=True))
+        train(
+            _config(tmp_path, "ppo", "run", timesteps=128, n_eval_episodes=0, env_kwargs=kwargs, resume=True)
+        )
     longer = train(_config(tmp_path, "ppo", "run", timesteps=256, n_eval_episodes=0, resume=True))
     assert longer.resumed and longer.timesteps >= 256
 
@@ -337,8 +343,12 @@ def test_the_comparison_names_and_trains_its_learners_with_the_algorithm():
         quick=True, seeds=1, learner_action_modes=both, sensor_arms=("residual-force_heading",), extra_arms=()
     ).resolved()
     sac = CompareConfig(quick=True, seeds=1, algo="sac", learner_action_modes=both).resolved()
-    names = [e.name for e in entries(ppo) if e.learner and e.algo == "ppo" and "heading" not in e.name]  # PPO only:
-    assert "residual-force_heading-md-s" in [e.name for e in entries(ppo)]  # pure-asym-md and the sensor residual
+    names = [
+        e.name for e in entries(ppo) if e.learner and e.algo == "ppo" and "heading" not in e.name
+    ]  # PPO only:
+    assert "residual-force_heading-md-s" in [
+        e.name for e in entries(ppo)
+    ]  # pure-asym-md and the sensor residual
     assert "residual-force_heading-md-s" not in [e.name for e in entries(sac)]
     assert "pure" in names and "pure-md" in names and "pure-md-s" in names  # PPO's names kept
     sac_names = [e.name for e in entries(sac) if e.learner]

@@ -134,7 +134,9 @@ def test_the_filter_estimate_wrapper_appends_three_values_and_restarts_at_episod
 # ------------------------------------------------------------- residual on force_heading
 def test_residual_force_heading_at_zero_correction_is_force_heading():
     env = gym.make(ROTATE, **SENSED)
-    reference = run_episode(ForceHeadingController.from_env(env, **tuned_controller_kwargs("force_heading")), env, seed=9)  # as the residual builds it
+    reference = run_episode(
+        ForceHeadingController.from_env(env, **tuned_controller_kwargs("force_heading")), env, seed=9
+    )  # as the residual builds it
     wrapped = ResidualWrapper(gym.make(ROTATE, **SENSED), base="force_heading", scale=0.05)
 
     class Zero:
@@ -150,7 +152,9 @@ def test_residual_force_heading_at_zero_correction_is_force_heading():
                           {"base": "force_heading", "scale": 0.05})  # fmt: skip
     n_act = venv.action_space.shape[0]
     obs = venv.reset()
-    controller = ForceHeadingController.from_env(make_eval_vec_env("HermiesRotate-v0", 2, **SENSED), **tuned_controller_kwargs("force_heading"))
+    controller = ForceHeadingController.from_env(
+        make_eval_vec_env("HermiesRotate-v0", 2, **SENSED), **tuned_controller_kwargs("force_heading")
+    )
     want, _ = controller.predict(obs[:, :-n_act], episode_start=np.ones(2, bool))
     np.testing.assert_array_equal(obs[:, -n_act:], want)
 

@@ -39,7 +39,9 @@ def test_the_motor_driver_table_is_wide_with_a_utd_below_one_on_ppos_interface(a
     assert (
         hp["env_kwargs"]
         == ppo["env_kwargs"]
-        == {"wheel_driver_hz": 20.0}  # the env's default reward weights (agents.config.PURE_MOTOR_DRIVER_ENV_KWARGS)
+        == {
+            "wheel_driver_hz": 20.0
+        }  # the env's default reward weights (agents.config.PURE_MOTOR_DRIVER_ENV_KWARGS)
     )
     assert hp["env_wrapper"] == ppo["env_wrapper"]
     assert not {"n_steps", "n_epochs", "gae_lambda", "clip_range"} & set(hp)

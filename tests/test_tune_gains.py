@@ -136,7 +136,10 @@ def _entry(**gains) -> dict:
             {"force_heading": {"gainz": {}}},
             r"unknown key\(s\) \['gainz'\]; allowed: the gains \['heading_gains'\]",
         ),
-        ({"force_heading": {"heading_gains": 3}}, r"heading_gains must be a dict of the fields of HeadingGains \['k_yaw'"),
+        (
+            {"force_heading": {"heading_gains": 3}},
+            r"heading_gains must be a dict of the fields of HeadingGains \['k_yaw'",
+        ),
     ],
 )
 def test_a_bad_controllers_entry_is_refused_naming_it(tmp_path, controllers, message):
