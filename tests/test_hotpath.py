@@ -323,6 +323,19 @@ def lean_arch_ppo(policy_kwargs):
     return sb3.PPO("MlpPolicy", env, seed=0, device="cpu", policy_kwargs=kw), env
 
 
+def lean_case(policy_kwargs, lean):
+    """(``lean_arch_ppo``'s model, its policy, ``lean(policy)`` asserted to apply, a generator, 64
+    observations drawn from it, the env): the opening of the lean calls' bitwise tests."""
+    import torch
+
+    model, env = lean_arch_ppo(policy_kwargs)
+    fast = lean(model.policy)
+    assert fast is not None
+    rng = np.random.default_rng(0)
+    obs = torch.as_tensor(rng.normal(0, 3, (64, env.observation_space.shape[0]))).float()
+    return model, model.policy, fast, rng, obs, env
+
+
 def assert_same_tensors(got, ref):
     """Each tensor of ``got`` is ``ref``'s, bit for bit, with its dtype and shape."""
     import torch
@@ -337,11 +350,7 @@ def test_the_lean_forward_gives_sb3s_rollout_step_bit_for_bit(policy_kwargs):
 
     from agents.rollouts import install_lean_forward, lean_forward, remove_lean_forward
 
-    model, env = lean_arch_ppo(policy_kwargs)
-    policy = model.policy
-    fast = lean_forward(policy)
-    assert fast is not None
-    obs = torch.as_tensor(np.random.default_rng(0).normal(0, 3, (64, env.observation_space.shape[0]))).float()
+    _, policy, fast, _, obs, _ = lean_case(policy_kwargs, lean_forward)
     for deterministic in (False, True):
         with torch.no_grad():
             torch.manual_seed(5)
@@ -387,12 +396,7 @@ def test_the_lean_update_gives_sb3s_evaluation_and_gradients_bit_for_bit(policy_
 
     from agents.rollouts import install_lean_update, lean_evaluate_actions, remove_lean_update
 
-    model, env = lean_arch_ppo(policy_kwargs)
-    policy = model.policy
-    fast = lean_evaluate_actions(policy)
-    assert fast is not None
-    rng = np.random.default_rng(0)
-    obs = torch.as_tensor(rng.normal(0, 3, (64, env.observation_space.shape[0]))).float()
+    model, policy, fast, rng, obs, env = lean_case(policy_kwargs, lean_evaluate_actions)
     actions = torch.as_tensor(rng.normal(0, 2, (64, env.action_space.shape[0]))).float()
     params = list(policy.parameters())
     results = []
